@@ -1,0 +1,24 @@
+"""jdem: a differentiable discrete-element simulator in JAX for debris flows and sabo dams.
+
+Typical use::
+
+    import jdem
+    scene = jdem.load_scene("sabo_dam_seed", duration=0.05)
+    rollout = jdem.compiled_rollout(scene.system, n_frames=10)
+    final, frames = rollout(scene.state, scene.params)     # pure, differentiable
+    jdem.run(scene, "run.h5")                              # chunked, checked, written to HDF5
+"""
+
+__version__ = "0.1.0"
+
+from jdem.integrate import Frames, compiled_rollout, make_rollout, make_step  # noqa: E402
+from jdem.params import ContactParams, Params, WaterParams  # noqa: E402
+from jdem.scene import Scene, load_scene, shipped_scenes  # noqa: E402
+from jdem.schema import SceneError  # noqa: E402
+from jdem.state import State  # noqa: E402
+from jdem.system import System  # noqa: E402
+
+__all__ = [
+    "ContactParams", "Frames", "Params", "Scene", "SceneError", "State", "System", "WaterParams",
+    "compiled_rollout", "load_scene", "make_rollout", "make_step", "shipped_scenes",
+]

@@ -1,0 +1,1 @@
+"""Pure interaction laws (MODEL.md §3-6): gravel springs, water pressure, water-gravel drag."""

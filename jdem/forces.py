@@ -1,0 +1,286 @@
+"""Assemble the scene's interaction terms into one force function.
+
+Only the terms in ``system.terms`` are traced, so a gravel-only scene has no
+water code in its jaxpr and a water-only scene no rotation or contact history.
+Dense neighbour rows are used with gathers only (each pair is evaluated from
+both sides with exactly antisymmetric formulas); the water-gravel reaction on
+gravel is the one scatter (segment sum).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from jdem import neighbors
+from jdem.contact import drag, gravel, water
+from jdem.geometry import pillar_distance, plane_distance, safe_norm
+from jdem.system import (
+    GRAVEL_GRAVEL,
+    GRAVEL_PILLAR,
+    GRAVEL_WALL,
+    ROLLING,
+    ROTATION,
+    TANGENTIAL,
+    WATER_GRAVEL,
+    WATER_PILLAR,
+    WATER_PILLAR_DRAG,
+    WATER_WALL,
+    WATER_WATER,
+    System,
+)
+
+
+def _pytree(cls):
+    fields = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True)
+class Forces:
+    """Result of one force evaluation (gravity excluded).
+
+    force (N, 3) [N]; torque (n_gravel, 3) [N m] or None; history dict [m];
+    wall_force (planes, 3) and pillar_force (pillars, 3), the particles' force on
+    each wall [N]; pressure (n_water,) [Pa].
+    """
+
+    force: jax.Array
+    torque: jax.Array | None
+    history: dict
+    wall_force: jax.Array
+    pillar_force: jax.Array
+    pressure: jax.Array
+
+
+def pair_geometry(x_i, x_j, valid):
+    """Centre distance d [m] and unit normal n from j to i for gathered pairs."""
+    dx = x_i - x_j
+    d = safe_norm(dx)
+    ok = valid & (d > 0)
+    n = dx / jnp.where(ok, d, 1.0)[..., None]
+    return d, n, ok
+
+
+def _dot(a, b):
+    return jnp.sum(a * b, -1)
+
+
+def _gather(rows_idx, pad):
+    valid = rows_idx < pad
+    return jnp.where(valid, rows_idx, 0), valid
+
+
+def gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, xi, cp, system, dt):
+    """Force and torque on particle i of one gravel contact set, and its new history.
+
+    Shapes broadcast over (rows, slots); ``n`` points from the partner to i.
+    """
+    vn = _dot(v_rel, n)
+    q = jnp.where(touching, q, 0.0)
+    spring, k_n, k_t = gravel.stiffness(q, r_eff, cp, system.law)
+    fn = gravel.normal_force(q, vn, m_eff, spring, k_n, cp.zeta_n, system.clip_tension)
+    f = fn[..., None] * n
+    torque = None
+    if system.has(TANGENTIAL):
+        vt = v_rel - vn[..., None] * n
+        ft, xi = gravel.tangential_force(gravel.rotate_history(xi, n), vt, fn, m_eff, k_t, cp, dt,
+                                         touching)
+        f = f + ft
+        if system.has(ROTATION):
+            torque = -r_i[..., None] * jnp.cross(n, ft)
+    if system.has(ROLLING):
+        roll = gravel.rolling_torque(omega_rel, fn, r_eff, cp.mu_roll)
+        torque = roll if torque is None else torque + roll
+    return f, torque, xi
+
+
+def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
+    ng = system.n_gravel
+    idx, valid = _gather(neighbors.rows(nbrs, "gg", system), ng)
+    r, m = p.radius[:ng], p.mass[:ng]
+    d, n, ok = pair_geometry(x[:ng, None], x[idx], valid)
+    r_i, r_j = r[:, None], r[idx]
+    q = r_i + r_j - d
+    touching = ok & (q > 0)
+    v_rel = v[:ng, None] - v[idx]
+    omega_rel = None
+    if w is not None:
+        v_rel = v_rel - jnp.cross(r_i[..., None] * w[:, None] + r_j[..., None] * w[idx], n)
+        omega_rel = w[:, None] - w[idx]
+    m_eff = m[:, None] * m[idx] / (m[:, None] + m[idx])
+    r_eff = r_i * r_j / (r_i + r_j)
+    f, t, xi = gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i,
+                              history.get("gg"), params.contact[GRAVEL_GRAVEL], system, params.dt)
+    return f.sum(1), None if t is None else t.sum(1), xi
+
+
+def _gravel_fixed(gap, n, x, v, w, p, xi, cp, params, system):
+    """Gravel against fixed walls or pillars: gap (ng, K) from the surface, n (ng, K, 3)."""
+    ng = system.n_gravel
+    r, m = p.radius[:ng, None], p.mass[:ng, None]
+    q = r - gap
+    touching = q > 0
+    v_rel = jnp.broadcast_to(v[:ng, None], n.shape)
+    omega_rel = None
+    if w is not None:
+        v_rel = v_rel - jnp.cross(r[..., None] * w[:, None], n)
+        omega_rel = jnp.broadcast_to(w[:, None], n.shape)
+    m_eff = jnp.broadcast_to(m, q.shape)
+    r_eff = jnp.broadcast_to(r, q.shape)
+    return gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r, xi, cp, system,
+                          params.dt)
+
+
+def _water_pairs(x, v, p, nbrs, system):
+    """Overlap, sections and kinematics of water-water pairs (rows: water)."""
+    ng, nw = system.n_gravel, system.n_water
+    idx, valid = _gather(neighbors.rows(nbrs, "ww", system), nw)
+    xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
+    d, n, ok = pair_geometry(xw[:, None], xw[idx], valid)
+    q, a_i, a_j = water.pair_section(d, rw[:, None], rw[idx])
+    touching = ok & (q > 0)
+    q, a_i, a_j = (jnp.where(touching, t, 0.0) for t in (q, a_i, a_j))
+    vn = _dot(vw[:, None] - vw[idx], n)
+    r_bar = 0.5 * (rw[:, None] + rw[idx])
+    return idx, n, q, a_i, a_j, touching, vn, r_bar
+
+
+def _water_fixed(gap, n, v, r):
+    q, a = water.wall_section(gap, r[:, None])
+    return q, a, _dot(v[:, None], n)
+
+
+def _water_gravel_drag(x, v, p, nbrs, params, system):
+    """Drag on water rows from gravel partners, and its reaction on gravel [N]."""
+    ng = system.n_gravel
+    idx, valid = _gather(neighbors.rows(nbrs, "wg", system), system.n)
+    xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
+    d, n, ok = pair_geometry(xw[:, None], x[idx], valid)
+    r_g = p.radius[idx]
+    touching = ok & (rw[:, None] + r_g - d > 0)
+    u_n = _dot(vw[:, None] - v[idx], n)
+    wp = params.water
+    f = drag.drag_force(wp.eta_g, wp.rho_w, 0.5 * (rw[:, None] + r_g), u_n, touching)[..., None] * n
+    reaction = jax.ops.segment_sum(-f.reshape(-1, 3), idx.reshape(-1), num_segments=ng)
+    return f.sum(1), reaction
+
+
+def make_force_fn(system: System):
+    """Return ``force_fn(position, velocity, omega, history, nbrs, particles, params) -> Forces``."""
+    ng, nw = system.n_gravel, system.n_water
+    planes, pillars = system.planes, system.pillars
+    impermeable = tuple(i for i, pl in enumerate(pillars) if pl.water == "impermeable")
+    drag_only = tuple(i for i, pl in enumerate(pillars) if pl.water == "drag")
+
+    def force_fn(x, v, w, history, nbrs, p, params) -> Forces:
+        dtype = x.dtype
+        f_gravel = jnp.zeros((ng, 3), dtype)
+        f_water = jnp.zeros((nw, 3), dtype)
+        torque = jnp.zeros((ng, 3), dtype) if system.has(ROTATION) else None
+        wall_force = jnp.zeros((len(planes), 3), dtype)
+        pillar_force = jnp.zeros((len(pillars), 3), dtype)
+        new_history = {}
+        pressure = jnp.zeros((nw,), dtype)
+
+        def add_torque(t, extra):
+            return t if extra is None or t is None else t + extra
+
+        if system.has(GRAVEL_GRAVEL):
+            f, t, xi = _gravel_pairs(x, v, w, p, history, nbrs, params, system)
+            f_gravel, torque = f_gravel + f, add_torque(torque, t)
+            if system.has(TANGENTIAL):
+                new_history["gg"] = xi
+        fixed = []
+        if system.has(GRAVEL_WALL):
+            fixed.append(("gw", plane_distance(x[:ng], planes), GRAVEL_WALL))
+        if system.has(GRAVEL_PILLAR):
+            fixed.append(("gp", pillar_distance(x[:ng], pillars), GRAVEL_PILLAR))
+        for key, (gap, n), pair in fixed:
+            f, t, xi = _gravel_fixed(gap, n, x, v, w, p, history.get(key), params.contact[pair],
+                                     params, system)
+            f_gravel = f_gravel + f.sum(1)
+            torque = add_torque(torque, None if t is None else t.sum(1))
+            if key == "gw":
+                wall_force = wall_force - f.sum(0)
+            else:
+                pillar_force = pillar_force - f.sum(0)
+            if system.has(TANGENTIAL):
+                new_history[key] = xi
+
+        if nw:
+            f_water, f_reaction, pressure, wall_w, pillar_w = _water_forces(
+                x, v, p, nbrs, params, system, impermeable, drag_only)
+            f_gravel = f_gravel + f_reaction
+            wall_force = wall_force + wall_w
+            pillar_force = pillar_force + pillar_w
+
+        return Forces(jnp.concatenate([f_gravel, f_water]), torque, new_history, wall_force,
+                      pillar_force, pressure)
+
+    return force_fn
+
+
+def _water_forces(x, v, p, nbrs, params, system, impermeable, drag_only):
+    """Water terms: two-pass pressure model, walls, pillars and drag (MODEL.md §3-5).
+
+    Returns force on water (nw, 3), reaction on gravel (ng, 3), pressure (nw,),
+    force on planes (P, 3) and on pillars (K, 3) [N, Pa].
+    """
+    ng, nw = system.n_gravel, system.n_water
+    wp = params.water
+    dtype = x.dtype
+    xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
+    f_water = jnp.zeros((nw, 3), dtype)
+    f_reaction = jnp.zeros((ng, 3), dtype)
+    wall_force = jnp.zeros((len(system.planes), 3), dtype)
+    pillar_force = jnp.zeros((len(system.pillars), 3), dtype)
+
+    # Pass 1: volume loss over every pressure contact (eq 5), then pressure (eq 4).
+    volume_loss = jnp.zeros((nw,), dtype)
+    if system.has(WATER_WATER):
+        idx, n_ww, q, a_i, a_j, touching, vn, r_bar = _water_pairs(x, v, p, nbrs, system)
+        volume_loss = volume_loss + jnp.sum(a_i * q, 1)
+    fixed = []
+    if system.has(WATER_WALL):
+        gap, n = plane_distance(xw, system.planes)
+        fixed.append(("wall", gap, n))
+    if system.has(WATER_PILLAR):
+        gap, n = pillar_distance(xw, tuple(system.pillars[i] for i in impermeable))
+        fixed.append(("pillar", gap, n))
+    fixed = [(kind, n, *_water_fixed(gap, n, vw, rw)) for kind, gap, n in fixed]
+    for _, _, q_f, a_f, _ in fixed:
+        volume_loss = volume_loss + jnp.sum(a_f * q_f, 1)
+    pressure = water.pressure(volume_loss, rw, wp.modulus)
+
+    # Pass 2: pair forces (eq 1) and normal damping (second eq 6).
+    if system.has(WATER_WATER):
+        mag = water.pair_pressure_force(a_i, a_j, pressure[:, None], pressure[idx])
+        mag = mag + water.damping_force(wp.eta_w, r_bar, vn, touching)
+        f_water = f_water + jnp.sum(mag[..., None] * n_ww, 1)
+    for kind, n, q_f, a_f, vn_f in fixed:
+        mag = a_f * pressure[:, None] + water.damping_force(wp.eta_w, rw[:, None], vn_f, q_f > 0)
+        f = mag[..., None] * n
+        f_water = f_water + f.sum(1)
+        if kind == "wall":
+            wall_force = wall_force - f.sum(0)
+        else:
+            pillar_force = pillar_force.at[jnp.asarray(impermeable)].add(-f.sum(0))
+
+    if system.has(WATER_PILLAR_DRAG):
+        sel = tuple(system.pillars[i] for i in drag_only)
+        gap, n = pillar_distance(xw, sel)
+        r_p = jnp.asarray([pl.radius for pl in sel], dtype)
+        mag = drag.drag_force(wp.eta_g, wp.rho_w, 0.5 * (rw[:, None] + r_p[None]),
+                              _dot(vw[:, None], n), gap < rw[:, None])
+        f = mag[..., None] * n
+        f_water = f_water + f.sum(1)
+        pillar_force = pillar_force.at[jnp.asarray(drag_only)].add(-f.sum(0))
+
+    if system.has(WATER_GRAVEL):
+        f, reaction = _water_gravel_drag(x, v, p, nbrs, params, system)
+        f_water, f_reaction = f_water + f, f_reaction + reaction
+    return f_water, f_reaction, pressure, wall_force, pillar_force

@@ -1,0 +1,174 @@
+"""Velocity-Verlet time stepping, scanned rollouts and checkpointing.
+
+``step(state, params) -> state`` is pure. A *chunk* is ``n_frames`` output frames of
+``system.stride`` steps each, run by nested ``lax.scan``; the inner scan is
+wrapped in ``jax.checkpoint`` so reverse-mode memory grows like frames + stride
+(about sqrt(T) when stride ~ sqrt(T)), not like T. Every chunk starts with a forced
+neighbour rebuild, so a chunk's result depends only on its start state: this is
+what makes overflow replays and ``--resume`` give the same result as a run that
+never stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from jdem import neighbors
+from jdem.forces import make_force_fn
+from jdem.state import ESCAPED, NOT_FINITE, State
+from jdem.system import ROTATION, TANGENTIAL, System
+
+
+def _pytree(cls):
+    fields = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True)
+class Frames:
+    """Recorded output, one leading axis of length F (frames).
+
+    time (F,) [s]; step (F,); position, velocity (F, N, 3) [m, m/s]; omega (F, n_gravel, 3)
+    [rad/s] or None; wall_force (F, planes, 3) and pillar_force (F, pillars, 3) [N];
+    pressure (F, n_water) [Pa].
+    """
+
+    time: jax.Array
+    step: jax.Array
+    position: jax.Array
+    velocity: jax.Array
+    omega: jax.Array | None
+    wall_force: jax.Array
+    pillar_force: jax.Array
+    pressure: jax.Array
+
+
+def _remap_all(history, old, new, system):
+    if "gg" not in history:
+        return history
+    idx_old, idx_new = old["gg"].idx, new["gg"].idx
+    rebuilt = jnp.any(idx_old != idx_new)
+    remapped = jax.lax.cond(
+        rebuilt,
+        lambda h: neighbors.remap_history(h, idx_old, idx_new, system.n_gravel),
+        lambda h: h,
+        history["gg"],
+    )
+    return {**history, "gg": remapped}
+
+
+def _health(state: State, position, velocity, system: System):
+    lo = jnp.asarray(system.domain_lo, position.dtype)
+    hi = jnp.asarray(system.domain_hi, position.dtype)
+    finite = jnp.all(jnp.isfinite(position) & jnp.isfinite(velocity), axis=1)
+    inside = jnp.all((position >= lo) & (position <= hi), axis=1)
+    bad = ~(finite & inside)
+    first = jnp.argmax(bad)
+    reason = jnp.where(finite[first], ESCAPED, NOT_FINITE)
+    new = jnp.stack([state.step, first.astype(jnp.int32), reason.astype(jnp.int32)])
+    record = jnp.any(bad) & (state.health[0] < 0)
+    return jnp.where(record, new, state.health)
+
+
+def make_step(system: System):
+    """Return the pure velocity-Verlet ``step(state, params) -> state``."""
+    force_fn = make_force_fn(system)
+    rotation = system.has(ROTATION)
+
+    def step(state: State, params) -> State:
+        p, dt = state.particles, params.dt
+        inv_m = 1.0 / p.mass[:, None]
+        v_half = state.velocity + 0.5 * dt * state.force * inv_m
+        x = state.position + dt * v_half
+        w_half = None
+        if rotation:
+            inv_i = 1.0 / p.inertia[:, None]
+            w_half = state.omega + 0.5 * dt * state.torque * inv_i
+        nbrs = neighbors.update(state.nbrs, x, system)
+        history = _remap_all(state.history, state.nbrs, nbrs, system)
+        out = force_fn(x, v_half, w_half, history, nbrs, p, params)
+        force = out.force + p.mass[:, None] * params.gravity
+        v = v_half + 0.5 * dt * force * inv_m
+        w = w_half + 0.5 * dt * out.torque * inv_i if rotation else None
+        state = state.replace(
+            position=x, velocity=v, force=force, omega=w, torque=out.torque,
+            history=out.history if system.has(TANGENTIAL) else state.history, nbrs=nbrs,
+            wall_force=out.wall_force, pillar_force=out.pillar_force, pressure=out.pressure,
+            step=state.step + 1,
+        )
+        return state.replace(health=_health(state, x, v, system))
+
+    return step
+
+
+def make_prime(system: System):
+    """Return ``prime(state, params) -> state``: forces at the current state, history kept.
+
+    Used once at step 0 so that the first half-kick uses the forces of the
+    current parameters (which keeps gradients with respect to them exact).
+    """
+    force_fn = make_force_fn(system)
+
+    def prime(state: State, params) -> State:
+        p = state.particles
+        out = force_fn(state.position, state.velocity, state.omega, state.history, state.nbrs,
+                       p, params)
+        return state.replace(
+            force=out.force + p.mass[:, None] * params.gravity, torque=out.torque,
+            wall_force=out.wall_force, pillar_force=out.pillar_force, pressure=out.pressure,
+        )
+
+    return prime
+
+
+def _frame(state: State, params) -> Frames:
+    return Frames(
+        time=state.step.astype(state.position.dtype) * params.dt, step=state.step,
+        position=state.position, velocity=state.velocity, omega=state.omega,
+        wall_force=state.wall_force, pillar_force=state.pillar_force, pressure=state.pressure,
+    )
+
+
+def start_chunk(state: State, params, system: System) -> State:
+    """Forced neighbour rebuild (history remapped) and, at step 0, force priming."""
+    nbrs = neighbors.update(neighbors.force_rebuild(state.nbrs), state.position, system)
+    state = state.replace(history=_remap_all(state.history, state.nbrs, nbrs, system), nbrs=nbrs)
+    prime = make_prime(system)
+    return jax.lax.cond(state.step == 0, prime, lambda s, _: s, state, params)
+
+
+def make_rollout(system: System, n_frames: int, checkpoint: bool = True):
+    """Return pure ``rollout(state, params) -> (state, Frames)`` over ``n_frames`` frames.
+
+    Each frame is ``system.stride`` steps; the frame records the state after them.
+    Differentiable in reverse mode (checkpointed inner scan) and forward mode.
+    """
+    step = make_step(system)
+
+    def frame_steps(state, params):
+        return jax.lax.scan(lambda s, _: (step(s, params), None), state, None,
+                            length=system.stride)[0]
+
+    inner = jax.checkpoint(frame_steps) if checkpoint else frame_steps
+
+    def rollout(state: State, params):
+        state = start_chunk(state, params, system)
+
+        def body(s, _):
+            s = inner(s, params)
+            return s, _frame(s, params)
+
+        return jax.lax.scan(body, state, None, length=n_frames)
+
+    return rollout
+
+
+@functools.lru_cache(maxsize=64)
+def compiled_rollout(system: System, n_frames: int, checkpoint: bool = True):
+    """The jitted rollout for a scene, cached so loops never recompile."""
+    return jax.jit(make_rollout(system, n_frames, checkpoint))

@@ -1,0 +1,147 @@
+"""jax-md neighbour lists per species pair, forced rebuilds and contact-history remap.
+
+One dense list per species pair keeps rows narrow (DESIGN.md; issue 4): "gg"
+(gravel rows, gravel partners), "ww" (water rows, water partners) and "wg"
+(water rows, gravel partners; built on all particles with a species mask).
+Row entries equal to the list's pad value are empty slots.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+from jax_md import partition, space
+
+from jdem.system import System
+
+PAD_MARGIN = 0.5
+"""Extra space around the domain in the neighbour box, as a fraction of its size [-]."""
+
+
+def _box(system: System):
+    size = np.subtract(system.domain_hi, system.domain_lo)
+    return jnp.asarray(size * (1.0 + 2.0 * PAD_MARGIN), jnp.dtype(system.precision))
+
+
+def _shift(position, system: System):
+    lo, hi = np.asarray(system.domain_lo), np.asarray(system.domain_hi)
+    return position + jnp.asarray(PAD_MARGIN * (hi - lo) - lo, position.dtype)
+
+
+def species_positions(name: str, position, system: System):
+    """Positions a list is built on: gravel, water or all particles (shifted into the box)."""
+    x = _shift(position, system)
+    if name == "gg":
+        return x[: system.n_gravel]
+    if name == "ww":
+        return x[system.n_gravel :]
+    return x
+
+
+def pad_value(name: str, system: System) -> int:
+    """Index that marks an empty slot in the rows of list ``name``."""
+    return {"gg": system.n_gravel, "ww": system.n_water, "wg": system.n}[name]
+
+
+def rows(nbrs, name: str, system: System):
+    """Rows of list ``name``: (n_rows, capacity) partner indices into that species' arrays."""
+    idx = nbrs[name].idx
+    return idx[system.n_gravel :] if name == "wg" else idx
+
+
+def neighbor_fns(system: System) -> dict:
+    """jax-md NeighborListFns for each list the scene needs (Dense format, free space)."""
+    displacement, _ = space.free()
+    n_gravel, n = system.n_gravel, system.n
+
+    def water_rows_gravel_partners(idx):
+        row = jnp.arange(idx.shape[0])[:, None]
+        keep = (row >= n_gravel) & (idx < n_gravel)
+        return jnp.where(keep, idx, n)
+
+    fns = {}
+    for name in system.lists:
+        fns[name] = partition.neighbor_list(
+            displacement,
+            _box(system),
+            r_cutoff=system.cutoff(name),
+            dr_threshold=system.skin,
+            capacity_multiplier=system.capacity_multiplier,
+            disable_cell_list=not system.cell_list,
+            custom_mask_function=water_rows_gravel_partners if name == "wg" else None,
+            format=partition.Dense,
+        )
+    return fns
+
+
+def allocate(fns: dict, position, system: System, extra_capacity: int = 0) -> dict:
+    """Build every list from scratch on the host (sets capacities; outside jit)."""
+    return {
+        name: fns[name].allocate(species_positions(name, position, system), extra_capacity)
+        for name in system.lists
+    }
+
+
+def update(nbrs: dict, position, system: System) -> dict:
+    """Verlet update of every list: rebuild where a particle moved more than skin/2."""
+    return {
+        name: nb.update(species_positions(name, position, system)) for name, nb in nbrs.items()
+    }
+
+
+def force_rebuild(nbrs: dict) -> dict:
+    """Mark every list stale so that the next :func:`update` rebuilds it."""
+    return {
+        name: dataclasses.replace(nb, reference_position=jnp.full_like(nb.reference_position, jnp.inf))
+        for name, nb in nbrs.items()
+    }
+
+
+def overflowed(nbrs: dict):
+    """True where any list (or its cell list) ran out of capacity."""
+    flags = [jnp.asarray(nb.did_buffer_overflow, bool) for nb in nbrs.values()]
+    return jnp.any(jnp.stack(flags)) if flags else jnp.asarray(False)
+
+
+def capacities(nbrs: dict) -> dict:
+    return {name: int(nb.idx.shape[1]) for name, nb in nbrs.items()}
+
+
+def remap_history(history, idx_old, idx_new, pad: int):
+    """Carry per-slot contact history to the new list by partner id.
+
+    Args:
+      history: (n, C_old, 3) tangential displacements [m], one per old slot.
+      idx_old: (n, C_old) partners of the old list; idx_new: (n, C_new).
+    Returns:
+      (n, C_new, 3): each new slot holds the history of the same partner in the old
+      list, zero for a partner that is new. Contacts that ended already hold zeros.
+    """
+    match = (idx_new[:, :, None] == idx_old[:, None, :]) & (idx_new[:, :, None] < pad)
+    return jnp.einsum("nab,nbk->nak", match.astype(history.dtype), history)
+
+
+def widen(nbrs_old: dict, nbrs_wide: dict, history: dict, system: System):
+    """Move a chunk-start state onto wider lists without changing its contacts.
+
+    ``nbrs_wide`` are freshly allocated lists with more capacity. Their rows are
+    replaced by the old rows padded to the new width, and the "gg" history is padded
+    the same way, so the first (forced) rebuild remaps history exactly as a run with
+    ample capacity would.
+    """
+    out, hist = {}, dict(history)
+    for name, wide in nbrs_wide.items():
+        old = nbrs_old[name].idx
+        width = max(wide.idx.shape[1], old.shape[1])
+        idx = jnp.pad(
+            old, ((0, 0), (0, width - old.shape[1])), constant_values=pad_value(name, system)
+        )
+        out[name] = dataclasses.replace(wide, idx=idx, max_occupancy=width)
+        if name == "gg" and "gg" in hist:
+            h = hist["gg"]
+            hist["gg"] = jnp.pad(h, ((0, 0), (0, width - h.shape[1]), (0, 0)))
+    return out, hist
+
+

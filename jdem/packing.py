@@ -1,0 +1,94 @@
+"""Initial particle placement: lattices and random non-overlapping fills (NumPy, host side)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+GAP = 1e-3
+"""Relative clearance between lattice neighbours, so a lattice start has no overlap [-]."""
+
+FCC_BASIS = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+
+
+class PackingError(ValueError):
+    """The region cannot hold the requested particles."""
+
+
+def lattice_sites(lo, hi, pitch, kind="cubic"):
+    """Sites of a simple-cubic or face-centred-cubic lattice inside [lo, hi] [m].
+
+    ``pitch`` is the nearest-neighbour distance. Sites fill the bottom layer first
+    (x fastest, then y, then z).
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    if kind == "cubic":
+        counts = np.floor((hi - lo) / pitch + 1e-9).astype(int) + 1
+        grids = [lo[k] + pitch * np.arange(max(counts[k], 0)) for k in range(3)]
+        z, y, x = np.meshgrid(grids[2], grids[1], grids[0], indexing="ij")
+        sites = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    else:
+        cell = pitch * np.sqrt(2.0)
+        counts = np.floor((hi - lo) / cell + 1e-9).astype(int) + 1
+        k, j, i = np.meshgrid(*(np.arange(c) for c in counts[::-1]), indexing="ij")
+        corners = np.stack([i.ravel(), j.ravel(), k.ravel()], 1)
+        sites = (corners[:, None, :] + FCC_BASIS[None]).reshape(-1, 3) * cell + lo
+        order = np.lexsort((sites[:, 0], sites[:, 1], np.round(sites[:, 2] / pitch, 6)))
+        sites = sites[order]
+    inside = np.all((sites >= lo - 1e-12) & (sites <= hi + 1e-12), axis=1)
+    return sites[inside]
+
+
+def lattice_fill(radii, lo, hi, kind="cubic", spacing=1.0):
+    """Centres for ``radii`` on a lattice of pitch spacing * (1 + GAP) * max diameter.
+
+    Raises PackingError if the region has fewer sites than particles.
+    """
+    r_max = float(np.max(radii))
+    pitch = 2.0 * r_max * (1.0 + GAP) * spacing
+    sites = lattice_sites(np.asarray(lo) + r_max, np.asarray(hi) - r_max, pitch, kind)
+    if len(sites) < len(radii):
+        raise PackingError(f"holds {len(sites)} lattice sites of pitch {pitch:.4g} m, "
+                           f"{len(radii)} particles requested")
+    return sites[: len(radii)]
+
+
+def random_fill(radii, lo, hi, rng, attempts=2000):
+    """Random sequential addition, largest first, without overlap (O(N^2); for N <~ 10^4)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    order = np.argsort(-np.asarray(radii))
+    centres = np.zeros((len(radii), 3))
+    placed_x, placed_r = np.zeros((0, 3)), np.zeros(0)
+    for count, i in enumerate(order):
+        r = radii[i]
+        if np.any(hi - lo < 2 * r):
+            raise PackingError(f"is smaller than a particle of diameter {2 * r:.4g} m")
+        for _ in range(attempts // 50 + 1):
+            trial = rng.uniform(lo + r, hi - r, size=(50, 3))
+            dist = np.linalg.norm(trial[:, None] - placed_x[None], axis=-1)
+            free = np.all(dist >= (r + placed_r)[None] * (1.0 + GAP), axis=1)
+            if free.any():
+                centres[i] = trial[np.argmax(free)]
+                break
+        else:
+            raise PackingError(f"could place only {count} of {len(radii)} particles at random "
+                               f"({attempts} attempts for the next)")
+        placed_x = np.vstack([placed_x, centres[i]])
+        placed_r = np.append(placed_r, r)
+    return centres
+
+
+def first_overlap(position, radius, tolerance, block=2048):
+    """First pair (i, j, overlap) whose overlap exceeds ``tolerance`` * min radius, else None."""
+    n = len(radius)
+    limit = tolerance * float(np.min(radius)) if n else 0.0
+    for start in range(0, n, block):
+        rows = slice(start, min(start + block, n))
+        d = np.linalg.norm(position[rows, None] - position[None], axis=-1)
+        overlap = radius[rows, None] + radius[None] - d
+        i = np.arange(rows.start, rows.stop)
+        overlap[np.arange(len(i)), i] = -np.inf
+        hit = np.argwhere(overlap > limit)
+        if len(hit):
+            a, b = hit[0]
+            return int(i[a]), int(b), float(overlap[a, b])
+    return None

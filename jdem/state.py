@@ -1,0 +1,74 @@
+"""The traced state of a run (Brax-style: System static, State traced)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+HEALTHY = 0
+NOT_FINITE = 1
+ESCAPED = 2
+HEALTH_REASONS = {NOT_FINITE: "a non-finite position or velocity (NaN/inf)", ESCAPED: "it left the domain"}
+
+
+def _pytree(cls):
+    fields = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True)
+class Particles:
+    """Fixed per-particle properties; gravel first, then water.
+
+    Attributes:
+      radius: (N,) [m]. mass: (N,) [kg]. inertia: (n_gravel,) moment of inertia [kg m^2].
+    """
+
+    radius: jax.Array
+    mass: jax.Array
+    inertia: jax.Array
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True)
+class State:
+    """Everything that evolves.
+
+    Attributes:
+      position, velocity: (N, 3) [m], [m/s].
+      force: (N, 3) total force of the last evaluation, gravity included [N].
+      omega, torque: (n_gravel, 3) [rad/s], [N m], or None without rotation.
+      history: dict of tangential displacements [m]: "gg" (n_gravel, C, 3),
+        "gw" (n_gravel, planes, 3), "gp" (n_gravel, pillars, 3); empty without friction.
+      nbrs: dict of jax-md NeighborList ("gg", "ww", "wg").
+      wall_force: (planes, 3) force of the particles on each plane [N].
+      pillar_force: (pillars, 3) force of the particles on each pillar [N].
+      pressure: (n_water,) water-particle internal pressure [Pa].
+      step: int32 step counter.
+      health: (3,) int32 [first bad step or -1, particle index, reason code].
+      particles: fixed per-particle properties.
+    """
+
+    position: jax.Array
+    velocity: jax.Array
+    force: jax.Array
+    omega: jax.Array | None
+    torque: jax.Array | None
+    history: dict
+    nbrs: dict
+    wall_force: jax.Array
+    pillar_force: jax.Array
+    pressure: jax.Array
+    step: jax.Array
+    health: jax.Array
+    particles: Particles
+
+    def replace(self, **changes) -> State:
+        return dataclasses.replace(self, **changes)
+
+
+def healthy():
+    return jnp.asarray([-1, -1, HEALTHY], jnp.int32)
