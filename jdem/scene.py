@@ -506,12 +506,11 @@ def initial_state(system: System, centre, velocity, radius, mass, dtype) -> Stat
     nbrs = neighbors.allocate(fns, x, system)
     history = {}
     if system.has(TANGENTIAL):
-        history = {"gg": jnp.zeros((ng,) + nbrs["gg"].idx.shape[1:] + (3,), dtype)
-                   if "gg" in nbrs else jnp.zeros((ng, 0, 3), dtype),
-                   "gw": jnp.zeros((ng, len(system.planes), 3), dtype),
-                   "gp": jnp.zeros((ng, len(system.pillars), 3), dtype)}
-        if "gg" not in nbrs:
-            del history["gg"]
+        slots = {"gg": (GRAVEL_GRAVEL, lambda: nbrs["gg"].idx.shape[1]),
+                 "gw": (GRAVEL_WALL, lambda: len(system.planes)),
+                 "gp": (GRAVEL_PILLAR, lambda: len(system.pillars))}
+        history = {key: jnp.zeros((ng, width(), 3), dtype)
+                   for key, (term, width) in slots.items() if system.has(term)}
     rotation = system.has(ROTATION)
     particles = Particles(radius=jnp.asarray(radius, dtype), mass=jnp.asarray(mass, dtype),
                           inertia=jnp.asarray(0.4 * mass[:ng] * radius[:ng] ** 2, dtype))

@@ -1,0 +1,169 @@
+"""Matplotlib pictures of a run file: side/plan snapshots, capture profiles, animation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import EllipseCollection  # noqa: E402
+
+from jdem.io import read_frames  # noqa: E402
+from jdem.system import GRAVEL, WATER  # noqa: E402
+
+COLOURS = {GRAVEL: "#8c6d46", WATER: "#3a7bd5"}
+PILLAR_COLOUR = "#444444"
+
+
+def _discs(ax, centres, radius, colour, alpha):
+    d = 2 * radius
+    ax.add_collection(EllipseCollection(d, d, np.zeros_like(d), units="xy", offsets=centres,
+                                        offset_transform=ax.transData, facecolors=colour,
+                                        edgecolors="none", alpha=alpha))
+
+
+def draw_view(ax, run: dict, frame: int, view: str):
+    """Draw one frame in "side" (x-z) or "plan" (x-y) view, water over gravel."""
+    axes = (0, 2) if view == "side" else (0, 1)
+    x = run["position"][frame]
+    kind, radius = run["kind"], run["radius"]
+    # paint far-to-near along the hidden axis so nearer spheres are on top
+    hidden = 1 if view == "side" else 2
+    for k, alpha in ((GRAVEL, 1.0), (WATER, 0.55)):
+        sel = np.nonzero(kind == k)[0]
+        sel = sel[np.argsort(-x[sel, hidden] if view == "side" else x[sel, hidden])]
+        _discs(ax, x[sel][:, axes], radius[sel], COLOURS[k], alpha)
+    pil = run["pillars"]
+    for i in range(len(pil.get("x", []))):
+        if view == "side":
+            ax.add_patch(plt.Rectangle((pil["x"][i] - pil["radius"][i], pil["z0"][i]),
+                                       2 * pil["radius"][i], pil["z1"][i] - pil["z0"][i],
+                                       color=PILLAR_COLOUR, alpha=0.35))
+        else:
+            ax.add_patch(plt.Circle((pil["x"][i], pil["y"][i]), pil["radius"][i],
+                                    color=PILLAR_COLOUR))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x downstream [m]")
+    ax.set_ylabel("z [m]" if view == "side" else "y [m]")
+
+
+def _limits(run):
+    x = run["position"][..., 0]
+    r = run["radius"].max()
+    attrs = run["attrs"]
+    import tomllib
+
+    dom = tomllib.loads(attrs["scene_text"]).get("domain", {})
+    xlim = (min(0.0, x.min() - r), max(dom.get("length", x.max()), x.max() + r))
+    zmax = np.percentile(run["position"][..., 2], 99.5) + 3 * r
+    ylim = (0.0, dom.get("width", run["position"][..., 1].max() + r))
+    return xlim, (0.0, zmax), ylim
+
+
+def frames_at(run: dict, times) -> list[int]:
+    """Indices of the recorded frames nearest to ``times`` [s]."""
+    t = run["time"]
+    return [int(np.argmin(np.abs(t - ti))) for ti in times]
+
+
+def snapshots(run: dict, times, path, title=""):
+    """Side and plan views at ``times``, labelled (a), (b), ... like the paper's Fig. 3."""
+    idx = frames_at(run, times)
+    xlim, zlim, ylim = _limits(run)
+    fig, axes = plt.subplots(len(idx), 2, figsize=(12, 2.0 * len(idx) + 0.6), squeeze=False)
+    for row, i in enumerate(idx):
+        for col, view in enumerate(("side", "plan")):
+            ax = axes[row, col]
+            draw_view(ax, run, i, view)
+            ax.set_xlim(*xlim)
+            ax.set_ylim(*(zlim if view == "side" else ylim))
+            ax.set_title(f"({chr(97 + row)}) t = {run['time'][i]:.3f} s, {view} view", fontsize=9)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def profiles_figure(run: dict, path):
+    """Captured fraction, outflow, pillar force and deposit height curves."""
+    prof = run.get("profiles")
+    if not prof:
+        return None
+    t = prof["time"]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    ax = axes[0, 0]
+    if "captured_fraction" in prof:
+        ax.plot(t, prof["captured_fraction"], color=COLOURS[GRAVEL])
+    ax.set(xlabel="t [s]", ylabel="captured gravel fraction [-]", ylim=(-0.02, 1.02),
+           title="gravel volume upstream of the dam line")
+    ax = axes[0, 1]
+    if "outflow_volume" in prof:
+        ax.plot(t, prof["outflow_volume"] * 1e6, color=COLOURS[WATER])
+    ax.set(xlabel="t [s]", ylabel="water outflow volume [cm^3]",
+           title="water volume downstream of the dam line")
+    ax = axes[1, 0]
+    if "pillar_force" in prof:
+        f = prof["pillar_force"]
+        ax.plot(t, f[:, 0], label="F_x (downstream)")
+        ax.plot(t, np.linalg.norm(f, axis=1), label="|F|", alpha=0.6)
+        ax.legend()
+    ax.set(xlabel="t [s]", ylabel="force on pillars [N]", title="total force on the dam")
+    ax = axes[1, 1]
+    if "deposit_height" in prof:
+        for ti, h in zip(prof["deposit_time"], prof["deposit_height"], strict=True):
+            ax.step(prof["deposit_x"], h * 1e3, where="mid", label=f"t = {ti:.2f} s")
+        if "dam_x" in prof:
+            ax.axvline(float(prof["dam_x"]), color=PILLAR_COLOUR, ls="--", lw=1)
+        ax.legend(fontsize=7)
+    ax.set(xlabel="x [m]", ylabel="gravel surface height [mm]", title="deposit shape")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def animate(run: dict, path, view="side", fps=15):
+    """GIF (or MP4 when the name ends in .mp4 and ffmpeg exists) of one view over all frames."""
+    from matplotlib import animation
+
+    xlim, zlim, ylim = _limits(run)
+    fig, ax = plt.subplots(figsize=(10, 3.2))
+
+    def draw(i):
+        ax.clear()
+        draw_view(ax, run, i, view)
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*(zlim if view == "side" else ylim))
+        ax.set_title(f"t = {run['time'][i]:.3f} s")
+
+    anim = animation.FuncAnimation(fig, draw, frames=len(run["time"]))
+    path = Path(path)
+    if path.suffix == ".mp4" and animation.writers.is_available("ffmpeg"):
+        anim.save(path, writer="ffmpeg", fps=fps)
+    else:
+        path = path.with_suffix(".gif")
+        anim.save(path, writer=animation.PillowWriter(fps=fps))
+    plt.close(fig)
+    return path
+
+
+def plot_run(path, out_dir=None, times=None, animation=False):
+    """Every picture of a run file; returns the written paths."""
+    run = read_frames(path)
+    out_dir = Path(out_dir or Path(path).with_suffix(""))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if times is None:
+        times = np.linspace(run["time"][0], run["time"][-1], 6)
+    title = f"{run['attrs'].get('scene_name', '')}"
+    written = [snapshots(run, times, out_dir / "snapshots.png", title)]
+    prof = profiles_figure(run, out_dir / "profiles.png")
+    if prof:
+        written.append(prof)
+    if animation:
+        written.append(animate(run, out_dir / "animation.gif"))
+    return written

@@ -1,0 +1,180 @@
+"""The host loop of a long run: chunks, overflow replay, health checks, HDF5, progress.
+
+Each chunk is one call of the cached jitted rollout. After it the host checks
+neighbour-list overflow (then widens the lists and replays the chunk from its
+saved start state, so the result equals a run with ample capacity), the in-scan
+health record (first step with a NaN/inf or an escaped particle) and the energy
+budget, then appends the frames and a restart point to the HDF5 file.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+
+from jdem import io, neighbors, observe, stability
+from jdem.integrate import compiled_rollout
+from jdem.state import HEALTH_REASONS
+from jdem.system import KIND_NAMES
+
+
+class SimulationError(RuntimeError):
+    """A run became unphysical; frames up to the failure are already on disk."""
+
+    def __init__(self, message, step=None, particle=None):
+        super().__init__(message)
+        self.step, self.particle = step, particle
+
+
+@dataclass
+class RunResult:
+    """Summary of a run: file, frames, wall and compile time [s], steps, overflow replays."""
+
+    path: str | None
+    frames_written: int
+    wall_seconds: float
+    compile_seconds: float
+    steps: int
+    replays: int
+    n_particles: int
+
+    @property
+    def particle_steps_per_second(self) -> float:
+        """Throughput after compile (replayed chunks count as lost time)."""
+        return self.n_particles * self.steps / max(self.wall_seconds - self.compile_seconds, 1e-12)
+
+
+def energy_budget(scene) -> float:
+    """Initial kinetic energy plus potential energy above the domain's lowest point [J]."""
+    p = scene.state.particles
+    m = np.asarray(p.mass)
+    x = np.asarray(scene.state.position, float)
+    v = np.asarray(scene.state.velocity, float)
+    g = np.asarray(scene.params.gravity, float)
+    lo = np.asarray(scene.system.domain_lo)
+    hi = np.asarray(scene.system.domain_hi)
+    corner = np.where(g > 0, hi, lo)  # the lowest point along gravity
+    potential = np.sum(m * ((corner - x) @ g))
+    return float(0.5 * np.sum(m * np.sum(v * v, 1)) + max(potential, 0.0))
+
+
+def kinetic_energy(frames, mass) -> np.ndarray:
+    v = np.asarray(frames.velocity, float)
+    return 0.5 * np.sum(np.asarray(mass)[None] * np.sum(v * v, -1), -1)
+
+
+class _Progress:
+    def __init__(self, scene, enabled):
+        self.total = scene.n_frames
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, unit="frame", dynamic_ncols=True)
+        self.dt, self.stride, self.t0 = scene.dt, scene.system.stride, time.perf_counter()
+
+    def update(self, done, new, steps_run):
+        if self.bar is None:
+            return
+        rate = steps_run / max(time.perf_counter() - self.t0, 1e-9)
+        self.bar.set_postfix_str(f"t={done * self.stride * self.dt:.4g} s, {rate:,.0f} steps/s")
+        self.bar.update(new)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _widen(start, system, fns):
+    caps = neighbors.capacities(start.nbrs)
+    wide = neighbors.allocate(fns, start.position, system, extra_capacity=max(caps.values()))
+    nbrs, history = neighbors.widen(start.nbrs, wide, start.history, system)
+    return start.replace(nbrs=nbrs, history=history)
+
+
+def _describe_failure(scene, health):
+    step, particle, reason = (int(v) for v in health)
+    kind = KIND_NAMES[int(scene.kind[particle])]
+    return (f"run stopped at step {step} (t = {step * scene.dt:.6g} s): particle {particle} "
+            f"({kind}) has {HEALTH_REASONS[reason]}. Frames up to that point are saved. "
+            f"Usual causes: dt too large for the contact stiffness (dt = {scene.dt:.3g} s, "
+            f"estimated limit {scene.limit.dt:.3g} s from {scene.limit.term}) or a missing wall.")
+
+
+def run(scene, path=None, resume: bool = False, progress: bool = True, write_profiles=True):
+    """Run ``scene`` to its duration in checked chunks, writing frames to ``path`` (HDF5).
+
+    With ``resume`` the run continues from the restart point stored in ``path`` and
+    gives the same frames as an uninterrupted run. Raises SimulationError (after the
+    frames computed so far are flushed) on NaN/inf, escape or energy blow-up.
+    """
+    system, params = scene.system, scene.params
+    fns = neighbors.neighbor_fns(system)
+    writer = io.RunWriter(path, scene, resume=resume) if path else None
+    state, done = scene.state, 0
+    if resume:
+        state, done = io.read_restart(path, scene)
+        writer.truncate(done)
+    budget = energy_budget(scene)
+    bar = _Progress(scene, progress)
+    bar.update(done, done, 0)
+    t_start, compile_s, replays, steps_run = time.perf_counter(), 0.0, 0, 0
+    executables = {}
+    try:
+        while done < scene.n_frames:
+            count = min(system.chunk_frames, scene.n_frames - done)
+            key = (count, tuple(sorted(neighbors.capacities(state.nbrs).items())))
+            if key not in executables:
+                t0 = time.perf_counter()
+                executables[key] = compiled_rollout(system, count).lower(state, params).compile()
+                compile_s += time.perf_counter() - t0
+            new, frames = executables[key](state, params)
+            jax.block_until_ready(new.position)
+            if bool(neighbors.overflowed(new.nbrs)):
+                state, replays = _widen(state, system, fns), replays + 1
+                continue
+            frames = jax.tree_util.tree_map(np.asarray, frames)
+            health = np.asarray(new.health)
+            if health[0] >= 0:
+                good = int(np.sum(frames.step < health[0]))
+                if writer:
+                    writer.append(frames, good)
+                raise SimulationError(_describe_failure(scene, health), int(health[0]),
+                                      int(health[1]))
+            bad = stability.energy_blowup(kinetic_energy(frames, scene.state.particles.mass), budget)
+            if bad >= 0:
+                if writer:
+                    writer.append(frames, bad)
+                step = int(frames.step[bad])
+                raise SimulationError(
+                    f"run stopped at step {step} (t = {step * scene.dt:.6g} s): the kinetic energy "
+                    f"exceeds 10x the energy available in the scene ({budget:.4g} J), the explicit "
+                    f"scheme is unstable; reduce dt (now {scene.dt:.3g} s, estimated limit "
+                    f"{scene.limit.dt:.3g} s from {scene.limit.term})", step)
+            if writer:
+                writer.append(frames)
+                writer.write_restart(new)
+            state, done = new, done + count
+            steps_run += count * system.stride
+            bar.update(done, count, steps_run)
+        if writer:
+            writer.set_status("complete")
+    except KeyboardInterrupt:
+        if writer:
+            writer.set_status(f"interrupted after {done} frames; resume with --resume")
+        raise
+    except SimulationError as err:
+        if writer:
+            writer.set_status(f"failed: {err}")
+        raise
+    finally:
+        bar.close()
+        if writer:
+            if write_profiles and writer.frames_written:
+                observe.write_profiles(writer, scene)
+            writer.close()
+    wall = time.perf_counter() - t_start
+    return RunResult(path, done, wall, compile_s, steps_run, replays, system.n), state
