@@ -38,18 +38,24 @@ def lattice_sites(lo, hi, pitch, kind="cubic"):
     return sites[inside]
 
 
-def lattice_fill(radii, lo, hi, kind="cubic", spacing=1.0):
+def lattice_fill(radii, lo, hi, kind="cubic", spacing=1.0, jitter=0.0, rng=None):
     """Centres for ``radii`` on a lattice of pitch spacing * (1 + GAP) * max diameter.
 
-    Raises PackingError if the region has fewer sites than particles.
+    ``jitter`` displaces each site uniformly by up to jitter * pitch per axis (breaks
+    the metastable symmetry of a perfect stack); it must leave the sites apart:
+    spacing * (1 - 2 jitter) >= 1. Raises PackingError if the region has too few sites.
     """
     r_max = float(np.max(radii))
     pitch = 2.0 * r_max * (1.0 + GAP) * spacing
-    sites = lattice_sites(np.asarray(lo) + r_max, np.asarray(hi) - r_max, pitch, kind)
+    margin = r_max + jitter * pitch
+    sites = lattice_sites(np.asarray(lo) + margin, np.asarray(hi) - margin, pitch, kind)
     if len(sites) < len(radii):
         raise PackingError(f"holds {len(sites)} lattice sites of pitch {pitch:.4g} m, "
                            f"{len(radii)} particles requested")
-    return sites[: len(radii)]
+    sites = sites[: len(radii)]
+    if jitter:
+        sites = sites + rng.uniform(-jitter * pitch, jitter * pitch, sites.shape)
+    return sites
 
 
 def random_fill(radii, lo, hi, rng, attempts=2000):

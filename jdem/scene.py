@@ -56,6 +56,7 @@ BLOCK = {
     "region": Field("table", REQUIRED, spec=REGION),
     "packing": Field("str", "cubic", choices=("cubic", "fcc", "random")),
     "spacing": Field("float", 1.0, positive=True), "seed": Field("int", 0),
+    "jitter": Field("float", 0.0, nonnegative=True, doc="random site offset / pitch"),
     "velocity": Field("vec3", [0.0, 0.0, 0.0]),
 }
 PILLARS = {
@@ -301,7 +302,12 @@ def _place_blocks(cfg):
             if block["packing"] == "random":
                 x = packing.random_fill(d / 2, lo, hi, rng)
             else:
-                x = packing.lattice_fill(d / 2, lo, hi, block["packing"], block["spacing"])
+                if block["spacing"] * (1 - 2 * block["jitter"]) < 1:
+                    raise SceneError(f"{path}.jitter = {block['jitter']!r}: with spacing "
+                                     f"{block['spacing']!r} neighbours could overlap; need "
+                                     f"spacing * (1 - 2 jitter) >= 1")
+                x = packing.lattice_fill(d / 2, lo, hi, block["packing"], block["spacing"],
+                                         block["jitter"], rng)
         except packing.PackingError as err:
             raise SceneError(f"{path}.region = {block['region']}: the region {err}") from err
         rho = block["density"] or (2650.0 if block["kind"] == "gravel" else cfg_water_rho(cfg))
