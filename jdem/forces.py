@@ -268,7 +268,7 @@ def _water_forces(x, v, p, nbrs, params, system, impermeable, drag_only):
         if kind == "wall":
             wall_force = wall_force - f.sum(0)
         else:
-            pillar_force = pillar_force.at[jnp.asarray(impermeable)].add(-f.sum(0))
+            pillar_force = pillar_force.at[jnp.asarray(impermeable, jnp.int32)].add(-f.sum(0))
 
     if system.has(WATER_PILLAR_DRAG):
         sel = tuple(system.pillars[i] for i in drag_only)
@@ -278,7 +278,7 @@ def _water_forces(x, v, p, nbrs, params, system, impermeable, drag_only):
                               _dot(vw[:, None], n), gap < rw[:, None])
         f = mag[..., None] * n
         f_water = f_water + f.sum(1)
-        pillar_force = pillar_force.at[jnp.asarray(drag_only)].add(-f.sum(0))
+        pillar_force = pillar_force.at[jnp.asarray(drag_only, jnp.int32)].add(-f.sum(0))
 
     if system.has(WATER_GRAVEL):
         f, reaction = _water_gravel_drag(x, v, p, nbrs, params, system)

@@ -76,12 +76,25 @@ def neighbor_fns(system: System) -> dict:
     return fns
 
 
+MIN_CAPACITY = 12
+"""Smallest row width allocated: a list that starts empty (water above the gravel) must still
+hold the contacts that come later without an immediate overflow [-]."""
+
+
 def allocate(fns: dict, position, system: System, extra_capacity: int = 0) -> dict:
-    """Build every list from scratch on the host (sets capacities; outside jit)."""
-    return {
-        name: fns[name].allocate(species_positions(name, position, system), extra_capacity)
-        for name in system.lists
-    }
+    """Build every list from scratch on the host (sets capacities; outside jit).
+
+    Capacity is capacity_multiplier x the current fullest row + ``extra_capacity``, at
+    least MIN_CAPACITY (or the row count limit of a small list).
+    """
+    out = {}
+    for name in system.lists:
+        x = species_positions(name, position, system)
+        nb = fns[name].allocate(x, extra_capacity)
+        if nb.idx.shape[1] < MIN_CAPACITY:
+            nb = fns[name].allocate(x, extra_capacity + MIN_CAPACITY - nb.idx.shape[1])
+        out[name] = nb
+    return out
 
 
 def update(nbrs: dict, position, system: System) -> dict:

@@ -1,0 +1,533 @@
+"""``jdem bench speed``: throughput, compile time and peak memory of jdem's time step.
+
+For each scene (gravel-only, water-only, the seed's gravel + water), size N and
+precision, a fresh Python process (so that peak memory and the float64 switch belong
+to one case) builds the scaled seed geometry (:mod:`jdem.bench.scaled`), compiles the
+rollout, runs it once (warm-up, which also sets the particles moving), then times
+``--repeat`` further calls of the compiled rollout, each continuing from the last,
+with ``jax.block_until_ready``. It checks that no particle went bad
+(``final.health[0] == -1``) and that no neighbour list overflowed; on overflow it
+widens the lists (as ``jdem.run`` does) and measures again.
+
+Reported per case: particle-steps per second (N x steps / wall time of the best timed
+call), compile time (trace + lower + XLA compile), the first call's time, peak
+resident memory of the process (``getrusage`` maxrss), XLA's buffer sizes for the
+compiled rollout and, on GPUs, the device's peak bytes in use. ``--profile`` also times
+the pieces of a step (force evaluation, neighbour-list rebuild and no-rebuild check)
+and counts rebuilds. ``--lammps`` adds the side-by-side run of the same gravel-only
+scene in LAMMPS (:mod:`jdem.bench.lammps`).
+
+Examples::
+
+    jdem bench speed --sizes 570,5000 --scenes gravel
+    jdem bench speed --out bench_speed.json                       # full matrix
+    jdem bench speed --scenes gravel --sizes 570,5000 --precisions float64 --lammps
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SCENES = {"gravel": "gravel", "water": "water", "seed": "mixed", "mixed": "mixed"}
+"""Scene names on the command line -> compositions of jdem.bench.scaled."""
+DEFAULT_SIZES = (570, 5000, 50000)
+PRECISIONS = ("float32", "float64")
+WORK_PER_CALL = 2.0e6
+"""Default particle-steps per timed call (sets --steps auto) [-]."""
+FRAMES = 10
+"""Frames per rollout call; steps per call = FRAMES x stride."""
+MAX_ATTEMPTS = 4
+"""Neighbour-list widenings tried before a case is reported as overflowing."""
+
+
+# --------------------------------------------------------------------------- host facts
+
+
+def machine() -> dict:
+    """CPU model, core counts, load and library versions of this machine."""
+    model = ""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    info = {
+        "cpu_model": model or platform.processor(),
+        "nproc": os.cpu_count(),
+        "affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "loadavg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+    }
+    with contextlib.suppress(Exception):
+        import jax
+
+        info["jax"] = jax.__version__
+    return info
+
+
+def maxrss_mb() -> float:
+    """Peak resident set size of this process [MiB] (Linux reports KiB)."""
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / 1024.0 if sys.platform != "darwin" else rss / 2**20
+
+
+def auto_steps(n: int) -> int:
+    """Steps per timed call: about WORK_PER_CALL particle-steps, 100..2000, x FRAMES."""
+    steps = min(2000, max(100, round(WORK_PER_CALL / max(n, 1))))
+    return FRAMES * max(1, round(steps / FRAMES))
+
+
+# --------------------------------------------------------------------------- one case
+
+
+def fast_first_overlap(position, radius, tolerance, block=None):
+    """jdem.packing.first_overlap with a k-d tree: O(N log N) instead of O(N^2).
+
+    Same answer (first row i, then smallest partner j, whose overlap exceeds
+    ``tolerance`` x the smallest radius); used while building large benchmark scenes.
+    """
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    position, radius = np.asarray(position, float), np.asarray(radius, float)
+    if len(radius) < 2:
+        return None
+    limit = tolerance * float(np.min(radius))
+    pairs = cKDTree(position).query_pairs(2.0 * float(np.max(radius)), output_type="ndarray")
+    if not len(pairs):
+        return None
+    i, j = pairs[:, 0], pairs[:, 1]
+    q = radius[i] + radius[j] - np.linalg.norm(position[i] - position[j], axis=1)
+    bad = q > limit
+    if not bad.any():
+        return None
+    rows = np.concatenate([i[bad], j[bad]])
+    cols = np.concatenate([j[bad], i[bad]])
+    first = np.lexsort((cols, rows))[0]
+    return int(rows[first]), int(cols[first]), float(np.concatenate([q[bad], q[bad]])[first])
+
+
+@contextlib.contextmanager
+def fast_overlap_check(enabled: bool = True):
+    """Swap jdem.packing.first_overlap for :func:`fast_first_overlap` while loading."""
+    from jdem import packing
+
+    original = packing.first_overlap
+    if enabled:
+        packing.first_overlap = fast_first_overlap
+    try:
+        yield
+    finally:
+        packing.first_overlap = original
+
+
+def build(case: dict):
+    """The case's Scene (scaled seed geometry)."""
+    import jdem
+    from jdem.bench.scaled import scaled_scene
+
+    neighbor = {k: case[k] for k in ("skin", "capacity_multiplier", "cell_list") if case.get(k)}
+    cfg = scaled_scene(case["n"], SCENES[case["scene"]], case["precision"],
+                       output_stride=case["steps"] // FRAMES, neighbor=neighbor)
+    with fast_overlap_check(case.get("fast_overlap", True)):
+        return jdem.load_scene(cfg), cfg
+
+
+def widen(scene, state, extra: int):
+    """``state`` on neighbour lists with ``extra`` more slots (as jdem.runner does)."""
+    from jdem import neighbors
+
+    fns = neighbors.neighbor_fns(scene.system)
+    wide = neighbors.allocate(fns, state.position, scene.system, extra_capacity=extra)
+    nbrs, history = neighbors.widen(state.nbrs, wide, state.history, scene.system)
+    return state.replace(nbrs=nbrs, history=history)
+
+
+def _check(final):
+    import numpy as np
+
+    from jdem import neighbors
+
+    health = np.asarray(final.health)
+    return bool(health[0] == -1), bool(neighbors.overflowed(final.nbrs)), health.tolist()
+
+
+def _memory(compiled) -> dict:
+    out = {}
+    with contextlib.suppress(Exception):
+        m = compiled.memory_analysis()
+        for key in ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes",
+                    "generated_code_size_in_bytes"):
+            out[key.replace("_size_in_bytes", "_mb")] = getattr(m, key) / 2**20
+    return out
+
+
+def _device_peak_mb():
+    import jax
+
+    with contextlib.suppress(Exception):
+        stats = jax.local_devices()[0].memory_stats()
+        if stats and "peak_bytes_in_use" in stats:
+            return stats["peak_bytes_in_use"] / 2**20
+    return None
+
+
+def measure(case: dict) -> dict:
+    """Build, compile, warm up and time one case (run inside a worker process)."""
+    import jax
+
+    import jdem
+    from jdem import neighbors
+
+    rss_start = maxrss_mb()
+    t0 = time.perf_counter()
+    scene, cfg = build(case)
+    t_build = time.perf_counter() - t0
+    system, params = scene.system, scene.params
+    steps = FRAMES * system.stride
+    start, extra = scene.state, 0
+    out = {**case, "n_gravel": system.n_gravel, "n_water": system.n_water, "dt": scene.dt,
+           "steps": steps, "frames": FRAMES, "stride": system.stride, "skin_m": system.skin,
+           "cell_list": system.cell_list, "pillars": len(system.pillars),
+           "flume": [cfg["domain"]["length"], cfg["domain"]["width"]],
+           "build_s": t_build, "backend": jax.default_backend(),
+           "device": str(jax.local_devices()[0].device_kind), "attempts": 0}
+    for attempt in range(1, MAX_ATTEMPTS + 1):
+        out["attempts"] = attempt
+        state = widen(scene, start, extra) if extra else start
+        roll = jdem.compiled_rollout(system, FRAMES)
+        t0 = time.perf_counter()
+        compiled = roll.lower(state, params).compile()
+        out["compile_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        final, _ = jax.block_until_ready(compiled(state, params))
+        out["first_call_s"] = time.perf_counter() - t0
+        ok, over, health = _check(final)
+        times = []
+        for _ in range(case["repeat"]):
+            if over or not ok:
+                break
+            t0 = time.perf_counter()
+            final, _ = jax.block_until_ready(compiled(final, params))
+            times.append(time.perf_counter() - t0)
+            ok, over, health = _check(final)
+        out.update(capacities=neighbors.capacities(state.nbrs), healthy=ok, overflowed=over,
+                   health=health, extra_capacity=extra)
+        if not over:
+            break
+        extra = max(8, 2 * max(out["capacities"].values(), default=4), 2 * extra)
+    out["run_s"] = times
+    if times:
+        best = min(times)
+        out["particle_steps_per_s"] = system.n * steps / best
+        out["us_per_step"] = 1e6 * best / steps
+        out["particle_steps_per_s_median"] = system.n * steps / sorted(times)[len(times) // 2]
+    out["memory"] = _memory(compiled)
+    out["device_peak_mb"] = _device_peak_mb()
+    if case.get("profile") and times and ok and not over:
+        out["pieces"] = profile_pieces(scene, final, params, case["profile_steps"])
+    out["maxrss_mb"] = maxrss_mb()
+    out["rss_start_mb"] = rss_start
+    return out
+
+
+def _time(fn, *args, repeat=2):
+    import jax
+
+    jax.block_until_ready(fn(*args))  # compile + warm
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _first_index(nbrs, dtype):
+    """A scalar that depends on the lists, to chain scanned rebuilds."""
+    return nbrs[next(iter(nbrs))].idx[0, 0].astype(dtype)
+
+
+def profile_pieces(scene, state, params, k: int) -> dict:
+    """Per-step cost of the pieces of a step, each scanned k times in one jit [s].
+
+    force: the force function on fixed lists (positions nudged each pass so that XLA
+    cannot hoist it); rebuild: a forced neighbour-list rebuild; check: the Verlet
+    displacement check without a rebuild; step: the whole step (velocity Verlet,
+    lists, history remap, forces, health); rebuilds: how many of the k steps rebuilt.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from jdem import neighbors
+    from jdem.forces import make_force_fn
+    from jdem.integrate import make_step
+
+    system = scene.system
+    force_fn = make_force_fn(system)
+    step = make_step(system)
+    p = state.particles
+
+    @jax.jit
+    def forces(state):
+        def body(x, _):
+            out = force_fn(x, state.velocity, state.omega, state.history, state.nbrs, p, params)
+            return x + 1e-30 * out.force, None
+
+        return jax.lax.scan(body, state.position, None, length=k)[0]
+
+    @jax.jit
+    def rebuild(state):
+        def body(carry, _):
+            x, nb = carry
+            nb = neighbors.update(neighbors.force_rebuild(nb), x, system)
+            return (x + 1e-30 * _first_index(nb, x.dtype), nb), None
+
+        return jax.lax.scan(body, (state.position, state.nbrs), None, length=k)[0]
+
+    @jax.jit
+    def check(state):
+        def body(carry, _):
+            x, nb = carry
+            nb = neighbors.update(nb, x, system)
+            return (x + 1e-30 * _first_index(nb, x.dtype), nb), None
+
+        return jax.lax.scan(body, (state.position, state.nbrs), None, length=k)[0]
+
+    @jax.jit
+    def steps(state):
+        def body(carry, _):
+            s, count = carry
+            new = step(s, params)
+            moved = [jnp.any(new.nbrs[name].reference_position != s.nbrs[name].reference_position)
+                     for name in new.nbrs]
+            rebuilt = jnp.any(jnp.stack(moved)) if moved else jnp.asarray(False)
+            return (new, count + rebuilt.astype(jnp.int32)), None
+
+        return jax.lax.scan(body, (state, jnp.asarray(0, jnp.int32)), None, length=k)[0]
+
+    out = {"k": k}
+    out["step_s"] = _time(steps, state) / k
+    out["rebuilds"] = int(steps(state)[1])
+    out["force_s"] = _time(forces, state) / k
+    if state.nbrs:
+        out["rebuild_s"] = _time(rebuild, state) / k
+        out["check_s"] = _time(check, state) / k
+        with contextlib.suppress(Exception):
+            cost = rebuild.lower(state).compile().cost_analysis()
+            cost = cost[0] if isinstance(cost, list) else cost
+            out["rebuild_bytes_accessed"] = cost.get("bytes accessed", 0.0)  # loop body: one pass
+        out["cell_list_capacity"] = {name: nb.cell_list_capacity for name, nb in state.nbrs.items()}
+    with contextlib.suppress(Exception):
+        cost = forces.lower(state).compile().cost_analysis()
+        cost = cost[0] if isinstance(cost, list) else cost
+        out["force_flops"] = cost.get("flops", 0.0)  # XLA counts a loop body once
+        out["force_bytes_accessed"] = cost.get("bytes accessed", 0.0)
+    return out
+
+
+def _worker(spec: str) -> int:
+    case = json.loads(spec)
+    try:
+        result = measure(case)
+    except Exception as err:  # reported, not raised: the parent prints and records it
+        import traceback
+
+        result = {**case, "error": f"{type(err).__name__}: {err}",
+                  "traceback": traceback.format_exc()[-4000:]}
+    print("JDEM-BENCH-RESULT " + json.dumps(result), flush=True)
+    return 0
+
+
+def run_case(case: dict, timeout: float) -> dict:
+    """Run :func:`measure` for ``case`` in a fresh Python process."""
+    env, pin = dict(os.environ), None
+    if case.get("cpus"):
+        env.setdefault("OMP_NUM_THREADS", str(case["cpus"]))
+        cores = set(sorted(os.sched_getaffinity(0))[: case["cpus"]])
+
+        def pin():  # before the interpreter starts, so XLA sizes its thread pool to it
+            os.sched_setaffinity(0, cores)
+
+    cmd = [sys.executable, "-m", "jdem.bench.speed", "--worker", json.dumps(case)]
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env,
+                              preexec_fn=pin)
+    except subprocess.TimeoutExpired:
+        return {**case, "error": f"timed out after {timeout:.0f} s", "wall_s": timeout}
+    for line in proc.stdout.splitlines()[::-1]:
+        if line.startswith("JDEM-BENCH-RESULT "):
+            result = json.loads(line.split(" ", 1)[1])
+            result["wall_s"] = time.perf_counter() - t0
+            return result
+    return {**case, "error": f"worker exited {proc.returncode}: {proc.stderr[-2000:]}"}
+
+
+# --------------------------------------------------------------------------- reporting
+
+
+def _fmt(x, spec):
+    return format(x, spec) if isinstance(x, int | float) else "-"
+
+
+def table(results: list[dict]) -> str:
+    """Plain-text table of the jdem cases."""
+    head = (f"{'scene':7} {'N':>6} {'prec':7} {'cpus':>4} {'steps':>5} {'compile s':>9} "
+            f"{'1st call s':>10} {'run s':>7} {'Mp-steps/s':>10} {'us/step':>8} "
+            f"{'maxRSS MB':>9} {'XLA tmp MB':>10}  capacities / notes")
+    lines = [head, "-" * len(head)]
+    for r in results:
+        note = r.get("error") or " ".join(f"{k}={v}" for k, v in r.get("capacities", {}).items())
+        if r.get("overflowed"):
+            note += " OVERFLOW"
+        if r.get("healthy") is False:
+            note += f" UNHEALTHY {r.get('health')}"
+        run = min(r["run_s"]) if r.get("run_s") else None
+        rate = r.get("particle_steps_per_s")
+        lines.append(
+            f"{r['scene']:7} {r['n']:>6} {r['precision']:7} {r.get('cpus') or 'all':>4} "
+            f"{r.get('steps', 0):>5} {_fmt(r.get('compile_s'), '9.2f')} "
+            f"{_fmt(r.get('first_call_s'), '10.2f')} {_fmt(run, '7.3f')} "
+            f"{_fmt(rate / 1e6 if rate else None, '10.3f')} {_fmt(r.get('us_per_step'), '8.0f')} "
+            f"{_fmt(r.get('maxrss_mb'), '9.0f')} "
+            f"{_fmt(r.get('memory', {}).get('temp_mb'), '10.1f')}  {note}")
+    return "\n".join(lines)
+
+
+def profile_table(results: list[dict]) -> str:
+    rows = [r for r in results if r.get("pieces")]
+    if not rows:
+        return ""
+    head = (f"{'scene':7} {'N':>6} {'prec':7} {'step us':>8} {'force us':>8} {'rebuild us':>10} "
+            f"{'check us':>8} {'rebuilds/k':>10}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        p = r["pieces"]
+        lines.append(
+            f"{r['scene']:7} {r['n']:>6} {r['precision']:7} {_fmt(1e6 * p['step_s'], '8.0f')} "
+            f"{_fmt(1e6 * p['force_s'], '8.0f')} "
+            f"{_fmt(1e6 * p['rebuild_s'] if 'rebuild_s' in p else None, '10.0f')} "
+            f"{_fmt(1e6 * p['check_s'] if 'check_s' in p else None, '8.0f')} "
+            f"{p['rebuilds']:>5}/{p['k']}")
+    return "\n".join(lines)
+
+
+def _csv(kind):
+    def parse(text):
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        return [kind(t) for t in items]
+
+    return parse
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jdem bench speed", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenes", type=_csv(str), default=["gravel", "water", "seed"],
+                   help="comma list of gravel, water, seed (= mixed) [default: all three]")
+    p.add_argument("--sizes", type=_csv(int), default=list(DEFAULT_SIZES),
+                   help="comma list of particle counts N [default: 570,5000,50000]")
+    p.add_argument("--precisions", type=_csv(str), default=list(PRECISIONS),
+                   help="comma list of float32, float64 [default: both]")
+    p.add_argument("--steps", default="auto",
+                   help=f"steps per timed call, a multiple of {FRAMES}, or auto "
+                        f"(~{WORK_PER_CALL:.0e} particle-steps, 100..2000)")
+    p.add_argument("--repeat", type=int, default=2, help="timed calls per case (best is kept)")
+    p.add_argument("--skin", type=float, help="neighbour skin [m] (default: the scene's)")
+    p.add_argument("--capacity-multiplier", type=float, help="neighbour capacity factor")
+    p.add_argument("--cell-list", choices=("auto", "on", "off"), help="neighbour cell lists")
+    p.add_argument("--cpus", type=int, default=0, help="pin each worker to this many cores")
+    p.add_argument("--profile", action="store_true",
+                   help="also time force evaluation, list rebuild and check per step")
+    p.add_argument("--profile-steps", type=int, default=50, help="steps per profiled piece")
+    p.add_argument("--timeout", type=float, default=290.0, help="seconds per case")
+    p.add_argument("--slow-overlap-check", action="store_true",
+                   help="use jdem's own O(N^2) initial-overlap check (slow at N=50,000)")
+    p.add_argument("--out", default="bench_speed.json", help="JSON results file")
+    p.add_argument("--lammps", action="store_true",
+                   help="also run the gravel scene in LAMMPS and report jdem/LAMMPS")
+    p.add_argument("--lammps-sizes", type=_csv(int), default=[570, 5000])
+    p.add_argument("--lammps-np", type=_csv(int), default=[1, 2], help="MPI ranks to try")
+    p.add_argument("--lammps-style", choices=("granular", "hooke"), default="hooke",
+                   help="pair granular (exact damping map) or gran/hooke/history (classic)")
+    p.add_argument("--lammps-repeat", type=int, default=3)
+    p.add_argument("--worker", help=argparse.SUPPRESS)
+    return p
+
+
+def cases_from(args) -> list[dict]:
+    unknown = [s for s in args.scenes if s not in SCENES]
+    if unknown:
+        raise SystemExit(f"jdem bench speed: unknown scene(s) {unknown}; choose from {list(SCENES)}")
+    bad = [p for p in args.precisions if p not in PRECISIONS]
+    if bad:
+        raise SystemExit(f"jdem bench speed: unknown precision(s) {bad}")
+    out = []
+    for scene in args.scenes:
+        for n in args.sizes:
+            for prec in args.precisions:
+                out.append(case_for(args, scene, n, prec))
+    return out
+
+
+def case_for(args, scene, n, precision, cpus=None) -> dict:
+    steps = auto_steps(n) if args.steps == "auto" else int(args.steps)
+    if steps % FRAMES:
+        raise SystemExit(f"jdem bench speed: --steps {steps} is not a multiple of {FRAMES}")
+    return {"scene": scene, "n": n, "precision": precision, "steps": steps,
+            "repeat": args.repeat, "skin": args.skin,
+            "capacity_multiplier": args.capacity_multiplier, "cell_list": args.cell_list,
+            "cpus": args.cpus if cpus is None else cpus, "profile": args.profile,
+            "profile_steps": args.profile_steps, "fast_overlap": not args.slow_overlap_check}
+
+
+def main(argv=None) -> int:
+    """Entry point of ``jdem bench speed``; returns the exit status."""
+    args = parser().parse_args(argv)
+    if args.worker:
+        return _worker(args.worker)
+    info = machine()
+    print(f"jdem bench speed on {info['cpu_model']} ({info['nproc']} cores, load "
+          f"{info['loadavg']}), jax {info.get('jax')}", flush=True)
+    results = []
+    for case in cases_from(args):
+        print(f"  {case['scene']} N={case['n']} {case['precision']} ...", end=" ", flush=True)
+        r = run_case(case, args.timeout)
+        results.append(r)
+        rate = r.get("particle_steps_per_s")
+        print(r.get("error") or f"{rate / 1e6:.3f} M particle-steps/s" if rate else
+              r.get("error", "no timing"), flush=True)
+    report = {"machine": info, "command": "jdem bench speed " + " ".join(argv or sys.argv[1:]),
+              "results": results}
+    text = table(results)
+    if args.profile:
+        text += "\n\n" + profile_table(results)
+    if args.lammps:
+        from jdem.bench import lammps
+
+        comparison = lammps.compare(args, results, run_case, case_for)
+        report["lammps"] = comparison
+        text += "\n\n" + lammps.table(comparison)
+    report["machine_end"] = {"loadavg": list(os.getloadavg())}
+    Path(args.out).write_text(json.dumps(report, indent=1))
+    print()
+    print(text)
+    print(f"\nwritten {args.out}")
+    failed = [r for r in results if r.get("error") or r.get("overflowed") or
+              r.get("healthy") is False]
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""Shared helpers for the jdem test suite.
+
+The helpers are exposed as fixtures (``gravel_scene``, ``restart``, ``with_contact``) so that
+test modules never import each other. They only build scene dicts and states through the
+public API; nothing here changes global JAX settings (precision is chosen per scene, MODEL.md
+and DESIGN.md: one documented switch).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jdem
+from jdem import neighbors
+
+GRAVEL_DIAMETER = 0.01
+"""Gravel sphere diameter used throughout the gravel tests [m] (the paper's 10 mm class)."""
+
+GRAVEL_DENSITY = 2650.0
+"""[kg/m^3]"""
+
+
+def gravel_mass(diameter=GRAVEL_DIAMETER, density=GRAVEL_DENSITY):
+    """Mass of one gravel sphere [kg]."""
+    return density * np.pi / 6.0 * diameter**3
+
+
+def make_gravel_scene(*, count=1, region=None, walls=(), size=(0.1, 0.1, 0.1), dt=1e-5,
+                      duration=None, n_steps=None, stride=1, gravity=0.0, slope_deg=0.0,
+                      kn=1e4, zeta=0.2, mu=0.0, rolling=0.0, wall=None, no_tension=True,
+                      skin=None, capacity=1.5, packing="cubic", spacing=1.0, seed=0,
+                      precision="float64", dt_check=True, pillars=(), diameter=GRAVEL_DIAMETER):
+    """A gravel-only scene (jdem.Scene) from a few keywords.
+
+    ``wall`` is an optional dict of gravel-wall values that differ from the gravel-gravel
+    table (which gravel-wall defaults to). ``n_steps`` sets the duration as n_steps * dt.
+    """
+    if duration is None:
+        duration = (n_steps or stride) * dt
+    if region is None:
+        region = {"min": [0.0, 0.0, 0.0], "max": list(size)}
+    contact = {"gravel-gravel": {"kn": kn, "zeta_n": zeta, "mu": mu, "rolling_friction": rolling},
+               "no_tension": no_tension}
+    if wall is not None:
+        contact["gravel-wall"] = {**contact["gravel-gravel"], **wall}
+    neighbor = {"capacity_multiplier": capacity}
+    if skin is not None:
+        neighbor["skin"] = skin
+    d = {
+        "duration": duration, "dt": dt, "output_stride": stride, "gravity": gravity,
+        "slope_deg": slope_deg, "precision": precision, "dt_check": dt_check,
+        "domain": {"length": size[0], "width": size[1], "height": size[2], "walls": list(walls)},
+        "particles": [{"kind": "gravel", "diameter": diameter, "count": count,
+                       "density": GRAVEL_DENSITY, "region": copy.deepcopy(region),
+                       "packing": packing, "spacing": spacing, "seed": seed}],
+        "contact": contact, "neighbor": neighbor,
+    }
+    if pillars:
+        d["pillars"] = [dict(p) for p in pillars]
+    return jdem.load_scene(d)
+
+
+def restart_state(scene, position, velocity=None, omega=None):
+    """The initial State of ``scene`` moved to new centres (N, 3) [m], at rest unless given.
+
+    The neighbour lists are rebuilt at the new centres with the update function and capacity
+    the scene allocated (so the state's pytree structure, hence the compiled rollout, is
+    reused), the contact history is zero, and forces are left for the rollout to prime.
+    Raises if the scene's capacity (set from its lattice start) is too small for the new
+    centres: give the scene a denser start or a larger ``capacity``.
+    """
+    st = scene.state
+    dtype = st.position.dtype
+    x = jnp.asarray(position, dtype)
+    v = jnp.zeros_like(x) if velocity is None else jnp.asarray(velocity, dtype)
+    nbrs = neighbors.update(neighbors.force_rebuild(st.nbrs), x, scene.system)
+    if bool(neighbors.overflowed(nbrs)):
+        raise ValueError("restart_state: neighbour capacity too small for the new centres")
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, st.history)
+    st = st.replace(position=x, velocity=v, nbrs=nbrs, history=zeros,
+                    force=jnp.zeros_like(x))
+    if st.omega is not None:
+        w = jnp.zeros_like(st.omega) if omega is None else jnp.asarray(omega, dtype)
+        st = st.replace(omega=w, torque=jnp.zeros_like(w))
+    elif omega is not None:
+        raise ValueError("restart_state: this scene has no rotation (frictionless)")
+    return st
+
+
+def replace_contact(params, pair=None, **values):
+    """params with ContactParams fields replaced, for one pair name or (None) every pair."""
+    contact = dict(params.contact)
+    dtype = params.dt.dtype
+    for name in contact if pair is None else (pair,):
+        contact[name] = dataclasses.replace(
+            contact[name], **{k: jnp.asarray(v, dtype) for k, v in values.items()})
+    return params.replace(contact=contact)
+
+
+@pytest.fixture(scope="session")
+def gravel_scene():
+    return make_gravel_scene
+
+
+@pytest.fixture(scope="session")
+def restart():
+    return restart_state
+
+
+@pytest.fixture(scope="session")
+def with_contact():
+    return replace_contact
