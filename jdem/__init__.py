@@ -18,7 +18,10 @@ from jdem.schema import SceneError  # noqa: E402
 from jdem.state import State  # noqa: E402
 from jdem.system import System  # noqa: E402
 
+from jdem.runner import SimulationError, run  # noqa: E402
+
 __all__ = [
+    "SimulationError", "run",
     "ContactParams", "Frames", "Params", "Scene", "SceneError", "State", "System", "WaterParams",
     "compiled_rollout", "load_scene", "make_rollout", "make_step", "shipped_scenes",
 ]

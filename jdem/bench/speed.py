@@ -28,10 +28,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import platform
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -162,6 +164,15 @@ def _check(final):
     return bool(health[0] == -1), bool(neighbors.overflowed(final.nbrs)), health.tolist()
 
 
+def kinetic_energy(state) -> float:
+    """Translational kinetic energy 0.5 sum m v^2 [J] (LAMMPS's thermo ke)."""
+    import numpy as np
+
+    m = np.asarray(state.particles.mass, float)
+    v = np.asarray(state.velocity, float)
+    return float(0.5 * np.sum(m[:, None] * v * v))
+
+
 def _memory(compiled) -> dict:
     out = {}
     with contextlib.suppress(Exception):
@@ -213,6 +224,7 @@ def measure(case: dict) -> dict:
         final, _ = jax.block_until_ready(compiled(state, params))
         out["first_call_s"] = time.perf_counter() - t0
         ok, over, health = _check(final)
+        out["ke_after_warm"] = kinetic_energy(final)
         times = []
         for _ in range(case["repeat"]):
             if over or not ok:
@@ -272,6 +284,10 @@ def profile_pieces(scene, state, params, k: int) -> dict:
     from jdem import neighbors
     from jdem.forces import make_force_fn
     from jdem.integrate import make_step
+    from jdem.system import (
+        GRAVEL_GRAVEL, GRAVEL_PILLAR, GRAVEL_WALL, ROLLING, ROTATION, TANGENTIAL, WATER_GRAVEL,
+        WATER_PILLAR, WATER_WALL, WATER_WATER,
+    )
 
     system = scene.system
     force_fn = make_force_fn(system)
@@ -316,7 +332,40 @@ def profile_pieces(scene, state, params, k: int) -> dict:
 
         return jax.lax.scan(body, (state, jnp.asarray(0, jnp.int32)), None, length=k)[0]
 
+    def term_forces(terms):
+        fn = make_force_fn(dataclasses.replace(system, terms=frozenset(terms)))
+
+        @jax.jit
+        def run(state):
+            def body(x, _):
+                out = fn(x, state.velocity, state.omega, state.history, state.nbrs, p, params)
+                return x + 1e-30 * out.force, None
+
+            return jax.lax.scan(body, state.position, None, length=k)[0]
+
+        return run
+
+    @jax.jit
+    def remap(state):
+        def body(h, _):
+            idx = state.nbrs["gg"].idx
+            return neighbors.remap_history(h, idx, idx, system.n_gravel), None
+
+        return jax.lax.scan(body, state.history["gg"], None, length=k)[0]
+
     out = {"k": k}
+    extras = {TANGENTIAL, ROTATION, ROLLING} & system.terms
+    groups = {name: {term} | extras for name, term in (
+        ("gravel-gravel", GRAVEL_GRAVEL), ("gravel-wall", GRAVEL_WALL),
+        ("gravel-pillar", GRAVEL_PILLAR)) if term in system.terms}
+    groups.update({name: {term} for name, term in (
+        ("water-water", WATER_WATER), ("water-wall", WATER_WALL),
+        ("water-pillar", WATER_PILLAR), ("water-gravel", WATER_GRAVEL)) if term in system.terms})
+    if len(groups) > 1:
+        out["terms_s"] = {name: _time(term_forces(terms), state) / k
+                          for name, terms in groups.items()}
+    if "gg" in state.history:
+        out["remap_s"] = _time(remap, state) / k
     out["step_s"] = _time(steps, state) / k
     out["rebuilds"] = int(steps(state)[1])
     out["force_s"] = _time(forces, state) / k
@@ -351,19 +400,18 @@ def _worker(spec: str) -> int:
 
 def run_case(case: dict, timeout: float) -> dict:
     """Run :func:`measure` for ``case`` in a fresh Python process."""
-    env, pin = dict(os.environ), None
-    if case.get("cpus"):
-        env.setdefault("OMP_NUM_THREADS", str(case["cpus"]))
-        cores = set(sorted(os.sched_getaffinity(0))[: case["cpus"]])
-
-        def pin():  # before the interpreter starts, so XLA sizes its thread pool to it
-            os.sched_setaffinity(0, cores)
-
+    env = dict(os.environ)
     cmd = [sys.executable, "-m", "jdem.bench.speed", "--worker", json.dumps(case)]
+    if case.get("cpus"):
+        # Pinned before the interpreter starts, so XLA sizes its thread pool to the cores.
+        env.setdefault("OMP_NUM_THREADS", str(case["cpus"]))
+        cores = sorted(os.sched_getaffinity(0))[: case["cpus"]]
+        if not shutil.which("taskset"):
+            raise SystemExit("jdem bench speed: --cpus needs taskset (util-linux)")
+        cmd = ["taskset", "-c", ",".join(map(str, cores))] + cmd
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env,
-                              preexec_fn=pin)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     except subprocess.TimeoutExpired:
         return {**case, "error": f"timed out after {timeout:.0f} s", "wall_s": timeout}
     for line in proc.stdout.splitlines()[::-1]:

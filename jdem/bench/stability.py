@@ -25,8 +25,9 @@ Three parts (issue 4 §2; results in docs/PERFORMANCE.md, section "Stability"):
     allocated with spare capacity, and a chunk that still overflows is replayed on
     wider lists, as in the runner. The measured limit is the largest stable dt of a
     geometric bisection between a stable and an unstable dt (relative bracket
-    ``--tol``), assuming stability is monotone in dt (checked: every stable dt
-    below the reported limit that was tried was stable).
+    ``--tol``). Bisection assumes that stability is monotone in dt; near the limit the
+    outcome is chaotic (the same dt can pass or fail with a different chunking, which
+    changes the summation order), so a measured limit is uncertain by about 10 %.
 
 ``extremes``
     Scenes at the edges of the model, each run through ``jdem.runner.run`` with
@@ -60,6 +61,11 @@ BASE = {"s_E": 1e-2, "kn": 1e4, "eta_w": 2e4, "eta_g": 1.0}
 VALUES = {"s_E": (1.0, 1e-2, 1e-4), "kn": (1e3, 1e4, 1e5), "eta_w": (0.0, 2e4, 2e5),
           "eta_g": (1.0, 100.0)}
 """Grid values of issue 4 §2."""
+CORNERS = ({"s_E": 1.0, "kn": 1e4, "eta_w": 0.0, "eta_g": 1.0},
+           {"s_E": 1.0, "kn": 1e5, "eta_w": 2e4, "eta_g": 1.0},
+           {"s_E": 1e-4, "kn": 1e4, "eta_w": 0.0, "eta_g": 1.0})
+"""Combinations added to the one-at-a-time grid: stiff undamped water, stiff water and
+gravel together, soft undamped water (largest overlaps)."""
 PAIRS = ("gravel-gravel", "gravel-wall", "gravel-pillar")
 STRIDE = 20
 """Steps per frame of the bisection runs (static: fixed, dt varies)."""
@@ -110,7 +116,8 @@ def grid(full: bool = False) -> list[dict]:
     """Grid points: the base (seed) point, then one parameter varied at a time.
 
     The full factorial grid (3 x 3 x 3 x 2 = 54 points) is reduced to the 8 points of
-    one-at-a-time variations around the seed's values; ``full`` gives all 54.
+    one-at-a-time variations around the seed's values plus the 3 :data:`CORNERS`;
+    ``full`` gives all 54.
     """
     if full:
         import itertools
@@ -120,7 +127,7 @@ def grid(full: bool = False) -> list[dict]:
     points = [dict(BASE)]
     for key, values in VALUES.items():
         points += [{**BASE, key: v} for v in values if v != BASE[key]]
-    return points
+    return points + [dict(c) for c in CORNERS]
 
 
 def overrides(point: dict) -> dict:
@@ -281,7 +288,6 @@ def measure_limits(points, precision, duration, tol, log) -> list[dict]:
             "safe": lo is not None and lo >= est, "wasteful": lo is not None and lo > 10.0 * est,
             "failure": None if fail is None else {"reason": fail.reason, "t": fail.t_fail},
             "ke_max_ratio_at_limit": next((t.ke_max_ratio for t in trials if t.dt == lo), None),
-            "monotone": all(t.stable for t in trials if lo is not None and t.dt <= lo),
             "trials": [dataclasses.asdict(t) for t in trials],
             "wall_s": time.perf_counter() - t0,
         }
@@ -326,9 +332,10 @@ def _impact(precision, kind):
     """One 14 mm gravel sphere (or a 6 mm water particle) at 10 m/s onto a pillar."""
     seed = seed_dict()
     d = 0.014 if kind == "gravel" else 0.006
+    lo = [0.02, 0.015 - d / 2, 0.02]  # head-on: the centre at the pillar's y
     block = {"kind": kind, "diameter": d, "count": 1, "packing": "cubic",
              "density": 2650.0 if kind == "gravel" else 1000.0, "velocity": [10.0, 0.0, 0.0],
-             "region": {"min": [0.02, 0.0, 0.02], "max": [0.02 + d * 1.01, 0.03, 0.02 + d * 1.01]}}
+             "region": {"min": lo, "max": [c + 1.01 * d for c in lo]}}
     scene = {"title": f"10 m/s {kind} impact on a pillar", "precision": precision,
              "duration": 0.006, "output_interval": 0.0002, "gravity": 9.81,
              "domain": {"length": 0.2, "width": 0.03, "height": 0.1,
@@ -393,7 +400,7 @@ def extreme_cases(quick: bool) -> list[tuple[str, str, object]]:
          lambda p: (_mini(p, 0.08 * d, water=zero, contact={"no_tension": True,
                                                              **undamped_contact}), {})),
         ("overdamped", "mini scene, eta_w = 2e6 N s/m^3, eta_g = 1e3",
-         lambda p: (_mini(p, 0.005 * d, water={**zero, "eta_w": 2e6, "eta_g": 1e3}), {})),
+         lambda p: (_mini(p, 0.002 * d, water={**zero, "eta_w": 2e6, "eta_g": 1e3}), {})),
         ("fcc dense start", "mini scene, both blocks fcc at spacing 1 (no jitter)",
          lambda p: (_mini(p, 0.05 * d, particles=[
              {**b, "packing": "fcc", "spacing": 1.0, "jitter": 0.0}
@@ -414,6 +421,32 @@ def energy_drift(frames: dict, mass, gravity, energy_released) -> dict:
             "final": float((total[-1] - e0) / energy_released),
             "min": float(np.min(total - e0) / energy_released),
             "released_J": float(energy_released)}
+
+
+def max_pillar_overlap(position, radius, pillars) -> float | None:
+    """Largest overlap of a particle with a pillar over the frames, / its radius [-]."""
+    if not pillars:
+        return None
+    worst = 0.0
+    for pl in pillars:
+        d = np.hypot(position[..., 0] - pl.x, position[..., 1] - pl.y)
+        inside = (position[..., 2] >= pl.z0) & (position[..., 2] <= pl.z1)
+        q = np.where(inside, (radius[None] + pl.radius - d) / radius[None], 0.0)
+        worst = max(worst, float(q.max()))
+    return worst
+
+
+def _at_limit(scene_src, over, load_scene, run, error) -> dict:
+    """The same scene at dt = the unscaled estimate (dt_safety = 1): is the estimate safe?"""
+    t0 = time.perf_counter()
+    scene = load_scene(scene_src, {**over, "dt_safety": 1.0})
+    try:
+        run(scene, None, progress=False, write_profiles=False)
+        outcome, message = "runs", ""
+    except error as err:
+        outcome, message = "stops", str(err)
+    return {"dt": scene.dt, "outcome": outcome, "message": message,
+            "wall_s": time.perf_counter() - t0}
 
 
 def run_extremes(quick, precisions, log) -> list[dict]:
@@ -462,8 +495,14 @@ def run_extremes(quick, precisions, log) -> list[dict]:
                 row["energy"] = energy_drift(fr, mass, g, max(released, 1e-30))
                 p = frames.get("pressure")
                 row["max_pressure_Pa"] = float(np.max(p)) if p is not None and p.size else None
+                row["max_pillar_overlap"] = max_pillar_overlap(frames["position"], radius,
+                                                               scene.system.pillars)
+            if precision == "float32":
+                row["at_limit"] = _at_limit(scene_src, over, load_scene, run, SimulationError)
             rows.append(row)
             extra = f", energy gain {row['energy']['max_gain']:.3g}" if "energy" in row else ""
+            if "at_limit" in row:
+                extra += f"; at dt = limit: {row['at_limit']['outcome']}"
             log(f"  {name} [{precision}]: {row['outcome']}, dt {row['dt']:.3g} s "
                 f"({row['limit_term']}), {row['steps']} steps, {row['wall_s']:.1f} s{extra}"
                 f"{'' if not row['message'] else ': ' + row['message']}")

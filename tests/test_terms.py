@@ -1,0 +1,81 @@
+"""A scene compiles only the interactions it contains (DESIGN.md principle 2).
+
+The strongest form of "a term absent from a scene costs nothing": the step's jaxpr is *identical*
+when the code of the absent terms is replaced by functions that raise, so not one operation of
+them is traced, and the compiled step is the same program as in a build without that code.
+"""
+
+import jax
+import pytest
+
+import jdem
+from jdem import forces, system
+
+BOX = {"length": 0.05, "width": 0.03, "height": 0.05}
+GRAVEL = {"kind": "gravel", "diameter": 0.006, "count": 8,
+          "region": {"min": [0.0, 0.0, 0.0], "max": [0.05, 0.03, 0.01]}}
+WATER = {"kind": "water", "diameter": 0.006, "count": 8,
+         "region": {"min": [0.0, 0.0, 0.02], "max": [0.05, 0.03, 0.03]}}
+CONTACT = {"gravel-gravel": {"kn": 1e4, "mu": 0.5}}
+WATER_PARAMS = {"eta_w": 1e3, "eta_g": 1.0, "s_E": 0.01}
+
+
+def _jaxpr_text(scene):
+    step = jdem.make_step(scene.system)
+    return str(jax.make_jaxpr(step)(scene.state, scene.params))
+
+
+def _forbid(monkeypatch, names):
+    def boom(*args, **kwargs):
+        raise AssertionError("an absent term was traced")
+
+    for name in names:
+        monkeypatch.setattr(forces, name, boom)
+
+
+@pytest.fixture(scope="module")
+def gravel_scene():
+    return jdem.load_scene({"duration": 0.01, "domain": BOX, "particles": [GRAVEL],
+                            "contact": CONTACT})
+
+
+@pytest.fixture(scope="module")
+def water_scene():
+    return jdem.load_scene({"duration": 0.01, "domain": BOX, "particles": [WATER],
+                            "water": WATER_PARAMS})
+
+
+def test_gravel_only_scene_selects_no_water_term(gravel_scene):
+    water_terms = {system.WATER_WATER, system.WATER_WALL, system.WATER_PILLAR,
+                   system.WATER_PILLAR_DRAG, system.WATER_GRAVEL}
+    assert not gravel_scene.system.terms & water_terms
+    assert gravel_scene.system.lists == ("gg",)
+    assert gravel_scene.params.water is None
+
+
+def test_gravel_only_step_traces_no_water_code(gravel_scene, monkeypatch):
+    before = _jaxpr_text(gravel_scene)
+    _forbid(monkeypatch, ["_water_forces", "_water_pairs", "_water_fixed", "_water_gravel_drag"])
+    assert _jaxpr_text(gravel_scene) == before
+
+
+def test_water_only_scene_has_no_rotation_history_or_gravel_term(water_scene):
+    s = water_scene
+    assert s.state.omega is None and s.state.torque is None and s.state.history == {}
+    gravel_terms = {system.GRAVEL_GRAVEL, system.GRAVEL_WALL, system.GRAVEL_PILLAR,
+                    system.TANGENTIAL, system.ROTATION, system.ROLLING, system.WATER_GRAVEL}
+    assert not s.system.terms & gravel_terms
+    assert s.system.lists == ("ww",)
+
+
+def test_water_only_step_traces_no_gravel_code(water_scene, monkeypatch):
+    before = _jaxpr_text(water_scene)
+    _forbid(monkeypatch, ["_gravel_pairs", "_gravel_fixed", "gravel_contact"])
+    assert _jaxpr_text(water_scene) == before
+
+
+def test_mixed_scene_traces_both(gravel_scene):
+    mixed = jdem.load_scene({"duration": 0.01, "domain": BOX, "particles": [GRAVEL, WATER],
+                             "contact": CONTACT, "water": WATER_PARAMS})
+    assert {system.WATER_GRAVEL, system.WATER_WATER, system.GRAVEL_GRAVEL} <= mixed.system.terms
+    assert len(_jaxpr_text(mixed)) > len(_jaxpr_text(gravel_scene))
