@@ -32,6 +32,9 @@ from jdem.system import (
     System,
 )
 
+ROLL_SUFFIX = "_roll"
+"""History key suffix of the rolling angles, beside the tangential displacements."""
+
 
 def _pytree(cls):
     fields = [f.name for f in dataclasses.fields(cls)]
@@ -74,11 +77,13 @@ def _gather(rows_idx, pad):
     return jnp.where(valid, rows_idx, 0), valid
 
 
-def gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, xi, cp, system, dt):
+def gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, history, cp, system, dt):
     """Force and torque on particle i of one gravel contact set, and its new history.
 
-    Shapes broadcast over (rows, slots); ``n`` points from the partner to i.
+    Shapes broadcast over (rows, slots); ``n`` points from the partner to i. ``history`` is
+    (tangential displacement, rolling angle), either None when its term is absent.
     """
+    xi, theta = history
     vn = _dot(v_rel, n)
     q = jnp.where(touching, q, 0.0)
     spring, k_n, k_t = gravel.stiffness(q, r_eff, cp, system.law)
@@ -90,12 +95,25 @@ def gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, xi, cp, 
         ft, xi = gravel.tangential_force(gravel.rotate_history(xi, n), vt, fn, m_eff, k_t, cp, dt,
                                          touching)
         f = f + ft
-        if system.has(ROTATION):
-            torque = -r_i[..., None] * jnp.cross(n, ft)
+        torque = -r_i[..., None] * jnp.cross(n, ft)
     if system.has(ROLLING):
-        roll = gravel.rolling_torque(omega_rel, fn, r_eff, cp.mu_roll)
+        omega_roll = omega_rel - _dot(omega_rel, n)[..., None] * n  # twisting left free
+        roll, theta = gravel.rolling_torque(gravel.rotate_history(theta, n), omega_roll, fn,
+                                            m_eff, r_eff, k_t, cp, dt, touching)
         torque = roll if torque is None else torque + roll
-    return f, torque, xi
+    return f, torque, (xi, theta)
+
+
+def _history_of(history, key):
+    return history.get(key), history.get(key + ROLL_SUFFIX)
+
+
+def _store_history(new_history, key, xi_theta, system):
+    xi, theta = xi_theta
+    if system.has(TANGENTIAL):
+        new_history[key] = xi
+    if system.has(ROLLING):
+        new_history[key + ROLL_SUFFIX] = theta
 
 
 def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
@@ -113,12 +131,13 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
         omega_rel = w[:, None] - w[idx]
     m_eff = m[:, None] * m[idx] / (m[:, None] + m[idx])
     r_eff = r_i * r_j / (r_i + r_j)
-    f, t, xi = gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i,
-                              history.get("gg"), params.contact[GRAVEL_GRAVEL], system, params.dt)
-    return f.sum(1), None if t is None else t.sum(1), xi
+    f, t, hist = gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i,
+                                _history_of(history, "gg"), params.contact[GRAVEL_GRAVEL],
+                                system, params.dt)
+    return f.sum(1), None if t is None else t.sum(1), hist
 
 
-def _gravel_fixed(gap, n, x, v, w, p, xi, cp, params, system):
+def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
     """Gravel against fixed walls or pillars: gap (ng, K) from the surface, n (ng, K, 3)."""
     ng = system.n_gravel
     r, m = p.radius[:ng, None], p.mass[:ng, None]
@@ -131,7 +150,7 @@ def _gravel_fixed(gap, n, x, v, w, p, xi, cp, params, system):
         omega_rel = jnp.broadcast_to(w[:, None], n.shape)
     m_eff = jnp.broadcast_to(m, q.shape)
     r_eff = jnp.broadcast_to(r, q.shape)
-    return gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r, xi, cp, system,
+    return gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r, history, cp, system,
                           params.dt)
 
 
@@ -190,26 +209,24 @@ def make_force_fn(system: System):
             return t if extra is None or t is None else t + extra
 
         if system.has(GRAVEL_GRAVEL):
-            f, t, xi = _gravel_pairs(x, v, w, p, history, nbrs, params, system)
+            f, t, hist = _gravel_pairs(x, v, w, p, history, nbrs, params, system)
             f_gravel, torque = f_gravel + f, add_torque(torque, t)
-            if system.has(TANGENTIAL):
-                new_history["gg"] = xi
+            _store_history(new_history, "gg", hist, system)
         fixed = []
         if system.has(GRAVEL_WALL):
             fixed.append(("gw", plane_distance(x[:ng], planes), GRAVEL_WALL))
         if system.has(GRAVEL_PILLAR):
             fixed.append(("gp", pillar_distance(x[:ng], pillars), GRAVEL_PILLAR))
         for key, (gap, n), pair in fixed:
-            f, t, xi = _gravel_fixed(gap, n, x, v, w, p, history.get(key), params.contact[pair],
-                                     params, system)
+            f, t, hist = _gravel_fixed(gap, n, x, v, w, p, _history_of(history, key),
+                                       params.contact[pair], params, system)
             f_gravel = f_gravel + f.sum(1)
             torque = add_torque(torque, None if t is None else t.sum(1))
             if key == "gw":
                 wall_force = wall_force - f.sum(0)
             else:
                 pillar_force = pillar_force - f.sum(0)
-            if system.has(TANGENTIAL):
-                new_history[key] = xi
+            _store_history(new_history, key, hist, system)
 
         if nw:
             f_water, f_reaction, pressure, wall_w, pillar_w = _water_forces(

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jdem import neighbors
 from jdem.forces import make_force_fn
 from jdem.state import ESCAPED, NOT_FINITE, State
-from jdem.system import ROTATION, TANGENTIAL, System
+from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
 
 
 def _pytree(cls):
@@ -49,17 +49,18 @@ class Frames:
 
 
 def _remap_all(history, old, new, system):
-    if "gg" not in history:
+    """Carry the per-slot gravel-gravel histories to a rebuilt list (no-op otherwise)."""
+    keys = [k for k in history if k.startswith("gg")]
+    if not keys:
         return history
     idx_old, idx_new = old["gg"].idx, new["gg"].idx
-    rebuilt = jnp.any(idx_old != idx_new)
-    remapped = jax.lax.cond(
-        rebuilt,
-        lambda h: neighbors.remap_history(h, idx_old, idx_new, system.n_gravel),
-        lambda h: h,
-        history["gg"],
-    )
-    return {**history, "gg": remapped}
+
+    def remap(h):
+        return {k: neighbors.remap_history(v, idx_old, idx_new, system.n_gravel)
+                for k, v in h.items()}
+
+    per_slot = {k: history[k] for k in keys}
+    return {**history, **jax.lax.cond(jnp.any(idx_old != idx_new), remap, lambda h: h, per_slot)}
 
 
 def _health(state: State, position, velocity, system: System):
@@ -79,6 +80,7 @@ def make_step(system: System):
     """Return the pure velocity-Verlet ``step(state, params) -> state``."""
     force_fn = make_force_fn(system)
     rotation = system.has(ROTATION)
+    has_history = system.has(TANGENTIAL) or system.has(ROLLING)
 
     def step(state: State, params) -> State:
         p, dt = state.particles, params.dt
@@ -97,7 +99,7 @@ def make_step(system: System):
         w = w_half + 0.5 * dt * out.torque * inv_i if rotation else None
         state = state.replace(
             position=x, velocity=v, force=force, omega=w, torque=out.torque,
-            history=out.history if system.has(TANGENTIAL) else state.history, nbrs=nbrs,
+            history=out.history if has_history else state.history, nbrs=nbrs,
             wall_force=out.wall_force, pillar_force=out.pillar_force, pressure=out.pressure,
             step=state.step + 1,
         )

@@ -9,6 +9,7 @@ Row entries equal to the list's pad value are empty slots.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax.numpy as jnp
 import numpy as np
@@ -51,8 +52,13 @@ def rows(nbrs, name: str, system: System):
     return idx[system.n_gravel :] if name == "wg" else idx
 
 
+@functools.lru_cache(maxsize=64)
 def neighbor_fns(system: System) -> dict:
-    """jax-md NeighborListFns for each list the scene needs (Dense format, free space)."""
+    """jax-md NeighborListFns for each list the scene needs (Dense format, free space).
+
+    Cached per System: the functions are static fields of every NeighborList, so the same
+    objects must be reused for two loads of a scene to share one compiled rollout.
+    """
     displacement, _ = space.free()
     n_gravel, n = system.n_gravel, system.n
 
@@ -93,8 +99,16 @@ def allocate(fns: dict, position, system: System, extra_capacity: int = 0) -> di
         nb = fns[name].allocate(x, extra_capacity)
         if nb.idx.shape[1] < MIN_CAPACITY:
             nb = fns[name].allocate(x, extra_capacity + MIN_CAPACITY - nb.idx.shape[1])
+        if nb.cell_list_fn is not None:  # jax-md makes a new closure per allocation
+            nb = dataclasses.replace(nb, cell_list_fn=_cell_list_fns(system, name))
         out[name] = nb
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _cell_list_fns(system: System, name: str):
+    """The cell-list functions of list ``name``, one object per System (see neighbor_fns)."""
+    return partition.cell_list(_box(system), system.cutoff(name), system.capacity_multiplier)
 
 
 def update(nbrs: dict, position, system: System) -> dict:
@@ -152,9 +166,10 @@ def widen(nbrs_old: dict, nbrs_wide: dict, history: dict, system: System):
             old, ((0, 0), (0, width - old.shape[1])), constant_values=pad_value(name, system)
         )
         out[name] = dataclasses.replace(wide, idx=idx, max_occupancy=width)
-        if name == "gg" and "gg" in hist:
-            h = hist["gg"]
-            hist["gg"] = jnp.pad(h, ((0, 0), (0, width - h.shape[1]), (0, 0)))
+        if name == "gg":
+            for key in [k for k in hist if k.startswith("gg")]:
+                h = hist[key]
+                hist[key] = jnp.pad(h, ((0, 0), (0, width - h.shape[1]), (0, 0)))
     return out, hist
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from jdem import neighbors, packing, precision, stability
+from jdem.forces import ROLL_SUFFIX
 from jdem.params import ContactParams, Params, WaterParams, as_arrays
 from jdem.schema import REQUIRED, Field, SceneError, check_table
 from jdem.state import Particles, State, healthy
@@ -510,13 +511,12 @@ def initial_state(system: System, centre, velocity, radius, mass, dtype) -> Stat
     x = jnp.asarray(centre, dtype)
     fns = neighbors.neighbor_fns(system)
     nbrs = neighbors.allocate(fns, x, system)
-    history = {}
-    if system.has(TANGENTIAL):
-        slots = {"gg": (GRAVEL_GRAVEL, lambda: nbrs["gg"].idx.shape[1]),
-                 "gw": (GRAVEL_WALL, lambda: len(system.planes)),
-                 "gp": (GRAVEL_PILLAR, lambda: len(system.pillars))}
-        history = {key: jnp.zeros((ng, width(), 3), dtype)
-                   for key, (term, width) in slots.items() if system.has(term)}
+    slots = {"gg": (GRAVEL_GRAVEL, lambda: nbrs["gg"].idx.shape[1]),
+             "gw": (GRAVEL_WALL, lambda: len(system.planes)),
+             "gp": (GRAVEL_PILLAR, lambda: len(system.pillars))}
+    suffixes = [s for s, term in (("", TANGENTIAL), (ROLL_SUFFIX, ROLLING)) if system.has(term)]
+    history = {key + suffix: jnp.zeros((ng, width(), 3), dtype)
+               for key, (term, width) in slots.items() if system.has(term) for suffix in suffixes}
     rotation = system.has(ROTATION)
     particles = Particles(radius=jnp.asarray(radius, dtype), mass=jnp.asarray(mass, dtype),
                           inertia=jnp.asarray(0.4 * mass[:ng] * radius[:ng] ** 2, dtype))

@@ -1,6 +1,6 @@
 """Shared helpers for the jdem test suite.
 
-The helpers are exposed as fixtures (``gravel_scene``, ``restart``, ``with_contact``) so that
+The helpers are exposed as fixtures (``make_gravel``, ``restart_at``, ``with_contact``) so that
 test modules never import each other. They only build scene dicts and states through the
 public API; nothing here changes global JAX settings (precision is chosen per scene, MODEL.md
 and DESIGN.md: one documented switch).
@@ -13,7 +13,6 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
 import jdem
@@ -24,11 +23,6 @@ GRAVEL_DIAMETER = 0.01
 
 GRAVEL_DENSITY = 2650.0
 """[kg/m^3]"""
-
-
-def gravel_mass(diameter=GRAVEL_DIAMETER, density=GRAVEL_DENSITY):
-    """Mass of one gravel sphere [kg]."""
-    return density * np.pi / 6.0 * diameter**3
 
 
 def make_gravel_scene(*, count=1, region=None, walls=(), size=(0.1, 0.1, 0.1), dt=1e-5,
@@ -104,12 +98,12 @@ def replace_contact(params, pair=None, **values):
 
 
 @pytest.fixture(scope="session")
-def gravel_scene():
+def make_gravel():
     return make_gravel_scene
 
 
 @pytest.fixture(scope="session")
-def restart():
+def restart_at():
     return restart_state
 
 

@@ -83,7 +83,7 @@ def test_closed_forms_and_jdem_helpers():
 # --------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def impact(gravel_scene, restart, with_contact):
+def impact(make_gravel, restart_at, with_contact):
     """``impact(target, clip, zeta, steps_per_contact)`` -> measurements (cached per module).
 
     One scene per (target, clip); zeta and dt are set in params, so every zeta reuses the
@@ -94,21 +94,21 @@ def impact(gravel_scene, restart, with_contact):
     def base(target, clip):
         if (target, clip) not in scenes:
             wall = target == "wall"
-            scenes[target, clip] = gravel_scene(
+            scenes[target, clip] = make_gravel(
                 count=1 if wall else 2, walls=["bed"] if wall else [], kn=KN, zeta=0.2,
                 wall={"kn": KN_WALL}, no_tension=clip,
                 region={"min": [0.0, 0.0, 0.0], "max": [0.0202, 0.01, 0.01]})
         return scenes[target, clip]
 
-    @functools.lru_cache(maxsize=None)
+    @functools.cache
     def run(target, clip, zeta, steps_per_contact=STEPS_PER_CONTACT):
         scene = base(target, clip)
-        return run_impact(scene, restart, with_contact, target, zeta, steps_per_contact)
+        return run_impact(scene, restart_at, with_contact, target, zeta, steps_per_contact)
 
     return run
 
 
-def run_impact(scene, restart, with_contact, target, zeta, steps_per_contact):
+def run_impact(scene, restart_at, with_contact, target, zeta, steps_per_contact):
     """Run one frictionless normal impact and measure it (float64, one frame per step).
 
     target "pair": two equal spheres approach head-on along x at +-V0/2 (m* = m/2, k = KN).
@@ -130,7 +130,7 @@ def run_impact(scene, restart, with_contact, target, zeta, steps_per_contact):
     else:
         x = [[0.04, 0.05, 0.05], [0.04 + 2 * R + gap, 0.05, 0.05]]
         v = [[V0 / 2, 0.0, 0.0], [-V0 / 2, 0.0, 0.0]]
-    state = restart(scene, x, v)
+    state = restart_at(scene, x, v)
     roll = jdem.compiled_rollout(scene.system, N_FRAMES * steps_per_contact // STEPS_PER_CONTACT)
     final, frames = roll(state, params)
     assert not bool(neighbors.overflowed(final.nbrs))
@@ -233,7 +233,7 @@ HIST_S = 2e-6  # compression of each contact of the clamped pair [m]
 HIST_STEPS = 1000
 
 
-def history_run(make_scene, restart, skin):
+def history_run(make_scene, restart_at, skin):
     """Sliding-then-sticking gravel-gravel contact with a third sphere passing by.
 
     No gravity. Spheres A (index 2) and B (index 1) are squeezed between the left and right
@@ -254,7 +254,7 @@ def history_run(make_scene, restart, skin):
           [0.02, width - (R - HIST_S), 0.02],  # B
           [0.02, R - HIST_S, 0.02]]  # A
     v0 = [[-2.0, 0, 0], [0, 0, 0], [0.05, 0, 0]]
-    state = restart(scene, x0, v0)
+    state = restart_at(scene, x0, v0)
     step = jdem.make_step(scene.system)
 
     def run(state, params):
@@ -275,8 +275,8 @@ def history_run(make_scene, restart, skin):
 
 
 @pytest.fixture(scope="module")
-def history_runs(gravel_scene, restart):
-    return history_run(gravel_scene, restart, 5e-5), history_run(gravel_scene, restart, 1.0)
+def history_runs(make_gravel, restart_at):
+    return history_run(make_gravel, restart_at, 5e-5), history_run(make_gravel, restart_at, 1.0)
 
 
 def test_history_survives_rebuild(history_runs):
@@ -347,26 +347,46 @@ def _step_size(scene):
     return _count_eqns(closed.jaxpr)
 
 
-def test_no_pillar_term_without_pillars(gravel_scene):
+def test_no_pillar_term_without_pillars(make_gravel):
     box = {"min": [0.0, 0.0, 0.0], "max": [0.03, 0.03, 0.03]}
-    plain = gravel_scene(count=4, walls=["bed"], region=box, mu=0.5)
-    pillar = gravel_scene(count=4, walls=["bed"], region=box, mu=0.5,
-                          pillars=[{"diameter": 0.01, "x": 0.08, "y": [0.05]}])
+    plain = make_gravel(count=4, walls=["bed"], region=box, mu=0.5)
+    pillar = make_gravel(count=4, walls=["bed"], region=box, mu=0.5,
+                         pillars=[{"diameter": 0.01, "x": 0.08, "y": [0.05]}])
     assert GRAVEL_PILLAR not in plain.system.terms and not plain.system.pillars
     assert GRAVEL_PILLAR in pillar.system.terms
     assert "gp" not in plain.state.history and "gp" in pillar.state.history
     assert _step_size(plain) < _step_size(pillar)
 
 
-def test_frictionless_scene_has_no_tangential_state(gravel_scene):
+def test_frictionless_scene_has_no_tangential_state(make_gravel):
     box = {"min": [0.0, 0.0, 0.0], "max": [0.03, 0.03, 0.03]}
-    smooth = gravel_scene(count=4, walls=["bed"], region=box, mu=0.0)
-    rough = gravel_scene(count=4, walls=["bed"], region=box, mu=0.5)
+    smooth = make_gravel(count=4, walls=["bed"], region=box, mu=0.0)
+    rough = make_gravel(count=4, walls=["bed"], region=box, mu=0.5)
     assert TANGENTIAL not in smooth.system.terms and ROTATION not in smooth.system.terms
     assert smooth.state.history == {}
     assert smooth.state.omega is None and smooth.state.torque is None
     assert TANGENTIAL in rough.system.terms and set(rough.state.history) == {"gg", "gw"}
     assert _step_size(smooth) < _step_size(rough)
+
+
+def test_reloaded_scene_reuses_the_compiled_rollout(make_gravel):
+    """compiled_rollout is cached per (system, n_frames); a reload must not recompile."""
+    first = make_gravel(count=2, mu=0.3)
+    again = make_gravel(count=2, mu=0.3)
+    assert first.system == again.system
+    assert jax.tree_util.tree_structure(first.state) == jax.tree_util.tree_structure(again.state)
+
+
+def test_reloaded_scene_with_cell_lists_keeps_its_treedef():
+    """The same with jax-md cell lists, whose allocation makes a new cell-list closure."""
+    d = {"duration": 0.001, "dt": 1e-5, "gravity": 0.0,
+         "domain": {"length": 0.2, "width": 0.2, "height": 0.2, "walls": []},
+         "particles": [{"kind": "gravel", "diameter": 0.01, "count": 27,
+                        "region": {"min": [0.0, 0.0, 0.0], "max": [0.2, 0.2, 0.2]}}],
+         "contact": {"gravel-gravel": {"kn": 1e4, "mu": 0.3}}, "neighbor": {"cell_list": "on"}}
+    first, again = jdem.load_scene(d), jdem.load_scene(d)
+    assert first.state.nbrs["gg"].cell_list_fn is not None  # cell lists really in use
+    assert jax.tree_util.tree_structure(first.state) == jax.tree_util.tree_structure(again.state)
 
 
 # --------------------------------------------------------------------------------------------
@@ -383,19 +403,18 @@ PREC_DT = 1e-5  # [s], t_c / 84
 
 def _pair_bounce(make_scene, precision):
     """Two frictional spheres colliding obliquely; returns (scene, final, frames)."""
-    scene = make_scene(count=2, region={"min": [0.02, 0.04, 0.04],
-                                               "max": [0.0402 + 2 * R, 0.06, 0.06]},
-                       kn=KN, zeta=0.2, mu=0.3, dt=PREC_DT, stride=10, n_steps=300,
-                       precision=precision)
+    region = {"min": [0.02, 0.04, 0.04], "max": [0.0402 + 2 * R, 0.06, 0.06]}
+    scene = make_scene(count=2, region=region, kn=KN, zeta=0.2, mu=0.3, dt=PREC_DT, stride=10,
+                       n_steps=300, precision=precision)
     v = jnp.asarray([[0.1, 0.02, 0.0], [-0.1, 0.0, 0.0]], scene.state.position.dtype)
     state = scene.state.replace(velocity=v)
     final, frames = jdem.compiled_rollout(scene.system, scene.n_frames)(state, scene.params)
     return scene, final, frames
 
 
-def test_float32_and_float64_both_run(gravel_scene):
-    s64, f64, fr64 = _pair_bounce(gravel_scene, "float64")  # enables x64 for the process
-    s32, f32, fr32 = _pair_bounce(gravel_scene, "float32")  # ...which must not leak into float32
+def test_float32_and_float64_both_run(make_gravel):
+    s64, f64, fr64 = _pair_bounce(make_gravel, "float64")  # enables x64 for the process
+    s32, f32, fr32 = _pair_bounce(make_gravel, "float32")  # ...which must not leak into float32
     for scene, final, frames, dtype in ((s64, f64, fr64, jnp.float64),
                                         (s32, f32, fr32, jnp.float32)):
         assert scene.state.position.dtype == dtype
@@ -405,7 +424,8 @@ def test_float32_and_float64_both_run(gravel_scene):
             assert np.all(np.isfinite(np.asarray(leaf)))
         m = np.asarray(scene.state.particles.mass)
         p = np.einsum("n,fnk->fk", m, np.asarray(frames.velocity, float))
-        # Momentum is conserved to the precision's round-off (20 ulp-ish of m v).
+        # Momentum is conserved to the precision's round-off: each of the ~170 contact
+        # half-kicks rounds v by <= eps/2, a random walk of ~7 eps; allow 50 eps of m v.
         eps = float(jnp.finfo(dtype).eps)
         np.testing.assert_allclose(p, p[:1].repeat(len(p), 0), atol=50 * eps * m[0] * 0.1)
     # The two precisions agree to float32 accuracy on the outcome of the collision. That

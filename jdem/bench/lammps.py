@@ -129,8 +129,8 @@ def inputs(scene, style: str = "hooke", warm: int = 100, steps: int = 100,
     lines = ["LAMMPS data file: jdem bench (jdem.bench.lammps)", "", f"{n} atoms", "1 atom types",
              "", f"{_f(lo[0])} {_f(hi[0])} xlo xhi", f"{_f(lo[1])} {_f(hi[1])} ylo yhi",
              f"{_f(lo[2])} {_f(hi[2])} zlo zhi", "", "Atoms # sphere", ""]
-    lines += [f"{i + 1} 1 {2 * r[i]:.12g} {rho[i]:.12g} {x[i, 0]:.12g} {x[i, 1]:.12g} {x[i, 2]:.12g}"
-              for i in range(n)]
+    lines += [f"{i + 1} 1 {2 * r[i]:.12g} {rho[i]:.12g} "
+              f"{x[i, 0]:.12g} {x[i, 1]:.12g} {x[i, 2]:.12g}" for i in range(n)]
     if np.any(v):
         lines += ["", "Velocities", ""]
         lines += [f"{i + 1} {v[i, 0]:.12g} {v[i, 1]:.12g} {v[i, 2]:.12g} 0 0 0" for i in range(n)]
@@ -279,9 +279,10 @@ def compare(args, results: list[dict], run_case, case_for) -> dict:
         row = {"n": n, "jdem": {}, "lammps": {}}
         steps = None
         for prec in ("float64", "float32"):
-            for cpus in (0, 1):
+            for cpus in args.lammps_jdem_cpus:
                 key = f"{prec}/{'all' if not cpus else cpus}cpu"
                 found = [r for r in results if r["scene"] == "gravel" and r["n"] == n and
+                         bool(r.get("no_pillars")) == bool(args.no_pillars) and
                          r["precision"] == prec and (r.get("cpus") or 0) == cpus and
                          "particle_steps_per_s" in r]
                 if found:
@@ -313,13 +314,15 @@ def compare(args, results: list[dict], run_case, case_for) -> dict:
                         "particle_steps_per_s"]
         row["ratios"] = ratios
         rows.append(row)
-    return {"style": args.lammps_style, "rows": rows}
+    return {"style": args.lammps_style, "no_pillars": bool(args.no_pillars), "rows": rows}
 
 
 def table(comparison: dict) -> str:
     if "error" in comparison:
         return f"LAMMPS: {comparison['error']}"
-    out = [f"Side by side with LAMMPS ({comparison['style']}), gravel-only scene, particle-steps/s"]
+    what = "without pillars" if comparison.get("no_pillars") else "with pillars"
+    out = [f"Side by side with LAMMPS ({comparison['style']}), gravel-only scene {what}, "
+           "particle-steps/s"]
     for row in comparison["rows"]:
         out.append(f"N = {row['n']}")
         for key, j in row["jdem"].items():

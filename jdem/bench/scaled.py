@@ -182,7 +182,8 @@ def scaled_scene(
                            "max": [x_hi, width, lat_w.hi[2]]}
         blocks.append(block)
 
-    scene = {k: v for k, v in seed.items() if k not in ("particles", "pillars", "domain", "observe")}
+    dropped = ("particles", "pillars", "domain", "observe")
+    scene = {k: v for k, v in seed.items() if k not in dropped}
     scene.update(
         title=f"Scaled sabo dam, {composition}, N = {n} ({pillars} pillars)",
         description=f"jdem.bench.scaled.scaled_scene({n}, {composition!r}); side gap {side:.4g} m",

@@ -43,7 +43,7 @@ SCENES = {"gravel": "gravel", "water": "water", "seed": "mixed", "mixed": "mixed
 """Scene names on the command line -> compositions of jdem.bench.scaled."""
 DEFAULT_SIZES = (570, 5000, 50000)
 PRECISIONS = ("float32", "float64")
-WORK_PER_CALL = 2.0e6
+WORK_PER_CALL = 1.0e6
 """Default particle-steps per timed call (sets --steps auto) [-]."""
 FRAMES = 10
 """Frames per rollout call; steps per call = FRAMES x stride."""
@@ -84,8 +84,8 @@ def maxrss_mb() -> float:
 
 
 def auto_steps(n: int) -> int:
-    """Steps per timed call: about WORK_PER_CALL particle-steps, 100..2000, x FRAMES."""
-    steps = min(2000, max(100, round(WORK_PER_CALL / max(n, 1))))
+    """Steps per timed call: about WORK_PER_CALL particle-steps, 100..1000, x FRAMES."""
+    steps = min(1000, max(100, round(WORK_PER_CALL / max(n, 1))))
     return FRAMES * max(1, round(steps / FRAMES))
 
 
@@ -141,6 +141,8 @@ def build(case: dict):
     neighbor = {k: case[k] for k in ("skin", "capacity_multiplier", "cell_list") if case.get(k)}
     cfg = scaled_scene(case["n"], SCENES[case["scene"]], case["precision"],
                        output_stride=case["steps"] // FRAMES, neighbor=neighbor)
+    if case.get("no_pillars"):
+        cfg["pillars"] = []
     with fast_overlap_check(case.get("fast_overlap", True)):
         return jdem.load_scene(cfg), cfg
 
@@ -206,13 +208,18 @@ def measure(case: dict) -> dict:
     t_build = time.perf_counter() - t0
     system, params = scene.system, scene.params
     steps = FRAMES * system.stride
-    start, extra = scene.state, 0
+    start = scene.state
+    caps0 = neighbors.capacities(start.nbrs)
+    extra = case.get("extra_capacity")
+    if extra is None:  # lattice starts have ~6 neighbours; a settling pile needs ~3x that
+        extra = 2 * max(caps0.values(), default=0)
     out = {**case, "n_gravel": system.n_gravel, "n_water": system.n_water, "dt": scene.dt,
            "steps": steps, "frames": FRAMES, "stride": system.stride, "skin_m": system.skin,
            "cell_list": system.cell_list, "pillars": len(system.pillars),
            "flume": [cfg["domain"]["length"], cfg["domain"]["width"]],
            "build_s": t_build, "backend": jax.default_backend(),
-           "device": str(jax.local_devices()[0].device_kind), "attempts": 0}
+           "device": str(jax.local_devices()[0].device_kind), "attempts": 0,
+           "initial_capacities": caps0}
     for attempt in range(1, MAX_ATTEMPTS + 1):
         out["attempts"] = attempt
         state = widen(scene, start, extra) if extra else start
@@ -285,8 +292,16 @@ def profile_pieces(scene, state, params, k: int) -> dict:
     from jdem.forces import make_force_fn
     from jdem.integrate import make_step
     from jdem.system import (
-        GRAVEL_GRAVEL, GRAVEL_PILLAR, GRAVEL_WALL, ROLLING, ROTATION, TANGENTIAL, WATER_GRAVEL,
-        WATER_PILLAR, WATER_WALL, WATER_WATER,
+        GRAVEL_GRAVEL,
+        GRAVEL_PILLAR,
+        GRAVEL_WALL,
+        ROLLING,
+        ROTATION,
+        TANGENTIAL,
+        WATER_GRAVEL,
+        WATER_PILLAR,
+        WATER_WALL,
+        WATER_WATER,
     )
 
     system = scene.system
@@ -443,6 +458,8 @@ def table(results: list[dict]) -> str:
             note += f" UNHEALTHY {r.get('health')}"
         run = min(r["run_s"]) if r.get("run_s") else None
         rate = r.get("particle_steps_per_s")
+        if r.get("no_pillars"):
+            note += " no-pillars"
         lines.append(
             f"{r['scene']:7} {r['n']:>6} {r['precision']:7} {r.get('cpus') or 'all':>4} "
             f"{r.get('steps', 0):>5} {_fmt(r.get('compile_s'), '9.2f')} "
@@ -454,20 +471,24 @@ def table(results: list[dict]) -> str:
 
 
 def profile_table(results: list[dict]) -> str:
+    """Per-step cost of the pieces of a step [us] (--profile)."""
     rows = [r for r in results if r.get("pieces")]
     if not rows:
         return ""
-    head = (f"{'scene':7} {'N':>6} {'prec':7} {'step us':>8} {'force us':>8} {'rebuild us':>10} "
-            f"{'check us':>8} {'rebuilds/k':>10}")
-    lines = [head, "-" * len(head)]
+    head = (f"{'scene':7} {'N':>6} {'prec':7} {'step':>7} {'forces':>7} {'rebuild':>8} "
+            f"{'check':>6} {'remap':>7} {'rebuilds':>8}  forces by term [us]")
+    lines = ["per-step cost of the pieces [us]", head, "-" * len(head)]
+
+    def us(p, key):
+        return _fmt(1e6 * p[key] if key in p else None, "7.0f")
+
     for r in rows:
         p = r["pieces"]
+        terms = " ".join(f"{k}={1e6 * v:.0f}" for k, v in p.get("terms_s", {}).items())
         lines.append(
-            f"{r['scene']:7} {r['n']:>6} {r['precision']:7} {_fmt(1e6 * p['step_s'], '8.0f')} "
-            f"{_fmt(1e6 * p['force_s'], '8.0f')} "
-            f"{_fmt(1e6 * p['rebuild_s'] if 'rebuild_s' in p else None, '10.0f')} "
-            f"{_fmt(1e6 * p['check_s'] if 'check_s' in p else None, '8.0f')} "
-            f"{p['rebuilds']:>5}/{p['k']}")
+            f"{r['scene']:7} {r['n']:>6} {r['precision']:7} {us(p, 'step_s')} "
+            f"{us(p, 'force_s')} {us(p, 'rebuild_s'):>8} {us(p, 'check_s'):>6} "
+            f"{us(p, 'remap_s')} {p['rebuilds']:>4}/{p['k']:<3}  {terms}")
     return "\n".join(lines)
 
 
@@ -490,11 +511,16 @@ def parser() -> argparse.ArgumentParser:
                    help="comma list of float32, float64 [default: both]")
     p.add_argument("--steps", default="auto",
                    help=f"steps per timed call, a multiple of {FRAMES}, or auto "
-                        f"(~{WORK_PER_CALL:.0e} particle-steps, 100..2000)")
+                        f"(~{WORK_PER_CALL:.0e} particle-steps, 100..1000)")
     p.add_argument("--repeat", type=int, default=2, help="timed calls per case (best is kept)")
     p.add_argument("--skin", type=float, help="neighbour skin [m] (default: the scene's)")
     p.add_argument("--capacity-multiplier", type=float, help="neighbour capacity factor")
     p.add_argument("--cell-list", choices=("auto", "on", "off"), help="neighbour cell lists")
+    p.add_argument("--extra-capacity", type=int,
+                   help="extra neighbour slots per row from the start (default: 2x the "
+                        "allocated width; widened further on overflow)")
+    p.add_argument("--no-pillars", action="store_true",
+                   help="drop the dam pillars (isolates particle-particle and wall costs)")
     p.add_argument("--cpus", type=int, default=0, help="pin each worker to this many cores")
     p.add_argument("--profile", action="store_true",
                    help="also time force evaluation, list rebuild and check per step")
@@ -510,6 +536,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--lammps-style", choices=("granular", "hooke"), default="hooke",
                    help="pair granular (exact damping map) or gran/hooke/history (classic)")
     p.add_argument("--lammps-repeat", type=int, default=3)
+    p.add_argument("--lammps-jdem-cpus", type=_csv(int), default=[0],
+                   help="jdem worker pinnings for the comparison (0 = all cores; e.g. 0,1)")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     return p
 
@@ -517,7 +545,8 @@ def parser() -> argparse.ArgumentParser:
 def cases_from(args) -> list[dict]:
     unknown = [s for s in args.scenes if s not in SCENES]
     if unknown:
-        raise SystemExit(f"jdem bench speed: unknown scene(s) {unknown}; choose from {list(SCENES)}")
+        raise SystemExit(f"jdem bench speed: unknown scene(s) {unknown}; "
+                         f"choose from {list(SCENES)}")
     bad = [p for p in args.precisions if p not in PRECISIONS]
     if bad:
         raise SystemExit(f"jdem bench speed: unknown precision(s) {bad}")
@@ -536,6 +565,7 @@ def case_for(args, scene, n, precision, cpus=None) -> dict:
     return {"scene": scene, "n": n, "precision": precision, "steps": steps,
             "repeat": args.repeat, "skin": args.skin,
             "capacity_multiplier": args.capacity_multiplier, "cell_list": args.cell_list,
+            "extra_capacity": args.extra_capacity, "no_pillars": args.no_pillars,
             "cpus": args.cpus if cpus is None else cpus, "profile": args.profile,
             "profile_steps": args.profile_steps, "fast_overlap": not args.slow_overlap_check}
 

@@ -554,17 +554,34 @@ def measure_health(steps, repeats, log) -> dict:
         host.append(time.perf_counter() - t0)
     n_steps = 4 * scene.system.stride
     w, wo = min(timings["with"]), min(timings["without"])
-    out = {"scene": "sabo_dam_seed", "n": scene.system.n, "steps": n_steps,
+    paired = np.asarray(timings["with"]) / np.asarray(timings["without"])
+    cost = {}
+    for variant, exe in fns.items():
+        try:
+            c = exe.cost_analysis()
+            c = c[0] if isinstance(c, list | tuple) else c
+            cost[variant] = {k: float(c[k]) for k in ("flops", "bytes accessed") if k in c}
+        except Exception:  # noqa: BLE001 (backend without cost analysis)
+            cost[variant] = {}
+    out = {"scene": "sabo_dam_seed", "n": scene.system.n, "steps": n_steps, "repeats": repeats,
            "step_us_with": 1e6 * w / n_steps, "step_us_without": 1e6 * wo / n_steps,
-           "health_overhead": w / wo - 1.0,
-           "median_overhead": float(np.median(timings["with"]) / np.median(timings["without"]) - 1),
+           "health_overhead_best": w / wo - 1.0,
+           "health_overhead_median_paired": float(np.median(paired) - 1.0),
+           "health_overhead_paired_iqr": [float(np.percentile(paired, 25) - 1),
+                                          float(np.percentile(paired, 75) - 1)],
+           "xla_cost": cost,
            "host_energy_check_us_per_frame": 1e6 * min(host) / 4,
            "host_energy_check_vs_frame": min(host) / 4 / (w / 4),
            "timings_s": timings}
+    flops = ""
+    if cost.get("with", {}).get("flops") and cost.get("without", {}).get("flops"):
+        out["health_flops_fraction"] = cost["with"]["flops"] / cost["without"]["flops"] - 1.0
+        flops = f", XLA flops +{100 * out['health_flops_fraction']:.2f} %"
     log(f"health: {out['step_us_with']:.1f} us/step with, {out['step_us_without']:.1f} without "
-        f"(overhead {100 * out['health_overhead']:.1f} % best, {100 * out['median_overhead']:.1f} "
-        f"% median); host energy check {out['host_energy_check_us_per_frame']:.1f} us per frame "
-        f"({100 * out['host_energy_check_vs_frame']:.2f} % of a frame's steps)")
+        f"(overhead {100 * out['health_overhead_best']:.1f} % best-of, "
+        f"{100 * out['health_overhead_median_paired']:.1f} % median of {repeats} paired runs"
+        f"{flops}); host energy check {out['host_energy_check_us_per_frame']:.1f} us per frame "
+        f"({100 * out['host_energy_check_vs_frame']:.3f} % of a frame's steps)")
     return out
 
 
@@ -622,7 +639,7 @@ def main(argv=None) -> int:
         precisions = ("float32",) if args.quick else ("float32", "float64")
         out["extremes"] = run_extremes(args.quick, precisions, log)
     if "health" in parts:
-        out["health"] = measure_health(args.health_steps, 3 if args.quick else 5, log)
+        out["health"] = measure_health(args.health_steps, 5 if args.quick else 15, log)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(out, indent=1, default=float))

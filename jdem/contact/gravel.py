@@ -55,33 +55,47 @@ def rotate_history(xi, n):
     return xi - jnp.sum(xi * n, -1, keepdims=True) * n
 
 
-def tangential_force(xi, vt, fn, m_eff, kt, cp, dt, in_contact):
-    """Tangential force [N] and updated tangential displacement [m] (Cundall-Strack slider).
+def spring_slider(xi, rate, k, c, limit, dt, in_contact):
+    """Spring-dashpot-slider on an accumulated displacement (Cundall-Strack).
 
-    The spring acts on the accumulated displacement xi (already rotated into the
-    tangent plane); when |f_t| exceeds mu |f_n| the force is scaled to the Coulomb
-    limit and xi is reset to the value consistent with it (as LAMMPS gran/hooke/history).
+    xi += rate dt; f = -k xi - c rate; when |f| exceeds ``limit`` the force is scaled to the
+    limit and xi reset to the value consistent with it (as LAMMPS gran/hooke/history does).
+    Returns (f, xi), zero out of contact. Shapes (..., 3); k, c, limit broadcast over (...).
+    """
+    xi = xi + rate * dt
+    k, c = k[..., None], c[..., None]
+    f = -k * xi - c * rate
+    f_mag = safe_norm(f)
+    sliding = f_mag > limit
+    scale = jnp.where(sliding, limit / jnp.where(sliding, f_mag, 1.0), 1.0)[..., None]
+    k_safe = jnp.where(k > 0, k, 1.0)
+    xi = jnp.where(sliding[..., None], scale * (xi + c * rate / k_safe) - c * rate / k_safe, xi)
+    live = in_contact[..., None]
+    return jnp.where(live, f * scale, 0.0), jnp.where(live, xi, 0.0)
+
+
+def tangential_force(xi, vt, fn, m_eff, kt, cp, dt, in_contact):
+    """Tangential force [N] and updated tangential displacement [m].
+
+    Spring k_t on the displacement xi (already rotated into the tangent plane), dashpot
+    c_t = 2 zeta_t sqrt(m* k_t), Coulomb limit mu |f_n|.
     """
     c_t = 2.0 * cp.zeta_t * jnp.sqrt(m_eff * kt)
-    xi = xi + vt * dt
-    ft = -kt[..., None] * xi - c_t[..., None] * vt
-    f_mag = safe_norm(ft)
-    f_max = cp.mu * jnp.abs(fn)
-    sliding = f_mag > f_max
-    scale = jnp.where(sliding, f_max / jnp.where(sliding, f_mag, 1.0), 1.0)[..., None]
-    kt_safe = jnp.where(kt > 0, kt, 1.0)[..., None]
-    xi_slip = scale * (xi + c_t[..., None] * vt / kt_safe) - c_t[..., None] * vt / kt_safe
-    xi = jnp.where(sliding[..., None], xi_slip, xi)
-    ft = ft * scale
-    live = in_contact[..., None]
-    return jnp.where(live, ft, 0.0), jnp.where(live, xi, 0.0)
+    return spring_slider(xi, vt, kt, c_t, cp.mu * jnp.abs(fn), dt, in_contact)
 
 
-def rolling_torque(omega_rel, fn, r_eff, mu_roll):
-    """Constant directional rolling-resistance torque (model A) on particle i [N m]."""
-    w = safe_norm(omega_rel, keepdims=True)
-    direction = omega_rel / jnp.where(w > 0, w, 1.0)
-    return -(mu_roll * r_eff * jnp.abs(fn))[..., None] * direction
+def rolling_torque(theta, omega_roll, fn, m_eff, r_eff, kt, cp, dt, in_contact):
+    """Rolling-resistance torque on particle i [N m] and updated rolling angle [rad].
+
+    Elastic-plastic spring-dashpot model (Ai et al. 2011, type C; LAMMPS ``rolling sds``):
+    k_r = k_t R*^2 on the accumulated relative rolling angle theta, dashpot
+    c_r = 2 zeta_t sqrt(I_r k_r) with I_r = m* R*^2, capped at mu_r R* |f_n|. Unlike a
+    constant directional torque it holds a sphere at rest below its rolling angle.
+    """
+    k_r = kt * r_eff**2
+    c_r = 2.0 * cp.zeta_t * jnp.sqrt(m_eff * r_eff**2 * k_r)
+    return spring_slider(theta, omega_roll, k_r, c_r, cp.mu_roll * r_eff * jnp.abs(fn), dt,
+                         in_contact)
 
 
 def restitution(zeta):
