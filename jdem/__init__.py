@@ -13,15 +13,26 @@ __version__ = "0.1.0"
 
 from jdem.integrate import Frames, compiled_rollout, make_rollout, make_step  # noqa: E402
 from jdem.params import ContactParams, Params, WaterParams  # noqa: E402
+from jdem.runner import SimulationError, run  # noqa: E402
 from jdem.scene import Scene, load_scene, shipped_scenes  # noqa: E402
 from jdem.schema import SceneError  # noqa: E402
 from jdem.state import State  # noqa: E402
 from jdem.system import System  # noqa: E402
 
-from jdem.runner import SimulationError, run  # noqa: E402
-
 __all__ = [
-    "SimulationError", "run",
-    "ContactParams", "Frames", "Params", "Scene", "SceneError", "State", "System", "WaterParams",
-    "compiled_rollout", "load_scene", "make_rollout", "make_step", "shipped_scenes",
+    "SimulationError",
+    "run",
+    "ContactParams",
+    "Frames",
+    "Params",
+    "Scene",
+    "SceneError",
+    "State",
+    "System",
+    "WaterParams",
+    "compiled_rollout",
+    "load_scene",
+    "make_rollout",
+    "make_step",
+    "shipped_scenes",
 ]

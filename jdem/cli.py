@@ -24,22 +24,31 @@ def _run(args):
         out = args.output or f"runs/{scene.name}.h5"
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     s = scene.system
-    print(f"jdem: scene {scene.name!r}: {s.n_gravel} gravel, {s.n_water} water, "
-          f"{len(s.planes)} walls, {len(s.pillars)} pillars; terms: {', '.join(sorted(s.terms))}")
-    print(f"jdem: dt = {scene.dt:.4g} s (limit {scene.limit.dt:.4g} s, {scene.limit.term}), "
-          f"{scene.n_frames} frames of {s.stride} steps, {s.precision} -> {out}")
+    print(
+        f"jdem: scene {scene.name!r}: {s.n_gravel} gravel, {s.n_water} water, "
+        f"{len(s.planes)} walls, {len(s.pillars)} pillars; terms: {', '.join(sorted(s.terms))}"
+    )
+    print(
+        f"jdem: dt = {scene.dt:.4g} s (limit {scene.limit.dt:.4g} s, {scene.limit.term}), "
+        f"{scene.n_frames} frames of {s.stride} steps, {s.precision} -> {out}"
+    )
     try:
         result, _ = run(scene, out, resume=bool(args.resume), progress=not args.quiet)
     except SimulationError as err:
         print(f"jdem: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"\njdem: interrupted; frames so far are in {out}; continue with "
-              f"`jdem run --resume {out}`", file=sys.stderr)
+        print(
+            f"\njdem: interrupted; frames so far are in {out}; continue with "
+            f"`jdem run --resume {out}`",
+            file=sys.stderr,
+        )
         return 130
-    print(f"jdem: wrote {result.frames_written} frames to {out} in {result.wall_seconds:.1f} s "
-          f"(compile {result.compile_seconds:.1f} s, {result.particle_steps_per_second:,.0f} "
-          f"particle-steps/s after compile, {result.replays} overflow replays)")
+    print(
+        f"jdem: wrote {result.frames_written} frames to {out} in {result.wall_seconds:.1f} s "
+        f"(compile {result.compile_seconds:.1f} s, {result.particle_steps_per_second:,.0f} "
+        f"particle-steps/s after compile, {result.replays} overflow replays)"
+    )
     return 0
 
 
@@ -79,8 +88,13 @@ def main(argv=None) -> int:
     p = sub.add_parser("run", help="run a scene to its duration, writing an HDF5 file")
     p.add_argument("scene", nargs="?", help="shipped scene name or path to a .toml file")
     p.add_argument("-o", "--output", help="HDF5 output (default runs/SCENE.h5)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scene key, e.g. --set duration=0.05 --set water.s_E=0.01")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scene key, e.g. --set duration=0.05 --set water.s_E=0.01",
+    )
     p.add_argument("--resume", metavar="RUN.h5", help="continue an interrupted run")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(fn=_run)

@@ -92,14 +92,16 @@ def gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, history,
     torque = None
     if system.has(TANGENTIAL):
         vt = v_rel - vn[..., None] * n
-        ft, xi = gravel.tangential_force(gravel.rotate_history(xi, n), vt, fn, m_eff, k_t, cp, dt,
-                                         touching)
+        ft, xi = gravel.tangential_force(
+            gravel.rotate_history(xi, n), vt, fn, m_eff, k_t, cp, dt, touching
+        )
         f = f + ft
         torque = -r_i[..., None] * jnp.cross(n, ft)
     if system.has(ROLLING):
         omega_roll = omega_rel - _dot(omega_rel, n)[..., None] * n  # twisting left free
-        roll, theta = gravel.rolling_torque(gravel.rotate_history(theta, n), omega_roll, fn,
-                                            m_eff, r_eff, k_t, cp, dt, touching)
+        roll, theta = gravel.rolling_torque(
+            gravel.rotate_history(theta, n), omega_roll, fn, m_eff, r_eff, k_t, cp, dt, touching
+        )
         torque = roll if torque is None else torque + roll
     return f, torque, (xi, theta)
 
@@ -131,9 +133,20 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
         omega_rel = w[:, None] - w[idx]
     m_eff = m[:, None] * m[idx] / (m[:, None] + m[idx])
     r_eff = r_i * r_j / (r_i + r_j)
-    f, t, hist = gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i,
-                                _history_of(history, "gg"), params.contact[GRAVEL_GRAVEL],
-                                system, params.dt)
+    f, t, hist = gravel_contact(
+        n,
+        q,
+        touching,
+        v_rel,
+        omega_rel,
+        m_eff,
+        r_eff,
+        r_i,
+        _history_of(history, "gg"),
+        params.contact[GRAVEL_GRAVEL],
+        system,
+        params.dt,
+    )
     return f.sum(1), None if t is None else t.sum(1), hist
 
 
@@ -150,8 +163,9 @@ def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
         omega_rel = jnp.broadcast_to(w[:, None], n.shape)
     m_eff = jnp.broadcast_to(m, q.shape)
     r_eff = jnp.broadcast_to(r, q.shape)
-    return gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r, history, cp, system,
-                          params.dt)
+    return gravel_contact(
+        n, q, touching, v_rel, omega_rel, m_eff, r_eff, r, history, cp, system, params.dt
+    )
 
 
 def _water_pairs(x, v, p, nbrs, system):
@@ -189,7 +203,7 @@ def _water_gravel_drag(x, v, p, nbrs, params, system):
 
 
 def make_force_fn(system: System):
-    """Return ``force_fn(position, velocity, omega, history, nbrs, particles, params) -> Forces``."""
+    """Return ``force_fn(x, v, omega, history, nbrs, particles, params) -> Forces``."""
     ng, nw = system.n_gravel, system.n_water
     planes, pillars = system.planes, system.pillars
     impermeable = tuple(i for i, pl in enumerate(pillars) if pl.water == "impermeable")
@@ -218,8 +232,9 @@ def make_force_fn(system: System):
         if system.has(GRAVEL_PILLAR):
             fixed.append(("gp", pillar_distance(x[:ng], pillars), GRAVEL_PILLAR))
         for key, (gap, n), pair in fixed:
-            f, t, hist = _gravel_fixed(gap, n, x, v, w, p, _history_of(history, key),
-                                       params.contact[pair], params, system)
+            f, t, hist = _gravel_fixed(
+                gap, n, x, v, w, p, _history_of(history, key), params.contact[pair], params, system
+            )
             f_gravel = f_gravel + f.sum(1)
             torque = add_torque(torque, None if t is None else t.sum(1))
             if key == "gw":
@@ -230,13 +245,20 @@ def make_force_fn(system: System):
 
         if nw:
             f_water, f_reaction, pressure, wall_w, pillar_w = _water_forces(
-                x, v, p, nbrs, params, system, impermeable, drag_only)
+                x, v, p, nbrs, params, system, impermeable, drag_only
+            )
             f_gravel = f_gravel + f_reaction
             wall_force = wall_force + wall_w
             pillar_force = pillar_force + pillar_w
 
-        return Forces(jnp.concatenate([f_gravel, f_water]), torque, new_history, wall_force,
-                      pillar_force, pressure)
+        return Forces(
+            jnp.concatenate([f_gravel, f_water]),
+            torque,
+            new_history,
+            wall_force,
+            pillar_force,
+            pressure,
+        )
 
     return force_fn
 
@@ -291,8 +313,13 @@ def _water_forces(x, v, p, nbrs, params, system, impermeable, drag_only):
         sel = tuple(system.pillars[i] for i in drag_only)
         gap, n = pillar_distance(xw, sel)
         r_p = jnp.asarray([pl.radius for pl in sel], dtype)
-        mag = drag.drag_force(wp.eta_g, wp.rho_w, 0.5 * (rw[:, None] + r_p[None]),
-                              _dot(vw[:, None], n), gap < rw[:, None])
+        mag = drag.drag_force(
+            wp.eta_g,
+            wp.rho_w,
+            0.5 * (rw[:, None] + r_p[None]),
+            _dot(vw[:, None], n),
+            gap < rw[:, None],
+        )
         f = mag[..., None] * n
         f_water = f_water + f.sum(1)
         pillar_force = pillar_force.at[jnp.asarray(drag_only, jnp.int32)].add(-f.sum(0))

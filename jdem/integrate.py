@@ -56,8 +56,9 @@ def _remap_all(history, old, new, system):
     idx_old, idx_new = old["gg"].idx, new["gg"].idx
 
     def remap(h):
-        return {k: neighbors.remap_history(v, idx_old, idx_new, system.n_gravel)
-                for k, v in h.items()}
+        return {
+            k: neighbors.remap_history(v, idx_old, idx_new, system.n_gravel) for k, v in h.items()
+        }
 
     per_slot = {k: history[k] for k in keys}
     return {**history, **jax.lax.cond(jnp.any(idx_old != idx_new), remap, lambda h: h, per_slot)}
@@ -98,9 +99,16 @@ def make_step(system: System):
         v = v_half + 0.5 * dt * force * inv_m
         w = w_half + 0.5 * dt * out.torque * inv_i if rotation else None
         state = state.replace(
-            position=x, velocity=v, force=force, omega=w, torque=out.torque,
-            history=out.history if has_history else state.history, nbrs=nbrs,
-            wall_force=out.wall_force, pillar_force=out.pillar_force, pressure=out.pressure,
+            position=x,
+            velocity=v,
+            force=force,
+            omega=w,
+            torque=out.torque,
+            history=out.history if has_history else state.history,
+            nbrs=nbrs,
+            wall_force=out.wall_force,
+            pillar_force=out.pillar_force,
+            pressure=out.pressure,
             step=state.step + 1,
         )
         return state.replace(health=_health(state, x, v, system))
@@ -118,11 +126,15 @@ def make_prime(system: System):
 
     def prime(state: State, params) -> State:
         p = state.particles
-        out = force_fn(state.position, state.velocity, state.omega, state.history, state.nbrs,
-                       p, params)
+        out = force_fn(
+            state.position, state.velocity, state.omega, state.history, state.nbrs, p, params
+        )
         return state.replace(
-            force=out.force + p.mass[:, None] * params.gravity, torque=out.torque,
-            wall_force=out.wall_force, pillar_force=out.pillar_force, pressure=out.pressure,
+            force=out.force + p.mass[:, None] * params.gravity,
+            torque=out.torque,
+            wall_force=out.wall_force,
+            pillar_force=out.pillar_force,
+            pressure=out.pressure,
         )
 
     return prime
@@ -130,9 +142,14 @@ def make_prime(system: System):
 
 def _frame(state: State, params) -> Frames:
     return Frames(
-        time=state.step.astype(state.position.dtype) * params.dt, step=state.step,
-        position=state.position, velocity=state.velocity, omega=state.omega,
-        wall_force=state.wall_force, pillar_force=state.pillar_force, pressure=state.pressure,
+        time=state.step.astype(state.position.dtype) * params.dt,
+        step=state.step,
+        position=state.position,
+        velocity=state.velocity,
+        omega=state.omega,
+        wall_force=state.wall_force,
+        pillar_force=state.pillar_force,
+        pressure=state.pressure,
     )
 
 
@@ -153,8 +170,9 @@ def make_rollout(system: System, n_frames: int, checkpoint: bool = True):
     step = make_step(system)
 
     def frame_steps(state, params):
-        return jax.lax.scan(lambda s, _: (step(s, params), None), state, None,
-                            length=system.stride)[0]
+        return jax.lax.scan(
+            lambda s, _: (step(s, params), None), state, None, length=system.stride
+        )[0]
 
     inner = jax.checkpoint(frame_steps) if checkpoint else frame_steps
 

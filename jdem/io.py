@@ -27,8 +27,14 @@ from jdem.state import State
 from jdem.system import KIND_NAMES
 
 FRAME_UNITS = {
-    "time": "s", "step": "1", "position": "m", "velocity": "m/s", "omega": "rad/s",
-    "wall_force": "N", "pillar_force": "N", "pressure": "Pa",
+    "time": "s",
+    "step": "1",
+    "position": "m",
+    "velocity": "m/s",
+    "omega": "rad/s",
+    "wall_force": "N",
+    "pillar_force": "N",
+    "pressure": "Pa",
 }
 
 
@@ -56,10 +62,17 @@ class RunWriter:
     def _create(self, scene):
         f, system = self.file, scene.system
         f.attrs.update(
-            jdem_version=__version__, scene_name=scene.name, scene_text=scene.text,
-            overrides=json.dumps(scene.overrides), params=json.dumps(to_dict(scene.params)),
-            system=_system_json(system), dt=scene.dt, stride=system.stride,
-            n_frames_planned=scene.n_frames, frames_written=0, status="running",
+            jdem_version=__version__,
+            scene_name=scene.name,
+            scene_text=scene.text,
+            overrides=json.dumps(scene.overrides),
+            params=json.dumps(to_dict(scene.params)),
+            system=_system_json(system),
+            dt=scene.dt,
+            stride=system.stride,
+            n_frames_planned=scene.n_frames,
+            frames_written=0,
+            status="running",
         )
         p = scene.state.particles
         g = f.create_group("particles")
@@ -73,16 +86,22 @@ class RunWriter:
         w.create_dataset("normal", data=np.reshape([pl.normal for pl in system.planes], (-1, 3)))
         pg = f.create_group("pillars")
         for key in ("x", "y", "z0", "z1", "radius"):
-            pg.create_dataset(key, data=np.asarray([getattr(pi, key) for pi in system.pillars],
-                                                   float)).attrs["units"] = "m"
-        pg.create_dataset("water", data=[pi.water for pi in system.pillars],
-                          dtype=h5py.string_dtype())
+            pg.create_dataset(
+                key, data=np.asarray([getattr(pi, key) for pi in system.pillars], float)
+            ).attrs["units"] = "m"
+        pg.create_dataset(
+            "water", data=[pi.water for pi in system.pillars], dtype=h5py.string_dtype()
+        )
         fr = f.create_group("frames")
         state = scene.state
         shapes = {
-            "time": (), "step": (), "position": state.position.shape,
-            "velocity": state.velocity.shape, "wall_force": state.wall_force.shape,
-            "pillar_force": state.pillar_force.shape, "pressure": state.pressure.shape,
+            "time": (),
+            "step": (),
+            "position": state.position.shape,
+            "velocity": state.velocity.shape,
+            "wall_force": state.wall_force.shape,
+            "pillar_force": state.pillar_force.shape,
+            "pressure": state.pressure.shape,
         }
         if state.omega is not None:
             shapes["omega"] = state.omega.shape
@@ -90,9 +109,13 @@ class RunWriter:
         for key, shape in shapes.items():
             if 0 in shape:
                 continue  # e.g. pillar_force without pillars, pressure without water
-            ds = fr.create_dataset(key, shape=(0,) + shape, maxshape=(None,) + shape,
-                                   dtype=np.int64 if key == "step" else dtype,
-                                   chunks=_chunks(shape))
+            ds = fr.create_dataset(
+                key,
+                shape=(0,) + shape,
+                maxshape=(None,) + shape,
+                dtype=np.int64 if key == "step" else dtype,
+                chunks=_chunks(shape),
+            )
             ds.attrs["units"] = FRAME_UNITS[key]
         f.flush()
 
@@ -119,8 +142,18 @@ class RunWriter:
             del self.file["restart"]
         g = self.file.create_group("restart")
         g.attrs["frames"] = self.frames_written
-        for key in ("position", "velocity", "force", "omega", "torque", "wall_force",
-                    "pillar_force", "pressure", "step", "health"):
+        for key in (
+            "position",
+            "velocity",
+            "force",
+            "omega",
+            "torque",
+            "wall_force",
+            "pillar_force",
+            "pressure",
+            "step",
+            "health",
+        ):
             value = getattr(state, key)
             if value is not None:
                 g.create_dataset(key, data=np.asarray(value))
@@ -130,8 +163,9 @@ class RunWriter:
             sub = g.create_group(f"nbrs/{name}")
             sub.create_dataset("idx", data=np.asarray(nb.idx))
             sub.create_dataset("reference_position", data=np.asarray(nb.reference_position))
-            sub.attrs["cell_list_capacity"] = -1 if nb.cell_list_capacity is None else int(
-                nb.cell_list_capacity)
+            sub.attrs["cell_list_capacity"] = (
+                -1 if nb.cell_list_capacity is None else int(nb.cell_list_capacity)
+            )
         self.file.flush()
 
     def write_group(self, name: str, data: dict, units: dict):
@@ -164,7 +198,9 @@ def read_frames(path) -> dict:
         out = {key: f["frames"][key][()] for key in f["frames"]}
         for key in f["particles"]:
             out[key] = f["particles"][key][()]
-        out["wall_names"] = [n.decode() if isinstance(n, bytes) else n for n in f["walls/names"][()]]
+        out["wall_names"] = [
+            n.decode() if isinstance(n, bytes) else n for n in f["walls/names"][()]
+        ]
         out["pillars"] = {key: f["pillars"][key][()] for key in f["pillars"]}
         out["attrs"] = dict(f.attrs)
         if "profiles" in f:
@@ -196,17 +232,24 @@ def read_restart(path, scene) -> tuple[State, int]:
             idx = jnp.asarray(sub["idx"][()], jnp.int32)
             cap = int(sub.attrs["cell_list_capacity"])
             nbrs[name] = dataclasses.replace(
-                nb, idx=idx, reference_position=arr(f"nbrs/{name}/reference_position"),
-                max_occupancy=idx.shape[1], cell_list_capacity=None if cap < 0 else cap)
+                nb,
+                idx=idx,
+                reference_position=arr(f"nbrs/{name}/reference_position"),
+                max_occupancy=idx.shape[1],
+                cell_list_capacity=None if cap < 0 else cap,
+            )
         state = state.replace(
-            position=arr("position"), velocity=arr("velocity"), force=arr("force"),
+            position=arr("position"),
+            velocity=arr("velocity"),
+            force=arr("force"),
             omega=arr("omega") if "omega" in g else None,
             torque=arr("torque") if "torque" in g else None,
             history={key: arr(f"history/{key}") for key in state.history},
-            nbrs=nbrs, wall_force=arr("wall_force"), pillar_force=arr("pillar_force"),
-            pressure=arr("pressure"), step=jnp.asarray(g["step"][()], jnp.int32),
+            nbrs=nbrs,
+            wall_force=arr("wall_force"),
+            pillar_force=arr("pillar_force"),
+            pressure=arr("pressure"),
+            step=jnp.asarray(g["step"][()], jnp.int32),
             health=jnp.asarray(g["health"][()], jnp.int32),
         )
         return state, int(g.attrs["frames"])
-
-

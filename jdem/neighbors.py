@@ -113,15 +113,15 @@ def _cell_list_fns(system: System, name: str):
 
 def update(nbrs: dict, position, system: System) -> dict:
     """Verlet update of every list: rebuild where a particle moved more than skin/2."""
-    return {
-        name: nb.update(species_positions(name, position, system)) for name, nb in nbrs.items()
-    }
+    return {name: nb.update(species_positions(name, position, system)) for name, nb in nbrs.items()}
 
 
 def force_rebuild(nbrs: dict) -> dict:
     """Mark every list stale so that the next :func:`update` rebuilds it."""
     return {
-        name: dataclasses.replace(nb, reference_position=jnp.full_like(nb.reference_position, jnp.inf))
+        name: dataclasses.replace(
+            nb, reference_position=jnp.full_like(nb.reference_position, jnp.inf)
+        )
         for name, nb in nbrs.items()
     }
 
@@ -171,5 +171,3 @@ def widen(nbrs_old: dict, nbrs_wide: dict, history: dict, system: System):
                 h = hist[key]
                 hist[key] = jnp.pad(h, ((0, 0), (0, width - h.shape[1]), (0, 0)))
     return out, hist
-
-

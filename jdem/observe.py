@@ -103,10 +103,12 @@ def profiles(scene, frames: dict) -> tuple[dict, dict]:
         units["dam_x"] = "m"
         if n_gravel:
             data["captured_fraction"] = jax.vmap(
-                lambda x: captured_fraction(x, radius, kind, dam_x))(position)
+                lambda x: captured_fraction(x, radius, kind, dam_x)
+            )(position)
         if n_water:
-            data["outflow_volume"] = jax.vmap(
-                lambda x: outflow_volume(x, radius, kind, dam_x))(position)
+            data["outflow_volume"] = jax.vmap(lambda x: outflow_volume(x, radius, kind, dam_x))(
+                position
+            )
             units["outflow_volume"] = "m^3"
     if scene.system.pillars:
         data["pillar_force"] = np.sum(frames["pillar_force"], axis=1)
@@ -122,7 +124,8 @@ def profiles(scene, frames: dict) -> tuple[dict, dict]:
         data["deposit_x"] = 0.5 * (edges[:-1] + edges[1:])
         data["deposit_time"] = time[at]
         data["deposit_height"] = jax.vmap(
-            lambda x: deposit_height(x, radius, kind, jnp.asarray(edges)))(position[at])
+            lambda x: deposit_height(x, radius, kind, jnp.asarray(edges))
+        )(position[at])
         units.update(deposit_x="m", deposit_time="s", deposit_height="m")
     return {k: np.asarray(v) for k, v in data.items()}, units
 
@@ -131,8 +134,11 @@ def write_profiles(writer, scene):
     """Compute the profiles from the frames in the writer's file and store them."""
     writer.file.flush()
     f: h5py.File = writer.file
-    frames = {key: f["frames"][key][()] for key in ("time", "position", "pillar_force")
-              if key in f["frames"]}
+    frames = {
+        key: f["frames"][key][()]
+        for key in ("time", "position", "pillar_force")
+        if key in f["frames"]
+    }
     frames["radius"] = f["particles/radius"][()]
     data, units = profiles(scene, frames)
     writer.write_group("profiles", data, units)

@@ -50,8 +50,10 @@ def lattice_fill(radii, lo, hi, kind="cubic", spacing=1.0, jitter=0.0, rng=None)
     margin = r_max + jitter * pitch
     sites = lattice_sites(np.asarray(lo) + margin, np.asarray(hi) - margin, pitch, kind)
     if len(sites) < len(radii):
-        raise PackingError(f"holds {len(sites)} lattice sites of pitch {pitch:.4g} m, "
-                           f"{len(radii)} particles requested")
+        raise PackingError(
+            f"holds {len(sites)} lattice sites of pitch {pitch:.4g} m, "
+            f"{len(radii)} particles requested"
+        )
     sites = sites[: len(radii)]
     if jitter:
         sites = sites + rng.uniform(-jitter * pitch, jitter * pitch, sites.shape)
@@ -76,8 +78,10 @@ def random_fill(radii, lo, hi, rng, attempts=2000):
                 centres[i] = trial[np.argmax(free)]
                 break
         else:
-            raise PackingError(f"could place only {count} of {len(radii)} particles at random "
-                               f"({attempts} attempts for the next)")
+            raise PackingError(
+                f"could place only {count} of {len(radii)} particles at random "
+                f"({attempts} attempts for the next)"
+            )
         placed_x = np.vstack([placed_x, centres[i]])
         placed_r = np.append(placed_r, r)
     return centres

@@ -20,9 +20,19 @@ PILLAR_COLOUR = "#444444"
 
 def _discs(ax, centres, radius, colour, alpha):
     d = 2 * radius
-    ax.add_collection(EllipseCollection(d, d, np.zeros_like(d), units="xy", offsets=centres,
-                                        offset_transform=ax.transData, facecolors=colour,
-                                        edgecolors="none", alpha=alpha))
+    ax.add_collection(
+        EllipseCollection(
+            d,
+            d,
+            np.zeros_like(d),
+            units="xy",
+            offsets=centres,
+            offset_transform=ax.transData,
+            facecolors=colour,
+            edgecolors="none",
+            alpha=alpha,
+        )
+    )
 
 
 def draw_view(ax, run: dict, frame: int, view: str):
@@ -39,12 +49,19 @@ def draw_view(ax, run: dict, frame: int, view: str):
     pil = run["pillars"]
     for i in range(len(pil.get("x", []))):
         if view == "side":
-            ax.add_patch(plt.Rectangle((pil["x"][i] - pil["radius"][i], pil["z0"][i]),
-                                       2 * pil["radius"][i], pil["z1"][i] - pil["z0"][i],
-                                       color=PILLAR_COLOUR, alpha=0.35))
+            ax.add_patch(
+                plt.Rectangle(
+                    (pil["x"][i] - pil["radius"][i], pil["z0"][i]),
+                    2 * pil["radius"][i],
+                    pil["z1"][i] - pil["z0"][i],
+                    color=PILLAR_COLOUR,
+                    alpha=0.35,
+                )
+            )
         else:
-            ax.add_patch(plt.Circle((pil["x"][i], pil["y"][i]), pil["radius"][i],
-                                    color=PILLAR_COLOUR))
+            ax.add_patch(
+                plt.Circle((pil["x"][i], pil["y"][i]), pil["radius"][i], color=PILLAR_COLOUR)
+            )
     ax.set_aspect("equal")
     ax.set_xlabel("x downstream [m]")
     ax.set_ylabel("z [m]" if view == "side" else "y [m]")
@@ -99,13 +116,20 @@ def profiles_figure(run: dict, path):
     ax = axes[0, 0]
     if "captured_fraction" in prof:
         ax.plot(t, prof["captured_fraction"], color=COLOURS[GRAVEL])
-    ax.set(xlabel="t [s]", ylabel="captured gravel fraction [-]", ylim=(-0.02, 1.02),
-           title="gravel volume upstream of the dam line")
+    ax.set(
+        xlabel="t [s]",
+        ylabel="captured gravel fraction [-]",
+        ylim=(-0.02, 1.02),
+        title="gravel volume upstream of the dam line",
+    )
     ax = axes[0, 1]
     if "outflow_volume" in prof:
         ax.plot(t, prof["outflow_volume"] * 1e6, color=COLOURS[WATER])
-    ax.set(xlabel="t [s]", ylabel="water outflow volume [cm^3]",
-           title="water volume downstream of the dam line")
+    ax.set(
+        xlabel="t [s]",
+        ylabel="water outflow volume [cm^3]",
+        title="water volume downstream of the dam line",
+    )
     ax = axes[1, 0]
     if "pillar_force" in prof:
         f = prof["pillar_force"]

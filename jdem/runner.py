@@ -98,10 +98,12 @@ def _widen(start, system, fns):
 def _describe_failure(scene, health):
     step, particle, reason = (int(v) for v in health)
     kind = KIND_NAMES[int(scene.kind[particle])]
-    return (f"run stopped at step {step} (t = {step * scene.dt:.6g} s): particle {particle} "
-            f"({kind}) has {HEALTH_REASONS[reason]}. Frames up to that point are saved. "
-            f"Usual causes: dt too large for the contact stiffness (dt = {scene.dt:.3g} s, "
-            f"estimated limit {scene.limit.dt:.3g} s from {scene.limit.term}) or a missing wall.")
+    return (
+        f"run stopped at step {step} (t = {step * scene.dt:.6g} s): particle {particle} "
+        f"({kind}) has {HEALTH_REASONS[reason]}. Frames up to that point are saved. "
+        f"Usual causes: dt too large for the contact stiffness (dt = {scene.dt:.3g} s, "
+        f"estimated limit {scene.limit.dt:.3g} s from {scene.limit.term}) or a missing wall."
+    )
 
 
 def run(scene, path=None, resume: bool = False, progress: bool = True, write_profiles=True):
@@ -142,9 +144,12 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
                 good = int(np.sum(frames.step < health[0]))
                 if writer:
                     writer.append(frames, good)
-                raise SimulationError(_describe_failure(scene, health), int(health[0]),
-                                      int(health[1]))
-            bad = stability.energy_blowup(kinetic_energy(frames, scene.state.particles.mass), budget)
+                raise SimulationError(
+                    _describe_failure(scene, health), int(health[0]), int(health[1])
+                )
+            bad = stability.energy_blowup(
+                kinetic_energy(frames, scene.state.particles.mass), budget
+            )
             if bad >= 0:
                 if writer:
                     writer.append(frames, bad)
@@ -153,7 +158,9 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
                     f"run stopped at step {step} (t = {step * scene.dt:.6g} s): the kinetic energy "
                     f"exceeds 10x the energy available in the scene ({budget:.4g} J), the explicit "
                     f"scheme is unstable; reduce dt (now {scene.dt:.3g} s, estimated limit "
-                    f"{scene.limit.dt:.3g} s from {scene.limit.term})", step)
+                    f"{scene.limit.dt:.3g} s from {scene.limit.term})",
+                    step,
+                )
             if writer:
                 writer.append(frames)
                 writer.write_restart(new)

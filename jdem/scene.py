@@ -22,8 +22,22 @@ from jdem.params import ContactParams, Params, WaterParams, as_arrays
 from jdem.schema import REQUIRED, Field, SceneError, check_table
 from jdem.state import Particles, State, healthy
 from jdem.system import (
-    GRAVEL, GRAVEL_GRAVEL, GRAVEL_PILLAR, GRAVEL_WALL, ROLLING, ROTATION, TANGENTIAL, WATER,
-    WATER_GRAVEL, WATER_PILLAR, WATER_PILLAR_DRAG, WATER_WALL, WATER_WATER, Pillar, Plane, System,
+    GRAVEL,
+    GRAVEL_GRAVEL,
+    GRAVEL_PILLAR,
+    GRAVEL_WALL,
+    ROLLING,
+    ROTATION,
+    TANGENTIAL,
+    WATER,
+    WATER_GRAVEL,
+    WATER_PILLAR,
+    WATER_PILLAR_DRAG,
+    WATER_WALL,
+    WATER_WATER,
+    Pillar,
+    Plane,
+    System,
 )
 
 WALL_NAMES = ("bed", "left", "right", "upstream", "downstream", "top")
@@ -45,29 +59,39 @@ CONTACT = {
 REGION = {"min": Field("vec3", REQUIRED), "max": Field("vec3", REQUIRED)}
 DISTRIBUTION = {
     "type": Field("str", REQUIRED, choices=("uniform", "lognormal")),
-    "min": Field("float", None, positive=True), "max": Field("float", None, positive=True),
-    "median": Field("float", None, positive=True), "sigma": Field("float", 0.2, positive=True),
+    "min": Field("float", None, positive=True),
+    "max": Field("float", None, positive=True),
+    "median": Field("float", None, positive=True),
+    "sigma": Field("float", 0.2, positive=True),
 }
 BLOCK = {
     "kind": Field("str", REQUIRED, choices=("gravel", "water")),
-    "diameters": Field("floats", None, positive=True), "counts": Field("ints", None, positive=True),
-    "diameter": Field("float", None, positive=True), "count": Field("int", None, positive=True),
+    "diameters": Field("floats", None, positive=True),
+    "counts": Field("ints", None, positive=True),
+    "diameter": Field("float", None, positive=True),
+    "count": Field("int", None, positive=True),
     "distribution": Field("table", None, spec=DISTRIBUTION),
     "density": Field("float", None, positive=True, doc="[kg/m^3]"),
     "region": Field("table", REQUIRED, spec=REGION),
     "packing": Field("str", "cubic", choices=("cubic", "fcc", "random")),
-    "spacing": Field("float", 1.0, positive=True), "seed": Field("int", 0),
+    "spacing": Field("float", 1.0, positive=True),
+    "seed": Field("int", 0),
     "jitter": Field("float", 0.0, nonnegative=True, doc="random site offset / pitch"),
     "velocity": Field("vec3", [0.0, 0.0, 0.0]),
 }
 PILLARS = {
-    "diameter": Field("float", REQUIRED, positive=True), "x": Field("float", REQUIRED),
-    "y": Field("floats", None), "count": Field("int", None, positive=True),
-    "gap": Field("float", None, positive=True), "height": Field("float", None, positive=True),
-    "z0": Field("float", 0.0), "water": Field("str", "impermeable", choices=("impermeable", "drag")),
+    "diameter": Field("float", REQUIRED, positive=True),
+    "x": Field("float", REQUIRED),
+    "y": Field("floats", None),
+    "count": Field("int", None, positive=True),
+    "gap": Field("float", None, positive=True),
+    "height": Field("float", None, positive=True),
+    "z0": Field("float", 0.0),
+    "water": Field("str", "impermeable", choices=("impermeable", "drag")),
 }
 DOMAIN = {
-    "length": Field("float", REQUIRED, positive=True), "width": Field("float", REQUIRED, positive=True),
+    "length": Field("float", REQUIRED, positive=True),
+    "width": Field("float", REQUIRED, positive=True),
     "height": Field("float", REQUIRED, positive=True),
     "walls": Field("strs", ["bed", "left", "right", "upstream", "downstream"], choices=WALL_NAMES),
 }
@@ -88,7 +112,8 @@ OBSERVE = {
     "deposit_bin": Field("float", 0.01, positive=True),
 }
 TOP = {
-    "title": Field("str", ""), "description": Field("str", ""),
+    "title": Field("str", ""),
+    "description": Field("str", ""),
     "precision": Field("str", "float32", choices=("float32", "float64")),
     "dt": Field("number_or_auto", "auto", positive=True),
     "dt_safety": Field("float", 0.1, positive=True),
@@ -97,12 +122,19 @@ TOP = {
     "output_interval": Field("float", None, positive=True),
     "output_stride": Field("int", None, positive=True),
     "chunk_frames": Field("int", 10, positive=True),
-    "gravity": Field("float", 9.81, nonnegative=True), "slope_deg": Field("float", 0.0),
+    "gravity": Field("float", 9.81, nonnegative=True),
+    "slope_deg": Field("float", 0.0),
     "domain": Field("table", REQUIRED, spec=DOMAIN),
     "pillars": Field("tables", [], spec=PILLARS),
     "particles": Field("tables", REQUIRED, spec=BLOCK),
-    "contact": Field("table", {}, spec={**{p: Field("table", None, spec=CONTACT) for p in PAIRS},
-                                         "no_tension": Field("bool", True)}),
+    "contact": Field(
+        "table",
+        {},
+        spec={
+            **{p: Field("table", None, spec=CONTACT) for p in PAIRS},
+            "no_tension": Field("bool", True),
+        },
+    ),
     "water": Field("table", None, spec=WATER_SPEC),
     "neighbor": Field("table", {}, spec=NEIGHBOR),
     "observe": Field("table", {}, spec=OBSERVE),
@@ -137,8 +169,9 @@ class Scene:
 
 
 def shipped_scenes() -> list[str]:
-    return sorted(p.name[:-5] for p in resources.files("jdem.scenes").iterdir()
-                  if p.name.endswith(".toml"))
+    return sorted(
+        p.name[:-5] for p in resources.files("jdem.scenes").iterdir() if p.name.endswith(".toml")
+    )
 
 
 def read_scene_text(name_or_path: str | Path | dict) -> tuple[str, str]:
@@ -152,8 +185,10 @@ def read_scene_text(name_or_path: str | Path | dict) -> tuple[str, str]:
         return path.stem, path.read_text()
     shipped = resources.files("jdem.scenes").joinpath(f"{name_or_path}.toml")
     if not shipped.is_file():
-        raise SceneError(f"scene {name_or_path!r}: no such file and no shipped scene of that name "
-                         f"(shipped: {', '.join(shipped_scenes())})")
+        raise SceneError(
+            f"scene {name_or_path!r}: no such file and no shipped scene of that name "
+            f"(shipped: {', '.join(shipped_scenes())})"
+        )
     return str(name_or_path), shipped.read_text()
 
 
@@ -195,8 +230,9 @@ def apply_overrides(raw: dict, overrides: dict) -> dict:
             where = ".".join(parts[: depth + 1])
             if isinstance(node, list):
                 if not part.isdigit() or int(part) >= len(node):
-                    raise SceneError(f"override {dotted}: {where} is not an index of a list of "
-                                     f"{len(node)}")
+                    raise SceneError(
+                        f"override {dotted}: {where} is not an index of a list of {len(node)}"
+                    )
                 node = node[int(part)]
             else:
                 node = node.setdefault(part, {})
@@ -238,39 +274,52 @@ def _pillars(cfg) -> tuple[Pillar, ...]:
             ys = pc["y"]
         elif pc["count"] is not None and pc["gap"] is not None:
             pitch = pc["diameter"] + pc["gap"]
-            ys = [dom["width"] / 2 + (k - (pc["count"] - 1) / 2) * pitch for k in range(pc["count"])]
+            ys = [
+                dom["width"] / 2 + (k - (pc["count"] - 1) / 2) * pitch for k in range(pc["count"])
+            ]
         else:
             raise SceneError(f"{path}: give either y = [...] or count and gap")
         height = pc["height"] if pc["height"] is not None else dom["height"]
         for y in ys:
             if not 0.0 < y < dom["width"]:
                 raise SceneError(f"{path}.y = {y!r}: outside the flume width 0..{dom['width']}")
-            out.append(Pillar(pc["x"], float(y), pc["z0"], pc["z0"] + height,
-                              pc["diameter"] / 2, pc["water"]))
+            out.append(
+                Pillar(
+                    pc["x"], float(y), pc["z0"], pc["z0"] + height, pc["diameter"] / 2, pc["water"]
+                )
+            )
     return tuple(out)
 
 
 def _planes(cfg) -> tuple[Plane, ...]:
     L, W, H = (cfg["domain"][k] for k in ("length", "width", "height"))
     table = {
-        "bed": ((0, 0, 0), (0, 0, 1)), "top": ((0, 0, H), (0, 0, -1)),
-        "left": ((0, 0, 0), (0, 1, 0)), "right": ((0, W, 0), (0, -1, 0)),
-        "upstream": ((0, 0, 0), (1, 0, 0)), "downstream": ((L, 0, 0), (-1, 0, 0)),
+        "bed": ((0, 0, 0), (0, 0, 1)),
+        "top": ((0, 0, H), (0, 0, -1)),
+        "left": ((0, 0, 0), (0, 1, 0)),
+        "right": ((0, W, 0), (0, -1, 0)),
+        "upstream": ((0, 0, 0), (1, 0, 0)),
+        "downstream": ((L, 0, 0), (-1, 0, 0)),
     }
     names = list(dict.fromkeys(cfg["domain"]["walls"]))
-    return tuple(Plane(n, tuple(map(float, table[n][0])), tuple(map(float, table[n][1])))
-                 for n in names)
+    return tuple(
+        Plane(n, tuple(map(float, table[n][0])), tuple(map(float, table[n][1]))) for n in names
+    )
 
 
 def _block_diameters(block, path, rng):
     if block["diameters"] is not None:
         counts = block["counts"]
         if counts is None or len(counts) != len(block["diameters"]):
-            raise SceneError(f"{path}.counts = {counts!r}: needs one count per diameter "
-                             f"({len(block['diameters'])})")
+            raise SceneError(
+                f"{path}.counts = {counts!r}: needs one count per diameter "
+                f"({len(block['diameters'])})"
+            )
         return np.repeat(block["diameters"], counts).astype(float)
     if block["count"] is None:
-        raise SceneError(f"{path}: give diameters + counts, diameter + count, or distribution + count")
+        raise SceneError(
+            f"{path}: give diameters + counts, diameter + count, or distribution + count"
+        )
     dist = block["distribution"]
     if block["diameter"] is not None:
         return np.full(block["count"], block["diameter"])
@@ -278,8 +327,10 @@ def _block_diameters(block, path, rng):
         raise SceneError(f"{path}: give diameter or distribution with count")
     if dist["type"] == "uniform":
         if dist["min"] is None or dist["max"] is None or dist["min"] > dist["max"]:
-            raise SceneError(f"{path}.distribution: uniform needs min <= max, got "
-                             f"{dist['min']!r}, {dist['max']!r}")
+            raise SceneError(
+                f"{path}.distribution: uniform needs min <= max, got "
+                f"{dist['min']!r}, {dist['max']!r}"
+            )
         return rng.uniform(dist["min"], dist["max"], block["count"])
     if dist["median"] is None:
         raise SceneError(f"{path}.distribution: lognormal needs median")
@@ -304,11 +355,14 @@ def _place_blocks(cfg):
                 x = packing.random_fill(d / 2, lo, hi, rng)
             else:
                 if block["spacing"] * (1 - 2 * block["jitter"]) < 1:
-                    raise SceneError(f"{path}.jitter = {block['jitter']!r}: with spacing "
-                                     f"{block['spacing']!r} neighbours could overlap; need "
-                                     f"spacing * (1 - 2 jitter) >= 1")
-                x = packing.lattice_fill(d / 2, lo, hi, block["packing"], block["spacing"],
-                                         block["jitter"], rng)
+                    raise SceneError(
+                        f"{path}.jitter = {block['jitter']!r}: with spacing "
+                        f"{block['spacing']!r} neighbours could overlap; need "
+                        f"spacing * (1 - 2 jitter) >= 1"
+                    )
+                x = packing.lattice_fill(
+                    d / 2, lo, hi, block["packing"], block["spacing"], block["jitter"], rng
+                )
         except packing.PackingError as err:
             raise SceneError(f"{path}.region = {block['region']}: the region {err}") from err
         rho = block["density"] or (2650.0 if block["kind"] == "gravel" else cfg_water_rho(cfg))
@@ -331,17 +385,23 @@ def _check_inside(x, r, planes, pillars):
         bad = np.nonzero(gap < r * (1 - OVERLAP_TOLERANCE))[0]
         if len(bad):
             i = bad[0]
-            raise SceneError(f"particle {i} at {np.round(x[i], 6).tolist()} (radius {r[i]:.4g} m) "
-                             f"is outside or through the {pl.name!r} wall (gap {gap[i]:.4g} m); "
-                             f"move its block's region inside the domain")
+            raise SceneError(
+                f"particle {i} at {np.round(x[i], 6).tolist()} (radius {r[i]:.4g} m) "
+                f"is outside or through the {pl.name!r} wall (gap {gap[i]:.4g} m); "
+                f"move its block's region inside the domain"
+            )
     for k, pi in enumerate(pillars):
         z = np.clip(x[:, 2], pi.z0, pi.z1)
-        dist = np.linalg.norm(x - np.stack([np.full_like(z, pi.x), np.full_like(z, pi.y), z], 1), axis=1)
+        dist = np.linalg.norm(
+            x - np.stack([np.full_like(z, pi.x), np.full_like(z, pi.y), z], 1), axis=1
+        )
         bad = np.nonzero(dist - pi.radius < r * (1 - OVERLAP_TOLERANCE))[0]
         if len(bad):
             i = bad[0]
-            raise SceneError(f"particle {i} at {np.round(x[i], 6).tolist()} overlaps pillar {k} at "
-                             f"x={pi.x}, y={pi.y:.4g}; move its block's region away from the dam")
+            raise SceneError(
+                f"particle {i} at {np.round(x[i], 6).tolist()} overlaps pillar {k} at "
+                f"x={pi.x}, y={pi.y:.4g}; move its block's region away from the dam"
+            )
 
 
 def _contact_params(cfg, has_gravel):
@@ -367,9 +427,16 @@ def _contact_params(cfg, has_gravel):
         c["zeta_t"] = c["zeta_n"] if c["zeta_t"] is None else c["zeta_t"]
         c["youngs"] = c["youngs"] or 0.0
         raw[pair] = c
-        out[pair] = ContactParams(kn=c["kn"], kt=c["kt"], zeta_n=c["zeta_n"], zeta_t=c["zeta_t"],
-                                  mu=c["mu"], mu_roll=c["rolling_friction"], youngs=c["youngs"],
-                                  poisson=c["poisson"])
+        out[pair] = ContactParams(
+            kn=c["kn"],
+            kt=c["kt"],
+            zeta_n=c["zeta_n"],
+            zeta_t=c["zeta_t"],
+            mu=c["mu"],
+            mu_roll=c["rolling_friction"],
+            youngs=c["youngs"],
+            poisson=c["poisson"],
+        )
     laws = {c["law"] for c in raw.values()}
     if len(laws) > 1:
         raise SceneError(f"contact: all pairs must use one law, got {sorted(laws)}")
@@ -407,7 +474,9 @@ def _limits(cfg, raw_contact, law, radius, kind, mass, centre, velocity, terms):
     """Every stability limit of the scene's laws (see jdem.stability)."""
     g = cfg["gravity"]
     dom = cfg["domain"]
-    drop = float(np.max(centre[:, 2])) + dom["length"] * abs(math.sin(math.radians(cfg["slope_deg"])))
+    drop = float(np.max(centre[:, 2])) + dom["length"] * abs(
+        math.sin(math.radians(cfg["slope_deg"]))
+    )
     v_scale = math.sqrt(2 * g * drop) + float(np.max(np.linalg.norm(velocity, axis=1), initial=0))
     v_scale = max(v_scale, 1e-3)
     limits = []
@@ -424,8 +493,15 @@ def _limits(cfg, raw_contact, law, radius, kind, mass, centre, velocity, terms):
         wet = ~gravel
         depth = float(np.ptp(centre[wet, 2]) + 2 * radius[wet].max())
         r_g = float(radius[gravel].max()) if gravel.any() else 0.0
-        limits += stability.water_limits(cfg["water"], float(radius[wet].min()),
-                                         float(mass[wet].min()), r_g, v_scale, depth, gravel.any())
+        limits += stability.water_limits(
+            cfg["water"],
+            float(radius[wet].min()),
+            float(mass[wet].min()),
+            r_g,
+            v_scale,
+            depth,
+            gravel.any(),
+        )
     return limits
 
 
@@ -434,15 +510,19 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
     radius, kind, centre, velocity, density = _place_blocks(cfg)
     ng, nw = int(np.sum(kind == GRAVEL)), int(np.sum(kind == WATER))
     if nw and cfg["water"] is None:
-        raise SceneError("water: a [water] table (eta_w, eta_g, s_E) is required for water particles")
+        raise SceneError(
+            "water: a [water] table (eta_w, eta_g, s_E) is required for water particles"
+        )
     planes, pillars = _planes(cfg), _pillars(cfg)
     _check_inside(centre, radius, planes, pillars)
     hit = packing.first_overlap(centre, radius, OVERLAP_TOLERANCE)
     if hit:
         i, j, q = hit
-        raise SceneError(f"particles {i} and {j} overlap by {q:.4g} m at start "
-                         f"(more than {OVERLAP_TOLERANCE:g} x the smallest radius); "
-                         f"check the particle blocks' regions and packing")
+        raise SceneError(
+            f"particles {i} and {j} overlap by {q:.4g} m at start "
+            f"(more than {OVERLAP_TOLERANCE:g} x the smallest radius); "
+            f"check the particle blocks' regions and packing"
+        )
     contact, raw_contact, law = _contact_params(cfg, ng > 0)
     terms = _terms(ng, nw, planes, pillars, raw_contact)
     mass = density * 4.0 / 3.0 * np.pi * radius**3
@@ -451,14 +531,18 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
     limit = stability.critical_dt(limits) if limits else stability.Limit("none", np.inf, "")
     if cfg["dt"] == "auto":
         if not np.isfinite(limit.dt):
-            raise SceneError("dt = 'auto': the scene has no contact law to set a time step; give dt")
+            raise SceneError(
+                "dt = 'auto': the scene has no contact law to set a time step; give dt"
+            )
         dt = cfg["dt_safety"] * limit.dt
     else:
         dt = cfg["dt"]
         if cfg["dt_check"] and dt > limit.dt:
-            raise SceneError(f"dt = {dt!r}: above the stable limit {limit.dt:.4g} s of the "
-                             f"{limit.term} contact ({limit.detail}); use dt <= {limit.dt:.4g} "
-                             f"or dt = \"auto\"")
+            raise SceneError(
+                f"dt = {dt!r}: above the stable limit {limit.dt:.4g} s of the "
+                f"{limit.term} contact ({limit.detail}); use dt <= {limit.dt:.4g} "
+                f'or dt = "auto"'
+            )
     if cfg["output_stride"] is not None:
         stride = cfg["output_stride"]
     else:
@@ -481,12 +565,21 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
     margin = 2 * 2 * float(radius.max())
     cell_list = {"on": True, "off": False, "auto": ng + nw > 2000}[nb["cell_list"]]
     system = System(
-        n_gravel=ng, n_water=nw, planes=planes, pillars=pillars, terms=terms, law=law,
+        n_gravel=ng,
+        n_water=nw,
+        planes=planes,
+        pillars=pillars,
+        terms=terms,
+        law=law,
         clip_tension=cfg["contact"]["no_tension"],
         domain_lo=(-margin, -margin, -margin),
         domain_hi=(dom["length"] + margin, dom["width"] + margin, dom["height"] + margin),
-        cutoffs=tuple(cutoffs), skin=skin, capacity_multiplier=nb["capacity_multiplier"],
-        cell_list=cell_list, stride=stride, chunk_frames=cfg["chunk_frames"],
+        cutoffs=tuple(cutoffs),
+        skin=skin,
+        capacity_multiplier=nb["capacity_multiplier"],
+        cell_list=cell_list,
+        stride=stride,
+        chunk_frames=cfg["chunk_frames"],
         precision=cfg["precision"],
     )
     theta = math.radians(cfg["slope_deg"])
@@ -496,11 +589,28 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
         w = cfg["water"]
         water = WaterParams(eta_w=w["eta_w"], eta_g=w["eta_g"], s_E=w["s_E"], rho_w=w["rho_w"])
     dtype = precision.dtype(cfg["precision"])
-    params = as_arrays(Params(dt=dt, gravity=np.array([g * math.sin(theta), 0.0, -g * math.cos(theta)]),
-                              contact=contact, water=water), dtype)
+    params = as_arrays(
+        Params(
+            dt=dt,
+            gravity=np.array([g * math.sin(theta), 0.0, -g * math.cos(theta)]),
+            contact=contact,
+            water=water,
+        ),
+        dtype,
+    )
     state = initial_state(system, centre, velocity, radius, mass, dtype)
-    return Scene(name=name, text=text, config=cfg, overrides=overrides, system=system,
-                 params=params, state=state, kind=kind, n_frames=n_frames, limit=limit)
+    return Scene(
+        name=name,
+        text=text,
+        config=cfg,
+        overrides=overrides,
+        system=system,
+        params=params,
+        state=state,
+        kind=kind,
+        n_frames=n_frames,
+        limit=limit,
+    )
 
 
 def initial_state(system: System, centre, velocity, radius, mass, dtype) -> State:
@@ -511,23 +621,37 @@ def initial_state(system: System, centre, velocity, radius, mass, dtype) -> Stat
     x = jnp.asarray(centre, dtype)
     fns = neighbors.neighbor_fns(system)
     nbrs = neighbors.allocate(fns, x, system)
-    slots = {"gg": (GRAVEL_GRAVEL, lambda: nbrs["gg"].idx.shape[1]),
-             "gw": (GRAVEL_WALL, lambda: len(system.planes)),
-             "gp": (GRAVEL_PILLAR, lambda: len(system.pillars))}
+    slots = {
+        "gg": (GRAVEL_GRAVEL, lambda: nbrs["gg"].idx.shape[1]),
+        "gw": (GRAVEL_WALL, lambda: len(system.planes)),
+        "gp": (GRAVEL_PILLAR, lambda: len(system.pillars)),
+    }
     suffixes = [s for s, term in (("", TANGENTIAL), (ROLL_SUFFIX, ROLLING)) if system.has(term)]
-    history = {key + suffix: jnp.zeros((ng, width(), 3), dtype)
-               for key, (term, width) in slots.items() if system.has(term) for suffix in suffixes}
+    history = {
+        key + suffix: jnp.zeros((ng, width(), 3), dtype)
+        for key, (term, width) in slots.items()
+        if system.has(term)
+        for suffix in suffixes
+    }
     rotation = system.has(ROTATION)
-    particles = Particles(radius=jnp.asarray(radius, dtype), mass=jnp.asarray(mass, dtype),
-                          inertia=jnp.asarray(0.4 * mass[:ng] * radius[:ng] ** 2, dtype))
+    particles = Particles(
+        radius=jnp.asarray(radius, dtype),
+        mass=jnp.asarray(mass, dtype),
+        inertia=jnp.asarray(0.4 * mass[:ng] * radius[:ng] ** 2, dtype),
+    )
     zeros = jnp.zeros_like(x)
     return State(
-        position=x, velocity=jnp.asarray(velocity, dtype), force=zeros,
+        position=x,
+        velocity=jnp.asarray(velocity, dtype),
+        force=zeros,
         omega=jnp.zeros((ng, 3), dtype) if rotation else None,
         torque=jnp.zeros((ng, 3), dtype) if rotation else None,
-        history=history, nbrs=nbrs,
+        history=history,
+        nbrs=nbrs,
         wall_force=jnp.zeros((len(system.planes), 3), dtype),
         pillar_force=jnp.zeros((len(system.pillars), 3), dtype),
         pressure=jnp.zeros((system.n_water,), dtype),
-        step=jnp.asarray(0, jnp.int32), health=healthy(), particles=particles,
+        step=jnp.asarray(0, jnp.int32),
+        health=healthy(),
+        particles=particles,
     )

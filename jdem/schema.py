@@ -70,8 +70,12 @@ def check_value(path: str, value, f: Field):
             _fail(path, value, "expected a list")
         if kind == "vec3" and len(value) != 3:
             _fail(path, value, "expected a list of 3 numbers [x, y, z]")
-        item = Field({"vec3": "float", "floats": "float", "ints": "int", "strs": "str"}[kind],
-                     positive=f.positive, nonnegative=f.nonnegative, choices=f.choices)
+        item = Field(
+            {"vec3": "float", "floats": "float", "ints": "int", "strs": "str"}[kind],
+            positive=f.positive,
+            nonnegative=f.nonnegative,
+            choices=f.choices,
+        )
         return [check_value(f"{path}[{i}]", v, item) for i, v in enumerate(value)]
     if kind == "table":
         if not isinstance(value, dict):

@@ -76,12 +76,22 @@ def gravel_limits(name, cp, law, m_eff, r_eff, v_scale, rotation):
         how = f"Hertz tangent stiffness at peak overlap {q:.3g} m"
     else:
         kn, kt, how = cp["kn"], cp["kt"], "linear spring"
-    out = [Limit(f"{name} normal", spring_limit(kn, m_eff, cp["zeta_n"]),
-                 f"{how}, k_n={kn:.4g} N/m, m*={m_eff:.4g} kg, zeta_n={cp['zeta_n']}")]
+    out = [
+        Limit(
+            f"{name} normal",
+            spring_limit(kn, m_eff, cp["zeta_n"]),
+            f"{how}, k_n={kn:.4g} N/m, m*={m_eff:.4g} kg, zeta_n={cp['zeta_n']}",
+        )
+    ]
     if kt > 0 and cp["mu"] > 0:
         m_t = m_eff * (ROTATION_MASS_FACTOR if rotation else 1.0)
-        out.append(Limit(f"{name} tangential", spring_limit(kt, m_t, cp["zeta_t"]),
-                         f"k_t={kt:.4g} N/m, m_t={m_t:.4g} kg, zeta_t={cp['zeta_t']}"))
+        out.append(
+            Limit(
+                f"{name} tangential",
+                spring_limit(kt, m_t, cp["zeta_t"]),
+                f"k_t={kt:.4g} N/m, m_t={m_t:.4g} kg, zeta_t={cp['zeta_t']}",
+            )
+        )
     return out
 
 
@@ -93,16 +103,31 @@ def water_limits(water, r_w, m_w, r_g_max, v_scale, depth, has_gravel):
     k = WATER_CONTACTS * water_stiffness(q, r_w, modulus)
     c = WATER_CONTACTS * water["eta_w"] * np.pi * r_w**2
     zeta = c / (2.0 * np.sqrt(k * m_w))
-    out = [Limit("water pressure", spring_limit(k, m_w, zeta),
-                 f"tangent stiffness {k:.4g} N/m at overlap {q:.3g} m x {WATER_CONTACTS:g} contacts, "
-                 f"s_E={water['s_E']:g}, m={m_w:.4g} kg")]
-    out.append(Limit("water damping", dashpot_limit(c, m_w),
-                     f"eta_w={water['eta_w']:g} N s/m^3 on {WATER_CONTACTS:g} contacts"))
+    out = [
+        Limit(
+            "water pressure",
+            spring_limit(k, m_w, zeta),
+            f"tangent stiffness {k:.4g} N/m at overlap {q:.3g} m x {WATER_CONTACTS:g} contacts, "
+            f"s_E={water['s_E']:g}, m={m_w:.4g} kg",
+        )
+    ]
+    out.append(
+        Limit(
+            "water damping",
+            dashpot_limit(c, m_w),
+            f"eta_w={water['eta_w']:g} N s/m^3 on {WATER_CONTACTS:g} contacts",
+        )
+    )
     if has_gravel:
         r_bar = 0.5 * (r_w + r_g_max)
         c_drag = water["eta_g"] * water["rho_w"] * np.pi * r_bar**2 * v_scale
-        out.append(Limit("water-gravel drag", dashpot_limit(WATER_CONTACTS * c_drag, m_w),
-                         f"eta_g={water['eta_g']:g} linearised at {v_scale:.3g} m/s"))
+        out.append(
+            Limit(
+                "water-gravel drag",
+                dashpot_limit(WATER_CONTACTS * c_drag, m_w),
+                f"eta_g={water['eta_g']:g} linearised at {v_scale:.3g} m/s",
+            )
+        )
     return out
 
 

@@ -10,7 +10,10 @@ import jax.numpy as jnp
 HEALTHY = 0
 NOT_FINITE = 1
 ESCAPED = 2
-HEALTH_REASONS = {NOT_FINITE: "a non-finite position or velocity (NaN/inf)", ESCAPED: "it left the domain"}
+HEALTH_REASONS = {
+    NOT_FINITE: "a non-finite position or velocity (NaN/inf)",
+    ESCAPED: "it left the domain",
+}
 
 
 def _pytree(cls):

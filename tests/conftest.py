@@ -25,11 +25,34 @@ GRAVEL_DENSITY = 2650.0
 """[kg/m^3]"""
 
 
-def make_gravel_scene(*, count=1, region=None, walls=(), size=(0.1, 0.1, 0.1), dt=1e-5,
-                      duration=None, n_steps=None, stride=1, gravity=0.0, slope_deg=0.0,
-                      kn=1e4, zeta=0.2, mu=0.0, rolling=0.0, wall=None, no_tension=True,
-                      skin=None, capacity=1.5, packing="cubic", spacing=1.0, seed=0,
-                      precision="float64", dt_check=True, pillars=(), diameter=GRAVEL_DIAMETER):
+def make_gravel_scene(
+    *,
+    count=1,
+    region=None,
+    walls=(),
+    size=(0.1, 0.1, 0.1),
+    dt=1e-5,
+    duration=None,
+    n_steps=None,
+    stride=1,
+    gravity=0.0,
+    slope_deg=0.0,
+    kn=1e4,
+    zeta=0.2,
+    mu=0.0,
+    rolling=0.0,
+    wall=None,
+    no_tension=True,
+    skin=None,
+    capacity=1.5,
+    packing="cubic",
+    spacing=1.0,
+    seed=0,
+    precision="float64",
+    dt_check=True,
+    pillars=(),
+    diameter=GRAVEL_DIAMETER,
+):
     """A gravel-only scene (jdem.Scene) from a few keywords.
 
     ``wall`` is an optional dict of gravel-wall values that differ from the gravel-gravel
@@ -39,21 +62,38 @@ def make_gravel_scene(*, count=1, region=None, walls=(), size=(0.1, 0.1, 0.1), d
         duration = (n_steps or stride) * dt
     if region is None:
         region = {"min": [0.0, 0.0, 0.0], "max": list(size)}
-    contact = {"gravel-gravel": {"kn": kn, "zeta_n": zeta, "mu": mu, "rolling_friction": rolling},
-               "no_tension": no_tension}
+    contact = {
+        "gravel-gravel": {"kn": kn, "zeta_n": zeta, "mu": mu, "rolling_friction": rolling},
+        "no_tension": no_tension,
+    }
     if wall is not None:
         contact["gravel-wall"] = {**contact["gravel-gravel"], **wall}
     neighbor = {"capacity_multiplier": capacity}
     if skin is not None:
         neighbor["skin"] = skin
     d = {
-        "duration": duration, "dt": dt, "output_stride": stride, "gravity": gravity,
-        "slope_deg": slope_deg, "precision": precision, "dt_check": dt_check,
+        "duration": duration,
+        "dt": dt,
+        "output_stride": stride,
+        "gravity": gravity,
+        "slope_deg": slope_deg,
+        "precision": precision,
+        "dt_check": dt_check,
         "domain": {"length": size[0], "width": size[1], "height": size[2], "walls": list(walls)},
-        "particles": [{"kind": "gravel", "diameter": diameter, "count": count,
-                       "density": GRAVEL_DENSITY, "region": copy.deepcopy(region),
-                       "packing": packing, "spacing": spacing, "seed": seed}],
-        "contact": contact, "neighbor": neighbor,
+        "particles": [
+            {
+                "kind": "gravel",
+                "diameter": diameter,
+                "count": count,
+                "density": GRAVEL_DENSITY,
+                "region": copy.deepcopy(region),
+                "packing": packing,
+                "spacing": spacing,
+                "seed": seed,
+            }
+        ],
+        "contact": contact,
+        "neighbor": neighbor,
     }
     if pillars:
         d["pillars"] = [dict(p) for p in pillars]
@@ -77,8 +117,7 @@ def restart_state(scene, position, velocity=None, omega=None):
     if bool(neighbors.overflowed(nbrs)):
         raise ValueError("restart_state: neighbour capacity too small for the new centres")
     zeros = jax.tree_util.tree_map(jnp.zeros_like, st.history)
-    st = st.replace(position=x, velocity=v, nbrs=nbrs, history=zeros,
-                    force=jnp.zeros_like(x))
+    st = st.replace(position=x, velocity=v, nbrs=nbrs, history=zeros, force=jnp.zeros_like(x))
     if st.omega is not None:
         w = jnp.zeros_like(st.omega) if omega is None else jnp.asarray(omega, dtype)
         st = st.replace(omega=w, torque=jnp.zeros_like(w))
@@ -93,7 +132,8 @@ def replace_contact(params, pair=None, **values):
     dtype = params.dt.dtype
     for name in contact if pair is None else (pair,):
         contact[name] = dataclasses.replace(
-            contact[name], **{k: jnp.asarray(v, dtype) for k, v in values.items()})
+            contact[name], **{k: jnp.asarray(v, dtype) for k, v in values.items()}
+        )
     return params.replace(contact=contact)
 
 

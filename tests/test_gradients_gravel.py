@@ -21,7 +21,8 @@ import jdem
 from jdem import integrate, neighbors
 
 pytestmark = pytest.mark.filterwarnings(
-    "ignore:scatter inputs have incompatible types:FutureWarning")
+    "ignore:scatter inputs have incompatible types:FutureWarning"
+)
 
 R = 0.005
 PAIRS = ("gravel-gravel", "gravel-wall")
@@ -32,12 +33,21 @@ FD_STEP = 1e-5  # relative step of the central differences
 @pytest.fixture(scope="module")
 def problem(make_gravel, restart_at):
     scene = make_gravel(
-        count=4, size=(0.06, 0.03, 0.03), region={"min": [0, 0, 0], "max": [0.06, 0.03, 0.01]},
-        walls=["bed", "downstream"], gravity=9.81, kn=1e3, zeta=0.2, mu=0.4,
-        wall={"kn": 2e3, "zeta_n": 0.3, "mu": 0.3}, dt=5e-5, stride=20, n_steps=400,
-        capacity=3.0)
-    x0 = [[0.026, 0.015, R], [0.0372, 0.0165, R], [0.0505, 0.0142, R + 3e-4],
-          [0.0440, 0.0046, R]]
+        count=4,
+        size=(0.06, 0.03, 0.03),
+        region={"min": [0, 0, 0], "max": [0.06, 0.03, 0.01]},
+        walls=["bed", "downstream"],
+        gravity=9.81,
+        kn=1e3,
+        zeta=0.2,
+        mu=0.4,
+        wall={"kn": 2e3, "zeta_n": 0.3, "mu": 0.3},
+        dt=5e-5,
+        stride=20,
+        n_steps=400,
+        capacity=3.0,
+    )
+    x0 = [[0.026, 0.015, R], [0.0372, 0.0165, R], [0.0505, 0.0142, R + 3e-4], [0.0440, 0.0046, R]]
     v0 = [[0.6, 0.02, 0.0], [0.1, 0, 0], [0.2, 0, 0.05], [0.8, 0.05, 0]]
     w0 = [[0, 0, 0.0], [0, -20, 0], [10, 0, 0], [0, 0, 5]]
     state = restart_at(scene, x0, v0, w0)
@@ -105,8 +115,10 @@ def test_run_exercises_contacts_friction_and_rebuilds(problem):
     # At least one neighbour rebuild after the chunk-start one: the list's reference
     # positions moved on.
     start = integrate.start_chunk(state, scene.params, scene.system)
-    moved = np.abs(np.asarray(final.nbrs["gg"].reference_position)
-                   - np.asarray(start.nbrs["gg"].reference_position)).max()
+    moved = np.abs(
+        np.asarray(final.nbrs["gg"].reference_position)
+        - np.asarray(start.nbrs["gg"].reference_position)
+    ).max()
     assert moved > 0.5 * scene.system.skin
 
 

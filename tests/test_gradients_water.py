@@ -14,14 +14,29 @@ import jdem.neighbors
 from jdem import observe
 
 SCENE = {
-    "precision": "float64", "dt": 2e-5, "dt_check": False, "duration": 0.03, "output_stride": 100,
+    "precision": "float64",
+    "dt": 2e-5,
+    "dt_check": False,
+    "duration": 0.03,
+    "output_stride": 100,
     "domain": {"length": 0.06, "width": 0.02, "height": 0.08},
     "particles": [
-        {"kind": "gravel", "diameter": 0.008, "count": 4, "density": 2650.0,
-         "region": {"min": [0.02, 0.0, 0.0], "max": [0.04, 0.02, 0.012]}},
-        {"kind": "water", "diameter": 0.006, "count": 18, "density": 1000.0,
-         "region": {"min": [0.015, 0.0, 0.013], "max": [0.045, 0.02, 0.03]},
-         "velocity": [0.3, 0.0, -0.5], "packing": "cubic"},
+        {
+            "kind": "gravel",
+            "diameter": 0.008,
+            "count": 4,
+            "density": 2650.0,
+            "region": {"min": [0.02, 0.0, 0.0], "max": [0.04, 0.02, 0.012]},
+        },
+        {
+            "kind": "water",
+            "diameter": 0.006,
+            "count": 18,
+            "density": 1000.0,
+            "region": {"min": [0.015, 0.0, 0.013], "max": [0.045, 0.02, 0.03]},
+            "velocity": [0.3, 0.0, -0.5],
+            "packing": "cubic",
+        },
     ],
     "contact": {"gravel-gravel": {"kn": 2e3, "zeta_n": 0.2, "mu": 0.4}},
     "water": {"eta_w": 5e3, "eta_g": 2.0, "s_E": 1e-3},

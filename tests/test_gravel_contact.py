@@ -22,7 +22,8 @@ from jdem.contact import gravel as gravel_law
 from jdem.system import GRAVEL_PILLAR, ROTATION, TANGENTIAL
 
 pytestmark = pytest.mark.filterwarnings(
-    "ignore:scatter inputs have incompatible types:FutureWarning")
+    "ignore:scatter inputs have incompatible types:FutureWarning"
+)
 
 R = 0.005  # sphere radius [m]
 KN = 1e4  # gravel-gravel normal stiffness [N/m]
@@ -36,6 +37,7 @@ ZETAS = (0.05, 0.2, 0.5)
 # --------------------------------------------------------------------------------------------
 # Closed forms (independent of jdem's own helpers, which are checked against them below)
 # --------------------------------------------------------------------------------------------
+
 
 def analytic_unclipped(zeta):
     """e = exp(-pi zeta / sqrt(1 - zeta^2)) and omega0 * t_c = pi / sqrt(1 - zeta^2)."""
@@ -73,7 +75,8 @@ def test_closed_forms_and_jdem_helpers():
         # (rel 1e-6: the helpers compute in JAX's default dtype, float32 unless x64 is on)
         assert float(gravel_law.restitution(zeta)) == pytest.approx(e, rel=1e-6)
         assert float(gravel_law.contact_duration(KN, 1.0, zeta)) == pytest.approx(
-            tc / math.sqrt(KN), rel=1e-6)
+            tc / math.sqrt(KN), rel=1e-6
+        )
     e0, t_end0, t_sep0 = analytic_clipped(1e-9)
     assert e0 == pytest.approx(1.0, abs=1e-8) and t_end0 == pytest.approx(math.pi, rel=1e-8)
 
@@ -81,6 +84,7 @@ def test_closed_forms_and_jdem_helpers():
 # --------------------------------------------------------------------------------------------
 # Normal impacts
 # --------------------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def impact(make_gravel, restart_at, with_contact):
@@ -95,9 +99,14 @@ def impact(make_gravel, restart_at, with_contact):
         if (target, clip) not in scenes:
             wall = target == "wall"
             scenes[target, clip] = make_gravel(
-                count=1 if wall else 2, walls=["bed"] if wall else [], kn=KN, zeta=0.2,
-                wall={"kn": KN_WALL}, no_tension=clip,
-                region={"min": [0.0, 0.0, 0.0], "max": [0.0202, 0.01, 0.01]})
+                count=1 if wall else 2,
+                walls=["bed"] if wall else [],
+                kn=KN,
+                zeta=0.2,
+                wall={"kn": KN_WALL},
+                no_tension=clip,
+                region={"min": [0.0, 0.0, 0.0], "max": [0.0202, 0.01, 0.01]},
+            )
         return scenes[target, clip]
 
     @functools.cache
@@ -122,7 +131,8 @@ def run_impact(scene, restart_at, with_contact, target, zeta, steps_per_contact)
     e_lin, wtc = analytic_unclipped(zeta)
     dt = wtc / omega0 / steps_per_contact
     params = with_contact(scene.params, zeta_n=zeta, zeta_t=zeta).replace(
-        dt=jnp.asarray(dt, scene.params.dt.dtype))
+        dt=jnp.asarray(dt, scene.params.dt.dtype)
+    )
     gap = 20.5 * V0 * dt  # contact starts between steps 20 and 21
     if wall:
         x = [[0.05, 0.05, R + gap]]
@@ -152,8 +162,12 @@ def run_impact(scene, restart_at, with_contact, target, zeta, steps_per_contact)
     changed = np.nonzero(np.abs(np.diff(vn)) > 0)[0]
     force_duration = (changed[-1] - changed[0]) * dt
     out = {
-        "e": -vn[-1] / V0, "overlap_duration": t_stop - t_start, "force_duration": force_duration,
-        "e_lin": e_lin, "tc": wtc / omega0, "dt": dt,
+        "e": -vn[-1] / V0,
+        "overlap_duration": t_stop - t_start,
+        "force_duration": force_duration,
+        "e_lin": e_lin,
+        "tc": wtc / omega0,
+        "dt": dt,
     }
     e_clip, t_end, t_sep = analytic_clipped(zeta)
     out.update(e_clip=e_clip, t_end=t_end / omega0, t_sep=t_sep / omega0)
@@ -211,6 +225,7 @@ def test_restitution_error_is_first_order_in_dt(impact):
 # Tangential history across neighbour-list rebuilds
 # --------------------------------------------------------------------------------------------
 
+
 def test_remap_history_by_partner():
     """remap_history moves each contact's displacement to its partner's new slot."""
     pad = 5
@@ -247,12 +262,22 @@ def history_run(make_scene, restart_at, skin):
     width = 4 * R - 3 * HIST_S
     # The lattice start (three spheres in a row along x, 10 um apart) gives every row a
     # neighbour, so the lists get slots (capacity 3 x occupancy) for the restart below.
-    scene = make_scene(count=3, walls=["left", "right"], size=(0.1, width, 0.05),
-                       region={"min": [0, 0, 0], "max": [0.1, width, 0.05]},
-                       kn=KN, zeta=0.4, mu=0.5, skin=skin, capacity=3.0)
-    x0 = [[0.0222, R + 1e-6, 0.02 + 2 * R + 5e-5],  # C
-          [0.02, width - (R - HIST_S), 0.02],  # B
-          [0.02, R - HIST_S, 0.02]]  # A
+    scene = make_scene(
+        count=3,
+        walls=["left", "right"],
+        size=(0.1, width, 0.05),
+        region={"min": [0, 0, 0], "max": [0.1, width, 0.05]},
+        kn=KN,
+        zeta=0.4,
+        mu=0.5,
+        skin=skin,
+        capacity=3.0,
+    )
+    x0 = [
+        [0.0222, R + 1e-6, 0.02 + 2 * R + 5e-5],  # C
+        [0.02, width - (R - HIST_S), 0.02],  # B
+        [0.02, R - HIST_S, 0.02],
+    ]  # A
     v0 = [[-2.0, 0, 0], [0, 0, 0], [0.05, 0, 0]]
     state = restart_at(scene, x0, v0)
     step = jdem.make_step(scene.system)
@@ -264,8 +289,14 @@ def history_run(make_scene, restart_at, skin):
             s = step(s, params)
             row = s.nbrs["gg"].idx[2]
             h_ab = jnp.sum(jnp.where((row == 1)[:, None], s.history["gg"][2], 0.0), 0)
-            return s, (s.position, s.velocity, s.omega, h_ab, row,
-                       s.nbrs["gg"].reference_position[2])
+            return s, (
+                s.position,
+                s.velocity,
+                s.omega,
+                h_ab,
+                row,
+                s.nbrs["gg"].reference_position[2],
+            )
 
         return jax.lax.scan(body, state, None, length=HIST_STEPS)
 
@@ -333,6 +364,7 @@ def test_history_run_slides_then_sticks(history_runs):
 # What a scene compiles
 # --------------------------------------------------------------------------------------------
 
+
 def _count_eqns(jaxpr):
     n = 0
     for eqn in jaxpr.eqns:
@@ -350,8 +382,13 @@ def _step_size(scene):
 def test_no_pillar_term_without_pillars(make_gravel):
     box = {"min": [0.0, 0.0, 0.0], "max": [0.03, 0.03, 0.03]}
     plain = make_gravel(count=4, walls=["bed"], region=box, mu=0.5)
-    pillar = make_gravel(count=4, walls=["bed"], region=box, mu=0.5,
-                         pillars=[{"diameter": 0.01, "x": 0.08, "y": [0.05]}])
+    pillar = make_gravel(
+        count=4,
+        walls=["bed"],
+        region=box,
+        mu=0.5,
+        pillars=[{"diameter": 0.01, "x": 0.08, "y": [0.05]}],
+    )
     assert GRAVEL_PILLAR not in plain.system.terms and not plain.system.pillars
     assert GRAVEL_PILLAR in pillar.system.terms
     assert "gp" not in plain.state.history and "gp" in pillar.state.history
@@ -379,11 +416,22 @@ def test_reloaded_scene_reuses_the_compiled_rollout(make_gravel):
 
 def test_reloaded_scene_with_cell_lists_keeps_its_treedef():
     """The same with jax-md cell lists, whose allocation makes a new cell-list closure."""
-    d = {"duration": 0.001, "dt": 1e-5, "gravity": 0.0,
-         "domain": {"length": 0.2, "width": 0.2, "height": 0.2, "walls": []},
-         "particles": [{"kind": "gravel", "diameter": 0.01, "count": 27,
-                        "region": {"min": [0.0, 0.0, 0.0], "max": [0.2, 0.2, 0.2]}}],
-         "contact": {"gravel-gravel": {"kn": 1e4, "mu": 0.3}}, "neighbor": {"cell_list": "on"}}
+    d = {
+        "duration": 0.001,
+        "dt": 1e-5,
+        "gravity": 0.0,
+        "domain": {"length": 0.2, "width": 0.2, "height": 0.2, "walls": []},
+        "particles": [
+            {
+                "kind": "gravel",
+                "diameter": 0.01,
+                "count": 27,
+                "region": {"min": [0.0, 0.0, 0.0], "max": [0.2, 0.2, 0.2]},
+            }
+        ],
+        "contact": {"gravel-gravel": {"kn": 1e4, "mu": 0.3}},
+        "neighbor": {"cell_list": "on"},
+    }
     first, again = jdem.load_scene(d), jdem.load_scene(d)
     assert first.state.nbrs["gg"].cell_list_fn is not None  # cell lists really in use
     assert jax.tree_util.tree_structure(first.state) == jax.tree_util.tree_structure(again.state)
@@ -393,9 +441,13 @@ def test_reloaded_scene_with_cell_lists_keeps_its_treedef():
 # Precision
 # --------------------------------------------------------------------------------------------
 
+
 def _float_leaves(tree):
-    return [x for x in jax.tree_util.tree_leaves(tree)
-            if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)]
+    return [
+        x
+        for x in jax.tree_util.tree_leaves(tree)
+        if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)
+    ]
 
 
 PREC_DT = 1e-5  # [s], t_c / 84
@@ -404,8 +456,17 @@ PREC_DT = 1e-5  # [s], t_c / 84
 def _pair_bounce(make_scene, precision):
     """Two frictional spheres colliding obliquely; returns (scene, final, frames)."""
     region = {"min": [0.02, 0.04, 0.04], "max": [0.0402 + 2 * R, 0.06, 0.06]}
-    scene = make_scene(count=2, region=region, kn=KN, zeta=0.2, mu=0.3, dt=PREC_DT, stride=10,
-                       n_steps=300, precision=precision)
+    scene = make_scene(
+        count=2,
+        region=region,
+        kn=KN,
+        zeta=0.2,
+        mu=0.3,
+        dt=PREC_DT,
+        stride=10,
+        n_steps=300,
+        precision=precision,
+    )
     v = jnp.asarray([[0.1, 0.02, 0.0], [-0.1, 0.0, 0.0]], scene.state.position.dtype)
     state = scene.state.replace(velocity=v)
     final, frames = jdem.compiled_rollout(scene.system, scene.n_frames)(state, scene.params)
@@ -415,8 +476,10 @@ def _pair_bounce(make_scene, precision):
 def test_float32_and_float64_both_run(make_gravel):
     s64, f64, fr64 = _pair_bounce(make_gravel, "float64")  # enables x64 for the process
     s32, f32, fr32 = _pair_bounce(make_gravel, "float32")  # ...which must not leak into float32
-    for scene, final, frames, dtype in ((s64, f64, fr64, jnp.float64),
-                                        (s32, f32, fr32, jnp.float32)):
+    for scene, final, frames, dtype in (
+        (s64, f64, fr64, jnp.float64),
+        (s32, f32, fr32, jnp.float32),
+    ):
         assert scene.state.position.dtype == dtype
         assert frames.position.dtype == dtype and frames.velocity.dtype == dtype
         for leaf in _float_leaves((final, frames)) + _float_leaves(scene.params):

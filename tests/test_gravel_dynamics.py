@@ -18,7 +18,8 @@ from jdem import neighbors
 from jdem.system import ROLLING, ROTATION, TANGENTIAL
 
 pytestmark = pytest.mark.filterwarnings(
-    "ignore:scatter inputs have incompatible types:FutureWarning")
+    "ignore:scatter inputs have incompatible types:FutureWarning"
+)
 
 R = 0.005  # sphere radius [m]
 G = 9.81  # [m/s^2]
@@ -52,17 +53,29 @@ def incline(make_gravel):
     base = []
 
     def make(slope, mu, rolling=0.0):
-        return make_gravel(count=1, walls=["bed"], size=(0.2, 0.05, 0.05),
-                            region={"min": [0.02, 0.02, 0.0], "max": [0.0302, 0.0302, 0.0102]},
-                            gravity=G, slope_deg=slope, kn=KN, zeta=0.3, mu=mu, rolling=rolling,
-                            dt=INCLINE_DT, stride=25, n_steps=INCLINE_STEPS)
+        return make_gravel(
+            count=1,
+            walls=["bed"],
+            size=(0.2, 0.05, 0.05),
+            region={"min": [0.02, 0.02, 0.0], "max": [0.0302, 0.0302, 0.0102]},
+            gravity=G,
+            slope_deg=slope,
+            kn=KN,
+            zeta=0.3,
+            mu=mu,
+            rolling=rolling,
+            dt=INCLINE_DT,
+            stride=25,
+            n_steps=INCLINE_STEPS,
+        )
 
     def run(slope, mu, rolling=0.0):
         key = (slope, mu, rolling)
         if key not in cache:
             scene = make(slope, mu, rolling)
-            np.testing.assert_allclose(np.asarray(scene.params.gravity), _gravity(slope),
-                                       rtol=1e-14, atol=1e-14)
+            np.testing.assert_allclose(
+                np.asarray(scene.params.gravity), _gravity(slope), rtol=1e-14, atol=1e-14
+            )
             # Reuse the state (hence the compiled rollout) of the first scene of this system;
             # slope and friction live in params.
             owner = next((b for b in base if b.system == scene.system), None)
@@ -74,12 +87,16 @@ def incline(make_gravel):
             # Start at the static normal overlap m g cos(theta) / k_n, at rest.
             x0 = np.array([[0.025, 0.025, R - m * G * math.cos(th) / KN]])
             state = owner.state.replace(position=jnp.asarray(x0))
-            final, frames = jdem.compiled_rollout(owner.system, scene.n_frames)(state,
-                                                                                 scene.params)
+            final, frames = jdem.compiled_rollout(owner.system, scene.n_frames)(state, scene.params)
             t = np.asarray(frames.time)
             pos = np.asarray(frames.position)[:, 0]
-            cache[key] = (scene, t, pos - x0[0], np.asarray(frames.velocity)[:, 0],
-                          np.asarray(frames.omega)[:, 0])
+            cache[key] = (
+                scene,
+                t,
+                pos - x0[0],
+                np.asarray(frames.velocity)[:, 0],
+                np.asarray(frames.omega)[:, 0],
+            )
         return cache[key]
 
     return run
@@ -94,8 +111,7 @@ def test_rolls_without_slipping(incline):
     scene, t, x, v, w = incline(20.0, 0.5)
     assert TANGENTIAL in scene.system.terms and ROTATION in scene.system.terms
     th = math.radians(20.0)
-    assert _fit_acceleration(t, x[:, 0], 0.01) == pytest.approx(5 / 7 * G * math.sin(th),
-                                                                rel=0.01)
+    assert _fit_acceleration(t, x[:, 0], 0.01) == pytest.approx(5 / 7 * G * math.sin(th), rel=0.01)
     # No slip: contact-point speed v_x - omega_y r is ~0 (1e-3 of v), it stays on the bed
     # and does not drift sideways.
     late = t > 0.01
@@ -168,10 +184,19 @@ def clamped(make_gravel):
     def run(mu):
         if mu not in cache:
             scene = make_gravel(
-                count=1, walls=["bed", "top"], size=(0.2, 0.05, 2 * R - 2 * CLAMP),
+                count=1,
+                walls=["bed", "top"],
+                size=(0.2, 0.05, 2 * R - 2 * CLAMP),
                 region={"min": [0.02, 0.02, 0.0], "max": [0.0302, 0.0302, 2 * R]},
-                gravity=G, slope_deg=CLAMP_SLOPE, kn=KN, zeta=0.3, mu=mu, dt=INCLINE_DT,
-                stride=50, n_steps=5000)
+                gravity=G,
+                slope_deg=CLAMP_SLOPE,
+                kn=KN,
+                zeta=0.3,
+                mu=mu,
+                dt=INCLINE_DT,
+                stride=50,
+                n_steps=5000,
+            )
             owner = base[0] if base else scene
             base.append(owner)
             m = float(scene.state.particles.mass[0])
@@ -179,11 +204,15 @@ def clamped(make_gravel):
             # Normal equilibrium: bed overlap - lid overlap = m g cos / k_n.
             x0 = np.array([[0.025, 0.025, R - CLAMP - m * G * math.cos(th) / (2 * KN)]])
             state = owner.state.replace(position=jnp.asarray(x0))
-            final, frames = jdem.compiled_rollout(owner.system, scene.n_frames)(state,
-                                                                                 scene.params)
-            cache[mu] = (m, np.asarray(frames.time), np.asarray(frames.position)[:, 0] - x0[0],
-                         np.asarray(frames.velocity)[:, 0], np.asarray(frames.omega)[:, 0],
-                         np.asarray(frames.wall_force))
+            final, frames = jdem.compiled_rollout(owner.system, scene.n_frames)(state, scene.params)
+            cache[mu] = (
+                m,
+                np.asarray(frames.time),
+                np.asarray(frames.position)[:, 0] - x0[0],
+                np.asarray(frames.velocity)[:, 0],
+                np.asarray(frames.omega)[:, 0],
+                np.asarray(frames.wall_force),
+            )
         return cache[mu]
 
     return run
@@ -229,6 +258,7 @@ def test_clamped_sphere_sliding(clamped):
 # Conservation laws
 # --------------------------------------------------------------------------------------------
 
+
 def test_momentum_of_an_isolated_cluster(make_gravel, restart_at):
     """8 spheres, no walls or gravity, friction and rotation on, converging with random spins.
 
@@ -236,16 +266,26 @@ def test_momentum_of_an_isolated_cluster(make_gravel, restart_at):
     is zero up to the summation round-off: momentum must hold to 1e-12 of sum |m v|
     (measured 2e-16) over 2000 steps with many frictional contacts.
     """
-    scene = make_gravel(count=8, region={"min": [0.035] * 3, "max": [0.0605] * 3},
-                         spacing=1.05, kn=KN, zeta=0.1, mu=0.5, dt=2e-5, stride=10,
-                         n_steps=2000, capacity=3.0)
+    scene = make_gravel(
+        count=8,
+        region={"min": [0.035] * 3, "max": [0.0605] * 3},
+        spacing=1.05,
+        kn=KN,
+        zeta=0.1,
+        mu=0.5,
+        dt=2e-5,
+        stride=10,
+        n_steps=2000,
+        capacity=3.0,
+    )
     assert {TANGENTIAL, ROTATION} <= scene.system.terms and not scene.system.planes
     rng = np.random.default_rng(1)
     x = np.asarray(scene.state.position)
     v = -(x - x.mean(0)) * 20.0 + rng.normal(0, 0.05, x.shape)
     w = rng.normal(0, 20.0, x.shape)
     final, frames = jdem.compiled_rollout(scene.system, scene.n_frames)(
-        restart_at(scene, x, v, w), scene.params)
+        restart_at(scene, x, v, w), scene.params
+    )
     assert not bool(neighbors.overflowed(final.nbrs))
     m = np.asarray(scene.state.particles.mass)
     vel, pos = np.asarray(frames.velocity), np.asarray(frames.position)
@@ -273,16 +313,27 @@ def test_energy_of_an_undamped_gas_in_a_box(make_gravel, restart_at):
     m0 = 2650.0 * math.pi / 6 * (2 * R) ** 3
     tc = math.pi / math.sqrt(KN / (m0 / 2))
     dt = tc / 50
-    scene = make_gravel(count=12, size=(box,) * 3, packing="random", seed=3,
-                         walls=["bed", "left", "right", "upstream", "downstream", "top"],
-                         kn=KN, zeta=0.0, mu=0.0, dt=dt, stride=10, n_steps=10_000,
-                         capacity=3.0)
+    scene = make_gravel(
+        count=12,
+        size=(box,) * 3,
+        packing="random",
+        seed=3,
+        walls=["bed", "left", "right", "upstream", "downstream", "top"],
+        kn=KN,
+        zeta=0.0,
+        mu=0.0,
+        dt=dt,
+        stride=10,
+        n_steps=10_000,
+        capacity=3.0,
+    )
     assert TANGENTIAL not in scene.system.terms
     rng = np.random.default_rng(2)
     x = np.asarray(scene.state.position)
     v = rng.normal(0, 0.3, x.shape)
     final, frames = jdem.compiled_rollout(scene.system, scene.n_frames)(
-        restart_at(scene, x, v), scene.params)
+        restart_at(scene, x, v), scene.params
+    )
     assert not bool(neighbors.overflowed(final.nbrs))
     m = np.asarray(scene.state.particles.mass)
     pos, vel = np.asarray(frames.position), np.asarray(frames.velocity)
@@ -302,6 +353,7 @@ def test_energy_of_an_undamped_gas_in_a_box(make_gravel, restart_at):
 # A settled pile
 # --------------------------------------------------------------------------------------------
 
+
 def test_settled_pile_weight_on_walls(make_gravel, restart_at):
     """36 spheres dropped into an open box (5 walls) settle; the walls carry their weight.
 
@@ -310,16 +362,27 @@ def test_settled_pile_weight_on_walls(make_gravel, restart_at):
     centre-of-mass acceleration; measured < 1e-5 after 0.45 s at zeta_n = 0.7.
     """
     box = 0.035
-    scene = make_gravel(count=36, size=(box, box, 0.1),
-                         region={"min": [0, 0, 0], "max": [box, box, 0.1]}, spacing=1.15,
-                         walls=["bed", "left", "right", "upstream", "downstream"], gravity=G,
-                         kn=KN, zeta=0.7, mu=0.5, dt=5e-5, stride=450, n_steps=9000,
-                         capacity=3.0)
+    scene = make_gravel(
+        count=36,
+        size=(box, box, 0.1),
+        region={"min": [0, 0, 0], "max": [box, box, 0.1]},
+        spacing=1.15,
+        walls=["bed", "left", "right", "upstream", "downstream"],
+        gravity=G,
+        kn=KN,
+        zeta=0.7,
+        mu=0.5,
+        dt=5e-5,
+        stride=450,
+        n_steps=9000,
+        capacity=3.0,
+    )
     rng = np.random.default_rng(0)
     x = np.asarray(scene.state.position).copy()
     x[:, :2] += rng.uniform(-0.07, 0.07, (36, 2)) * 2 * R  # break the lattice's columns
     final, frames = jdem.compiled_rollout(scene.system, scene.n_frames)(
-        restart_at(scene, x), scene.params)
+        restart_at(scene, x), scene.params
+    )
     assert not bool(neighbors.overflowed(final.nbrs))
     m = np.asarray(scene.state.particles.mass)
     weight = m.sum() * G

@@ -12,10 +12,18 @@ import jdem
 from jdem import forces, system
 
 BOX = {"length": 0.05, "width": 0.03, "height": 0.05}
-GRAVEL = {"kind": "gravel", "diameter": 0.006, "count": 8,
-          "region": {"min": [0.0, 0.0, 0.0], "max": [0.05, 0.03, 0.01]}}
-WATER = {"kind": "water", "diameter": 0.006, "count": 8,
-         "region": {"min": [0.0, 0.0, 0.02], "max": [0.05, 0.03, 0.03]}}
+GRAVEL = {
+    "kind": "gravel",
+    "diameter": 0.006,
+    "count": 8,
+    "region": {"min": [0.0, 0.0, 0.0], "max": [0.05, 0.03, 0.01]},
+}
+WATER = {
+    "kind": "water",
+    "diameter": 0.006,
+    "count": 8,
+    "region": {"min": [0.0, 0.0, 0.02], "max": [0.05, 0.03, 0.03]},
+}
 CONTACT = {"gravel-gravel": {"kn": 1e4, "mu": 0.5}}
 WATER_PARAMS = {"eta_w": 1e3, "eta_g": 1.0, "s_E": 0.01}
 
@@ -35,19 +43,26 @@ def _forbid(monkeypatch, names):
 
 @pytest.fixture(scope="module")
 def gravel_scene():
-    return jdem.load_scene({"duration": 0.01, "domain": BOX, "particles": [GRAVEL],
-                            "contact": CONTACT})
+    return jdem.load_scene(
+        {"duration": 0.01, "domain": BOX, "particles": [GRAVEL], "contact": CONTACT}
+    )
 
 
 @pytest.fixture(scope="module")
 def water_scene():
-    return jdem.load_scene({"duration": 0.01, "domain": BOX, "particles": [WATER],
-                            "water": WATER_PARAMS})
+    return jdem.load_scene(
+        {"duration": 0.01, "domain": BOX, "particles": [WATER], "water": WATER_PARAMS}
+    )
 
 
 def test_gravel_only_scene_selects_no_water_term(gravel_scene):
-    water_terms = {system.WATER_WATER, system.WATER_WALL, system.WATER_PILLAR,
-                   system.WATER_PILLAR_DRAG, system.WATER_GRAVEL}
+    water_terms = {
+        system.WATER_WATER,
+        system.WATER_WALL,
+        system.WATER_PILLAR,
+        system.WATER_PILLAR_DRAG,
+        system.WATER_GRAVEL,
+    }
     assert not gravel_scene.system.terms & water_terms
     assert gravel_scene.system.lists == ("gg",)
     assert gravel_scene.params.water is None
@@ -62,8 +77,15 @@ def test_gravel_only_step_traces_no_water_code(gravel_scene, monkeypatch):
 def test_water_only_scene_has_no_rotation_history_or_gravel_term(water_scene):
     s = water_scene
     assert s.state.omega is None and s.state.torque is None and s.state.history == {}
-    gravel_terms = {system.GRAVEL_GRAVEL, system.GRAVEL_WALL, system.GRAVEL_PILLAR,
-                    system.TANGENTIAL, system.ROTATION, system.ROLLING, system.WATER_GRAVEL}
+    gravel_terms = {
+        system.GRAVEL_GRAVEL,
+        system.GRAVEL_WALL,
+        system.GRAVEL_PILLAR,
+        system.TANGENTIAL,
+        system.ROTATION,
+        system.ROLLING,
+        system.WATER_GRAVEL,
+    }
     assert not s.system.terms & gravel_terms
     assert s.system.lists == ("ww",)
 
@@ -75,7 +97,14 @@ def test_water_only_step_traces_no_gravel_code(water_scene, monkeypatch):
 
 
 def test_mixed_scene_traces_both(gravel_scene):
-    mixed = jdem.load_scene({"duration": 0.01, "domain": BOX, "particles": [GRAVEL, WATER],
-                             "contact": CONTACT, "water": WATER_PARAMS})
+    mixed = jdem.load_scene(
+        {
+            "duration": 0.01,
+            "domain": BOX,
+            "particles": [GRAVEL, WATER],
+            "contact": CONTACT,
+            "water": WATER_PARAMS,
+        }
+    )
     assert {system.WATER_GRAVEL, system.WATER_WATER, system.GRAVEL_GRAVEL} <= mixed.system.terms
     assert len(_jaxpr_text(mixed)) > len(_jaxpr_text(gravel_scene))

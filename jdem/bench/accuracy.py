@@ -7,7 +7,7 @@ reference (RMS over the common frames, normalised by the reference's range; the 
 Writes JSON and a Pareto figure (error against wall time).
 
 Example (what docs/PERFORMANCE.md reports):
-  jdem bench accuracy --duration 0.3 --s-e 1,0.1,0.01,0.001,0.0001 --dt-factors 1,2,4 --out bench/accuracy
+  jdem bench accuracy --duration 0.3 --s-e 1,0.1,0.01,0.001,0.0001 --dt-factors 1,2,4
 """
 
 from __future__ import annotations
@@ -35,10 +35,15 @@ def one_run(scene_name, overrides, workdir):
     except SimulationError as err:
         return {"overrides": overrides, "dt": scene.dt, "failed": str(err)}
     prof = read_frames(path)["profiles"]
-    return {"overrides": overrides, "dt": scene.dt, "limit": float(scene.limit.dt),
-            "limit_term": scene.limit.term,
-            "wall_s": result.wall_seconds - result.compile_seconds,
-            "compile_s": result.compile_seconds, "profiles": prof}
+    return {
+        "overrides": overrides,
+        "dt": scene.dt,
+        "limit": float(scene.limit.dt),
+        "limit_term": scene.limit.term,
+        "wall_s": result.wall_seconds - result.compile_seconds,
+        "compile_s": result.compile_seconds,
+        "profiles": prof,
+    }
 
 
 def profile_errors(prof, ref) -> dict:
@@ -64,15 +69,21 @@ def pareto_figure(rows, path):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for ax, key, label in ((axes[0], "captured_fraction", "captured fraction error [-]"),
-                           (axes[1], "water_front", "water front RMS error [m]")):
+    for ax, key, label in (
+        (axes[0], "captured_fraction", "captured fraction error [-]"),
+        (axes[1], "water_front", "water front RMS error [m]"),
+    ):
         for r in rows:
             if "errors" not in r or key not in r["errors"]:
                 continue
             o = r["overrides"]
             marker = "o" if o.get("precision", "float32") == "float32" else "s"
-            ax.loglog(r["wall_s"], max(r["errors"][key], 1e-12), marker,
-                      label=f"s_E={o['water.s_E']:g}, dt x{r['dt_factor']:g}, {o['precision'][-2:]}")
+            ax.loglog(
+                r["wall_s"],
+                max(r["errors"][key], 1e-12),
+                marker,
+                label=f"s_E={o['water.s_E']:g}, dt x{r['dt_factor']:g}, {o['precision'][-2:]}",
+            )
         ax.set(xlabel="wall time after compile [s]", ylabel=label)
     axes[1].legend(fontsize=6, ncol=2)
     fig.tight_layout()
@@ -81,14 +92,20 @@ def pareto_figure(rows, path):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="jdem bench accuracy", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="jdem bench accuracy",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--scene", default="sabo_dam_seed")
     ap.add_argument("--duration", type=float, default=0.3, help="simulated time [s]")
     ap.add_argument("--s-e", default="1,0.1,0.01,0.001,0.0001", help="s_E values of the sweep")
     ap.add_argument("--ref-s-e", type=float, default=None, help="reference s_E (default: max)")
-    ap.add_argument("--dt-factors", default="1,2,4",
-                    help="dt = auto dt x factor (factor 1 is the default dt_safety 0.1)")
+    ap.add_argument(
+        "--dt-factors",
+        default="1,2,4",
+        help="dt = auto dt x factor (factor 1 is the default dt_safety 0.1)",
+    )
     ap.add_argument("--ref-dt-factor", type=float, default=0.5)
     ap.add_argument("--precisions", default="float32,float64")
     ap.add_argument("--out", default="bench/accuracy", help="output folder")
@@ -100,8 +117,12 @@ def main(argv=None):
     base = {"duration": args.duration, "output_interval": 0.01}
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        ref_cfg = {**base, "water.s_E": ref_s, "precision": "float64",
-                   "dt_safety": 0.1 * args.ref_dt_factor}
+        ref_cfg = {
+            **base,
+            "water.s_E": ref_s,
+            "precision": "float64",
+            "dt_safety": 0.1 * args.ref_dt_factor,
+        }
         ref = one_run(args.scene, ref_cfg, tmp)
         if "failed" in ref:
             raise SystemExit(f"reference run failed: {ref['failed']}")
@@ -109,18 +130,29 @@ def main(argv=None):
         for prec in args.precisions.split(","):
             for s_e in s_values:
                 for factor in (float(f) for f in args.dt_factors.split(",")):
-                    cfg = {**base, "water.s_E": s_e, "precision": prec, "dt_safety": 0.1 * factor,
-                           "dt_check": False}
+                    cfg = {
+                        **base,
+                        "water.s_E": s_e,
+                        "precision": prec,
+                        "dt_safety": 0.1 * factor,
+                        "dt_check": False,
+                    }
                     r = one_run(args.scene, cfg, tmp)
                     r["dt_factor"] = factor
                     if "profiles" in r:
                         r["errors"] = profile_errors(r.pop("profiles"), ref["profiles"])
                     rows.append(r)
-                    print(json.dumps({k: v for k, v in r.items() if k != "overrides"}
-                                     | {"s_E": s_e, "precision": prec}, default=float))
+                    print(
+                        json.dumps(
+                            {k: v for k, v in r.items() if k != "overrides"}
+                            | {"s_E": s_e, "precision": prec},
+                            default=float,
+                        )
+                    )
         ref.pop("profiles")
-    (out / "accuracy.json").write_text(json.dumps({"reference": ref, "runs": rows}, indent=1,
-                                                  default=float))
+    (out / "accuracy.json").write_text(
+        json.dumps({"reference": ref, "runs": rows}, indent=1, default=float)
+    )
     pareto_figure(rows, out / "pareto.png")
     print(f"wrote {out / 'accuracy.json'} and {out / 'pareto.png'}")
     return 0

@@ -94,8 +94,9 @@ def rolling_torque(theta, omega_roll, fn, m_eff, r_eff, kt, cp, dt, in_contact):
     """
     k_r = kt * r_eff**2
     c_r = 2.0 * cp.zeta_t * jnp.sqrt(m_eff * r_eff**2 * k_r)
-    return spring_slider(theta, omega_roll, k_r, c_r, cp.mu_roll * r_eff * jnp.abs(fn), dt,
-                         in_contact)
+    return spring_slider(
+        theta, omega_roll, k_r, c_r, cp.mu_roll * r_eff * jnp.abs(fn), dt, in_contact
+    )
 
 
 def restitution(zeta):
