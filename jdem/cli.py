@@ -23,6 +23,8 @@ def _run(args):
         scene = load_scene(args.scene, overrides)
         out = args.output or f"runs/{scene.name}.h5"
     Path(out).parent.mkdir(parents=True, exist_ok=True)
+    for warning in scene.warnings:
+        print(f"jdem: warning: {warning}", file=sys.stderr)
     s = scene.system
     print(
         f"jdem: scene {scene.name!r}: {s.n_gravel} gravel, {s.n_water} water, "

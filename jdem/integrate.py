@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 from jdem import neighbors
 from jdem.forces import make_force_fn
-from jdem.state import ESCAPED, NOT_FINITE, State
+from jdem.state import ESCAPED, NOT_FINITE, OVERFLOW, State
 from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
 
 
@@ -65,6 +65,10 @@ def _remap_all(history, old, new, system):
 
 
 def _health(state: State, position, velocity, system: System):
+    """Record the first step with a non-finite or escaped particle, or a list overflow.
+
+    The record is [step, particle (-1 for an overflow), reason]; it is kept once set.
+    """
     lo = jnp.asarray(system.domain_lo, position.dtype)
     hi = jnp.asarray(system.domain_hi, position.dtype)
     finite = jnp.all(jnp.isfinite(position) & jnp.isfinite(velocity), axis=1)
@@ -72,8 +76,11 @@ def _health(state: State, position, velocity, system: System):
     bad = ~(finite & inside)
     first = jnp.argmax(bad)
     reason = jnp.where(finite[first], ESCAPED, NOT_FINITE)
-    new = jnp.stack([state.step, first.astype(jnp.int32), reason.astype(jnp.int32)])
-    record = jnp.any(bad) & (state.health[0] < 0)
+    overflow = neighbors.overflowed(state.nbrs)
+    particle = jnp.where(jnp.any(bad), first.astype(jnp.int32), -1)
+    reason = jnp.where(jnp.any(bad), reason, OVERFLOW).astype(jnp.int32)
+    new = jnp.stack([state.step, particle, reason])
+    record = (jnp.any(bad) | overflow) & (state.health[0] < 0)
     return jnp.where(record, new, state.health)
 
 

@@ -82,23 +82,19 @@ def neighbor_fns(system: System) -> dict:
     return fns
 
 
-MIN_CAPACITY = 12
-"""Smallest row width allocated: a list that starts empty (water above the gravel) must still
-hold the contacts that come later without an immediate overflow [-]."""
-
-
 def allocate(fns: dict, position, system: System, extra_capacity: int = 0) -> dict:
     """Build every list from scratch on the host (sets capacities; outside jit).
 
     Capacity is capacity_multiplier x the current fullest row + ``extra_capacity``, at
-    least MIN_CAPACITY (or the row count limit of a small list).
+    least ``system.min_capacity`` (or the row limit of a small list): a list that starts
+    empty (water above the gravel) must still hold the contacts that come later.
     """
     out = {}
     for name in system.lists:
         x = species_positions(name, position, system)
         nb = fns[name].allocate(x, extra_capacity)
-        if nb.idx.shape[1] < MIN_CAPACITY:
-            nb = fns[name].allocate(x, extra_capacity + MIN_CAPACITY - nb.idx.shape[1])
+        if nb.idx.shape[1] < system.min_capacity:
+            nb = fns[name].allocate(x, extra_capacity + system.min_capacity - nb.idx.shape[1])
         if nb.cell_list_fn is not None:  # jax-md makes a new closure per allocation
             nb = dataclasses.replace(nb, cell_list_fn=_cell_list_fns(system, name))
         out[name] = nb

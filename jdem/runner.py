@@ -48,15 +48,15 @@ class RunResult:
 
 
 def energy_budget(scene) -> float:
-    """Initial kinetic energy plus potential energy above the domain's lowest point [J]."""
+    """Initial kinetic energy plus potential energy above the flume's lowest corner [J]."""
     p = scene.state.particles
     m = np.asarray(p.mass)
     x = np.asarray(scene.state.position, float)
     v = np.asarray(scene.state.velocity, float)
     g = np.asarray(scene.params.gravity, float)
-    lo = np.asarray(scene.system.domain_lo)
-    hi = np.asarray(scene.system.domain_hi)
-    corner = np.where(g > 0, hi, lo)  # the lowest point along gravity
+    dom = scene.config["domain"]
+    lo, hi = np.zeros(3), np.asarray([dom["length"], dom["width"], dom["height"]])
+    corner = np.where(g > 0, hi, lo)  # the lowest point of the flume along gravity
     potential = np.sum(m * ((corner - x) @ g))
     return float(0.5 * np.sum(m * np.sum(v * v, 1)) + max(potential, 0.0))
 
@@ -100,7 +100,7 @@ def _describe_failure(scene, health):
     kind = KIND_NAMES[int(scene.kind[particle])]
     return (
         f"run stopped at step {step} (t = {step * scene.dt:.6g} s): particle {particle} "
-        f"({kind}) has {HEALTH_REASONS[reason]}. Frames up to that point are saved. "
+        f"({kind}) {HEALTH_REASONS[reason]}. Frames up to that point are saved. "
         f"Usual causes: dt too large for the contact stiffness (dt = {scene.dt:.3g} s, "
         f"estimated limit {scene.limit.dt:.3g} s from {scene.limit.term}) or a missing wall."
     )
@@ -154,12 +154,18 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
                 if writer:
                     writer.append(frames, bad)
                 step = int(frames.step[bad])
+                v = np.asarray(frames.velocity[bad], float)
+                m = np.asarray(scene.state.particles.mass)
+                worst = int(np.argmax(m * np.sum(v * v, 1)))
                 raise SimulationError(
                     f"run stopped at step {step} (t = {step * scene.dt:.6g} s): the kinetic energy "
                     f"exceeds 10x the energy available in the scene ({budget:.4g} J), the explicit "
-                    f"scheme is unstable; reduce dt (now {scene.dt:.3g} s, estimated limit "
+                    f"scheme is unstable (fastest: particle {worst}, "
+                    f"{KIND_NAMES[int(scene.kind[worst])]}, {np.linalg.norm(v[worst]):.3g} m/s); "
+                    f"reduce dt (now {scene.dt:.3g} s, estimated limit "
                     f"{scene.limit.dt:.3g} s from {scene.limit.term})",
                     step,
+                    worst,
                 )
             if writer:
                 writer.append(frames)

@@ -104,6 +104,7 @@ WATER_SPEC = {
 NEIGHBOR = {
     "skin": Field("float", None, positive=True, doc="Verlet skin [m], default 0.25 d_min"),
     "capacity_multiplier": Field("float", 1.5, positive=True),
+    "min_capacity": Field("int", 12, positive=True, doc="smallest row width"),
     "cell_list": Field("str", "auto", choices=("auto", "on", "off")),
 }
 OBSERVE = {
@@ -149,7 +150,7 @@ class Scene:
       name: scene name; text: the scene file text; config: validated dict (overrides applied);
       overrides: the "key=value" overrides; system; params; state: initial State;
       kind: (N,) 0 gravel / 1 water; n_frames: frames to record; limit: the
-      stability limit that bounds dt.
+      stability limit that bounds dt; warnings: conditions that run but deserve attention.
     """
 
     name: str
@@ -162,6 +163,7 @@ class Scene:
     kind: np.ndarray
     n_frames: int
     limit: stability.Limit
+    warnings: tuple[str, ...] = ()
 
     @property
     def dt(self) -> float:
@@ -477,8 +479,8 @@ def _limits(cfg, raw_contact, law, radius, kind, mass, centre, velocity, terms):
     drop = float(np.max(centre[:, 2])) + dom["length"] * abs(
         math.sin(math.radians(cfg["slope_deg"]))
     )
-    v_scale = math.sqrt(2 * g * drop) + float(np.max(np.linalg.norm(velocity, axis=1), initial=0))
-    v_scale = max(v_scale, 1e-3)
+    v0 = float(np.max(np.linalg.norm(velocity, axis=1), initial=0))
+    v_scale = max(math.sqrt(v0**2 + 2 * g * drop), 1e-3)
     limits = []
     gravel = kind == GRAVEL
     if gravel.any():
@@ -486,6 +488,8 @@ def _limits(cfg, raw_contact, law, radius, kind, mass, centre, velocity, terms):
         r_min = float(radius[gravel].min())
         rot = ROTATION in terms
         for pair, c in raw_contact.items():
+            if pair not in terms:
+                continue
             m_eff = m_min / 2 if pair == GRAVEL_GRAVEL else m_min
             r_eff = r_min / 2 if pair == GRAVEL_GRAVEL else r_min
             limits += stability.gravel_limits(pair, c, law, m_eff, r_eff, v_scale, rot)
@@ -502,7 +506,36 @@ def _limits(cfg, raw_contact, law, radius, kind, mass, centre, velocity, terms):
             depth,
             gravel.any(),
         )
-    return limits
+    return limits, v_scale
+
+
+def _warnings(cfg, raw_contact, law, radius, kind, mass, v_scale, dt, terms, precision):
+    """Conditions that run but deserve the user's attention (printed by the CLI)."""
+    out = []
+    gravel = kind == GRAVEL
+    if gravel.any() and law == "linear":
+        for pair, c in raw_contact.items():
+            if pair in terms:
+                heaviest = np.argmax(mass[gravel])
+                m = float(mass[gravel][heaviest]) / (2.0 if pair == GRAVEL_GRAVEL else 1.0)
+                msg = stability.overlap_warning(
+                    pair,
+                    stability.linear_peak_overlap(m, c["kn"], v_scale),
+                    float(radius[gravel][heaviest]),
+                )
+                if msg:
+                    out.append(msg)
+    if precision == "float32":
+        extent = max(cfg["domain"]["length"], cfg["domain"]["width"], cfg["domain"]["height"])
+        slowest = stability.float32_resolution(dt, extent)
+        if slowest > stability.RESOLUTION_WARNING * v_scale:
+            out.append(
+                f"precision = 'float32': with dt = {dt:.3g} s a position step resolves "
+                f"only speeds above {slowest:.3g} m/s at x = {extent:g} m "
+                f"({slowest / v_scale:.1%} of the speed scale {v_scale:.3g} m/s); slow "
+                f"motion is rounded away, use precision = 'float64'"
+            )
+    return out
 
 
 def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
@@ -527,7 +560,7 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
     terms = _terms(ng, nw, planes, pillars, raw_contact)
     mass = density * 4.0 / 3.0 * np.pi * radius**3
 
-    limits = _limits(cfg, raw_contact, law, radius, kind, mass, centre, velocity, terms)
+    limits, v_scale = _limits(cfg, raw_contact, law, radius, kind, mass, centre, velocity, terms)
     limit = stability.critical_dt(limits) if limits else stability.Limit("none", np.inf, "")
     if cfg["dt"] == "auto":
         if not np.isfinite(limit.dt):
@@ -577,6 +610,7 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
         cutoffs=tuple(cutoffs),
         skin=skin,
         capacity_multiplier=nb["capacity_multiplier"],
+        min_capacity=nb["min_capacity"],
         cell_list=cell_list,
         stride=stride,
         chunk_frames=cfg["chunk_frames"],
@@ -610,6 +644,11 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
         kind=kind,
         n_frames=n_frames,
         limit=limit,
+        warnings=tuple(
+            _warnings(
+                cfg, raw_contact, law, radius, kind, mass, v_scale, dt, terms, cfg["precision"]
+            )
+        ),
     )
 
 

@@ -120,15 +120,53 @@ def water_limits(water, r_w, m_w, r_g_max, v_scale, depth, has_gravel):
     )
     if has_gravel:
         r_bar = 0.5 * (r_w + r_g_max)
-        c_drag = water["eta_g"] * water["rho_w"] * np.pi * r_bar**2 * v_scale
         out.append(
             Limit(
                 "water-gravel drag",
-                dashpot_limit(WATER_CONTACTS * c_drag, m_w),
-                f"eta_g={water['eta_g']:g} linearised at {v_scale:.3g} m/s",
+                drag_limit(water["eta_g"], water["rho_w"], r_bar, v_scale, m_w),
+                f"eta_g={water['eta_g']:g}, quadratic drag at {v_scale:.3g} m/s on "
+                f"{WATER_CONTACTS:g} contacts",
             )
         )
     return out
+
+
+def drag_limit(eta_g, rho_w, r_bar, u, m, contacts=WATER_CONTACTS):
+    """Step bound of explicit quadratic drag f = -b u|u|, b = 0.5 eta_g rho_w pi r_bar^2 [s].
+
+    On ``contacts`` aligned contacts the half-step relative velocity becomes
+    u' = u (1 - dt contacts b |u| / m); |u| does not grow while dt <= 2 m / (contacts b |u|),
+    twice the bound of the tangent dashpot c = 2 b |u|.
+    """
+    b = 0.5 * eta_g * rho_w * np.pi * r_bar**2
+    return dashpot_limit(contacts * b * u, m)
+
+
+OVERLAP_WARNING = 0.2
+"""Peak impact overlap, as a fraction of the radius, above which the scene warns [-]."""
+
+RESOLUTION_WARNING = 0.01
+"""float32 warning: slowest resolved speed as a fraction of the scene's speed scale [-]."""
+
+
+def linear_peak_overlap(m, k, v):
+    """Peak overlap of an undamped linear-spring impact of mass m at speed v [m]."""
+    return v * np.sqrt(m / k)
+
+
+def overlap_warning(name, q, r):
+    """A message when an impact at the scene's speed scale overlaps more than 20 % of r."""
+    if q > OVERLAP_WARNING * r:
+        return (
+            f"{name}: an impact at the scene's speed scale overlaps {q:.3g} m, {q / r:.0%} "
+            f"of the radius {r:.3g} m; raise k_n or expect soft contacts"
+        )
+    return None
+
+
+def float32_resolution(dt, extent):
+    """Slowest speed a float32 position step resolves at the domain's largest coordinate [m/s]."""
+    return float(np.finfo(np.float32).eps) * extent / dt
 
 
 def critical_dt(limits: list[Limit]) -> Limit:

@@ -10,9 +10,11 @@ import jax.numpy as jnp
 HEALTHY = 0
 NOT_FINITE = 1
 ESCAPED = 2
+OVERFLOW = 3
 HEALTH_REASONS = {
-    NOT_FINITE: "a non-finite position or velocity (NaN/inf)",
-    ESCAPED: "it left the domain",
+    OVERFLOW: "a neighbour list ran out of capacity (contacts were dropped)",
+    NOT_FINITE: "has a non-finite position or velocity (NaN/inf)",
+    ESCAPED: "left the domain",
 }
 
 
@@ -51,7 +53,8 @@ class State:
       pillar_force: (pillars, 3) force of the particles on each pillar [N].
       pressure: (n_water,) water-particle internal pressure [Pa].
       step: int32 step counter.
-      health: (3,) int32 [first bad step or -1, particle index, reason code].
+      health: (3,) int32 [first bad step or -1, particle index (-1: none), reason code]; the
+        pure rollout also records a neighbour-list overflow here (reason OVERFLOW).
       particles: fixed per-particle properties.
     """
 

@@ -79,6 +79,7 @@ class System:
       cutoffs: neighbour-list cutoff per list ("gg", "ww", "wg") including the skin [m].
       skin: Verlet skin [m]; lists rebuild when a particle moved more than skin/2.
       capacity_multiplier: neighbour-list capacity factor at allocation.
+      min_capacity: smallest row width allocated.
       cell_list: use jax-md cell lists to build neighbour lists (large scenes).
       stride: steps per output frame.
       chunk_frames: frames per host chunk (health check, overflow check, HDF5 append).
@@ -97,6 +98,7 @@ class System:
     cutoffs: tuple[tuple[str, float], ...] = ()
     skin: float = 1e-3
     capacity_multiplier: float = 1.5
+    min_capacity: int = 12
     cell_list: bool = False
     stride: int = 100
     chunk_frames: int = 10

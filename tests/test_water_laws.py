@@ -33,6 +33,7 @@ PI = math.pi
 
 # ---------------------------------------------------------------- helpers
 
+
 @pytest.fixture(scope="module", autouse=True)
 def _float64():
     # the helper-level checks below need float64 before any scene is loaded
@@ -42,7 +43,11 @@ def _float64():
 
 def _scene(particles, walls=(), pillars=(), water_tbl=None, contact=None, dt=1e-6):
     cfg = {
-        "duration": 1e-5, "dt": dt, "dt_check": False, "output_stride": 1, "gravity": 0.0,
+        "duration": 1e-5,
+        "dt": dt,
+        "dt_check": False,
+        "output_stride": 1,
+        "gravity": 0.0,
         "precision": "float64",
         "domain": {"length": 0.1, "width": 0.1, "height": 0.1, "walls": list(walls)},
         "particles": particles,
@@ -56,14 +61,24 @@ def _scene(particles, walls=(), pillars=(), water_tbl=None, contact=None, dt=1e-
 
 
 def _water_block(diameter, count, lo, hi, velocity=(0.0, 0.0, 0.0)):
-    return {"kind": "water", "diameter": diameter, "count": count,
-            "region": {"min": list(lo), "max": list(hi)}, "velocity": list(velocity),
-            "packing": "cubic"}
+    return {
+        "kind": "water",
+        "diameter": diameter,
+        "count": count,
+        "region": {"min": list(lo), "max": list(hi)},
+        "velocity": list(velocity),
+        "packing": "cubic",
+    }
 
 
 def _gravel_block(diameter, lo, hi, density=2650.0):
-    return {"kind": "gravel", "diameter": diameter, "count": 1, "density": density,
-            "region": {"min": list(lo), "max": list(hi)}}
+    return {
+        "kind": "gravel",
+        "diameter": diameter,
+        "count": 1,
+        "density": density,
+        "region": {"min": list(lo), "max": list(hi)},
+    }
 
 
 GRAVEL_CONTACT = {"gravel-gravel": {"kn": 1.0e4, "zeta_n": 0.2, "mu": 0.0}}
@@ -91,6 +106,7 @@ def _unit(*c):
 
 # ------------------------------------------------- eq 3 and cap heights
 
+
 def test_cap_heights_unequal_radii():
     # r_i = 3 mm, r_j = 2 mm, d = 4 mm -> q = 1 mm.
     # delta_i = 3 - (16 + 9 - 4)/(2*4) = 3 - 21/8 = 0.375 mm
@@ -109,14 +125,17 @@ def test_cap_heights_unequal_radii():
     assert float(q) == 0.0 and float(a_i) == 0.0 and float(a_j) == 0.0
 
 
-@pytest.mark.parametrize("x, factor", [
-    (0.0, 0.0),                      # first touch: no section
-    (0.5, 0.9675 - 0.23375),         # 1.935*0.5 - 0.935*0.25 = 0.73375
-    (1.0, 1.0),                      # full section pi r^2 (1.935 - 0.935)
-    (1.5, 1.0),                      # clipped at x = 1 (unclipped fit: 0.8012)
-    (3.0, 1.0),                      # clipped (unclipped fit would be negative: -2.61)
-    (-0.2, 0.0),                     # clipped at x = 0
-])
+@pytest.mark.parametrize(
+    "x, factor",
+    [
+        (0.0, 0.0),  # first touch: no section
+        (0.5, 0.9675 - 0.23375),  # 1.935*0.5 - 0.935*0.25 = 0.73375
+        (1.0, 1.0),  # full section pi r^2 (1.935 - 0.935)
+        (1.5, 1.0),  # clipped at x = 1 (unclipped fit: 0.8012)
+        (3.0, 1.0),  # clipped (unclipped fit would be negative: -2.61)
+        (-0.2, 0.0),  # clipped at x = 0
+    ],
+)
 def test_section_area(x, factor):
     r = 3e-3
     assert float(water.section_area(x * r, r)) == pytest.approx(PI * r * r * factor, abs=1e-18)
@@ -131,6 +150,7 @@ def test_pressure_law_numbers():
 
 
 # ------------------------------------------ water pair through make_force_fn
+
 
 @pytest.fixture(scope="module")
 def pair_scene():
@@ -151,8 +171,8 @@ def _pair_expected(d, r, s_e, eta_w, n, v0, v1):
 
 
 def test_equal_pair_pressure_and_force(pair_scene):
-    r, d = 3e-3, 5.4e-3             # q = 0.6 mm, delta = 0.3 mm, x = 0.1
-    n = _unit(1.0, 2.0, 2.0)         # a skew normal: catches axis mix-ups
+    r, d = 3e-3, 5.4e-3  # q = 0.6 mm, delta = 0.3 mm, x = 0.1
+    n = _unit(1.0, 2.0, 2.0)  # a skew normal: catches axis mix-ups
     x1 = np.array([0.05, 0.05, 0.05])
     x0 = x1 + d * n
     v0, v1 = np.array([-0.5, 0.02, 0.03]), np.array([0.05, -0.01, 0.0])
@@ -179,9 +199,9 @@ def test_pair_damping_alone(pair_scene):
     d = 2 * r * (1 - 1e-9)
     n = _unit(0.0, 0.0, 1.0)
     x1 = np.array([0.05, 0.05, 0.05])
-    v0, v1 = np.array([0.0, 0.0, 0.2]), np.zeros(3)     # separating at 0.2 m/s
+    v0, v1 = np.array([0.0, 0.0, 0.2]), np.zeros(3)  # separating at 0.2 m/s
     out = _forces(pair_scene, [x1 + d * n, x1], [v0, v1])
-    f_d = -2e4 * PI * 9e-6 * 0.2                        # -1.131e-1 N: pulls them together
+    f_d = -2e4 * PI * 9e-6 * 0.2  # -1.131e-1 N: pulls them together
     np.testing.assert_allclose(out.force[0], [0, 0, f_d], rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(out.force[1], [0, 0, -f_d], rtol=1e-6, atol=1e-12)
     # apart (d > 2r): nothing at all, although the partner is inside the list cutoff
@@ -192,13 +212,17 @@ def test_pair_damping_alone(pair_scene):
 
 def test_unequal_pair():
     # r_0 = 3 mm (row 0 block), r_1 = 2 mm; d = 4 mm as in test_cap_heights.
-    sc = _scene([_water_block(0.006, 1, (0.01, 0.01, 0.01), (0.02, 0.02, 0.02)),
-                 _water_block(0.004, 1, (0.05, 0.05, 0.05), (0.06, 0.06, 0.06))])
+    sc = _scene(
+        [
+            _water_block(0.006, 1, (0.01, 0.01, 0.01), (0.02, 0.02, 0.02)),
+            _water_block(0.004, 1, (0.05, 0.05, 0.05), (0.06, 0.06, 0.06)),
+        ]
+    )
     ri, rj, d = 3e-3, 2e-3, 4e-3
     q, di, dj = 1e-3, 0.375e-3, 0.625e-3
     a_i = PI * ri**2 * (1.935 * di / ri - 0.935 * (di / ri) ** 2)
     a_j = PI * rj**2 * (1.935 * dj / rj - 0.935 * (dj / rj) ** 2)
-    p_i = 2.25e7 * a_i * q / (4 / 3 * PI * ri**3)       # each loses its own A_w q (eq 6)
+    p_i = 2.25e7 * a_i * q / (4 / 3 * PI * ri**3)  # each loses its own A_w q (eq 6)
     p_j = 2.25e7 * a_j * q / (4 / 3 * PI * rj**3)
     n = _unit(-1.0, 0.5, 0.25)
     x1 = np.array([0.05, 0.05, 0.05])
@@ -240,16 +264,17 @@ def test_two_pass_pressure_chain():
 
 # ------------------------------------------------------------ walls (§4)
 
+
 def test_wall_contact_on_bed():
     sc = _scene([_water_block(0.006, 1, (0.04, 0.04, 0.01), (0.06, 0.06, 0.02))], walls=["bed"])
-    r, z = 3e-3, 2.5e-3               # q = 0.5 mm, delta = q, x = 1/6
+    r, z = 3e-3, 2.5e-3  # q = 0.5 mm, delta = q, x = 1/6
     q, xr = 0.5e-3, 0.5e-3 / 3e-3
-    a = PI * r * r * (1.935 * xr - 0.935 * xr * xr)    # pi 9e-6 (0.3225 - 0.025972) m^2
-    p = 2.25e7 * a * q / (4 / 3 * PI * r**3)           # 8.34e5 Pa
+    a = PI * r * r * (1.935 * xr - 0.935 * xr * xr)  # pi 9e-6 (0.3225 - 0.025972) m^2
+    p = 2.25e7 * a * q / (4 / 3 * PI * r**3)  # 8.34e5 Pa
     assert a == pytest.approx(8.38413e-6, rel=1e-5)
     assert p == pytest.approx(8.3398e5, rel=1e-4)
-    v = np.array([0.01, -0.02, -0.03])                 # approaching the bed at 3 cm/s
-    f_z = a * p + 2e4 * PI * r * r * 0.03              # pressure + damping, both up
+    v = np.array([0.01, -0.02, -0.03])  # approaching the bed at 3 cm/s
+    f_z = a * p + 2e4 * PI * r * r * 0.03  # pressure + damping, both up
     out = _forces(sc, [[0.05, 0.05, z]], [v])
     np.testing.assert_allclose(out.pressure, [p], rtol=RTOL)
     np.testing.assert_allclose(out.force[0], [0.0, 0.0, f_z], rtol=RTOL, atol=1e-18)
@@ -261,8 +286,7 @@ def test_wall_contact_on_bed():
 def test_wall_and_neighbour_share_pressure():
     # A particle on the bed (q_w = 0.5 mm) with a neighbour above (q = 0.6 mm):
     # p_0 = E (A_w(q_w) q_w + A_w(q/2) q) / V0, bed force = A_w(q_w) p_0.
-    sc = _scene([_water_block(0.006, 2, (0.04, 0.04, 0.01), (0.0465, 0.06, 0.02))],
-                walls=["bed"])
+    sc = _scene([_water_block(0.006, 2, (0.04, 0.04, 0.01), (0.0465, 0.06, 0.02))], walls=["bed"])
     r = 3e-3
     vol = 4 / 3 * PI * r**3
     xw, xp = 0.5e-3 / r, 0.3e-3 / r
@@ -280,21 +304,26 @@ def test_wall_and_neighbour_share_pressure():
 
 # ------------------------------------------------------------ drag (§5)
 
+
 @pytest.fixture(scope="module")
 def drag_scene():
     # gravel r_g = 5 mm (row 0), water pair r = 3 mm (rows 1, 2)
-    return _scene([_gravel_block(0.010, (0.01, 0.01, 0.01), (0.03, 0.03, 0.03)),
-                   _water_block(0.006, 2, (0.05, 0.05, 0.05), (0.0625, 0.06, 0.06))],
-                  contact=GRAVEL_CONTACT)
+    return _scene(
+        [
+            _gravel_block(0.010, (0.01, 0.01, 0.01), (0.03, 0.03, 0.03)),
+            _water_block(0.006, 2, (0.05, 0.05, 0.05), (0.0625, 0.06, 0.06)),
+        ],
+        contact=GRAVEL_CONTACT,
+    )
 
 
 def _drag_config(u):
     """Gravel at rest at c, water 1 overlapping it along n, water 2 far away."""
     c = np.array([0.05, 0.05, 0.05])
     n = _unit(2.0, -1.0, 2.0)
-    x = np.array([c, c + 6e-3 * n, [0.08, 0.08, 0.08]])     # d = 6 mm < 8 mm: overlapping
+    x = np.array([c, c + 6e-3 * n, [0.08, 0.08, 0.08]])  # d = 6 mm < 8 mm: overlapping
     v = np.zeros((3, 3))
-    v[1] = u * n + np.array([0.3, 0.6, 0.0])                 # (0.3, 0.6, 0).n = 0: tangential
+    v[1] = u * n + np.array([0.3, 0.6, 0.0])  # (0.3, 0.6, 0).n = 0: tangential
     return x, v, n
 
 
@@ -308,7 +337,7 @@ def test_drag_sign_and_magnitude(drag_scene, u):
     if u == -0.2:
         assert f == pytest.approx(1.00531e-3, rel=1e-5)
     np.testing.assert_allclose(out.force[1], f * n, rtol=RTOL, atol=1e-18)
-    np.testing.assert_allclose(out.force[0], -f * n, rtol=RTOL, atol=1e-18)   # reaction on gravel
+    np.testing.assert_allclose(out.force[0], -f * n, rtol=RTOL, atol=1e-18)  # reaction on gravel
     # opposes the relative normal velocity (only the normal part: the tangential
     # slip (0.3, 0.6, 0) contributes nothing)
     assert np.dot(out.force[1], n) * u < 0
@@ -320,7 +349,7 @@ def test_drag_sign_and_magnitude(drag_scene, u):
 def test_drag_quadratic(drag_scene):
     f1 = _forces(drag_scene, *_drag_config(-0.2)[:2]).force[1]
     f2 = _forces(drag_scene, *_drag_config(-0.4)[:2]).force[1]
-    np.testing.assert_allclose(f2, 4.0 * f1, rtol=RTOL)     # doubling u_n quadruples f
+    np.testing.assert_allclose(f2, 4.0 * f1, rtol=RTOL)  # doubling u_n quadruples f
 
 
 def test_drag_uses_gravel_velocity(drag_scene):
@@ -333,7 +362,7 @@ def test_drag_uses_gravel_velocity(drag_scene):
 
 def test_drag_only_while_overlapping(drag_scene):
     x, v, n = _drag_config(-0.2)
-    x[1] = x[0] + 8.2e-3 * n                                   # 0.2 mm apart, inside the list cutoff
+    x[1] = x[0] + 8.2e-3 * n  # 0.2 mm apart, inside the list cutoff
     out = _forces(drag_scene, x, v)
     np.testing.assert_array_equal(out.force, 0.0)
 
@@ -347,7 +376,7 @@ def test_gravel_adds_nothing_to_pressure(drag_scene):
     w1 = np.array([0.05, 0.05, 0.05])
     w2 = w1 + np.array([5.4e-3, 0.0, 0.0])
     far = np.array([0.09, 0.09, 0.09])
-    near = w1 + np.array([-4e-3, 0.0, 0.0])                  # 4 mm from w1, 9.4 mm from w2
+    near = w1 + np.array([-4e-3, 0.0, 0.0])  # 4 mm from w1, 9.4 mm from w2
     zero = np.zeros((3, 3))
     alone = _forces(drag_scene, [far, w1, w2], zero)
     mixed = _forces(drag_scene, [near, w1, w2], zero)
@@ -366,10 +395,13 @@ def test_drag_helper_matches():
 
 # ------------------------------------------------------------ pillars (§4-5)
 
+
 def _pillar_scene(kind, eta_g=1.0):
-    return _scene([_water_block(0.006, 1, (0.01, 0.04, 0.01), (0.02, 0.06, 0.02))],
-                  pillars=[{"diameter": 0.01, "x": 0.05, "y": [0.05], "water": kind}],
-                  water_tbl={"eta_w": 2.0e4, "eta_g": eta_g, "s_E": 0.01})
+    return _scene(
+        [_water_block(0.006, 1, (0.01, 0.04, 0.01), (0.02, 0.06, 0.02))],
+        pillars=[{"diameter": 0.01, "x": 0.05, "y": [0.05], "water": kind}],
+        water_tbl={"eta_w": 2.0e4, "eta_g": eta_g, "s_E": 0.01},
+    )
 
 
 @pytest.fixture(scope="module")
@@ -418,11 +450,20 @@ def test_pillar_permeability_dynamic():
     results = {}
     for kind in ("drag", "impermeable"):
         cfg = {
-            "duration": 0.1, "output_interval": 0.01, "gravity": 0.0,
+            "duration": 0.1,
+            "output_interval": 0.01,
+            "gravity": 0.0,
             "precision": "float64",
             "domain": {"length": 0.1, "width": 0.1, "height": 0.1, "walls": []},
-            "particles": [_water_block(0.006, 1, (0.0235, 0.047, 0.017), (0.0305, 0.0535, 0.0235),
-                                       velocity=(0.5, 0.0, 0.0))],
+            "particles": [
+                _water_block(
+                    0.006,
+                    1,
+                    (0.0235, 0.047, 0.017),
+                    (0.0305, 0.0535, 0.0235),
+                    velocity=(0.5, 0.0, 0.0),
+                )
+            ],
             "pillars": [{"diameter": 0.01, "x": 0.05, "y": [0.05], "water": kind}],
             # eta_w small: with the scenes' 2e4 the wall contact is overdamped
             # (m / (eta_w pi r^2) = 0.2 ms) and the particle would stick, not bounce
@@ -430,15 +471,44 @@ def test_pillar_permeability_dynamic():
         }
         sc = jdem.load_scene(cfg)
         x0 = np.asarray(sc.state.position).copy()
-        assert x0[0, 0] == pytest.approx(0.0265, abs=1e-4)    # 15.5 mm before the axis
-        x0[0, 1] = 0.05 + 2e-4                                 # nearly head-on
+        assert x0[0, 0] == pytest.approx(0.0265, abs=1e-4)  # 15.5 mm before the axis
+        x0[0, 1] = 0.05 + 2e-4  # nearly head-on
         st = sc.state.replace(position=jnp.asarray(x0))
         final, frames = jdem.compiled_rollout(sc.system, sc.n_frames)(st, sc.params)
-        results[kind] = (np.asarray(final.position[0]), np.asarray(final.velocity[0]),
-                         np.asarray(frames.pillar_force))
+        results[kind] = (
+            np.asarray(final.position[0]),
+            np.asarray(final.velocity[0]),
+            np.asarray(frames.pillar_force),
+        )
     x, v, pf = results["drag"]
     # drag-only: the speed after crossing is 0.5 exp(-c/m * path) with c/m =
     # 0.5 eta_g rho_w pi r_bar^2 / m = 22.2 /m and path 16 mm: ~0.35 m/s
     assert x[0] > 0.05 + 8e-3 and v[0] > 0.2
     x, v, pf = results["impermeable"]
     assert x[0] < 0.05 - 8e-3 and v[0] < -0.1
+
+
+def test_mixed_pillars_bookkeeping():
+    # pillar 0 drag-only at y = 0.03, pillar 1 impermeable at y = 0.07; one water
+    # particle touching each (q = 0.5 mm), both moving into their pillar at 0.3 m/s.
+    # Each pillar must get exactly the reaction of its own law, at its own index.
+    sc = _scene(
+        [_water_block(0.006, 2, (0.01, 0.04, 0.01), (0.02, 0.0565, 0.02))],
+        pillars=[
+            {"diameter": 0.01, "x": 0.05, "y": [0.03], "water": "drag"},
+            {"diameter": 0.01, "x": 0.05, "y": [0.07], "water": "impermeable"},
+        ],
+    )
+    r, q = 3e-3, 0.5e-3
+    x = np.array([[0.05 - 7.5e-3, 0.03, 0.02], [0.05 - 7.5e-3, 0.07, 0.02]])
+    v = np.array([[0.3, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    a = PI * r * r * (1.935 * q / r - 0.935 * (q / r) ** 2)
+    p = 2.25e7 * a * q / (4 / 3 * PI * r**3)
+    f_drag = 0.5 * 1.0 * 1000.0 * PI * 16e-6 * 0.09  # along -x (n = -x, u_n = -0.3)
+    f_imp = a * p + 2e4 * PI * r * r * 0.3  # pressure + damping, along -x
+    out = _forces(sc, x, v)
+    np.testing.assert_allclose(out.pressure, [0.0, p], rtol=RTOL, atol=1e-9)
+    np.testing.assert_allclose(out.force, [[-f_drag, 0, 0], [-f_imp, 0, 0]], rtol=RTOL, atol=1e-15)
+    np.testing.assert_allclose(
+        out.pillar_force, [[f_drag, 0, 0], [f_imp, 0, 0]], rtol=RTOL, atol=1e-15
+    )

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -23,8 +22,8 @@ from jdem.system import TANGENTIAL
 
 G = 9.81
 RHO_W = 1000.0
-R_W = 3e-3                                   # water particle radius [m]
-M_W = RHO_W * 4.0 / 3.0 * math.pi * R_W**3   # 1.131e-4 kg
+R_W = 3e-3  # water particle radius [m]
+M_W = RHO_W * 4.0 / 3.0 * math.pi * R_W**3  # 1.131e-4 kg
 E_W = 2.25e9
 
 
@@ -40,16 +39,24 @@ def _with_positions(scene, x, v):
     history = dict(scene.state.history)
     if system.has(TANGENTIAL) and "gg" in history:
         history["gg"] = jnp.zeros((system.n_gravel, nbrs["gg"].idx.shape[1], 3), x.dtype)
-    return scene.state.replace(position=x, velocity=jnp.asarray(v, x.dtype), nbrs=nbrs,
-                               history=history)
+    return scene.state.replace(
+        position=x, velocity=jnp.asarray(v, x.dtype), nbrs=nbrs, history=history
+    )
 
 
 def _water(diameter, count, lo, hi, velocity=(0.0, 0.0, 0.0), **kw):
-    return {"kind": "water", "diameter": diameter, "count": count,
-            "region": {"min": list(lo), "max": list(hi)}, "velocity": list(velocity), **kw}
+    return {
+        "kind": "water",
+        "diameter": diameter,
+        "count": count,
+        "region": {"min": list(lo), "max": list(hi)},
+        "velocity": list(velocity),
+        **kw,
+    }
 
 
 # ------------------------------------------------------------ Newton's third law
+
 
 def test_momentum_conserved_isolated_cluster():
     """Water + gravel, overlapping and moving, no walls, no gravity: total momentum
@@ -62,11 +69,20 @@ def test_momentum_conserved_isolated_cluster():
     sits safely between the two.
     """
     cfg = {
-        "duration": 4e-4, "dt": 1e-6, "output_stride": 50, "gravity": 0.0, "precision": "float64",
+        "duration": 4e-4,
+        "dt": 1e-6,
+        "output_stride": 50,
+        "gravity": 0.0,
+        "precision": "float64",
         "domain": {"length": 0.1, "width": 0.1, "height": 0.1, "walls": []},
         "particles": [
-            {"kind": "gravel", "diameters": [0.010, 0.008], "counts": [1, 1], "density": 2650.0,
-             "region": {"min": [0.0, 0.0, 0.0], "max": [0.03, 0.02, 0.02]}},
+            {
+                "kind": "gravel",
+                "diameters": [0.010, 0.008],
+                "counts": [1, 1],
+                "density": 2650.0,
+                "region": {"min": [0.0, 0.0, 0.0], "max": [0.03, 0.02, 0.02]},
+            },
             _water(0.006, 8, (0.05, 0.05, 0.05), (0.08, 0.08, 0.08)),
         ],
         "contact": {"gravel-gravel": {"kn": 1.0e4, "zeta_n": 0.2, "mu": 0.5}},
@@ -77,8 +93,8 @@ def test_momentum_conserved_isolated_cluster():
     rng = np.random.default_rng(7)
     c = np.array([0.05, 0.05, 0.05])
     x = np.empty((10, 3))
-    x[0], x[1] = c, c + [8.5e-3, 0.0, 0.0]         # gravel overlap 0.5 mm
-    x[2:] = c + rng.uniform(-8e-3, 12e-3, (8, 3))   # water around and inside the gravel
+    x[0], x[1] = c, c + [8.5e-3, 0.0, 0.0]  # gravel overlap 0.5 mm
+    x[2:] = c + rng.uniform(-8e-3, 12e-3, (8, 3))  # water around and inside the gravel
     v = rng.normal(0.0, 0.3, (10, 3))
     st = _with_positions(sc, x, v)
     m = np.asarray(sc.state.particles.mass)
@@ -96,12 +112,17 @@ def test_momentum_conserved_isolated_cluster():
 
 # ------------------------------------------------- water-water collisions
 
+
 @pytest.fixture(scope="module")
 def collision():
     """A head-on water pair with eta_w = 0; one compiled rollout, varied by params/state."""
     dt = 2.5e-7
     cfg = {
-        "duration": 4e-3, "dt": dt, "output_stride": 4, "gravity": 0.0, "precision": "float64",
+        "duration": 4e-3,
+        "dt": dt,
+        "output_stride": 4,
+        "gravity": 0.0,
+        "precision": "float64",
         "domain": {"length": 0.1, "width": 0.1, "height": 0.1, "walls": []},
         "particles": [_water(0.006, 2, (0.03, 0.04, 0.04), (0.0465, 0.0465, 0.0465))],
         "water": {"eta_w": 0.0, "eta_g": 1.0, "s_E": 0.01},
@@ -115,16 +136,22 @@ def collision():
         x0 = np.array([0.05, 0.05, 0.05])
         x = np.array([x0, x0 + (2 * R_W + 2e-4) * n])
         v = np.array([0.5 * v_rel * n, -0.5 * v_rel * n])
-        params = sc.params.replace(dt=jnp.asarray(dt_, jnp.float64),
-                                   water=dataclasses.replace(sc.params.water,
-                                                             s_E=jnp.asarray(s_e, jnp.float64)))
+        params = sc.params.replace(
+            dt=jnp.asarray(dt_, jnp.float64),
+            water=dataclasses.replace(sc.params.water, s_E=jnp.asarray(s_e, jnp.float64)),
+        )
         final, fr = roll(_with_positions(sc, x, v), params)
         _no_overflow(final)
         pos, vel = np.asarray(fr.position), np.asarray(fr.velocity)
         d = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1)
         ke = 0.5 * M_W * np.sum(vel**2, axis=(1, 2))
-        return {"q_max": 2 * R_W - d.min(), "ke0": 0.5 * M_W * np.sum(v**2), "ke_end": ke[-1],
-                "apart": d[-1] > 2 * R_W, "v_end": vel[-1]}
+        return {
+            "q_max": 2 * R_W - d.min(),
+            "ke0": 0.5 * M_W * np.sum(v**2),
+            "ke_end": ke[-1],
+            "apart": d[-1] > 2 * R_W,
+            "v_end": vel[-1],
+        }
 
     return run
 
@@ -153,43 +180,51 @@ def _q_max_energy(s_e, v_rel):
 def test_elastic_without_eta_w(collision):
     """eta_w = 0: the collision returns all kinetic energy (MODEL.md §3).
 
-    Tolerance: velocity Verlet conserves a shadow energy; the error left after a
-    smooth collision is O((omega dt)^2) with omega = sqrt(k/m*) at the peak:
-    k = 3 * 2.2 E q^2 / r ~ 2e3 N/m, m* = 5.7e-5 kg -> omega ~ 6e3 /s,
-    (omega dt)^2 ~ 2e-6 at dt = 2.5e-7 s. 1e-4 is well above that and far
-    below any real dissipation (eta_w = 2e4 loses ~all of it).
+    Tolerance (omega dt)^2: velocity Verlet conserves a shadow energy that differs
+    from the true one by O((omega dt)^2) while the contact is stiffest, with
+    omega = sqrt(k / m*) at the peak, k = 3 * 2.2 E q_max^2 / r the tangent
+    stiffness of f ~ 2.2 E q^3 / r: ~2e-6 here. After the contact the force has
+    vanished smoothly (f ~ q^3), so the residual is far smaller (measured 3e-12).
+    Real dissipation is far larger: eta_w = 20 N s/m^3 (1e-4 of the scenes')
+    would already lose ~1 %.
     """
+    dt = 2.5e-7
     r = collision(0.01, 0.5)
     assert r["apart"]
+    k = 3 * 2.2 * 0.01 * E_W * r["q_max"] ** 2 / R_W
+    tol = k / (M_W / 2) * dt**2
+    assert 1e-7 < tol < 1e-5
     rel = abs(r["ke_end"] - r["ke0"]) / r["ke0"]
-    assert rel < 1e-4, f"kinetic energy changed by {rel:.3g}"
+    assert rel < tol, f"kinetic energy changed by {rel:.3g}"
     # elastic head-on exchange of equal masses: velocities reverse
     n = np.array([1.0, 2.0, 2.0]) / 3.0
-    np.testing.assert_allclose(r["v_end"][0], -0.25 * n, rtol=1e-3, atol=1e-6)
+    np.testing.assert_allclose(r["v_end"][0], -0.25 * n, rtol=1e-5, atol=1e-9)
 
 
 def test_peak_overlap_scaling(collision):
     """q_max ~ s_E^(-1/4) v^(1/2) (MODEL.md §3), and its value from the energy balance.
 
     The power law is exact for f ~ q^3; the quadratic term of A_w makes f grow a
-    little slower, so at these overlaps (x = q/2r ~ 0.02-0.07) the ratios deviate
-    by ~1-2 %: 3 % tolerance. The energy-balance value is exact up to the sampling
-    of the peak (every 4 steps: relative error < 1e-4) and the Verlet error: 0.5 %.
+    little slower, so at these overlaps (x = q/2r ~ 0.03-0.07) the ratio comes out
+    2.014 instead of 2: 2 % tolerance. The energy balance is exact for the model
+    law: its only errors are the sampling of the peak (every 4 steps: relative
+    (omega * 2 dt)^2 / 2 < 1e-5) and the Verlet error (< 1e-6): 1e-4 tolerance
+    (measured 1e-6).
     """
     base = collision(0.01, 0.5)["q_max"]
-    soft = collision(0.01 / 16, 0.5)["q_max"]      # s_E / 16 -> q_max x 2
-    fast = collision(0.01, 2.0)["q_max"]           # v x 4 -> q_max x 2
-    assert soft / base == pytest.approx(2.0, rel=0.03)
-    assert fast / base == pytest.approx(2.0, rel=0.03)
+    soft = collision(0.01 / 16, 0.5)["q_max"]  # s_E / 16 -> q_max x 2
+    fast = collision(0.01, 2.0)["q_max"]  # v x 4 -> q_max x 2
+    assert soft / base == pytest.approx(2.0, rel=0.02)
+    assert fast / base == pytest.approx(2.0, rel=0.02)
     for q, s_e, v in ((base, 0.01, 0.5), (soft, 0.01 / 16, 0.5), (fast, 0.01, 2.0)):
-        assert q == pytest.approx(_q_max_energy(s_e, v), rel=5e-3)
+        assert q == pytest.approx(_q_max_energy(s_e, v), rel=1e-4)
 
 
 # --------------------------------------------------------- hydrostatic tank
 
 TANK_SPACING = 1.01
-TANK_PITCH = 2 * R_W * 1.001 * TANK_SPACING          # lattice nearest-neighbour distance
-TANK_CELL = TANK_PITCH * math.sqrt(2.0)               # fcc cube edge
+TANK_PITCH = 2 * R_W * 1.001 * TANK_SPACING  # lattice nearest-neighbour distance
+TANK_CELL = TANK_PITCH * math.sqrt(2.0)  # fcc cube edge
 
 
 def _tank(s_e):
@@ -202,11 +237,25 @@ def _tank(s_e):
     length = 2.5 * TANK_CELL + 2 * R_W + 1e-4
     height = 3.5 * TANK_CELL + 2 * R_W + 1e-4
     cfg = {
-        "duration": 0.1, "output_interval": 0.01, "precision": "float64",
-        "domain": {"length": length, "width": length, "height": 0.1,
-                   "walls": ["bed", "left", "right", "upstream", "downstream"]},
-        "particles": [_water(0.006, 144, (0.0, 0.0, 0.0), (length, length, height),
-                             packing="fcc", spacing=TANK_SPACING)],
+        "duration": 0.1,
+        "output_interval": 0.01,
+        "precision": "float64",
+        "domain": {
+            "length": length,
+            "width": length,
+            "height": 0.1,
+            "walls": ["bed", "left", "right", "upstream", "downstream"],
+        },
+        "particles": [
+            _water(
+                0.006,
+                144,
+                (0.0, 0.0, 0.0),
+                (length, length, height),
+                packing="fcc",
+                spacing=TANK_SPACING,
+            )
+        ],
         "water": {"eta_w": 2.0e4, "eta_g": 1.0, "s_E": s_e},
         "neighbor": {"capacity_multiplier": 2.0},
     }
@@ -228,8 +277,10 @@ def _layer_means(final, layer):
     z = np.asarray(final.position[:, 2])
     p = np.asarray(final.pressure)
     ks = np.arange(layer.max() + 1)
-    return (np.array([z[layer == k].mean() for k in ks]),
-            np.array([p[layer == k].mean() for k in ks]))
+    return (
+        np.array([z[layer == k].mean() for k in ks]),
+        np.array([p[layer == k].mean() for k in ks]),
+    )
 
 
 @pytest.mark.parametrize("s_e", [0.01, 0.002])
@@ -237,9 +288,10 @@ def test_tank_bed_carries_weight(tanks, s_e):
     """The bed force equals the water's weight within 1 % once settled.
 
     Side walls only push horizontally (water has no tangential force), so at rest
-    the bed carries all the weight; at the end max |v| < 1e-3 m/s and the
-    remaining momentum change is < 0.1 % of the weight (measured ~0.15 % bed-force
-    error, from residual motion).
+    the bed carries all the weight. At the end max |v| ~1e-5 m/s (asserted < 1e-3);
+    measured bed force / weight = 1.0016 (s_E = 0.01) and 0.9987 (s_E = 0.002),
+    the residue of the settling motion. 1 % (the brief's tolerance) is tight
+    enough to catch a lost wall term or a wrong wall-force sign.
     """
     sc, final, frames, _ = tanks[s_e]
     weight = sc.system.n_water * M_W * G
@@ -248,7 +300,7 @@ def test_tank_bed_carries_weight(tanks, s_e):
     bed = sc.system.planes[0]
     assert bed.name == "bed"
     f_bed = np.asarray(frames.wall_force)[-1, 0]
-    assert f_bed[2] == pytest.approx(-weight, rel=0.01)      # force ON the bed: downward
+    assert f_bed[2] == pytest.approx(-weight, rel=0.01)  # force ON the bed: downward
     # the side walls carry no vertical load at all
     np.testing.assert_allclose(np.asarray(frames.wall_force)[-1, 1:, 2], 0.0, atol=1e-12)
 
@@ -257,12 +309,14 @@ def test_tank_bed_carries_weight(tanks, s_e):
 def test_tank_pressure_grows_with_depth(tanks, s_e):
     """Layer-mean pressure decreases strictly from the bed layer to the top layer.
 
-    Note (lead's observation with the shipped cubic-start tank): a particle on the
-    bed counts the wall as a partner with delta_i = q, so for the same section it
-    loses only half the volume of a water pair (delta = q/2), which lowers the bed
-    layer's pressure. From this fcc start the bed layer is still the highest
-    (the effect only narrows its lead over layer 1), so the whole column is
-    asserted monotone.
+    Note (lead's observation with the shipped cubic-start tank, reproduced: layer
+    means 17.5, 18.6, 18.6, 13.9, ... kPa at 0.6 s): a particle on the bed counts
+    the wall as a partner with delta_i = q (MODEL.md §4), so for the same section
+    A_w(delta) it loses only half the volume of a water pair (q = delta, not 2 delta),
+    which lowers the bed layer's pressure. That is the model as specified, not a
+    code bug. From this fcc start the bed layer is still the highest (the effect
+    only narrows its lead over layer 1: 12.27 vs 11.77 kPa, against ~1.3 kPa
+    between the other layers), so the whole column is asserted monotone.
     """
     _, final, _, layer = tanks[s_e]
     z, p = _layer_means(final, layer)
@@ -291,12 +345,15 @@ def test_tank_pressure_gradient_report(tanks, record_property):
         slope = -np.polyfit(z[1:], p[1:], 1)[0]
         ratio = slope / (RHO_W * G)
         record_property(f"dp_dz_over_rho_g_sE{s_e}", float(ratio))
-        print(f"s_E = {s_e}: dp/dz = {slope:.4g} Pa/m = {ratio:.3g} rho_w g; "
-              f"layer p = {np.round(p).tolist()} Pa")
+        print(
+            f"s_E = {s_e}: dp/dz = {slope:.4g} Pa/m = {ratio:.3g} rho_w g; "
+            f"layer p = {np.round(p).tolist()} Pa"
+        )
         assert 1.0 < ratio < 1e3
 
 
 # ------------------------------------------------------------- permeability
+
 
 def _pour(layer):
     """Water (6 x 6 x 2 cubic, 72 particles) thrown at 1 m/s at a layer, gravity off.
@@ -309,24 +366,51 @@ def _pour(layer):
     at the height of the gravel layer's top surface (gravity off: only relative
     positions matter). Returns (final water z, surface height, gravel displacement).
     """
-    side = 0.0425                         # 3 gravel spheres of 14 mm across (pitch 14.014 mm)
-    z_layer = 0.05                        # gravel centres
-    z_top = z_layer + 0.007               # top surface of the gravel layer
-    gap = 0.004                           # water bottom starts 4 mm above the surface
+    side = 0.0425  # 3 gravel spheres of 14 mm across (pitch 14.014 mm)
+    z_layer = 0.05  # gravel centres
+    z_top = z_layer + 0.007  # top surface of the gravel layer
+    gap = 0.004  # water bottom starts 4 mm above the surface
     shift = 0.0 if layer == "gravel" else z_top
     wlo = np.array([0.0, 0.0, z_top + gap - shift])
     whi = wlo + [side, side, 3 * 0.0066 + 0.0006]
-    particles = [_water(0.006, 72, wlo.tolist(), whi.tolist(), velocity=(0.0, 0.0, -1.0),
-                        packing="cubic", spacing=1.1)]
+    particles = [
+        _water(
+            0.006,
+            72,
+            wlo.tolist(),
+            whi.tolist(),
+            velocity=(0.0, 0.0, -1.0),
+            packing="cubic",
+            spacing=1.1,
+        )
+    ]
     if layer == "gravel":
-        particles.insert(0, {"kind": "gravel", "diameter": 0.014, "count": 9, "density": 1.0e7,
-                             "region": {"min": [0.0, 0.0, z_layer - 0.007],
-                                        "max": [side, side, z_layer + 0.007]},
-                             "packing": "cubic", "spacing": 1.0})
+        particles.insert(
+            0,
+            {
+                "kind": "gravel",
+                "diameter": 0.014,
+                "count": 9,
+                "density": 1.0e7,
+                "region": {
+                    "min": [0.0, 0.0, z_layer - 0.007],
+                    "max": [side, side, z_layer + 0.007],
+                },
+                "packing": "cubic",
+                "spacing": 1.0,
+            },
+        )
     cfg = {
-        "duration": 0.06, "output_interval": 0.01, "gravity": 0.0, "precision": "float64",
-        "domain": {"length": side, "width": side, "height": 0.12,
-                   "walls": ["bed", "left", "right", "upstream", "downstream"]},
+        "duration": 0.06,
+        "output_interval": 0.01,
+        "gravity": 0.0,
+        "precision": "float64",
+        "domain": {
+            "length": side,
+            "width": side,
+            "height": 0.12,
+            "walls": ["bed", "left", "right", "upstream", "downstream"],
+        },
         "particles": particles,
         "contact": {"gravel-gravel": {"kn": 1.0e4, "zeta_n": 0.3, "mu": 0.5}},
         "water": {"eta_w": 2.0e4, "eta_g": 1.0, "s_E": 0.01},
@@ -339,9 +423,11 @@ def _pour(layer):
     _no_overflow(final)
     ng = sc.system.n_gravel
     z = np.asarray(final.position[ng:, 2])
-    moved = np.max(np.abs(np.asarray(final.position[:ng]) - np.asarray(sc.state.position[:ng])),
-                   initial=0.0)
-    return z, z_top - shift, z_layer - 0.007 - shift, moved
+    moved = np.max(
+        np.abs(np.asarray(final.position[:ng]) - np.asarray(sc.state.position[:ng])), initial=0.0
+    )
+    vz = np.asarray(final.velocity[ng:, 2])
+    return z, z_top - shift, z_layer - 0.007 - shift, moved, vz
 
 
 @pytest.fixture(scope="module")
@@ -352,20 +438,27 @@ def pours():
 def test_water_drains_through_gravel_layer(pours):
     """Most water ends below the gravel layer (centre below its bottom surface).
 
-    Threshold 75 %: the water-gravel contact is a drag, not a pressure (MODEL.md
-    §5), so nothing stops the water; the drag removes speed as exp(-c s / m),
-    c/m = 0.5 eta_g rho_w pi r_bar^2 / m = 347 /m for r_bar = 5 mm, over the overlap
-    path s of each particle, and the water behind pushes through the pressure
-    law, so a few particles can still sit in the layer at the end.
+    Threshold 80 % (measured 92 % at 0.06 s; 54 % at 0.03 s, 75 % at 0.04 s): the
+    water-gravel contact is a drag, not a pressure (MODEL.md §5), so nothing stops
+    the water; the quadratic drag removes speed as exp(-(c/m) s) over the overlap
+    path s, c/m = 0.5 eta_g rho_w pi r_bar^2 / m = 347 /m (r_bar = 5 mm): a particle
+    aimed at a sphere's centre (s = 20 mm) keeps only 0.1 % of its speed and is
+    carried on by the water behind it, one aimed at a pore hardly overlaps; so a
+    few particles still sit in the layer at the end.
+    The drag must also act: the water that passed is slowed (mean v_z > -0.9 m/s
+    from -1 m/s; measured -0.34 m/s); with no water-gravel interaction at all it would keep -1 m/s.
     """
-    z, top, bottom, moved = pours["gravel"]
+    z, top, bottom, moved, vz = pours["gravel"]
     below = np.mean(z < bottom)
-    assert moved < 1e-4                    # the heavy layer stayed in place
-    assert below > 0.75, f"only {below:.0%} of the water below the gravel layer"
+    assert moved < 1e-4  # the heavy layer stayed in place
+    assert below > 0.8, f"only {below:.0%} of the water below the gravel layer"
+    assert np.mean(vz) > -0.9, f"mean water v_z {np.mean(vz):.3g} m/s: no drag?"
 
 
 def test_water_held_by_impermeable_surface(pours):
     """The same water start against an impermeable plane: every centre stays above it
-    (by at least r - q_max: the impact overlap at 0.6 m/s is ~0.3 mm), none passes."""
-    z, top, _, _ = pours["wall"]
+    (by at least r - q_max; the 1 m/s impact overlap is < 1 mm: min centre height
+    measured 7.5 mm at the end), none passes, and the water rebounds (v_z > 0)."""
+    z, top, _, _, vz = pours["wall"]
     assert np.all(z > top + 2e-3)
+    assert np.mean(vz) > 0

@@ -1,0 +1,190 @@
+"""The host loop: overflow replay, resume, failure with flushed output, HDF5 layout, CLI."""
+
+import dataclasses
+
+import h5py
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jdem
+import jdem.neighbors
+from jdem import cli, io, runner
+from jdem.state import OVERFLOW
+
+PILE = {
+    "precision": "float64",
+    "duration": 0.06,
+    "output_stride": 200,
+    "chunk_frames": 2,
+    "dt": 2e-5,
+    "domain": {"length": 0.04, "width": 0.04, "height": 0.1},
+    "particles": [
+        {
+            "kind": "gravel",
+            "diameters": [0.008, 0.006],
+            "counts": [12, 12],
+            "region": {"min": [0.0, 0.0, 0.0], "max": [0.04, 0.04, 0.06]},
+            "packing": "cubic",
+            "spacing": 1.2,
+            "jitter": 0.05,
+            "seed": 3,
+        }
+    ],
+    "contact": {"gravel-gravel": {"kn": 5e3, "zeta_n": 0.3, "mu": 0.5}},
+}
+
+
+def frames(path):
+    with h5py.File(path, "r") as f:
+        return {k: f["frames"][k][()] for k in f["frames"]}
+
+
+@pytest.fixture(scope="module")
+def ample(tmp_path_factory):
+    path = tmp_path_factory.mktemp("runs") / "ample.h5"
+    scene = jdem.load_scene(PILE, {"neighbor.capacity_multiplier": 4.0})
+    result, _ = runner.run(scene, str(path), progress=False)
+    return path, result
+
+
+def test_overflow_replay_gives_the_trajectory_of_ample_capacity(ample, tmp_path):
+    path, result = ample
+    assert result.replays == 0
+    small = jdem.load_scene(PILE, {"neighbor.capacity_multiplier": 1.0, "neighbor.min_capacity": 1})
+    res_small, _ = runner.run(small, str(tmp_path / "small.h5"), progress=False)
+    assert res_small.replays >= 1  # the small lists really overflowed (the pile collapses)
+    a, b = frames(path), frames(tmp_path / "small.h5")
+    np.testing.assert_array_equal(a["position"], b["position"])  # bit for bit, float64
+    # Velocities, spins and wall forces agree to the last bits only: XLA compiles the scanned
+    # step for each list width and the near-cancelling sums of resting contacts (gravity
+    # against contact forces) differ by ~1 ulp of the force (measured 1e-16 m/s, 1e-17 N).
+    for key in ("velocity", "omega", "wall_force"):
+        scale = np.max(np.abs(a[key]))
+        np.testing.assert_allclose(b[key], a[key], rtol=0, atol=1e-12 * scale)
+
+
+def test_interrupted_run_keeps_its_frames_and_resumes_to_the_same_result(
+    ample, tmp_path, monkeypatch
+):
+    path, _ = ample
+    out = tmp_path / "killed.h5"
+    scene = jdem.load_scene(PILE, {"neighbor.capacity_multiplier": 4.0})
+    calls = {"n": 0}
+    original = runner._Progress.update
+
+    def interrupt_after_two_chunks(self, done, new, steps):
+        original(self, done, new, steps)
+        calls["n"] += 1
+        if calls["n"] == 3:  # first call reports 0 frames; then one per chunk
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner._Progress, "update", interrupt_after_two_chunks)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run(scene, str(out), progress=False)
+    with h5py.File(out, "r") as f:
+        assert f.attrs["frames_written"] == 4 and "interrupted" in f.attrs["status"]
+        assert f["frames/position"].shape[0] == 4
+    monkeypatch.setattr(runner._Progress, "update", original)
+    assert cli.main(["run", "--resume", str(out), "-q"]) == 0
+    a, b = frames(path), frames(out)
+    assert b["position"].shape == a["position"].shape
+    for key in ("time", "position", "velocity", "omega", "wall_force"):
+        np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_blow_up_stops_with_step_and_particle_after_flushing_frames(tmp_path):
+    scene = jdem.load_scene(
+        PILE, {"dt": 2.5e-3, "dt_check": False, "output_stride": 2, "duration": 1.0}
+    )
+    out = tmp_path / "blow.h5"
+    with pytest.raises(runner.SimulationError) as err:
+        runner.run(scene, str(out), progress=False)
+    message = str(err.value)
+    assert "run stopped at step" in message and "particle" in message
+    assert err.value.step is not None and err.value.step > 0
+    with h5py.File(out, "r") as f:
+        assert f.attrs["status"].startswith("failed")
+        written = f["frames/step"][()]
+        assert len(written) >= 1 and np.all(np.isfinite(f["frames/position"][()]))
+        # the frames on disk are all from before the failing step
+        assert np.all(written < err.value.step) or err.value.particle is None
+
+
+def test_hdf5_layout_units_and_provenance(ample):
+    path, _ = ample
+    with h5py.File(path, "r") as f:
+        n = f["particles/radius"].shape[0]
+        nf = f.attrs["frames_written"]
+        assert f["frames/time"].shape == (nf,)
+        assert f["frames/position"].shape == (nf, n, 3)
+        assert f["frames/velocity"].shape == (nf, n, 3)
+        assert f["particles/kind"].attrs["names"] == "gravel,water"
+        assert f["frames/position"].attrs["units"] == "m"
+        assert f["frames/wall_force"].attrs["units"] == "N"
+        for key in ("jdem_version", "scene_text", "params", "system", "overrides"):
+            assert key in f.attrs
+        assert f.attrs["status"] == "complete"
+    # the stored scene text and overrides rebuild the same scene
+    text, overrides = io.run_scene_source(path)
+    assert "gravel-gravel" in text and overrides["neighbor.capacity_multiplier"] == 4.0
+
+
+def test_wall_forces_carry_the_weight_of_a_resting_pile(ample):
+    """Force balance (bed + walls) once the pile has come to rest: within 2 % of the weight."""
+    path, _ = ample
+    run = io.read_frames(path)
+    weight = 9.81 * run["mass"].sum()
+    total_z = run["wall_force"][-1, :, 2].sum()
+    speed = np.abs(run["velocity"][-1]).max()
+    if speed < 0.01:  # at rest (the settled-pile test in test_gravel_dynamics is the strict one)
+        assert -total_z == pytest.approx(weight, rel=0.02)
+
+
+def test_cli_run_with_overrides_and_plot(tmp_path, capsys):
+    out = tmp_path / "cli.h5"
+    code = cli.main(
+        [
+            "run",
+            "sabo_dam_gravel",
+            "-o",
+            str(out),
+            "-q",
+            "--set",
+            "duration=0.004",
+            "--set",
+            "output_interval=0.002",
+            "--set",
+            "particles.0.counts=[4, 4, 4]",
+        ]
+    )
+    assert code == 0
+    with h5py.File(out, "r") as f:
+        assert f["particles/radius"].shape == (12,)
+        assert f["frames/time"].shape == (2,)
+        assert "captured_fraction" in f["profiles"]
+    assert cli.main(["plot", str(out), "--out", str(tmp_path / "pics")]) == 0
+    assert (tmp_path / "pics" / "snapshots.png").stat().st_size > 10_000
+    assert (tmp_path / "pics" / "profiles.png").stat().st_size > 10_000
+    assert cli.main(["run", "sabo_dam_gravel", "--set", "dt=1.0", "-o", str(out)]) == 2
+    assert "above the stable limit" in capsys.readouterr().err
+
+
+def test_escaping_particle_is_named_with_its_step(tmp_path):
+    """No walls: a fast particle leaves the domain box; the in-scan record names it."""
+    scene = jdem.load_scene(PILE, {"domain.walls": [], "gravity": 0.0, "duration": 0.05})
+    v = np.zeros(scene.state.velocity.shape)
+    v[7] = [5.0, 0.0, 0.0]  # 0.04 m box + 2 x 16 mm margin: out after ~14 ms
+    state = scene.state.replace(velocity=jnp.asarray(v))
+    scene = dataclasses.replace(scene, state=state)
+    with pytest.raises(runner.SimulationError, match=r"particle 7 \(gravel\) left the domain"):
+        runner.run(scene, str(tmp_path / "escape.h5"), progress=False)
+
+
+def test_pure_rollout_records_a_list_overflow_in_health():
+    scene = jdem.load_scene(
+        PILE, {"neighbor.capacity_multiplier": 1.0, "neighbor.min_capacity": 1, "chunk_frames": 1}
+    )
+    final, _ = jdem.compiled_rollout(scene.system, 15)(scene.state, scene.params)
+    assert bool(jdem.neighbors.overflowed(final.nbrs))
+    assert int(final.health[2]) == OVERFLOW and int(final.health[1]) == -1
