@@ -9,14 +9,13 @@ gravel is the one scatter (segment sum).
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 
 from jdem import neighbors
 from jdem.contact import drag, gravel, water
 from jdem.geometry import pillar_distance, plane_distance, safe_norm
+from jdem.pytree import pytree_dataclass
 from jdem.system import (
     GRAVEL_GRAVEL,
     GRAVEL_PILLAR,
@@ -36,13 +35,7 @@ ROLL_SUFFIX = "_roll"
 """History key suffix of the rolling angles, beside the tangential displacements."""
 
 
-def _pytree(cls):
-    fields = [f.name for f in dataclasses.fields(cls)]
-    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
-
-
-@_pytree
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class Forces:
     """Result of one force evaluation (gravity excluded).
 

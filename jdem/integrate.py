@@ -11,7 +11,6 @@ never stopped.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 
 import jax
@@ -19,17 +18,12 @@ import jax.numpy as jnp
 
 from jdem import neighbors
 from jdem.forces import make_force_fn
+from jdem.pytree import pytree_dataclass
 from jdem.state import ESCAPED, NOT_FINITE, OVERFLOW, State
 from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
 
 
-def _pytree(cls):
-    fields = [f.name for f in dataclasses.fields(cls)]
-    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
-
-
-@_pytree
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class Frames:
     """Recorded output, one leading axis of length F (frames).
 

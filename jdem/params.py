@@ -13,17 +13,13 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from jdem.pytree import pytree_dataclass
+
 WATER_BULK_MODULUS = 2.25e9
 """E_w of MODEL.md eq 4 at s_E = 1 [Pa]."""
 
 
-def _pytree(cls):
-    fields = [f.name for f in dataclasses.fields(cls)]
-    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
-
-
-@_pytree
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class ContactParams:
     """Gravel contact coefficients for one pair of material kinds (MODEL.md §6).
 
@@ -48,8 +44,7 @@ class ContactParams:
     poisson: jax.Array
 
 
-@_pytree
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class WaterParams:
     """Water-particle coefficients (MODEL.md §3-5).
 
@@ -71,8 +66,7 @@ class WaterParams:
         return self.s_E * WATER_BULK_MODULUS
 
 
-@_pytree
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class Params:
     """All traced parameters of a run.
 

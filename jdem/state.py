@@ -7,6 +7,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from jdem.pytree import pytree_dataclass
+
 HEALTHY = 0
 NOT_FINITE = 1
 ESCAPED = 2
@@ -18,13 +20,7 @@ HEALTH_REASONS = {
 }
 
 
-def _pytree(cls):
-    fields = [f.name for f in dataclasses.fields(cls)]
-    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
-
-
-@_pytree
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class Particles:
     """Fixed per-particle properties; gravel first, then water.
 
@@ -37,8 +33,7 @@ class Particles:
     inertia: jax.Array
 
 
-@_pytree
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class State:
     """Everything that evolves.
 
