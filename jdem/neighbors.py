@@ -17,18 +17,23 @@ from jax_md import partition, space
 
 from jdem.system import System
 
-PAD_MARGIN = 0.5
-"""Extra space around the domain in the neighbour box, as a fraction of its size [-]."""
+
+def _pad(system: System) -> float:
+    """Space around the domain box in the neighbour box: one cutoff [m].
+
+    A particle outside the domain box stops the run (health check) within the step, so one
+    cutoff keeps every listed particle inside the cell grid; a larger pad only adds empty cells.
+    """
+    return max((c for _, c in system.cutoffs), default=0.0)
 
 
 def _box(system: System):
-    size = np.subtract(system.domain_hi, system.domain_lo)
-    return jnp.asarray(size * (1.0 + 2.0 * PAD_MARGIN), jnp.dtype(system.precision))
+    size = np.subtract(system.domain_hi, system.domain_lo) + 2.0 * _pad(system)
+    return jnp.asarray(size, jnp.dtype(system.precision))
 
 
 def _shift(position, system: System):
-    lo, hi = np.asarray(system.domain_lo), np.asarray(system.domain_hi)
-    return position + jnp.asarray(PAD_MARGIN * (hi - lo) - lo, position.dtype)
+    return position + jnp.asarray(_pad(system) - np.asarray(system.domain_lo), position.dtype)
 
 
 def species_positions(name: str, position, system: System):

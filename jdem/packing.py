@@ -87,18 +87,27 @@ def random_fill(radii, lo, hi, rng, attempts=2000):
     return centres
 
 
-def first_overlap(position, radius, tolerance, block=2048):
-    """First pair (i, j, overlap) whose overlap exceeds ``tolerance`` * min radius, else None."""
-    n = len(radius)
-    limit = tolerance * float(np.min(radius)) if n else 0.0
-    for start in range(0, n, block):
-        rows = slice(start, min(start + block, n))
-        d = np.linalg.norm(position[rows, None] - position[None], axis=-1)
-        overlap = radius[rows, None] + radius[None] - d
-        i = np.arange(rows.start, rows.stop)
-        overlap[np.arange(len(i)), i] = -np.inf
-        hit = np.argwhere(overlap > limit)
-        if len(hit):
-            a, b = hit[0]
-            return int(i[a]), int(b), float(overlap[a, b])
-    return None
+def first_overlap(position, radius, tolerance):
+    """First pair (i, j, overlap) whose overlap exceeds ``tolerance`` x the smallest radius.
+
+    Row-major order (smallest i, then smallest j); None when there is none. A k-d tree keeps it
+    O(N log N): a 50,000-particle scene is checked in about a second.
+    """
+    from scipy.spatial import cKDTree
+
+    position, radius = np.asarray(position, float), np.asarray(radius, float)
+    if len(radius) < 2:
+        return None
+    limit = tolerance * float(np.min(radius))
+    pairs = cKDTree(position).query_pairs(2.0 * float(np.max(radius)), output_type="ndarray")
+    if not len(pairs):
+        return None
+    i, j = pairs[:, 0], pairs[:, 1]
+    q = radius[i] + radius[j] - np.linalg.norm(position[i] - position[j], axis=1)
+    bad = q > limit
+    if not bad.any():
+        return None
+    rows = np.concatenate([i[bad], j[bad]])
+    cols = np.concatenate([j[bad], i[bad]])
+    first = np.lexsort((cols, rows))[0]
+    return int(rows[first]), int(cols[first]), float(np.concatenate([q[bad], q[bad]])[first])

@@ -108,6 +108,11 @@ def main(argv=None):
     )
     ap.add_argument("--ref-dt-factor", type=float, default=0.5)
     ap.add_argument("--precisions", default="float32,float64")
+    ap.add_argument(
+        "--float64-dt-factors",
+        default=None,
+        help="dt factors for float64 runs (default: --dt-factors)",
+    )
     ap.add_argument("--out", default="bench/accuracy", help="output folder")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -129,7 +134,10 @@ def main(argv=None):
         print(f"reference: s_E={ref_s:g} dt={ref['dt']:.3g} s wall {ref['wall_s']:.1f} s")
         for prec in args.precisions.split(","):
             for s_e in s_values:
-                for factor in (float(f) for f in args.dt_factors.split(",")):
+                factors = args.dt_factors
+                if prec == "float64" and args.float64_dt_factors:
+                    factors = args.float64_dt_factors
+                for factor in (float(f) for f in factors.split(",")):
                     cfg = {
                         **base,
                         "water.s_E": s_e,

@@ -64,13 +64,16 @@ def lammps_paths() -> tuple[Path, Path, str]:
     mpirun = Path(sys.executable).parent / "mpirun"
     if not mpirun.exists():
         mpirun = Path(shutil.which("mpirun") or "mpirun")
-    libs = [str(Path(sys.executable).resolve().parent.parent / "lib"),
-            str(Path(sys.prefix) / "lib")]
+    libs = [
+        str(Path(sys.executable).resolve().parent.parent / "lib"),
+        str(Path(sys.prefix) / "lib"),
+    ]
     try:
         from importlib import metadata
 
-        libs += [str(p.locate().parent) for p in metadata.files("mpich") or []
-                 if "libmpi.so" in str(p)][:1]
+        libs += [
+            str(p.locate().parent) for p in metadata.files("mpich") or [] if "libmpi.so" in str(p)
+        ][:1]
     except Exception:
         pass
     ld = ":".join(dict.fromkeys(libs + [os.environ.get("LD_LIBRARY_PATH", "")]))
@@ -102,15 +105,18 @@ def _model(cp, style: str, m_ref: float) -> str:
     if style == "granular":
         e = math.exp(-math.pi * zn / math.sqrt(1.0 - zn**2)) if zn > 0 else 1.0
         x_gt = (zt * math.sqrt(kt)) / (zn * math.sqrt(kn)) if zn > 0 and kn > 0 else 0.0
-        return (f"hooke {_f(kn)} {_f(e)} damping coeff_restitution "
-                f"tangential linear_history {_f(kt)} {_f(x_gt)} {_f(mu)} limit_damping")
+        return (
+            f"hooke {_f(kn)} {_f(e)} damping coeff_restitution "
+            f"tangential linear_history {_f(kt)} {_f(x_gt)} {_f(mu)} limit_damping"
+        )
     gn = 2.0 * zn * math.sqrt(kn / m_ref)
     gt = 2.0 * zt * math.sqrt(kt / m_ref)
     return f"{_f(kn)} {_f(kt)} {_f(gn)} {_f(gt)} {_f(mu)} 1 limit_damping"
 
 
-def inputs(scene, style: str = "hooke", warm: int = 100, steps: int = 100,
-           repeat: int = 3) -> tuple[str, str, dict]:
+def inputs(
+    scene, style: str = "hooke", warm: int = 100, steps: int = 100, repeat: int = 3
+) -> tuple[str, str, dict]:
     """(data file text, input script text, mapping notes) for a gravel-only jdem scene."""
     from jdem.system import GRAVEL_GRAVEL, GRAVEL_PILLAR, GRAVEL_WALL, ROLLING
 
@@ -126,11 +132,23 @@ def inputs(scene, style: str = "hooke", warm: int = 100, steps: int = 100,
     rho = m / (4.0 / 3.0 * np.pi * r**3)
     lo, hi = np.asarray(system.domain_lo), np.asarray(system.domain_hi)
     n = len(r)
-    lines = ["LAMMPS data file: jdem bench (jdem.bench.lammps)", "", f"{n} atoms", "1 atom types",
-             "", f"{_f(lo[0])} {_f(hi[0])} xlo xhi", f"{_f(lo[1])} {_f(hi[1])} ylo yhi",
-             f"{_f(lo[2])} {_f(hi[2])} zlo zhi", "", "Atoms # sphere", ""]
-    lines += [f"{i + 1} 1 {2 * r[i]:.12g} {rho[i]:.12g} "
-              f"{x[i, 0]:.12g} {x[i, 1]:.12g} {x[i, 2]:.12g}" for i in range(n)]
+    lines = [
+        "LAMMPS data file: jdem bench (jdem.bench.lammps)",
+        "",
+        f"{n} atoms",
+        "1 atom types",
+        "",
+        f"{_f(lo[0])} {_f(hi[0])} xlo xhi",
+        f"{_f(lo[1])} {_f(hi[1])} ylo yhi",
+        f"{_f(lo[2])} {_f(hi[2])} zlo zhi",
+        "",
+        "Atoms # sphere",
+        "",
+    ]
+    lines += [
+        f"{i + 1} 1 {2 * r[i]:.12g} {rho[i]:.12g} {x[i, 0]:.12g} {x[i, 1]:.12g} {x[i, 2]:.12g}"
+        for i in range(n)
+    ]
     if np.any(v):
         lines += ["", "Velocities", ""]
         lines += [f"{i + 1} {v[i, 0]:.12g} {v[i, 1]:.12g} {v[i, 2]:.12g} 0 0 0" for i in range(n)]
@@ -160,8 +178,10 @@ def inputs(scene, style: str = "hooke", warm: int = 100, steps: int = 100,
             walls.append(f"fix wall_{name} all wall/gran {wall} {name}plane {a} {b}")
     if system.has(GRAVEL_PILLAR) and system.pillars:
         for k, p in enumerate(system.pillars):
-            walls.append(f"region p{k} cylinder z {_f(p.x)} {_f(p.y)} {_f(p.radius)} "
-                         f"{_f(p.z0 - 1.0)} {_f(p.z1)} side out units box")
+            walls.append(
+                f"region p{k} cylinder z {_f(p.x)} {_f(p.y)} {_f(p.radius)} "
+                f"{_f(p.z0 - 1.0)} {_f(p.z1)} side out units box"
+            )
         names = " ".join(f"p{k}" for k in range(len(system.pillars)))
         walls.append(f"region dam intersect {len(system.pillars)} {names}")
         model = fix_model + _model(params.contact[GRAVEL_PILLAR], style, m_ref)
@@ -171,29 +191,46 @@ def inputs(scene, style: str = "hooke", warm: int = 100, steps: int = 100,
     g_mag = float(np.linalg.norm(g))
     script = [
         "# jdem bench: the gravel-only benchmark scene (jdem.bench.lammps)",
-        "units si", "atom_style sphere", "dimension 3", "boundary f f f", "newton off",
-        "comm_modify vel yes", "read_data data.jdem",
-        f"neighbor {_f(system.skin)} bin", "neigh_modify delay 0 every 1 check yes",
-        *pair, *walls,
+        "units si",
+        "atom_style sphere",
+        "dimension 3",
+        "boundary f f f",
+        "newton off",
+        "comm_modify vel yes",
+        "read_data data.jdem",
+        f"neighbor {_f(system.skin)} bin",
+        "neigh_modify delay 0 every 1 check yes",
+        *pair,
+        *walls,
         f"fix gravity all gravity {_f(g_mag)} vector {_f(g[0] / g_mag)} {_f(g[1] / g_mag)} "
-        f"{_f(g[2] / g_mag)}" if g_mag > 0 else "",
+        f"{_f(g[2] / g_mag)}"
+        if g_mag > 0
+        else "",
         "fix integrate all nve/sphere",
         f"timestep {float(params.dt):.12g}",
         "balance 1.05 shift xyz 20 1.02",
-        "thermo_style custom step atoms ke", "thermo_modify norm no lost error",
+        "thermo_style custom step atoms ke",
+        "thermo_modify norm no lost error",
         f"thermo {max(warm, steps)}",
         f"run {warm}",
     ] + [f"run {steps}"] * repeat
-    notes = {"style": style, "m_ref_kg": m_ref, "pair": pair, "walls": walls,
-             "gamma_note": "hooke: gamma_n = 2 zeta_n sqrt(kn/m*_ref), m*_ref = m_ref/2 "
-                           "(pairs), m_ref (walls, pillars); m_ref = median gravel mass"}
+    notes = {
+        "style": style,
+        "m_ref_kg": m_ref,
+        "pair": pair,
+        "walls": walls,
+        "gamma_note": "hooke: gamma_n = 2 zeta_n sqrt(kn/m*_ref), m*_ref = m_ref/2 "
+        "(pairs), m_ref (walls, pillars); m_ref = median gravel mass",
+    }
     return data, "\n".join(line for line in script if line) + "\n", notes
 
 
 def parse_log(text: str) -> dict:
     """Loop times, breakdowns, neighbour builds and kinetic energies of a LAMMPS log."""
-    loops = [dict(seconds=float(a), procs=int(b), steps=int(c), atoms=int(d))
-             for a, b, c, d in LOOP.findall(text)]
+    loops = [
+        dict(seconds=float(a), procs=int(b), steps=int(c), atoms=int(d))
+        for a, b, c, d in LOOP.findall(text)
+    ]
     breakdown, current = [], None
     for line in text.splitlines():
         if line.startswith("MPI task timing breakdown"):
@@ -204,16 +241,17 @@ def parse_log(text: str) -> dict:
             cols = [c.strip() for c in m.group(2).split("|")]
             with_avg = [c for c in cols if c]
             if len(with_avg) >= 2:
-                current[m.group(1)] = {"avg_s": float(with_avg[1] if len(with_avg) > 2 else
-                                                      with_avg[0]),
-                                       "percent": float(with_avg[-1])}
+                current[m.group(1)] = {
+                    "avg_s": float(with_avg[1] if len(with_avg) > 2 else with_avg[0]),
+                    "percent": float(with_avg[-1]),
+                }
     builds = [int(b) for b in re.findall(r"Neighbor list builds = (\d+)", text)]
     ke = []
     lines = text.splitlines()
     for i, line in enumerate(lines):
         if line.split()[:3] == ["Step", "Atoms", "KinEng"]:
             rows = []
-            for row in lines[i + 1:]:
+            for row in lines[i + 1 :]:
                 parts = row.split()
                 if len(parts) != 3 or not parts[0].isdigit():
                     break
@@ -222,8 +260,16 @@ def parse_log(text: str) -> dict:
     return {"loops": loops, "breakdown": breakdown, "neighbor_builds": builds, "thermo": ke}
 
 
-def run(scene, procs: int = 1, style: str = "hooke", warm: int = 100, steps: int = 100,
-        repeat: int = 3, workdir: str | Path | None = None, timeout: float = 280.0) -> dict:
+def run(
+    scene,
+    procs: int = 1,
+    style: str = "hooke",
+    warm: int = 100,
+    steps: int = 100,
+    repeat: int = 3,
+    workdir: str | Path | None = None,
+    timeout: float = 280.0,
+) -> dict:
     """Run the scene in LAMMPS on ``procs`` MPI ranks; throughput of the timed runs."""
     lmp, mpirun, ld = lammps_paths()
     data, script, notes = inputs(scene, style, warm, steps, repeat)
@@ -236,25 +282,50 @@ def run(scene, procs: int = 1, style: str = "hooke", warm: int = 100, steps: int
     (work / "data.jdem").write_text(data)
     (work / "in.jdem").write_text(script)
     env = {**os.environ, "LD_LIBRARY_PATH": ld, "OMP_NUM_THREADS": "1"}
-    cmd = [str(mpirun), "-np", str(procs), str(lmp), "-in", "in.jdem", "-log", "log.lammps",
-           "-screen", "none", "-nocite"]
+    cmd = [
+        str(mpirun),
+        "-np",
+        str(procs),
+        str(lmp),
+        "-in",
+        "in.jdem",
+        "-log",
+        "log.lammps",
+        "-screen",
+        "none",
+        "-nocite",
+    ]
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True,
-                              timeout=timeout)
+        proc = subprocess.run(
+            cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout
+        )
     except subprocess.TimeoutExpired:
         return {"procs": procs, "error": f"timed out after {timeout:.0f} s", "command": cmd}
     wall = time.perf_counter() - t0
     log = (work / "log.lammps").read_text() if (work / "log.lammps").exists() else ""
-    out = {"procs": procs, "style": style, "n": scene.system.n, "warm_steps": warm,
-           "steps": steps, "repeat": repeat, "wall_s": wall, "command": " ".join(cmd),
-           "notes": notes, "returncode": proc.returncode}
+    out = {
+        "procs": procs,
+        "style": style,
+        "n": scene.system.n,
+        "warm_steps": warm,
+        "steps": steps,
+        "repeat": repeat,
+        "wall_s": wall,
+        "command": " ".join(cmd),
+        "notes": notes,
+        "returncode": proc.returncode,
+    }
     parsed = parse_log(log)
-    out.update(neighbor_builds=parsed["neighbor_builds"], breakdown=parsed["breakdown"][1:],
-               loops=parsed["loops"], thermo=parsed["thermo"])
+    out.update(
+        neighbor_builds=parsed["neighbor_builds"],
+        breakdown=parsed["breakdown"][1:],
+        loops=parsed["loops"],
+        thermo=parsed["thermo"],
+    )
     if proc.returncode or len(parsed["loops"]) < 1 + repeat:
         err = [line for line in (log + proc.stdout + proc.stderr).splitlines() if "ERROR" in line]
-        out["error"] = (err[-1] if err else f"exit {proc.returncode}: {proc.stderr[-500:]}")
+        out["error"] = err[-1] if err else f"exit {proc.returncode}: {proc.stderr[-500:]}"
     timed = parsed["loops"][1:]
     if timed:
         best = min(timed, key=lambda lp: lp["seconds"])
@@ -281,37 +352,54 @@ def compare(args, results: list[dict], run_case, case_for) -> dict:
         for prec in ("float64", "float32"):
             for cpus in args.lammps_jdem_cpus:
                 key = f"{prec}/{'all' if not cpus else cpus}cpu"
-                found = [r for r in results if r["scene"] == "gravel" and r["n"] == n and
-                         bool(r.get("no_pillars")) == bool(args.no_pillars) and
-                         r["precision"] == prec and (r.get("cpus") or 0) == cpus and
-                         "particle_steps_per_s" in r]
+                found = [
+                    r
+                    for r in results
+                    if r["scene"] == "gravel"
+                    and r["n"] == n
+                    and bool(r.get("no_pillars")) == bool(args.no_pillars)
+                    and r["precision"] == prec
+                    and (r.get("cpus") or 0) == cpus
+                    and "particle_steps_per_s" in r
+                ]
                 if found:
                     r = found[0]
                 else:
-                    print(f"  jdem gravel N={n} {prec} cpus={cpus or 'all'} ...", end=" ",
-                          flush=True)
+                    print(
+                        f"  jdem gravel N={n} {prec} cpus={cpus or 'all'} ...", end=" ", flush=True
+                    )
                     r = run_case(case_for(args, "gravel", n, prec, cpus), args.timeout)
                     results.append(r)
-                    print(r.get("error") or f"{r.get('particle_steps_per_s', 0) / 1e6:.3f} M",
-                          flush=True)
+                    print(
+                        r.get("error") or f"{r.get('particle_steps_per_s', 0) / 1e6:.3f} M",
+                        flush=True,
+                    )
                 row["jdem"][key] = r
                 steps = steps or r.get("steps")
         case = case_for(args, "gravel", n, "float64", 0)
         scene, _ = speed.build({**case, "steps": steps or case["steps"]})
         for procs in args.lammps_np:
-            print(f"  LAMMPS gravel N={n} np={procs} ({args.lammps_style}) ...", end=" ",
-                  flush=True)
-            lam = run(scene, procs, args.lammps_style, warm=scene.system.stride * speed.FRAMES,
-                      steps=scene.system.stride * speed.FRAMES, repeat=args.lammps_repeat,
-                      timeout=args.timeout)
+            print(
+                f"  LAMMPS gravel N={n} np={procs} ({args.lammps_style}) ...", end=" ", flush=True
+            )
+            lam = run(
+                scene,
+                procs,
+                args.lammps_style,
+                warm=scene.system.stride * speed.FRAMES,
+                steps=scene.system.stride * speed.FRAMES,
+                repeat=args.lammps_repeat,
+                timeout=args.timeout,
+            )
             row["lammps"][f"np{procs}"] = lam
             print(lam.get("error") or f"{lam['particle_steps_per_s'] / 1e6:.3f} M", flush=True)
         ratios = {}
         for jkey, j in row["jdem"].items():
             for lkey, lam in row["lammps"].items():
                 if "particle_steps_per_s" in j and "particle_steps_per_s" in lam:
-                    ratios[f"{jkey} / {lkey}"] = j["particle_steps_per_s"] / lam[
-                        "particle_steps_per_s"]
+                    ratios[f"{jkey} / {lkey}"] = (
+                        j["particle_steps_per_s"] / lam["particle_steps_per_s"]
+                    )
         row["ratios"] = ratios
         rows.append(row)
     return {"style": args.lammps_style, "no_pillars": bool(args.no_pillars), "rows": rows}
@@ -321,21 +409,27 @@ def table(comparison: dict) -> str:
     if "error" in comparison:
         return f"LAMMPS: {comparison['error']}"
     what = "without pillars" if comparison.get("no_pillars") else "with pillars"
-    out = [f"Side by side with LAMMPS ({comparison['style']}), gravel-only scene {what}, "
-           "particle-steps/s"]
+    out = [
+        f"Side by side with LAMMPS ({comparison['style']}), gravel-only scene {what}, "
+        "particle-steps/s"
+    ]
     for row in comparison["rows"]:
         out.append(f"N = {row['n']}")
         for key, j in row["jdem"].items():
             rate = j.get("particle_steps_per_s")
-            out.append(f"  jdem   {key:16} {rate / 1e6 if rate else float('nan'):8.3f} M"
-                       f"  ({j.get('steps')} steps)")
+            out.append(
+                f"  jdem   {key:16} {rate / 1e6 if rate else float('nan'):8.3f} M"
+                f"  ({j.get('steps')} steps)"
+            )
         for key, lam in row["lammps"].items():
             rate = lam.get("particle_steps_per_s")
             pair = (lam.get("breakdown") or [{}])[0].get("Pair", {}).get("percent")
             neigh = (lam.get("breakdown") or [{}])[0].get("Neigh", {}).get("percent")
-            out.append(f"  LAMMPS {key:16} {rate / 1e6 if rate else float('nan'):8.3f} M"
-                       f"  (Pair {pair}%, Neigh {neigh}%, builds {lam.get('neighbor_builds')})"
-                       + (f" ERROR {lam['error']}" if lam.get("error") else ""))
+            out.append(
+                f"  LAMMPS {key:16} {rate / 1e6 if rate else float('nan'):8.3f} M"
+                f"  (Pair {pair}%, Neigh {neigh}%, builds {lam.get('neighbor_builds')})"
+                + (f" ERROR {lam['error']}" if lam.get("error") else "")
+            )
         for key, ratio in row["ratios"].items():
             out.append(f"  ratio  {key:34} {ratio:6.3f}")
     return "\n".join(out)

@@ -69,8 +69,11 @@ def split_counts(n: int, composition: str) -> tuple[int, int]:
 def seed_count(composition: str) -> int:
     """Particles of the seed scene's blocks in ``composition`` (gravel 120, water 450)."""
     gravel, water = _blocks(seed_scene())
-    return {"gravel": _count(gravel), "water": _count(water),
-            "mixed": _count(gravel) + _count(water)}[composition]
+    return {
+        "gravel": _count(gravel),
+        "water": _count(water),
+        "mixed": _count(gravel) + _count(water),
+    }[composition]
 
 
 class _Lattice:
@@ -136,8 +139,11 @@ def scaled_scene(
     side = (dom["width"] - seed_pillars * pitch_p + pil["gap"]) / 2  # wall to outer pipe
     scale = math.sqrt(n / seed_count(composition))
     pillars = max(seed_pillars, round(seed_pillars * scale))
-    width = dom["width"] + (pillars - seed_pillars) * pitch_p if pillars > seed_pillars \
+    width = (
+        dom["width"] + (pillars - seed_pillars) * pitch_p
+        if pillars > seed_pillars
         else dom["width"]
+    )
 
     lat_g, lat_w = _Lattice(gravel), _Lattice(wblock)
     # Seed distances along x: dam line -> gravel block end, gravel -> water block, upstream.
@@ -161,16 +167,21 @@ def scaled_scene(
         need = upstream + len_w + (dam0 - lat_w.hi[0])
     dam_x = dam0 if need <= dam0 + 1e-9 else need
     downstream = max(DOWNSTREAM, dom["length"] - dam0)
-    length = dom["length"] if dam_x == dam0 and downstream == dom["length"] - dam0 \
+    length = (
+        dom["length"]
+        if dam_x == dam0 and downstream == dom["length"] - dam0
         else dam_x + downstream
+    )
 
     blocks = []
     x_hi = dam_x - gap_dam
     if n_gravel:
         block = copy.deepcopy(gravel)
         block["counts"] = _thirds(n_gravel, sizes)
-        block["region"] = {"min": [x_hi - len_g, 0.0, lat_g.lo[2]],
-                           "max": [x_hi, width, lat_g.hi[2]]}
+        block["region"] = {
+            "min": [x_hi - len_g, 0.0, lat_g.lo[2]],
+            "max": [x_hi, width, lat_g.hi[2]],
+        }
         blocks.append(block)
         x_hi = x_hi - len_g - gap_blocks
     else:
@@ -178,8 +189,10 @@ def scaled_scene(
     if n_water:
         block = copy.deepcopy(wblock)
         block["count"] = n_water
-        block["region"] = {"min": [x_hi - len_w, 0.0, lat_w.lo[2]],
-                           "max": [x_hi, width, lat_w.hi[2]]}
+        block["region"] = {
+            "min": [x_hi - len_w, 0.0, lat_w.lo[2]],
+            "max": [x_hi, width, lat_w.hi[2]],
+        }
         blocks.append(block)
 
     dropped = ("particles", "pillars", "domain", "observe")
@@ -193,14 +206,18 @@ def scaled_scene(
         particles=blocks,
     )
     if slope_deg is None:
-        slope_deg = _shipped("sabo_dam_gravel").get("slope_deg", 0.0) if composition == "gravel" \
+        slope_deg = (
+            _shipped("sabo_dam_gravel").get("slope_deg", 0.0)
+            if composition == "gravel"
             else seed.get("slope_deg", 0.0)
+        )
     scene["slope_deg"] = float(slope_deg)
     if duration is not None:
         scene["duration"] = float(duration)
     if not n_gravel:
-        scene["contact"] = {k: v for k, v in scene.get("contact", {}).items()
-                            if not isinstance(v, dict)}
+        scene["contact"] = {
+            k: v for k, v in scene.get("contact", {}).items() if not isinstance(v, dict)
+        }
     if n_water:
         scene["water"] = {**seed["water"], **(water or {})}
     else:

@@ -92,59 +92,22 @@ def auto_steps(n: int) -> int:
 # --------------------------------------------------------------------------- one case
 
 
-def fast_first_overlap(position, radius, tolerance, block=None):
-    """jdem.packing.first_overlap with a k-d tree: O(N log N) instead of O(N^2).
-
-    Same answer (first row i, then smallest partner j, whose overlap exceeds
-    ``tolerance`` x the smallest radius); used while building large benchmark scenes.
-    """
-    import numpy as np
-    from scipy.spatial import cKDTree
-
-    position, radius = np.asarray(position, float), np.asarray(radius, float)
-    if len(radius) < 2:
-        return None
-    limit = tolerance * float(np.min(radius))
-    pairs = cKDTree(position).query_pairs(2.0 * float(np.max(radius)), output_type="ndarray")
-    if not len(pairs):
-        return None
-    i, j = pairs[:, 0], pairs[:, 1]
-    q = radius[i] + radius[j] - np.linalg.norm(position[i] - position[j], axis=1)
-    bad = q > limit
-    if not bad.any():
-        return None
-    rows = np.concatenate([i[bad], j[bad]])
-    cols = np.concatenate([j[bad], i[bad]])
-    first = np.lexsort((cols, rows))[0]
-    return int(rows[first]), int(cols[first]), float(np.concatenate([q[bad], q[bad]])[first])
-
-
-@contextlib.contextmanager
-def fast_overlap_check(enabled: bool = True):
-    """Swap jdem.packing.first_overlap for :func:`fast_first_overlap` while loading."""
-    from jdem import packing
-
-    original = packing.first_overlap
-    if enabled:
-        packing.first_overlap = fast_first_overlap
-    try:
-        yield
-    finally:
-        packing.first_overlap = original
-
-
 def build(case: dict):
     """The case's Scene (scaled seed geometry)."""
     import jdem
     from jdem.bench.scaled import scaled_scene
 
     neighbor = {k: case[k] for k in ("skin", "capacity_multiplier", "cell_list") if case.get(k)}
-    cfg = scaled_scene(case["n"], SCENES[case["scene"]], case["precision"],
-                       output_stride=case["steps"] // FRAMES, neighbor=neighbor)
+    cfg = scaled_scene(
+        case["n"],
+        SCENES[case["scene"]],
+        case["precision"],
+        output_stride=case["steps"] // FRAMES,
+        neighbor=neighbor,
+    )
     if case.get("no_pillars"):
         cfg["pillars"] = []
-    with fast_overlap_check(case.get("fast_overlap", True)):
-        return jdem.load_scene(cfg), cfg
+    return jdem.load_scene(cfg), cfg
 
 
 def widen(scene, state, extra: int):
@@ -179,8 +142,12 @@ def _memory(compiled) -> dict:
     out = {}
     with contextlib.suppress(Exception):
         m = compiled.memory_analysis()
-        for key in ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes",
-                    "generated_code_size_in_bytes"):
+        for key in (
+            "argument_size_in_bytes",
+            "output_size_in_bytes",
+            "temp_size_in_bytes",
+            "generated_code_size_in_bytes",
+        ):
             out[key.replace("_size_in_bytes", "_mb")] = getattr(m, key) / 2**20
     return out
 
@@ -203,6 +170,7 @@ def measure(case: dict) -> dict:
     from jdem import neighbors
 
     rss_start = maxrss_mb()
+    load_start = list(os.getloadavg())
     t0 = time.perf_counter()
     scene, cfg = build(case)
     t_build = time.perf_counter() - t0
@@ -213,13 +181,24 @@ def measure(case: dict) -> dict:
     extra = case.get("extra_capacity")
     if extra is None:  # lattice starts have ~6 neighbours; a settling pile needs ~3x that
         extra = 2 * max(caps0.values(), default=0)
-    out = {**case, "n_gravel": system.n_gravel, "n_water": system.n_water, "dt": scene.dt,
-           "steps": steps, "frames": FRAMES, "stride": system.stride, "skin_m": system.skin,
-           "cell_list": system.cell_list, "pillars": len(system.pillars),
-           "flume": [cfg["domain"]["length"], cfg["domain"]["width"]],
-           "build_s": t_build, "backend": jax.default_backend(),
-           "device": str(jax.local_devices()[0].device_kind), "attempts": 0,
-           "initial_capacities": caps0}
+    out = {
+        **case,
+        "n_gravel": system.n_gravel,
+        "n_water": system.n_water,
+        "dt": scene.dt,
+        "steps": steps,
+        "frames": FRAMES,
+        "stride": system.stride,
+        "skin_m": system.skin,
+        "cell_list": system.cell_list,
+        "pillars": len(system.pillars),
+        "flume": [cfg["domain"]["length"], cfg["domain"]["width"]],
+        "build_s": t_build,
+        "backend": jax.default_backend(),
+        "device": str(jax.local_devices()[0].device_kind),
+        "attempts": 0,
+        "initial_capacities": caps0,
+    }
     for attempt in range(1, MAX_ATTEMPTS + 1):
         out["attempts"] = attempt
         state = widen(scene, start, extra) if extra else start
@@ -240,8 +219,13 @@ def measure(case: dict) -> dict:
             final, _ = jax.block_until_ready(compiled(final, params))
             times.append(time.perf_counter() - t0)
             ok, over, health = _check(final)
-        out.update(capacities=neighbors.capacities(state.nbrs), healthy=ok, overflowed=over,
-                   health=health, extra_capacity=extra)
+        out.update(
+            capacities=neighbors.capacities(state.nbrs),
+            healthy=ok,
+            overflowed=over,
+            health=health,
+            extra_capacity=extra,
+        )
         if not over:
             break
         extra = max(8, 2 * max(out["capacities"].values(), default=4), 2 * extra)
@@ -257,6 +241,7 @@ def measure(case: dict) -> dict:
         out["pieces"] = profile_pieces(scene, final, params, case["profile_steps"])
     out["maxrss_mb"] = maxrss_mb()
     out["rss_start_mb"] = rss_start
+    out["loadavg"] = [load_start[0], os.getloadavg()[0]]  # 1-min load at start and end
     return out
 
 
@@ -340,8 +325,10 @@ def profile_pieces(scene, state, params, k: int) -> dict:
         def body(carry, _):
             s, count = carry
             new = step(s, params)
-            moved = [jnp.any(new.nbrs[name].reference_position != s.nbrs[name].reference_position)
-                     for name in new.nbrs]
+            moved = [
+                jnp.any(new.nbrs[name].reference_position != s.nbrs[name].reference_position)
+                for name in new.nbrs
+            ]
             rebuilt = jnp.any(jnp.stack(moved)) if moved else jnp.asarray(False)
             return (new, count + rebuilt.astype(jnp.int32)), None
 
@@ -370,15 +357,31 @@ def profile_pieces(scene, state, params, k: int) -> dict:
 
     out = {"k": k}
     extras = {TANGENTIAL, ROTATION, ROLLING} & system.terms
-    groups = {name: {term} | extras for name, term in (
-        ("gravel-gravel", GRAVEL_GRAVEL), ("gravel-wall", GRAVEL_WALL),
-        ("gravel-pillar", GRAVEL_PILLAR)) if term in system.terms}
-    groups.update({name: {term} for name, term in (
-        ("water-water", WATER_WATER), ("water-wall", WATER_WALL),
-        ("water-pillar", WATER_PILLAR), ("water-gravel", WATER_GRAVEL)) if term in system.terms})
+    groups = {
+        name: {term} | extras
+        for name, term in (
+            ("gravel-gravel", GRAVEL_GRAVEL),
+            ("gravel-wall", GRAVEL_WALL),
+            ("gravel-pillar", GRAVEL_PILLAR),
+        )
+        if term in system.terms
+    }
+    groups.update(
+        {
+            name: {term}
+            for name, term in (
+                ("water-water", WATER_WATER),
+                ("water-wall", WATER_WALL),
+                ("water-pillar", WATER_PILLAR),
+                ("water-gravel", WATER_GRAVEL),
+            )
+            if term in system.terms
+        }
+    )
     if len(groups) > 1:
-        out["terms_s"] = {name: _time(term_forces(terms), state) / k
-                          for name, terms in groups.items()}
+        out["terms_s"] = {
+            name: _time(term_forces(terms), state) / k for name, terms in groups.items()
+        }
     if "gg" in state.history:
         out["remap_s"] = _time(remap, state) / k
     out["step_s"] = _time(steps, state) / k
@@ -407,8 +410,11 @@ def _worker(spec: str) -> int:
     except Exception as err:  # reported, not raised: the parent prints and records it
         import traceback
 
-        result = {**case, "error": f"{type(err).__name__}: {err}",
-                  "traceback": traceback.format_exc()[-4000:]}
+        result = {
+            **case,
+            "error": f"{type(err).__name__}: {err}",
+            "traceback": traceback.format_exc()[-4000:],
+        }
     print("JDEM-BENCH-RESULT " + json.dumps(result), flush=True)
     return 0
 
@@ -446,9 +452,11 @@ def _fmt(x, spec):
 
 def table(results: list[dict]) -> str:
     """Plain-text table of the jdem cases."""
-    head = (f"{'scene':7} {'N':>6} {'prec':7} {'cpus':>4} {'steps':>5} {'compile s':>9} "
-            f"{'1st call s':>10} {'run s':>7} {'Mp-steps/s':>10} {'us/step':>8} "
-            f"{'maxRSS MB':>9} {'XLA tmp MB':>10}  capacities / notes")
+    head = (
+        f"{'scene':7} {'N':>6} {'prec':7} {'cpus':>4} {'steps':>5} {'compile s':>9} "
+        f"{'1st call s':>10} {'run s':>7} {'Mp-steps/s':>10} {'us/step':>8} "
+        f"{'maxRSS MB':>9} {'XLA tmp MB':>10}  capacities / notes"
+    )
     lines = [head, "-" * len(head)]
     for r in results:
         note = r.get("error") or " ".join(f"{k}={v}" for k, v in r.get("capacities", {}).items())
@@ -466,7 +474,8 @@ def table(results: list[dict]) -> str:
             f"{_fmt(r.get('first_call_s'), '10.2f')} {_fmt(run, '7.3f')} "
             f"{_fmt(rate / 1e6 if rate else None, '10.3f')} {_fmt(r.get('us_per_step'), '8.0f')} "
             f"{_fmt(r.get('maxrss_mb'), '9.0f')} "
-            f"{_fmt(r.get('memory', {}).get('temp_mb'), '10.1f')}  {note}")
+            f"{_fmt(r.get('memory', {}).get('temp_mb'), '10.1f')}  {note}"
+        )
     return "\n".join(lines)
 
 
@@ -475,8 +484,10 @@ def profile_table(results: list[dict]) -> str:
     rows = [r for r in results if r.get("pieces")]
     if not rows:
         return ""
-    head = (f"{'scene':7} {'N':>6} {'prec':7} {'step':>7} {'forces':>7} {'rebuild':>8} "
-            f"{'check':>6} {'remap':>7} {'rebuilds':>8}  forces by term [us]")
+    head = (
+        f"{'scene':7} {'N':>6} {'prec':7} {'step':>7} {'forces':>7} {'rebuild':>8} "
+        f"{'check':>6} {'remap':>7} {'rebuilds':>8}  forces by term [us]"
+    )
     lines = ["per-step cost of the pieces [us]", head, "-" * len(head)]
 
     def us(p, key):
@@ -488,7 +499,8 @@ def profile_table(results: list[dict]) -> str:
         lines.append(
             f"{r['scene']:7} {r['n']:>6} {r['precision']:7} {us(p, 'step_s')} "
             f"{us(p, 'force_s')} {us(p, 'rebuild_s'):>8} {us(p, 'check_s'):>6} "
-            f"{us(p, 'remap_s')} {p['rebuilds']:>4}/{p['k']:<3}  {terms}")
+            f"{us(p, 'remap_s')} {p['rebuilds']:>4}/{p['k']:<3}  {terms}"
+        )
     return "\n".join(lines)
 
 
@@ -501,43 +513,79 @@ def _csv(kind):
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="jdem bench speed", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenes", type=_csv(str), default=["gravel", "water", "seed"],
-                   help="comma list of gravel, water, seed (= mixed) [default: all three]")
-    p.add_argument("--sizes", type=_csv(int), default=list(DEFAULT_SIZES),
-                   help="comma list of particle counts N [default: 570,5000,50000]")
-    p.add_argument("--precisions", type=_csv(str), default=list(PRECISIONS),
-                   help="comma list of float32, float64 [default: both]")
-    p.add_argument("--steps", default="auto",
-                   help=f"steps per timed call, a multiple of {FRAMES}, or auto "
-                        f"(~{WORK_PER_CALL:.0e} particle-steps, 100..1000)")
+    p = argparse.ArgumentParser(
+        prog="jdem bench speed",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--scenes",
+        type=_csv(str),
+        default=["gravel", "water", "seed"],
+        help="comma list of gravel, water, seed (= mixed) [default: all three]",
+    )
+    p.add_argument(
+        "--sizes",
+        type=_csv(int),
+        default=list(DEFAULT_SIZES),
+        help="comma list of particle counts N [default: 570,5000,50000]",
+    )
+    p.add_argument(
+        "--precisions",
+        type=_csv(str),
+        default=list(PRECISIONS),
+        help="comma list of float32, float64 [default: both]",
+    )
+    p.add_argument(
+        "--steps",
+        default="auto",
+        help=f"steps per timed call, a multiple of {FRAMES}, or auto "
+        f"(~{WORK_PER_CALL:.0e} particle-steps, 100..1000)",
+    )
     p.add_argument("--repeat", type=int, default=2, help="timed calls per case (best is kept)")
     p.add_argument("--skin", type=float, help="neighbour skin [m] (default: the scene's)")
     p.add_argument("--capacity-multiplier", type=float, help="neighbour capacity factor")
     p.add_argument("--cell-list", choices=("auto", "on", "off"), help="neighbour cell lists")
-    p.add_argument("--extra-capacity", type=int,
-                   help="extra neighbour slots per row from the start (default: 2x the "
-                        "allocated width; widened further on overflow)")
-    p.add_argument("--no-pillars", action="store_true",
-                   help="drop the dam pillars (isolates particle-particle and wall costs)")
+    p.add_argument(
+        "--extra-capacity",
+        type=int,
+        help="extra neighbour slots per row from the start (default: 2x the "
+        "allocated width; widened further on overflow)",
+    )
+    p.add_argument(
+        "--no-pillars",
+        action="store_true",
+        help="drop the dam pillars (isolates particle-particle and wall costs)",
+    )
     p.add_argument("--cpus", type=int, default=0, help="pin each worker to this many cores")
-    p.add_argument("--profile", action="store_true",
-                   help="also time force evaluation, list rebuild and check per step")
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="also time force evaluation, list rebuild and check per step",
+    )
     p.add_argument("--profile-steps", type=int, default=50, help="steps per profiled piece")
     p.add_argument("--timeout", type=float, default=290.0, help="seconds per case")
-    p.add_argument("--slow-overlap-check", action="store_true",
-                   help="use jdem's own O(N^2) initial-overlap check (slow at N=50,000)")
     p.add_argument("--out", default="bench_speed.json", help="JSON results file")
-    p.add_argument("--lammps", action="store_true",
-                   help="also run the gravel scene in LAMMPS and report jdem/LAMMPS")
+    p.add_argument(
+        "--lammps",
+        action="store_true",
+        help="also run the gravel scene in LAMMPS and report jdem/LAMMPS",
+    )
     p.add_argument("--lammps-sizes", type=_csv(int), default=[570, 5000])
     p.add_argument("--lammps-np", type=_csv(int), default=[1, 2], help="MPI ranks to try")
-    p.add_argument("--lammps-style", choices=("granular", "hooke"), default="hooke",
-                   help="pair granular (exact damping map) or gran/hooke/history (classic)")
+    p.add_argument(
+        "--lammps-style",
+        choices=("granular", "hooke"),
+        default="hooke",
+        help="pair granular (exact damping map) or gran/hooke/history (classic)",
+    )
     p.add_argument("--lammps-repeat", type=int, default=3)
-    p.add_argument("--lammps-jdem-cpus", type=_csv(int), default=[0],
-                   help="jdem worker pinnings for the comparison (0 = all cores; e.g. 0,1)")
+    p.add_argument(
+        "--lammps-jdem-cpus",
+        type=_csv(int),
+        default=[0],
+        help="jdem worker pinnings for the comparison (0 = all cores; e.g. 0,1)",
+    )
     p.add_argument("--worker", help=argparse.SUPPRESS)
     return p
 
@@ -545,8 +593,9 @@ def parser() -> argparse.ArgumentParser:
 def cases_from(args) -> list[dict]:
     unknown = [s for s in args.scenes if s not in SCENES]
     if unknown:
-        raise SystemExit(f"jdem bench speed: unknown scene(s) {unknown}; "
-                         f"choose from {list(SCENES)}")
+        raise SystemExit(
+            f"jdem bench speed: unknown scene(s) {unknown}; choose from {list(SCENES)}"
+        )
     bad = [p for p in args.precisions if p not in PRECISIONS]
     if bad:
         raise SystemExit(f"jdem bench speed: unknown precision(s) {bad}")
@@ -562,12 +611,21 @@ def case_for(args, scene, n, precision, cpus=None) -> dict:
     steps = auto_steps(n) if args.steps == "auto" else int(args.steps)
     if steps % FRAMES:
         raise SystemExit(f"jdem bench speed: --steps {steps} is not a multiple of {FRAMES}")
-    return {"scene": scene, "n": n, "precision": precision, "steps": steps,
-            "repeat": args.repeat, "skin": args.skin,
-            "capacity_multiplier": args.capacity_multiplier, "cell_list": args.cell_list,
-            "extra_capacity": args.extra_capacity, "no_pillars": args.no_pillars,
-            "cpus": args.cpus if cpus is None else cpus, "profile": args.profile,
-            "profile_steps": args.profile_steps, "fast_overlap": not args.slow_overlap_check}
+    return {
+        "scene": scene,
+        "n": n,
+        "precision": precision,
+        "steps": steps,
+        "repeat": args.repeat,
+        "skin": args.skin,
+        "capacity_multiplier": args.capacity_multiplier,
+        "cell_list": args.cell_list,
+        "extra_capacity": args.extra_capacity,
+        "no_pillars": args.no_pillars,
+        "cpus": args.cpus if cpus is None else cpus,
+        "profile": args.profile,
+        "profile_steps": args.profile_steps,
+    }
 
 
 def main(argv=None) -> int:
@@ -576,18 +634,28 @@ def main(argv=None) -> int:
     if args.worker:
         return _worker(args.worker)
     info = machine()
-    print(f"jdem bench speed on {info['cpu_model']} ({info['nproc']} cores, load "
-          f"{info['loadavg']}), jax {info.get('jax')}", flush=True)
+    print(
+        f"jdem bench speed on {info['cpu_model']} ({info['nproc']} cores, load "
+        f"{info['loadavg']}), jax {info.get('jax')}",
+        flush=True,
+    )
     results = []
     for case in cases_from(args):
         print(f"  {case['scene']} N={case['n']} {case['precision']} ...", end=" ", flush=True)
         r = run_case(case, args.timeout)
         results.append(r)
         rate = r.get("particle_steps_per_s")
-        print(r.get("error") or f"{rate / 1e6:.3f} M particle-steps/s" if rate else
-              r.get("error", "no timing"), flush=True)
-    report = {"machine": info, "command": "jdem bench speed " + " ".join(argv or sys.argv[1:]),
-              "results": results}
+        print(
+            r.get("error") or f"{rate / 1e6:.3f} M particle-steps/s"
+            if rate
+            else r.get("error", "no timing"),
+            flush=True,
+        )
+    report = {
+        "machine": info,
+        "command": "jdem bench speed " + " ".join(argv or sys.argv[1:]),
+        "results": results,
+    }
     text = table(results)
     if args.profile:
         text += "\n\n" + profile_table(results)
@@ -602,8 +670,9 @@ def main(argv=None) -> int:
     print()
     print(text)
     print(f"\nwritten {args.out}")
-    failed = [r for r in results if r.get("error") or r.get("overflowed") or
-              r.get("healthy") is False]
+    failed = [
+        r for r in results if r.get("error") or r.get("overflowed") or r.get("healthy") is False
+    ]
     return 1 if failed else 0
 
 
