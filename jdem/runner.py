@@ -75,11 +75,12 @@ class _Progress:
 
             self.bar = tqdm(total=self.total, unit="frame", dynamic_ncols=True)
         self.dt, self.stride, self.t0 = scene.dt, scene.system.stride, time.perf_counter()
+        self.compile_seconds = 0.0  # excluded from the steps/s shown
 
     def update(self, done, new, steps_run):
         if self.bar is None:
             return
-        rate = steps_run / max(time.perf_counter() - self.t0, 1e-9)
+        rate = steps_run / max(time.perf_counter() - self.t0 - self.compile_seconds, 1e-9)
         self.bar.set_postfix_str(f"t={done * self.stride * self.dt:.4g} s, {rate:,.0f} steps/s")
         self.bar.update(new)
 
@@ -172,6 +173,7 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
                 writer.write_restart(new)
             state, done = new, done + count
             steps_run += count * system.stride
+            bar.compile_seconds = compile_s
             bar.update(done, count, steps_run)
         if writer:
             writer.set_status("complete")
