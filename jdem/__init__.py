@@ -11,7 +11,7 @@ Typical use::
 
 __version__ = "0.1.0"
 
-from jdem.integrate import Frames, compiled_rollout, make_rollout, make_step  # noqa: E402
+from jdem.integrate import Frames, compiled_rollout, compiled_step, make_rollout, make_step  # noqa: E402
 from jdem.params import ContactParams, Params, WaterParams  # noqa: E402
 from jdem.runner import SimulationError, run  # noqa: E402
 from jdem.scene import Scene, load_scene, shipped_scenes  # noqa: E402
@@ -31,6 +31,7 @@ __all__ = [
     "System",
     "WaterParams",
     "compiled_rollout",
+    "compiled_step",
     "load_scene",
     "make_rollout",
     "make_step",

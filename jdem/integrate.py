@@ -158,8 +158,12 @@ def start_chunk(state: State, params, system: System) -> State:
     """Forced neighbour rebuild (history remapped) and, at step 0, force priming."""
     nbrs = neighbors.update(neighbors.force_rebuild(state.nbrs), state.position, system)
     state = state.replace(history=_remap_all(state.history, state.nbrs, nbrs, system), nbrs=nbrs)
-    prime = make_prime(system)
-    return jax.lax.cond(state.step == 0, prime, lambda s, _: s, state, params)
+    return prime_at_start(state, params, system)
+
+
+def prime_at_start(state: State, params, system: System) -> State:
+    """At step 0, evaluate the forces of the current parameters (identity afterwards)."""
+    return jax.lax.cond(state.step == 0, make_prime(system), lambda s, _: s, state, params)
 
 
 def make_rollout(system: System, n_frames: int, checkpoint: bool = True):
@@ -187,6 +191,17 @@ def make_rollout(system: System, n_frames: int, checkpoint: bool = True):
         return jax.lax.scan(body, state, None, length=n_frames)
 
     return rollout
+
+
+@functools.lru_cache(maxsize=64)
+def compiled_step(system: System):
+    """The jitted ``step(state, params) -> state`` of a scene, cached per System.
+
+    Like a rollout, it first primes the forces when ``state.step == 0``, so stepping a
+    scene's initial state directly uses the right first half-kick.
+    """
+    step = make_step(system)
+    return jax.jit(lambda state, params: step(prime_at_start(state, params, system), params))
 
 
 @functools.lru_cache(maxsize=64)

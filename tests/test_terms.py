@@ -6,6 +6,7 @@ them is traced, and the compiled step is the same program as in a build without 
 """
 
 import jax
+import numpy as np
 import pytest
 
 import jdem
@@ -108,3 +109,30 @@ def test_mixed_scene_traces_both(gravel_scene):
     )
     assert {system.WATER_GRAVEL, system.WATER_WATER, system.GRAVEL_GRAVEL} <= mixed.system.terms
     assert len(_jaxpr_text(mixed)) > len(_jaxpr_text(gravel_scene))
+
+
+def test_compiled_step_is_the_rollouts_step(gravel_scene):
+    """One jitted step equals a rollout of one frame of one step (same pure function)."""
+    scene = jdem.load_scene(
+        {
+            "duration": 0.01,
+            "domain": BOX,
+            "particles": [GRAVEL],
+            "contact": CONTACT,
+            "output_stride": 1,
+        }
+    )
+    step = jdem.compiled_step(scene.system)
+    assert jdem.compiled_step(scene.system) is step  # cached per System
+    state = scene.state.replace(velocity=scene.state.velocity.at[0, 0].set(0.1))
+    one = step(state, scene.params)
+    final, _ = jdem.compiled_rollout(scene.system, 1)(state, scene.params)
+    assert int(one.step) == int(final.step) == 1
+    # both prime the step-0 forces (gravity included) before the first half-kick
+    np.testing.assert_allclose(
+        np.asarray(one.position), np.asarray(final.position), rtol=1e-6, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        np.asarray(one.velocity), np.asarray(final.velocity), rtol=1e-5, atol=1e-9
+    )
+    assert float(one.velocity[1, 2]) < 0  # gravity acted in the first step
