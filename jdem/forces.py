@@ -52,19 +52,6 @@ class Forces:
     pressure: jax.Array
 
 
-def row_sum(values):
-    """Sum over neighbour slots (axis 1) as a left fold in slot order.
-
-    Empty slots hold exact zeros, so the result does not depend on the list's width: a run
-    replayed on wider lists after an overflow reproduces the narrow run to the last bit
-    (jnp.sum may associate differently for different widths).
-    """
-    total = values[:, 0]
-    for k in range(1, values.shape[1]):
-        total = total + values[:, k]
-    return total
-
-
 def pair_geometry(x_i, x_j, valid):
     """Centre distance d [m] and unit normal n from j to i for gathered pairs."""
     dx = x_i - x_j
@@ -153,7 +140,7 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
         system,
         params.dt,
     )
-    return row_sum(f), None if t is None else row_sum(t), hist
+    return f.sum(1), None if t is None else t.sum(1), hist
 
 
 def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
@@ -205,7 +192,7 @@ def _water_gravel_drag(x, v, p, nbrs, params, system):
     wp = params.water
     f = drag.drag_force(wp.eta_g, wp.rho_w, 0.5 * (rw[:, None] + r_g), u_n, touching)[..., None] * n
     reaction = jax.ops.segment_sum(-f.reshape(-1, 3), idx.reshape(-1), num_segments=ng)
-    return row_sum(f), reaction
+    return f.sum(1), reaction
 
 
 def make_force_fn(system: System):
@@ -288,7 +275,7 @@ def _water_forces(x, v, p, nbrs, params, system, impermeable, drag_only):
     volume_loss = jnp.zeros((nw,), dtype)
     if system.has(WATER_WATER):
         idx, n_ww, q, a_i, a_j, touching, vn, r_bar = _water_pairs(x, v, p, nbrs, system)
-        volume_loss = volume_loss + row_sum(a_i * q)
+        volume_loss = volume_loss + jnp.sum(a_i * q, 1)
     fixed = []
     if system.has(WATER_WALL):
         gap, n = plane_distance(xw, system.planes)
@@ -305,7 +292,7 @@ def _water_forces(x, v, p, nbrs, params, system, impermeable, drag_only):
     if system.has(WATER_WATER):
         mag = water.pair_pressure_force(a_i, a_j, pressure[:, None], pressure[idx])
         mag = mag + water.damping_force(wp.eta_w, r_bar, vn, touching)
-        f_water = f_water + row_sum(mag[..., None] * n_ww)
+        f_water = f_water + jnp.sum(mag[..., None] * n_ww, 1)
     for kind, n, q_f, a_f, vn_f in fixed:
         mag = a_f * pressure[:, None] + water.damping_force(wp.eta_w, rw[:, None], vn_f, q_f > 0)
         f = mag[..., None] * n

@@ -302,23 +302,21 @@ def profile_pieces(scene, state, params, k: int) -> dict:
 
         return jax.lax.scan(body, state.position, None, length=k)[0]
 
-    @jax.jit
-    def rebuild(state):
-        def body(carry, _):
-            x, nb = carry
-            nb = neighbors.update(neighbors.force_rebuild(nb), x, system)
-            return (x + 1e-30 * _first_index(nb, x.dtype), nb), None
+    def list_updates(forced):
+        """k neighbour updates in one jit: forced rebuilds, or the Verlet displacement check."""
 
-        return jax.lax.scan(body, (state.position, state.nbrs), None, length=k)[0]
+        @jax.jit
+        def run(state):
+            def body(carry, _):
+                x, nb = carry
+                nb = neighbors.update(neighbors.force_rebuild(nb) if forced else nb, x, system)
+                return (x + 1e-30 * _first_index(nb, x.dtype), nb), None
 
-    @jax.jit
-    def check(state):
-        def body(carry, _):
-            x, nb = carry
-            nb = neighbors.update(nb, x, system)
-            return (x + 1e-30 * _first_index(nb, x.dtype), nb), None
+            return jax.lax.scan(body, (state.position, state.nbrs), None, length=k)[0]
 
-        return jax.lax.scan(body, (state.position, state.nbrs), None, length=k)[0]
+        return run
+
+    rebuild, check = list_updates(True), list_updates(False)
 
     @jax.jit
     def steps(state):
