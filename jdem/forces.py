@@ -2,9 +2,10 @@
 
 Only the terms in ``system.terms`` are traced, so a gravel-only scene has no
 water code in its jaxpr and a water-only scene no rotation or contact history.
-Dense neighbour rows are used with gathers only (each pair is evaluated from
-both sides with exactly antisymmetric formulas); the water-gravel reaction on
-gravel is the one scatter (segment sum).
+Pairs come from the half, size-aware rows of :mod:`jdem.neighbors`: each pair is
+evaluated once, its force added to the row particle and subtracted from the partner
+by a segment sum (exact antisymmetry). Pillars are looked up in a candidate grid
+(:func:`jdem.geometry.pillar_grid`), not tested densely.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import jax.numpy as jnp
 
 from jdem import neighbors
 from jdem.contact import drag, gravel, water
-from jdem.geometry import pillar_distance, plane_distance, safe_norm
+from jdem.geometry import pillar_distance, pillar_grid, plane_distance, safe_norm
 from jdem.pytree import pytree_dataclass
 from jdem.system import (
     GRAVEL_GRAVEL,
@@ -70,11 +71,14 @@ def _gather(rows_idx, pad):
     return jnp.where(valid, rows_idx, 0), valid
 
 
-def gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, history, cp, system, dt):
-    """Force and torque on particle i of one gravel contact set, and its new history.
+def gravel_contact(
+    n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, r_j, history, cp, system, dt
+):
+    """Force on i, torques on i and on its partner j, and the new history of a contact set.
 
-    Shapes broadcast over (rows, slots); ``n`` points from the partner to i. ``history`` is
-    (tangential displacement, rolling angle), either None when its term is absent.
+    Shapes broadcast over (rows, slots); ``n`` points from the partner to i; ``r_j`` is None
+    for a fixed wall (no partner torque). ``history`` is (tangential displacement, rolling
+    angle), either None when its term is absent. Everything is zero out of contact.
     """
     xi, theta = history
     vn = _dot(v_rel, n)
@@ -82,21 +86,31 @@ def gravel_contact(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, history,
     spring, k_n, k_t = gravel.stiffness(q, r_eff, cp, system.law)
     fn = gravel.normal_force(q, vn, m_eff, spring, k_n, cp.zeta_n, system.clip_tension)
     f = fn[..., None] * n
-    torque = None
+    torque_i = torque_j = None
     if system.has(TANGENTIAL):
         vt = v_rel - vn[..., None] * n
         ft, xi = gravel.tangential_force(
             gravel.rotate_history(xi, n), vt, fn, m_eff, k_t, cp, dt, touching
         )
         f = f + ft
-        torque = -r_i[..., None] * jnp.cross(n, ft)
+        n_ft = jnp.cross(n, ft)  # both contact points: torque -r n x f_t on i and on j
+        torque_i = -r_i[..., None] * n_ft
+        torque_j = None if r_j is None else -r_j[..., None] * n_ft
     if system.has(ROLLING):
         omega_roll = omega_rel - _dot(omega_rel, n)[..., None] * n  # twisting left free
         roll, theta = gravel.rolling_torque(
             gravel.rotate_history(theta, n), omega_roll, fn, m_eff, r_eff, k_t, cp, dt, touching
         )
-        torque = roll if torque is None else torque + roll
-    return f, torque, (xi, theta)
+        torque_i = roll if torque_i is None else torque_i + roll
+        if r_j is not None:
+            torque_j = -roll if torque_j is None else torque_j - roll
+    return f, torque_i, torque_j, (xi, theta)
+
+
+def _scatter(values, idx, n):
+    """Sum of per-slot ``values`` (rows, slots, ...) onto partners ``idx`` (rows, slots)."""
+    flat = values.reshape((-1,) + values.shape[2:])
+    return jax.ops.segment_sum(flat, idx.reshape(-1), num_segments=n)
 
 
 def _history_of(history, key):
@@ -112,8 +126,9 @@ def _store_history(new_history, key, xi_theta, system):
 
 
 def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
+    """Gravel-gravel forces (ng, 3) and torques (ng, 3) or None, and the new pair history."""
     ng = system.n_gravel
-    idx, valid = _gather(neighbors.rows(nbrs, "gg", system), ng)
+    idx, valid = _gather(neighbors.rows(nbrs, "gg"), ng)
     r, m = p.radius[:ng], p.mass[:ng]
     d, n, ok = pair_geometry(x[:ng, None], x[idx], valid)
     r_i, r_j = r[:, None], r[idx]
@@ -126,7 +141,7 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
         omega_rel = w[:, None] - w[idx]
     m_eff = m[:, None] * m[idx] / (m[:, None] + m[idx])
     r_eff = r_i * r_j / (r_i + r_j)
-    f, t, hist = gravel_contact(
+    f, t_i, t_j, hist = gravel_contact(
         n,
         q,
         touching,
@@ -135,12 +150,15 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
         m_eff,
         r_eff,
         r_i,
+        r_j,
         _history_of(history, "gg"),
         params.contact[GRAVEL_GRAVEL],
         system,
         params.dt,
     )
-    return f.sum(1), None if t is None else t.sum(1), hist
+    force = f.sum(1) - _scatter(f, idx, ng)
+    torque = None if t_i is None else t_i.sum(1) + _scatter(t_j, idx, ng)
+    return force, torque, hist
 
 
 def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
@@ -156,15 +174,16 @@ def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
         omega_rel = jnp.broadcast_to(w[:, None], n.shape)
     m_eff = jnp.broadcast_to(m, q.shape)
     r_eff = jnp.broadcast_to(r, q.shape)
-    return gravel_contact(
-        n, q, touching, v_rel, omega_rel, m_eff, r_eff, r, history, cp, system, params.dt
+    f, torque, _, hist = gravel_contact(
+        n, q, touching, v_rel, omega_rel, m_eff, r_eff, r, None, history, cp, system, params.dt
     )
+    return f, torque, hist
 
 
 def _water_pairs(x, v, p, nbrs, system):
     """Overlap, sections and kinematics of water-water pairs (rows: water)."""
     ng, nw = system.n_gravel, system.n_water
-    idx, valid = _gather(neighbors.rows(nbrs, "ww", system), nw)
+    idx, valid = _gather(neighbors.rows(nbrs, "ww"), nw)
     xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
     d, n, ok = pair_geometry(xw[:, None], xw[idx], valid)
     q, a_i, a_j = water.pair_section(d, rw[:, None], rw[idx])
@@ -183,7 +202,7 @@ def _water_fixed(gap, n, v, r):
 def _water_gravel_drag(x, v, p, nbrs, params, system):
     """Drag on water rows from gravel partners, and its reaction on gravel [N]."""
     ng = system.n_gravel
-    idx, valid = _gather(neighbors.rows(nbrs, "wg", system), system.n)
+    idx, valid = _gather(neighbors.rows(nbrs, "wg"), ng)
     xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
     d, n, ok = pair_geometry(xw[:, None], x[idx], valid)
     r_g = p.radius[idx]
@@ -191,16 +210,40 @@ def _water_gravel_drag(x, v, p, nbrs, params, system):
     u_n = _dot(vw[:, None] - v[idx], n)
     wp = params.water
     f = drag.drag_force(wp.eta_g, wp.rho_w, 0.5 * (rw[:, None] + r_g), u_n, touching)[..., None] * n
-    reaction = jax.ops.segment_sum(-f.reshape(-1, 3), idx.reshape(-1), num_segments=ng)
-    return f.sum(1), reaction
+    return f.sum(1), -_scatter(f, idx, ng)
+
+
+def pillar_grids(system: System) -> dict:
+    """Candidate grids of the scene's pillar contacts: "gp" gravel, "wp" water on impermeable
+    pillars, "wd" water on drag-only pillars (only those present); indices into the subset."""
+    grids = {}
+    subsets = {
+        "gp": (GRAVEL_PILLAR, system.pillars, system.radius_max[0]),
+        "wp": (WATER_PILLAR, _pillar_subset(system, "impermeable")[1], system.radius_max[1]),
+        "wd": (WATER_PILLAR_DRAG, _pillar_subset(system, "drag")[1], system.radius_max[1]),
+    }
+    for key, (term, pillars, reach) in subsets.items():
+        if system.has(term) and pillars:
+            grids[key] = pillar_grid(pillars, system.domain_lo, system.domain_hi, reach)
+    return grids
+
+
+def _pillar_subset(system: System, water: str):
+    """(global indices, pillars) of the pillars with the given water behaviour."""
+    chosen = [(i, pl) for i, pl in enumerate(system.pillars) if pl.water == water]
+    return tuple(i for i, _ in chosen), tuple(pl for _, pl in chosen)
+
+
+def _onto_pillars(f, cand, k):
+    """Force of the particles on each of k pillars from per-slot forces on particles [N]."""
+    return -_scatter(f, cand, k + 1)[:k]
 
 
 def make_force_fn(system: System):
     """Return ``force_fn(x, v, omega, history, nbrs, particles, params) -> Forces``."""
     ng, nw = system.n_gravel, system.n_water
     planes, pillars = system.planes, system.pillars
-    impermeable = tuple(i for i, pl in enumerate(pillars) if pl.water == "impermeable")
-    drag_only = tuple(i for i, pl in enumerate(pillars) if pl.water == "drag")
+    grids = pillar_grids(system)
 
     def force_fn(x, v, w, history, nbrs, p, params) -> Forces:
         dtype = x.dtype
@@ -221,24 +264,24 @@ def make_force_fn(system: System):
             _store_history(new_history, "gg", hist, system)
         fixed = []
         if system.has(GRAVEL_WALL):
-            fixed.append(("gw", plane_distance(x[:ng], planes), GRAVEL_WALL))
-        if system.has(GRAVEL_PILLAR):
-            fixed.append(("gp", pillar_distance(x[:ng], pillars), GRAVEL_PILLAR))
-        for key, (gap, n), pair in fixed:
+            fixed.append(("gw", None, *plane_distance(x[:ng], planes), GRAVEL_WALL))
+        if "gp" in grids:
+            fixed.append(("gp", *pillar_distance(x[:ng], grids["gp"]), GRAVEL_PILLAR))
+        for key, cand, gap, n, pair in fixed:
             f, t, hist = _gravel_fixed(
                 gap, n, x, v, w, p, _history_of(history, key), params.contact[pair], params, system
             )
             f_gravel = f_gravel + f.sum(1)
             torque = add_torque(torque, None if t is None else t.sum(1))
-            if key == "gw":
+            if cand is None:
                 wall_force = wall_force - f.sum(0)
             else:
-                pillar_force = pillar_force - f.sum(0)
+                pillar_force = pillar_force + _onto_pillars(f, cand, len(pillars))
             _store_history(new_history, key, hist, system)
 
         if nw:
             f_water, f_reaction, pressure, wall_w, pillar_w = _water_forces(
-                x, v, p, nbrs, params, system, impermeable, drag_only
+                x, v, p, nbrs, params, system, grids
             )
             f_gravel = f_gravel + f_reaction
             wall_force = wall_force + wall_w
@@ -256,7 +299,7 @@ def make_force_fn(system: System):
     return force_fn
 
 
-def _water_forces(x, v, p, nbrs, params, system, impermeable, drag_only):
+def _water_forces(x, v, p, nbrs, params, system, grids):
     """Water terms: two-pass pressure model, walls, pillars and drag (MODEL.md §3-5).
 
     Returns force on water (nw, 3), reaction on gravel (ng, 3), pressure (nw,),
@@ -275,16 +318,14 @@ def _water_forces(x, v, p, nbrs, params, system, impermeable, drag_only):
     volume_loss = jnp.zeros((nw,), dtype)
     if system.has(WATER_WATER):
         idx, n_ww, q, a_i, a_j, touching, vn, r_bar = _water_pairs(x, v, p, nbrs, system)
-        volume_loss = volume_loss + jnp.sum(a_i * q, 1)
+        volume_loss = volume_loss + jnp.sum(a_i * q, 1) + _scatter(a_j * q, idx, nw)
     fixed = []
     if system.has(WATER_WALL):
-        gap, n = plane_distance(xw, system.planes)
-        fixed.append(("wall", gap, n))
-    if system.has(WATER_PILLAR):
-        gap, n = pillar_distance(xw, tuple(system.pillars[i] for i in impermeable))
-        fixed.append(("pillar", gap, n))
-    fixed = [(kind, n, *_water_fixed(gap, n, vw, rw)) for kind, gap, n in fixed]
-    for _, _, q_f, a_f, _ in fixed:
+        fixed.append((None, *plane_distance(xw, system.planes)))
+    if "wp" in grids:
+        fixed.append(pillar_distance(xw, grids["wp"]))
+    fixed = [(cand, n, *_water_fixed(gap, n, vw, rw)) for cand, gap, n in fixed]
+    for *_, q_f, a_f, _ in fixed:
         volume_loss = volume_loss + jnp.sum(a_f * q_f, 1)
     pressure = water.pressure(volume_loss, rw, wp.modulus)
 
@@ -292,30 +333,31 @@ def _water_forces(x, v, p, nbrs, params, system, impermeable, drag_only):
     if system.has(WATER_WATER):
         mag = water.pair_pressure_force(a_i, a_j, pressure[:, None], pressure[idx])
         mag = mag + water.damping_force(wp.eta_w, r_bar, vn, touching)
-        f_water = f_water + jnp.sum(mag[..., None] * n_ww, 1)
-    for kind, n, q_f, a_f, vn_f in fixed:
+        f = mag[..., None] * n_ww
+        f_water = f_water + f.sum(1) - _scatter(f, idx, nw)
+    impermeable, _ = _pillar_subset(system, "impermeable")
+    for cand, n, q_f, a_f, vn_f in fixed:
         mag = a_f * pressure[:, None] + water.damping_force(wp.eta_w, rw[:, None], vn_f, q_f > 0)
         f = mag[..., None] * n
         f_water = f_water + f.sum(1)
-        if kind == "wall":
+        if cand is None:
             wall_force = wall_force - f.sum(0)
         else:
-            pillar_force = pillar_force.at[jnp.asarray(impermeable, jnp.int32)].add(-f.sum(0))
+            on = _onto_pillars(f, cand, len(impermeable))
+            pillar_force = pillar_force.at[jnp.asarray(impermeable, jnp.int32)].add(on)
 
-    if system.has(WATER_PILLAR_DRAG):
-        sel = tuple(system.pillars[i] for i in drag_only)
-        gap, n = pillar_distance(xw, sel)
-        r_p = jnp.asarray([pl.radius for pl in sel], dtype)
+    if "wd" in grids:
+        drag_only, sel = _pillar_subset(system, "drag")
+        cand, gap, n = pillar_distance(xw, grids["wd"])
+        r_p = jnp.asarray([pl.radius for pl in sel] + [0.0], dtype)[cand]
         mag = drag.drag_force(
-            wp.eta_g,
-            wp.rho_w,
-            0.5 * (rw[:, None] + r_p[None]),
-            _dot(vw[:, None], n),
-            gap < rw[:, None],
+            wp.eta_g, wp.rho_w, 0.5 * (rw[:, None] + r_p), _dot(vw[:, None], n), gap < rw[:, None]
         )
         f = mag[..., None] * n
         f_water = f_water + f.sum(1)
-        pillar_force = pillar_force.at[jnp.asarray(drag_only, jnp.int32)].add(-f.sum(0))
+        pillar_force = pillar_force.at[jnp.asarray(drag_only, jnp.int32)].add(
+            _onto_pillars(f, cand, len(sel))
+        )
 
     if system.has(WATER_GRAVEL):
         f, reaction = _water_gravel_drag(x, v, p, nbrs, params, system)

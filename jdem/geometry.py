@@ -6,7 +6,11 @@ unit normals pointing from the wall surface towards the particle centre.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+
 import jax.numpy as jnp
+import numpy as np
 
 from jdem.system import Pillar, Plane
 
@@ -39,8 +43,63 @@ def plane_distance(position, planes: tuple[Plane, ...]):
     return distance, normal
 
 
-def pillar_distance(position, pillars: tuple[Pillar, ...]):
-    """Distance of centres to each pillar surface and the outward surface normals.
+@dataclasses.dataclass(frozen=True, eq=False)
+class PillarGrid:
+    """Candidate pillars per plan-view cell (built once per scene, on the host).
+
+    A particle in cell c can touch only the pillars in ``table[c]`` (pad = number of
+    pillars): those whose axis is within radius + ``reach`` of the cell. This replaces the
+    dense N x K particle-pillar test by N x M with M (at most 2-3 for a dam line) independent
+    of the number of pillars K.
+    """
+
+    pillars: tuple[Pillar, ...]
+    origin: tuple[float, float]
+    cell: float
+    shape: tuple[int, int]
+    table: np.ndarray
+
+    @property
+    def width(self) -> int:
+        return self.table.shape[1]
+
+
+MAX_GRID_CELLS = 1 << 22
+
+
+@functools.lru_cache(maxsize=64)
+def pillar_grid(pillars: tuple[Pillar, ...], lo, hi, reach: float) -> PillarGrid:
+    """The candidate table of ``pillars`` over the plan box [lo, hi] for particles of radius
+    up to ``reach`` [m]. Cell edge: half the smallest pillar radius + reach."""
+    xy = np.asarray([[p.x, p.y] for p in pillars], float).reshape(-1, 2)
+    radius = np.asarray([p.radius for p in pillars], float)
+    lo, hi = np.asarray(lo[:2], float), np.asarray(hi[:2], float)
+    cell = 0.5 * float(np.min(radius + reach))
+    while np.prod(np.ceil((hi - lo) / cell)) > MAX_GRID_CELLS:
+        cell *= 2.0
+    shape = tuple(int(s) for s in np.maximum(np.ceil((hi - lo) / cell), 1))
+    ix, iy = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
+    cell_lo = lo + cell * np.stack([ix.ravel(), iy.ravel()], 1)
+    # distance from each pillar axis to each cell rectangle, (cells, K)
+    nearest = np.clip(xy[None], cell_lo[:, None], cell_lo[:, None] + cell)
+    gap = np.linalg.norm(xy[None] - nearest, axis=-1)
+    near = gap <= (radius + reach) * (1.0 + 1e-6)
+    width = max(int(near.sum(1).max(initial=0)), 1)
+    order = np.argsort(~near, axis=1, kind="stable")[:, :width]
+    table = np.where(np.take_along_axis(near, order, 1), order, len(pillars)).astype(np.int32)
+    return PillarGrid(pillars, tuple(lo), cell, shape, table)
+
+
+def pillar_candidates(position, grid: PillarGrid):
+    """Candidate pillar indices (n, M) of each centre (pad = number of pillars)."""
+    origin = jnp.asarray(grid.origin, position.dtype)
+    cell = jnp.floor((position[:, :2] - origin) / grid.cell).astype(jnp.int32)
+    cell = jnp.clip(cell, 0, jnp.asarray(grid.shape, jnp.int32) - 1)
+    return jnp.asarray(grid.table)[cell[:, 0] * grid.shape[1] + cell[:, 1]]
+
+
+def pillar_distance(position, grid: PillarGrid):
+    """Distance of centres to their candidate pillars' surfaces, and the outward normals.
 
     A pillar is the set of points within ``radius`` of its axis segment, so the
     top is a hemispherical cap.
@@ -48,19 +107,23 @@ def pillar_distance(position, pillars: tuple[Pillar, ...]):
     Args:
       position: (n, 3) centres [m].
     Returns:
-      distance (n, K) from the pillar surface [m] (negative inside), normal (n, K, 3).
+      candidates (n, M) pillar indices (pad = K), distance (n, M) from the pillar surface
+      [m] (negative inside; 1 m for an empty slot), normal (n, M, 3).
     """
     dtype = position.dtype
-    axis_xy = jnp.asarray([[p.x, p.y] for p in pillars], dtype)
-    z0 = jnp.asarray([p.z0 for p in pillars], dtype)
-    z1 = jnp.asarray([p.z1 for p in pillars], dtype)
-    radius = jnp.asarray([p.radius for p in pillars], dtype)
-    z = jnp.clip(position[:, None, 2], z0[None], z1[None])
-    closest = jnp.concatenate(
-        [jnp.broadcast_to(axis_xy[None], (position.shape[0],) + axis_xy.shape), z[..., None]], -1
-    )
+    cand = pillar_candidates(position, grid)
+    pillars = grid.pillars
+    pad = [0.0]
+
+    def column(values):
+        return jnp.asarray(list(values) + pad, dtype)[cand]
+
+    axis_xy = jnp.stack([column(p.x for p in pillars), column(p.y for p in pillars)], -1)
+    z = jnp.clip(position[:, None, 2], column(p.z0 for p in pillars), column(p.z1 for p in pillars))
+    closest = jnp.concatenate([axis_xy, z[..., None]], -1)
     delta = position[:, None, :] - closest
     centre_distance = safe_norm(delta)
-    positive = centre_distance > 0
-    normal = delta / jnp.where(positive, centre_distance, 1.0)[..., None]
-    return centre_distance - radius[None], normal
+    valid = (cand < len(pillars)) & (centre_distance > 0)
+    normal = delta / jnp.where(valid, centre_distance, 1.0)[..., None]
+    gap = jnp.where(valid, centre_distance - column(p.radius for p in pillars), 1.0)
+    return cand, gap, normal

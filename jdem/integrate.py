@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 
 from jdem import neighbors
-from jdem.forces import make_force_fn
+from jdem.forces import make_force_fn, pillar_grids
+from jdem.geometry import pillar_candidates
 from jdem.pytree import pytree_dataclass
 from jdem.state import ESCAPED, NOT_FINITE, OVERFLOW, State
 from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
@@ -43,7 +44,7 @@ class Frames:
 
 
 def _remap_all(history, old, new, system):
-    """Carry the per-slot gravel-gravel histories to a rebuilt list (no-op otherwise)."""
+    """Carry the per-slot gravel-gravel histories to rebuilt pair rows (no-op otherwise)."""
     keys = [k for k in history if k.startswith("gg")]
     if not keys:
         return history
@@ -56,6 +57,19 @@ def _remap_all(history, old, new, system):
 
     per_slot = {k: history[k] for k in keys}
     return {**history, **jax.lax.cond(jnp.any(idx_old != idx_new), remap, lambda h: h, per_slot)}
+
+
+def _remap_pillars(history, x_old, x_new, system):
+    """Carry the gravel-pillar histories when a sphere's candidate pillars change."""
+    keys = [k for k in history if k.startswith("gp")]
+    if not keys:
+        return history
+    grid = pillar_grids(system)["gp"]
+    ng = system.n_gravel
+    old = pillar_candidates(x_old[:ng], grid)
+    new = pillar_candidates(x_new[:ng], grid)
+    pad = len(system.pillars)
+    return {**history, **{k: neighbors.remap_history(history[k], old, new, pad) for k in keys}}
 
 
 def _health(state: State, position, velocity, system: System):
@@ -93,8 +107,9 @@ def make_step(system: System):
         if rotation:
             inv_i = 1.0 / p.inertia[:, None]
             w_half = state.omega + 0.5 * dt * state.torque * inv_i
-        nbrs = neighbors.update(state.nbrs, x, system)
+        nbrs = neighbors.update(state.nbrs, x, p.radius, system)
         history = _remap_all(state.history, state.nbrs, nbrs, system)
+        history = _remap_pillars(history, state.position, x, system)
         out = force_fn(x, v_half, w_half, history, nbrs, p, params)
         force = out.force + p.mass[:, None] * params.gravity
         v = v_half + 0.5 * dt * force * inv_m
@@ -156,7 +171,9 @@ def _frame(state: State, params) -> Frames:
 
 def start_chunk(state: State, params, system: System) -> State:
     """Forced neighbour rebuild (history remapped) and, at step 0, force priming."""
-    nbrs = neighbors.update(neighbors.force_rebuild(state.nbrs), state.position, system)
+    nbrs = neighbors.update(
+        neighbors.force_rebuild(state.nbrs), state.position, state.particles.radius, system
+    )
     state = state.replace(history=_remap_all(state.history, state.nbrs, nbrs, system), nbrs=nbrs)
     return prime_at_start(state, params, system)
 

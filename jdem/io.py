@@ -21,7 +21,7 @@ import h5py
 import jax.numpy as jnp
 import numpy as np
 
-from jdem import __version__
+from jdem import __version__, neighbors
 from jdem.params import to_dict
 from jdem.state import State
 from jdem.system import KIND_NAMES
@@ -159,9 +159,11 @@ class RunWriter:
                 g.create_dataset(key, data=np.asarray(value))
         for key, value in state.history.items():
             g.create_dataset(f"history/{key}", data=np.asarray(value))
-        for name, nb in state.nbrs.items():
+        for name, cl in state.nbrs.items():
             sub = g.create_group(f"nbrs/{name}")
+            nb = cl.candidates
             sub.create_dataset("idx", data=np.asarray(nb.idx))
+            sub.create_dataset("pairs", data=np.asarray(cl.idx))
             sub.create_dataset("reference_position", data=np.asarray(nb.reference_position))
             sub.attrs["cell_list_capacity"] = (
                 -1 if nb.cell_list_capacity is None else int(nb.cell_list_capacity)
@@ -227,17 +229,19 @@ def read_restart(path, scene) -> tuple[State, int]:
             return jnp.asarray(g[key][()], dt)
 
         nbrs = {}
-        for name, nb in state.nbrs.items():
+        for name, cl in state.nbrs.items():
             sub = g[f"nbrs/{name}"]
             idx = jnp.asarray(sub["idx"][()], jnp.int32)
             cap = int(sub.attrs["cell_list_capacity"])
-            nbrs[name] = dataclasses.replace(
-                nb,
+            candidates = dataclasses.replace(
+                cl.candidates,
                 idx=idx,
                 reference_position=arr(f"nbrs/{name}/reference_position"),
                 max_occupancy=idx.shape[1],
                 cell_list_capacity=None if cap < 0 else cap,
             )
+            pairs = jnp.asarray(sub["pairs"][()], jnp.int32)
+            nbrs[name] = neighbors.ContactList(candidates, pairs, jnp.asarray(False))
         state = state.replace(
             position=arr("position"),
             velocity=arr("velocity"),

@@ -1,30 +1,58 @@
-"""jax-md neighbour lists per species pair, forced rebuilds and contact-history remap.
+"""Contact lists: jax-md Verlet candidates, and the half, size-aware pair rows derived from them.
 
-One dense list per species pair keeps rows narrow (DESIGN.md; issue 4): "gg"
-(gravel rows, gravel partners), "ww" (water rows, water partners) and "wg"
-(water rows, gravel partners; built on all particles with a species mask).
-Row entries equal to the list's pad value are empty slots.
+One list per species pair keeps rows narrow (DESIGN.md; issue 4): "gg" (gravel rows,
+gravel partners), "ww" (water rows, water partners) and "wg" (water rows, gravel
+partners). Each is a :class:`ContactList`:
+
+- ``candidates``: a jax-md Dense neighbour list with cutoff = the pair's largest contact
+  range (``system.cutoff``) + ``system.skin``, rebuilt when a particle moved more than
+  skin/2 (jax-md's Verlet check, cell lists on large scenes);
+- ``idx``: at each rebuild of the candidates, the pairs that can come into contact before
+  the next rebuild are kept, d < r_i + r_j + skin (LAMMPS's size-aware lists), each pair
+  once (partner j > i in "gg" and "ww"; "wg" holds each water-gravel pair once anyway),
+  compacted into rows of a fixed width. Forces are evaluated on these rows; the partner's
+  reaction is a segment sum, so each pair is computed once and is exactly antisymmetric.
+
+Row entries equal to the list's pad value are empty slots. A row that would need more slots
+than allocated sets ``overflow`` (sticky until the lists are reallocated); the runner then
+replays the chunk on wider lists.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
+from jdem.pytree import pytree_dataclass
 from jdem.system import System
 
 
+@pytree_dataclass
+class ContactList:
+    """A jax-md candidate list and the pair rows derived from it at its last rebuild.
+
+    candidates: jax-md NeighborList; idx (n_rows, C) int32 partner indices (pad = empty);
+    overflow: bool, a derivation needed more than C slots in some row.
+    """
+
+    candidates: partition.NeighborList
+    idx: jax.Array
+    overflow: jax.Array
+
+
 def _pad(system: System) -> float:
-    """Space around the domain box in the neighbour box: one cutoff [m].
+    """Space around the domain box in the neighbour box: one candidate cutoff [m].
 
     A particle outside the domain box stops the run (health check) within the step, so one
     cutoff keeps every listed particle inside the cell grid; a larger pad only adds empty cells.
     """
-    return max((c for _, c in system.cutoffs), default=0.0)
+    return max((c for _, c in system.cutoffs), default=0.0) + system.skin
 
 
 def _box(system: System):
@@ -37,7 +65,7 @@ def _shift(position, system: System):
 
 
 def species_positions(name: str, position, system: System):
-    """Positions a list is built on: gravel, water or all particles (shifted into the box)."""
+    """Positions a candidate list is built on: gravel, water or all (shifted into the box)."""
     x = _shift(position, system)
     if name == "gg":
         return x[: system.n_gravel]
@@ -47,19 +75,57 @@ def species_positions(name: str, position, system: System):
 
 
 def pad_value(name: str, system: System) -> int:
-    """Index that marks an empty slot in the rows of list ``name``."""
-    return {"gg": system.n_gravel, "ww": system.n_water, "wg": system.n}[name]
+    """Index that marks an empty slot in the pair rows of list ``name``."""
+    return {"gg": system.n_gravel, "ww": system.n_water, "wg": system.n_gravel}[name]
 
 
-def rows(nbrs, name: str, system: System):
-    """Rows of list ``name``: (n_rows, capacity) partner indices into that species' arrays."""
-    idx = nbrs[name].idx
-    return idx[system.n_gravel :] if name == "wg" else idx
+def _rows_and_partners(name: str, system: System):
+    """(row slice, partner slice) of the particle arrays for list ``name``."""
+    ng, n = system.n_gravel, system.n
+    return {
+        "gg": (slice(0, ng), slice(0, ng)),
+        "ww": (slice(ng, n), slice(ng, n)),
+        "wg": (slice(ng, n), slice(0, ng)),
+    }[name]
+
+
+def _pair_mask(name, cand_idx, position, radius, system: System):
+    """Candidate rows in pair-row indexing and the mask of the pairs to keep."""
+    rows, partners = _rows_and_partners(name, system)
+    pad = pad_value(name, system)
+    idx = cand_idx[system.n_gravel :] if name == "wg" else cand_idx
+    xr, rr = position[rows], radius[rows]
+    xp, rp = position[partners], radius[partners]
+    valid = idx < pad
+    j = jnp.where(valid, idx, 0)
+    dx = xr[:, None] - xp[j]
+    reach = rr[:, None] + rp[j] + system.skin
+    keep = valid & (jnp.sum(dx * dx, -1) < reach * reach)
+    if name != "wg":
+        keep = keep & (j > jnp.arange(idx.shape[0])[:, None])
+    return idx, keep
+
+
+def derive_pairs(name, cand_idx, position, radius, width: int, system: System):
+    """Pair rows (n_rows, width) of list ``name`` from its candidates, and an overflow flag."""
+    idx, keep = _pair_mask(name, cand_idx, position, radius, system)
+    pad = pad_value(name, system)
+    if width > idx.shape[1]:
+        idx = jnp.pad(idx, ((0, 0), (0, width - idx.shape[1])), constant_values=pad)
+        keep = jnp.pad(keep, ((0, 0), (0, width - keep.shape[1])))
+    order = jnp.argsort(~keep, axis=1, stable=True)[:, :width]
+    kept = jnp.take_along_axis(jnp.where(keep, idx, pad), order, axis=1)
+    return kept.astype(jnp.int32), jnp.any(jnp.sum(keep, 1) > width)
+
+
+def rows(lists, name: str):
+    """Pair rows of list ``name``: (n_rows, capacity) partner indices into that species."""
+    return lists[name].idx
 
 
 @functools.lru_cache(maxsize=64)
 def neighbor_fns(system: System) -> dict:
-    """jax-md NeighborListFns for each list the scene needs (Dense format, free space).
+    """jax-md NeighborListFns for each candidate list the scene needs (Dense, free space).
 
     Cached per System: the functions are static fields of every NeighborList, so the same
     objects must be reused for two loads of a scene to share one compiled rollout.
@@ -87,88 +153,139 @@ def neighbor_fns(system: System) -> dict:
     return fns
 
 
-def allocate(fns: dict, position, system: System, extra_capacity: int = 0) -> dict:
+def _pair_width(occupancy: int, system: System) -> int:
+    """Pair-row width: capacity_multiplier x occupancy, at least min_capacity / 2."""
+    return max(math.ceil(system.capacity_multiplier * occupancy), -(-system.min_capacity // 2))
+
+
+def allocate(fns: dict, position, radius, system: System, min_widths: dict | None = None):
     """Build every list from scratch on the host (sets capacities; outside jit).
 
-    Capacity is capacity_multiplier x the current fullest row + ``extra_capacity``, at
-    least ``system.min_capacity`` (or the row limit of a small list): a list that starts
-    empty (water above the gravel) must still hold the contacts that come later.
+    Candidate rows get capacity_multiplier x the fullest row, at least ``system.min_capacity``
+    slots; pair rows capacity_multiplier x their fullest row, at least half of that: a list
+    that starts empty (water above the gravel) must still hold the contacts that come later.
+    ``min_widths`` {name: (candidate slots, pair slots)} raises them (see :func:`grown`).
     """
     out = {}
     for name in system.lists:
+        want_c, want_p = (min_widths or {}).get(name, (system.min_capacity, 0))
         x = species_positions(name, position, system)
-        nb = fns[name].allocate(x, extra_capacity)
-        if nb.idx.shape[1] < system.min_capacity:
-            nb = fns[name].allocate(x, extra_capacity + system.min_capacity - nb.idx.shape[1])
+        nb = fns[name].allocate(x)
+        if nb.idx.shape[1] < want_c:
+            nb = fns[name].allocate(x, want_c - nb.idx.shape[1])
         if nb.cell_list_fn is not None:  # jax-md makes a new closure per allocation
             nb = dataclasses.replace(nb, cell_list_fn=_cell_list_fns(system, name))
-        out[name] = nb
+        _, keep = _pair_mask(name, nb.idx, position, radius, system)
+        width = max(_pair_width(int(jnp.max(jnp.sum(keep, 1), initial=0)), system), want_p)
+        idx, _ = derive_pairs(name, nb.idx, position, radius, width, system)
+        out[name] = ContactList(nb, idx, jnp.asarray(False))
     return out
+
+
+def grown(lists: dict, factor: int = 2, extra: int = 0) -> dict:
+    """Row widths ``factor`` x the current ones + ``extra``, for :func:`allocate`."""
+    return {
+        name: (factor * c + extra, factor * p + extra) for name, (c, p) in capacities(lists).items()
+    }
 
 
 @functools.lru_cache(maxsize=64)
 def _cell_list_fns(system: System, name: str):
     """The cell-list functions of list ``name``, one object per System (see neighbor_fns)."""
-    return partition.cell_list(_box(system), system.cutoff(name), system.capacity_multiplier)
+    return partition.cell_list(
+        _box(system), system.cutoff(name) + system.skin, system.capacity_multiplier
+    )
 
 
-def update(nbrs: dict, position, system: System) -> dict:
-    """Verlet update of every list: rebuild where a particle moved more than skin/2."""
-    return {name: nb.update(species_positions(name, position, system)) for name, nb in nbrs.items()}
+def update(lists: dict, position, radius, system: System) -> dict:
+    """Verlet update: rebuild where a particle moved more than skin/2, then re-derive pairs."""
+    out = {}
+    for name, cl in lists.items():
+        cand = cl.candidates.update(species_positions(name, position, system))
+        rebuilt = jnp.any(cand.reference_position != cl.candidates.reference_position)
+        idx, over = jax.lax.cond(
+            rebuilt,
+            lambda c=cand, name=name, w=cl.idx.shape[1]: derive_pairs(
+                name, c.idx, position, radius, w, system
+            ),
+            lambda cl=cl: (cl.idx, jnp.asarray(False)),
+        )
+        out[name] = ContactList(cand, idx, cl.overflow | over)
+    return out
 
 
-def force_rebuild(nbrs: dict) -> dict:
+def force_rebuild(lists: dict) -> dict:
     """Mark every list stale so that the next :func:`update` rebuilds it."""
     return {
         name: dataclasses.replace(
-            nb, reference_position=jnp.full_like(nb.reference_position, jnp.inf)
+            cl,
+            candidates=dataclasses.replace(
+                cl.candidates,
+                reference_position=jnp.full_like(cl.candidates.reference_position, jnp.inf),
+            ),
         )
-        for name, nb in nbrs.items()
+        for name, cl in lists.items()
     }
 
 
-def overflowed(nbrs: dict):
-    """True where any list (or its cell list) ran out of capacity."""
-    flags = [jnp.asarray(nb.did_buffer_overflow, bool) for nb in nbrs.values()]
+def overflowed(lists: dict):
+    """True where any list (its candidates, their cell list or its pair rows) ran out of room."""
+    flags = [
+        jnp.asarray(cl.candidates.did_buffer_overflow, bool) | cl.overflow for cl in lists.values()
+    ]
     return jnp.any(jnp.stack(flags)) if flags else jnp.asarray(False)
 
 
-def capacities(nbrs: dict) -> dict:
-    return {name: int(nb.idx.shape[1]) for name, nb in nbrs.items()}
+def capacities(lists: dict) -> dict:
+    """Row widths per list: (candidate slots, pair slots)."""
+    return {
+        name: (int(cl.candidates.idx.shape[1]), int(cl.idx.shape[1])) for name, cl in lists.items()
+    }
 
 
 def remap_history(history, idx_old, idx_new, pad: int):
-    """Carry per-slot contact history to the new list by partner id.
+    """Carry per-slot contact history to new rows by partner id.
 
     Args:
       history: (n, C_old, 3) tangential displacements [m], one per old slot.
-      idx_old: (n, C_old) partners of the old list; idx_new: (n, C_new).
+      idx_old: (n, C_old) partners of the old rows; idx_new: (n, C_new).
     Returns:
       (n, C_new, 3): each new slot holds the history of the same partner in the old
-      list, zero for a partner that is new. Contacts that ended already hold zeros.
+      rows, zero for a partner that is new. Contacts that ended already hold zeros.
     """
     match = (idx_new[:, :, None] == idx_old[:, None, :]) & (idx_new[:, :, None] < pad)
     return jnp.einsum("nab,nbk->nak", match.astype(history.dtype), history)
 
 
-def widen(nbrs_old: dict, nbrs_wide: dict, history: dict, system: System):
+def _pad_columns(a, width, value):
+    extra = [(0, 0)] * a.ndim
+    extra[1] = (0, width - a.shape[1])
+    return jnp.pad(a, extra, constant_values=value)
+
+
+def widen(lists_old: dict, lists_wide: dict, history: dict, system: System):
     """Move a chunk-start state onto wider lists without changing its contacts.
 
-    ``nbrs_wide`` are freshly allocated lists with more capacity. Their rows are
-    replaced by the old rows padded to the new width, and the "gg" history is padded
-    the same way, so the first (forced) rebuild remaps history exactly as a run with
+    ``lists_wide`` are freshly allocated lists with more capacity. Their candidate and pair
+    rows are replaced by the old rows padded to the new widths, and the "gg" history is
+    padded the same way, so the first (forced) rebuild remaps history exactly as a run with
     ample capacity would.
     """
     out, hist = {}, dict(history)
-    for name, wide in nbrs_wide.items():
-        old = nbrs_old[name].idx
-        width = max(wide.idx.shape[1], old.shape[1])
-        idx = jnp.pad(
-            old, ((0, 0), (0, width - old.shape[1])), constant_values=pad_value(name, system)
+    for name, wide in lists_wide.items():
+        old = lists_old[name]
+        c_width = max(wide.candidates.idx.shape[1], old.candidates.idx.shape[1])
+        p_width = max(wide.idx.shape[1], old.idx.shape[1])
+        cand_pad = system.n if name == "wg" else pad_value(name, system)
+        cand = dataclasses.replace(
+            wide.candidates,
+            idx=_pad_columns(old.candidates.idx, c_width, cand_pad),
+            max_occupancy=c_width,
         )
-        out[name] = dataclasses.replace(wide, idx=idx, max_occupancy=width)
+        out[name] = ContactList(
+            cand, _pad_columns(old.idx, p_width, pad_value(name, system)), jnp.asarray(False)
+        )
         if name == "gg":
             for key in [k for k in hist if k.startswith("gg")]:
-                h = hist[key]
-                hist[key] = jnp.pad(h, ((0, 0), (0, width - h.shape[1]), (0, 0)))
+                hist[key] = _pad_columns(hist[key], p_width, 0.0)
     return out, hist

@@ -90,8 +90,9 @@ class _Progress:
 
 
 def _widen(start, system, fns):
-    caps = neighbors.capacities(start.nbrs)
-    wide = neighbors.allocate(fns, start.position, system, extra_capacity=max(caps.values()))
+    wide = neighbors.allocate(
+        fns, start.position, start.particles.radius, system, neighbors.grown(start.nbrs)
+    )
     nbrs, history = neighbors.widen(start.nbrs, wide, start.history, system)
     return start.replace(nbrs=nbrs, history=history)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from jdem import neighbors, packing, precision, stability
-from jdem.forces import ROLL_SUFFIX
+from jdem.forces import ROLL_SUFFIX, pillar_grids
 from jdem.params import ContactParams, Params, WaterParams, as_arrays
 from jdem.schema import REQUIRED, Field, SceneError, check_table
 from jdem.state import Particles, State, healthy
@@ -589,11 +589,11 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
     r_w = float(radius[kind == WATER].max()) if nw else 0.0
     cutoffs = []
     if GRAVEL_GRAVEL in terms:
-        cutoffs.append(("gg", 2 * r_g + skin))
+        cutoffs.append(("gg", 2 * r_g))
     if WATER_WATER in terms:
-        cutoffs.append(("ww", 2 * r_w + skin))
+        cutoffs.append(("ww", 2 * r_w))
     if WATER_GRAVEL in terms:
-        cutoffs.append(("wg", r_w + r_g + skin))
+        cutoffs.append(("wg", r_w + r_g))
     dom = cfg["domain"]
     margin = 2 * 2 * float(radius.max())
     cell_list = {"on": True, "off": False, "auto": ng + nw > 2000}[nb["cell_list"]]
@@ -615,6 +615,7 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
         stride=stride,
         chunk_frames=cfg["chunk_frames"],
         precision=cfg["precision"],
+        radius_max=(r_g, r_w),
     )
     theta = math.radians(cfg["slope_deg"])
     g = cfg["gravity"]
@@ -659,11 +660,11 @@ def initial_state(system: System, centre, velocity, radius, mass, dtype) -> Stat
     ng = system.n_gravel
     x = jnp.asarray(centre, dtype)
     fns = neighbors.neighbor_fns(system)
-    nbrs = neighbors.allocate(fns, x, system)
+    nbrs = neighbors.allocate(fns, x, jnp.asarray(radius, dtype), system)
     slots = {
         "gg": (GRAVEL_GRAVEL, lambda: nbrs["gg"].idx.shape[1]),
         "gw": (GRAVEL_WALL, lambda: len(system.planes)),
-        "gp": (GRAVEL_PILLAR, lambda: len(system.pillars)),
+        "gp": (GRAVEL_PILLAR, lambda: pillar_grids(system)["gp"].width),
     }
     suffixes = [s for s, term in (("", TANGENTIAL), (ROLL_SUFFIX, ROLLING)) if system.has(term)]
     history = {

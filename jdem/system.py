@@ -76,7 +76,8 @@ class System:
       law: gravel normal/tangential law, "linear" or "hertz".
       clip_tension: clip the total normal gravel force at zero (no tension).
       domain_lo, domain_hi: the domain box [m]; a particle leaving it stops the run.
-      cutoffs: neighbour-list cutoff per list ("gg", "ww", "wg") including the skin [m].
+      cutoffs: largest contact range d of each list ("gg", "ww", "wg") [m]; the candidate
+        lists reach cutoff + skin.
       skin: Verlet skin [m]; lists rebuild when a particle moved more than skin/2.
       capacity_multiplier: neighbour-list capacity factor at allocation.
       min_capacity: smallest row width allocated.
@@ -84,6 +85,8 @@ class System:
       stride: steps per output frame.
       chunk_frames: frames per host chunk (health check, overflow check, HDF5 append).
       precision: "float32" or "float64".
+      radius_max: largest gravel and water radius (gravel, water) [m]: the reach of the
+        particle-pillar candidate grids.
     """
 
     n_gravel: int
@@ -103,6 +106,7 @@ class System:
     stride: int = 100
     chunk_frames: int = 10
     precision: str = "float32"
+    radius_max: tuple[float, float] = (0.0, 0.0)
 
     @property
     def n(self) -> int:

@@ -116,8 +116,8 @@ def test_run_exercises_contacts_friction_and_rebuilds(problem):
     # positions moved on.
     start = integrate.start_chunk(state, scene.params, scene.system)
     moved = np.abs(
-        np.asarray(final.nbrs["gg"].reference_position)
-        - np.asarray(start.nbrs["gg"].reference_position)
+        np.asarray(final.nbrs["gg"].candidates.reference_position)
+        - np.asarray(start.nbrs["gg"].candidates.reference_position)
     ).max()
     assert moved > 0.5 * scene.system.skin
 

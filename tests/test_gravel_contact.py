@@ -251,12 +251,13 @@ HIST_STEPS = 1000
 def history_run(make_scene, restart_at, skin):
     """Sliding-then-sticking gravel-gravel contact with a third sphere passing by.
 
-    No gravity. Spheres A (index 2) and B (index 1) are squeezed between the left and right
+    No gravity. Spheres A (index 0) and B (index 2) are squeezed between the left and right
     walls by HIST_S at each of their three contacts; A starts at 5 cm/s along x, so the A-B
     contact (and A's wall contact) slides, then sticks once both roll along their walls at a
-    common speed. Sphere C (index 0) flies over A at 2 m/s, 50 um above contact, so it never
-    touches anything but enters and leaves A's neighbour row when the skin is small: because C
-    has the lowest index, B's slot in A's row shifts from 0 to 1 and back, mid-contact.
+    common speed. Sphere C (index 1) flies over A at 2 m/s, 50 um above contact, so it never
+    touches anything but enters and leaves A's pair row when the skin is small: the A-B pair
+    lives in A's row (half list, partner index > row) and C's index lies between A's and B's,
+    so B's slot in A's row shifts from 0 to 1 and back, mid-contact.
     Returns per-step positions, the A-B tangential displacement found by partner id, A's row.
     """
     width = 4 * R - 3 * HIST_S
@@ -274,11 +275,11 @@ def history_run(make_scene, restart_at, skin):
         capacity=3.0,
     )
     x0 = [
+        [0.02, R - HIST_S, 0.02],  # A
         [0.0222, R + 1e-6, 0.02 + 2 * R + 5e-5],  # C
         [0.02, width - (R - HIST_S), 0.02],  # B
-        [0.02, R - HIST_S, 0.02],
-    ]  # A
-    v0 = [[-2.0, 0, 0], [0, 0, 0], [0.05, 0, 0]]
+    ]
+    v0 = [[0.05, 0, 0], [-2.0, 0, 0], [0, 0, 0]]
     state = restart_at(scene, x0, v0)
     step = jdem.make_step(scene.system)
 
@@ -287,15 +288,15 @@ def history_run(make_scene, restart_at, skin):
 
         def body(s, _):
             s = step(s, params)
-            row = s.nbrs["gg"].idx[2]
-            h_ab = jnp.sum(jnp.where((row == 1)[:, None], s.history["gg"][2], 0.0), 0)
+            row = s.nbrs["gg"].idx[0]
+            h_ab = jnp.sum(jnp.where((row == 2)[:, None], s.history["gg"][0], 0.0), 0)
             return s, (
                 s.position,
                 s.velocity,
                 s.omega,
                 h_ab,
                 row,
-                s.nbrs["gg"].reference_position[2],
+                s.nbrs["gg"].candidates.reference_position[0],
             )
 
         return jax.lax.scan(body, state, None, length=HIST_STEPS)
@@ -307,7 +308,7 @@ def history_run(make_scene, restart_at, skin):
 
 @pytest.fixture(scope="module")
 def history_runs(make_gravel, restart_at):
-    return history_run(make_gravel, restart_at, 5e-5), history_run(make_gravel, restart_at, 1.0)
+    return history_run(make_gravel, restart_at, 1e-4), history_run(make_gravel, restart_at, 1.0)
 
 
 def test_history_survives_rebuild(history_runs):
@@ -319,18 +320,18 @@ def test_history_survives_rebuild(history_runs):
     rebuilds = np.count_nonzero(np.any(np.diff(ref_s, axis=0) != 0, axis=1))
     assert rebuilds > 50
     assert np.count_nonzero(np.any(np.diff(ref_b, axis=0) != 0, axis=1)) == 0
-    slot_b = np.argmax(row_s == 1, axis=1)
+    slot_b = np.argmax(row_s == 2, axis=1)
     moves = np.nonzero(np.diff(slot_b))[0] + 1
     assert len(moves) >= 2, "C must enter and leave A's row"
     # ...and at those moments the contact carried history (not trivially zero) and was in contact.
-    gap_ab = np.linalg.norm(pos_s[:, 2] - pos_s[:, 1], axis=1) - 2 * R
+    gap_ab = np.linalg.norm(pos_s[:, 0] - pos_s[:, 2], axis=1) - 2 * R
     assert np.all(gap_ab[moves] < 0)
     assert np.all(np.linalg.norm(h_s[moves], axis=1) > 1e-7)  # m; spring force > 3e-4 N
     # C never touched A, so the two runs describe the same physics: identical to round-off.
     # (Slot sums differ only by exact zeros, so in practice they agree bit for bit; allow
     # 1e-12 of the displacement scale for reordered sums.)
     scale = np.abs(pos_b - pos_b[0]).max()
-    assert np.linalg.norm(pos_s[:, 0] - pos_s[:, 2], axis=1).min() > 2 * R
+    assert np.linalg.norm(pos_s[:, 1] - pos_s[:, 0], axis=1).min() > 2 * R
     np.testing.assert_allclose(pos_s, pos_b, rtol=0, atol=1e-12 * scale)
     np.testing.assert_allclose(h_s, h_b, rtol=0, atol=1e-12 * np.abs(h_b).max())
     np.testing.assert_allclose(om_s, om_b, rtol=0, atol=1e-12 * np.abs(om_b).max())
@@ -339,9 +340,9 @@ def test_history_survives_rebuild(history_runs):
 def test_history_run_slides_then_sticks(history_runs):
     """The scenario is what its name says: the A-B contact slides first and sticks later."""
     scene, (pos, vel, om, h, _, _) = history_runs[1]
-    n = pos[:, 2] - pos[:, 1]
+    n = pos[:, 0] - pos[:, 2]
     n /= np.linalg.norm(n, axis=1)[:, None]
-    v_rel = vel[:, 2] - vel[:, 1] - np.cross(R * om[:, 2] + R * om[:, 1], n)
+    v_rel = vel[:, 0] - vel[:, 2] - np.cross(R * om[:, 0] + R * om[:, 2], n)
     v_t = v_rel - np.sum(v_rel * n, 1)[:, None] * n
     slip = np.linalg.norm(v_t, axis=1)
     # Tangential force rebuilt from the history, -k_t xi - c_t v_t, against mu f_n, f_n = k_n q
@@ -349,7 +350,7 @@ def test_history_run_slides_then_sticks(history_runs):
     m_eff = float(scene.state.particles.mass[0]) / 2
     kt = 2.0 / 7.0 * KN
     ct = 2 * 0.4 * math.sqrt(m_eff * kt)
-    q = 2 * R - np.linalg.norm(pos[:, 2] - pos[:, 1], axis=1)
+    q = 2 * R - np.linalg.norm(pos[:, 0] - pos[:, 2], axis=1)
     coulomb = np.linalg.norm(-kt * h - ct * v_t, axis=1) / (0.5 * KN * q)
     assert slip[:20].min() > 0.03  # m/s: sliding at first (A starts at 5 cm/s)
     # While sliding the force sits on the Coulomb limit. 5 %: the rebuilt force uses the
@@ -433,7 +434,7 @@ def test_reloaded_scene_with_cell_lists_keeps_its_treedef():
         "neighbor": {"cell_list": "on"},
     }
     first, again = jdem.load_scene(d), jdem.load_scene(d)
-    assert first.state.nbrs["gg"].cell_list_fn is not None  # cell lists really in use
+    assert first.state.nbrs["gg"].candidates.cell_list_fn is not None  # cell lists really in use
     assert jax.tree_util.tree_structure(first.state) == jax.tree_util.tree_structure(again.state)
 
 

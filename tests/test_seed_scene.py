@@ -37,16 +37,18 @@ EXTRA_CAPACITY = {"gg": 12, "ww": 12, "wg": 24}  # wg starts empty: water far fr
 
 def _roomy(scene):
     """The scene with wider neighbour lists (and a matching zero contact history)."""
-    system, x = scene.system, scene.state.position
-    fns = neighbors.neighbor_fns(system)
-    nbrs = {
-        name: fns[name].allocate(neighbors.species_positions(name, x, system), EXTRA_CAPACITY[name])
-        for name in system.lists
+    system, st = scene.system, scene.state
+    widths = {
+        name: (c + EXTRA_CAPACITY[name], p + EXTRA_CAPACITY[name])
+        for name, (c, p) in neighbors.capacities(st.nbrs).items()
     }
-    history = dict(scene.state.history)
+    nbrs = neighbors.allocate(
+        neighbors.neighbor_fns(system), st.position, st.particles.radius, system, widths
+    )
+    history = dict(st.history)
     if "gg" in history:
-        history["gg"] = jnp.zeros((system.n_gravel, nbrs["gg"].idx.shape[1], 3), x.dtype)
-    return dataclasses.replace(scene, state=scene.state.replace(nbrs=nbrs, history=history))
+        history["gg"] = jnp.zeros((system.n_gravel, nbrs["gg"].idx.shape[1], 3), st.position.dtype)
+    return dataclasses.replace(scene, state=st.replace(nbrs=nbrs, history=history))
 
 
 @pytest.fixture(scope="module")

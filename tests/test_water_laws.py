@@ -93,7 +93,9 @@ def _forces(scene, x, v):
         _FORCE_FNS[system] = jax.jit(make_force_fn(system))
     x = jnp.asarray(x, jnp.float64)
     v = jnp.asarray(v, jnp.float64)
-    nbrs = neighbors.allocate(neighbors.neighbor_fns(system), x, system)
+    nbrs = neighbors.allocate(
+        neighbors.neighbor_fns(system), x, scene.state.particles.radius, system
+    )
     st = scene.state
     out = _FORCE_FNS[system](x, v, st.omega, st.history, nbrs, st.particles, scene.params)
     return jax.tree_util.tree_map(np.asarray, out)

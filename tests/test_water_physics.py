@@ -35,7 +35,9 @@ def _with_positions(scene, x, v):
     """Scene state with new positions/velocities, lists and contact history re-allocated."""
     system = scene.system
     x = jnp.asarray(x, scene.state.position.dtype)
-    nbrs = neighbors.allocate(neighbors.neighbor_fns(system), x, system)
+    nbrs = neighbors.allocate(
+        neighbors.neighbor_fns(system), x, scene.state.particles.radius, system
+    )
     history = dict(scene.state.history)
     if system.has(TANGENTIAL) and "gg" in history:
         history["gg"] = jnp.zeros((system.n_gravel, nbrs["gg"].idx.shape[1], 3), x.dtype)

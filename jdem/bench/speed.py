@@ -111,11 +111,17 @@ def build(case: dict):
 
 
 def widen(scene, state, extra: int):
-    """``state`` on neighbour lists with ``extra`` more slots (as jdem.runner does)."""
+    """``state`` on lists with ``extra`` more slots per row (0: doubled, as jdem.runner does)."""
     from jdem import neighbors
 
     fns = neighbors.neighbor_fns(scene.system)
-    wide = neighbors.allocate(fns, state.position, scene.system, extra_capacity=extra)
+    wide = neighbors.allocate(
+        fns,
+        state.position,
+        state.particles.radius,
+        scene.system,
+        neighbors.grown(state.nbrs, 1, extra) if extra else neighbors.grown(state.nbrs),
+    )
     nbrs, history = neighbors.widen(state.nbrs, wide, state.history, scene.system)
     return state.replace(nbrs=nbrs, history=history)
 
@@ -178,9 +184,8 @@ def measure(case: dict) -> dict:
     steps = FRAMES * system.stride
     start = scene.state
     caps0 = neighbors.capacities(start.nbrs)
-    extra = case.get("extra_capacity")
-    if extra is None:  # lattice starts have ~6 neighbours; a settling pile needs ~3x that
-        extra = 2 * max(caps0.values(), default=0)
+    extra = case.get("extra_capacity")  # None: the scene's own allocation, doubled on overflow
+    widened = extra is not None
     out = {
         **case,
         "n_gravel": system.n_gravel,
@@ -201,7 +206,7 @@ def measure(case: dict) -> dict:
     }
     for attempt in range(1, MAX_ATTEMPTS + 1):
         out["attempts"] = attempt
-        state = widen(scene, start, extra) if extra else start
+        state = widen(scene, start, extra or 0) if widened else start
         roll = jdem.compiled_rollout(system, FRAMES)
         t0 = time.perf_counter()
         compiled = roll.lower(state, params).compile()
@@ -228,7 +233,7 @@ def measure(case: dict) -> dict:
         )
         if not over:
             break
-        extra = max(8, 2 * max(out["capacities"].values(), default=4), 2 * extra)
+        start, widened, extra = widen(scene, start, extra or 0), False, None
     out["run_s"] = times
     if times:
         best = min(times)
@@ -309,7 +314,8 @@ def profile_pieces(scene, state, params, k: int) -> dict:
         def run(state):
             def body(carry, _):
                 x, nb = carry
-                nb = neighbors.update(neighbors.force_rebuild(nb) if forced else nb, x, system)
+                nb = neighbors.force_rebuild(nb) if forced else nb
+                nb = neighbors.update(nb, x, p.radius, system)
                 return (x + 1e-30 * _first_index(nb, x.dtype), nb), None
 
             return jax.lax.scan(body, (state.position, state.nbrs), None, length=k)[0]
@@ -324,7 +330,10 @@ def profile_pieces(scene, state, params, k: int) -> dict:
             s, count = carry
             new = step(s, params)
             moved = [
-                jnp.any(new.nbrs[name].reference_position != s.nbrs[name].reference_position)
+                jnp.any(
+                    new.nbrs[name].candidates.reference_position
+                    != s.nbrs[name].candidates.reference_position
+                )
                 for name in new.nbrs
             ]
             rebuilt = jnp.any(jnp.stack(moved)) if moved else jnp.asarray(False)
@@ -392,7 +401,9 @@ def profile_pieces(scene, state, params, k: int) -> dict:
             cost = rebuild.lower(state).compile().cost_analysis()
             cost = cost[0] if isinstance(cost, list) else cost
             out["rebuild_bytes_accessed"] = cost.get("bytes accessed", 0.0)  # loop body: one pass
-        out["cell_list_capacity"] = {name: nb.cell_list_capacity for name, nb in state.nbrs.items()}
+        out["cell_list_capacity"] = {
+            name: cl.candidates.cell_list_capacity for name, cl in state.nbrs.items()
+        }
     with contextlib.suppress(Exception):
         cost = forces.lower(state).compile().cost_analysis()
         cost = cost[0] if isinstance(cost, list) else cost
@@ -457,7 +468,9 @@ def table(results: list[dict]) -> str:
     )
     lines = [head, "-" * len(head)]
     for r in results:
-        note = r.get("error") or " ".join(f"{k}={v}" for k, v in r.get("capacities", {}).items())
+        note = r.get("error") or " ".join(
+            f"{k}={c}/{p}" for k, (c, p) in r.get("capacities", {}).items()
+        )
         if r.get("overflowed"):
             note += " OVERFLOW"
         if r.get("healthy") is False:
@@ -547,8 +560,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--extra-capacity",
         type=int,
-        help="extra neighbour slots per row from the start (default: 2x the "
-        "allocated width; widened further on overflow)",
+        help="extra candidate and pair slots per row from the start (default: none, "
+        "the scene's allocation; doubled on overflow as jdem run does)",
     )
     p.add_argument(
         "--no-pillars",

@@ -211,7 +211,9 @@ def spare_capacity(state, system, extra=EXTRA_CAPACITY):
     from jdem import neighbors
 
     fns = neighbors.neighbor_fns(system)
-    wide = neighbors.allocate(fns, state.position, system, extra_capacity=extra)
+    wide = neighbors.allocate(
+        fns, state.position, state.particles.radius, system, neighbors.grown(state.nbrs, 1, extra)
+    )
     nbrs, history = neighbors.widen(state.nbrs, wide, state.history, system)
     return state.replace(nbrs=nbrs, history=history)
 
