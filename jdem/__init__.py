@@ -11,6 +11,10 @@ Typical use::
 
 __version__ = "0.1.0"
 
+from jdem import xla_cpu  # noqa: E402  (before anything creates the JAX CPU backend)
+
+xla_cpu.apply()
+
 from jdem.integrate import Frames, compiled_rollout, compiled_step, make_rollout, make_step  # noqa: E402
 from jdem.params import ContactParams, Params, WaterParams  # noqa: E402
 from jdem.runner import SimulationError, run  # noqa: E402

@@ -49,8 +49,11 @@ class PillarGrid:
 
     A particle in cell c can touch only the pillars in ``table[c]`` (pad = number of
     pillars): those whose axis is within radius + ``reach`` of the cell. This replaces the
-    dense N x K particle-pillar test by N x M with M (at most 2-3 for a dam line) independent
-    of the number of pillars K.
+    dense N x K particle-pillar test by N x M with M (2 for a dam line) independent of the
+    number of pillars K. Column m of the table only ever holds pillars of colour m (pillars
+    that share a cell have different colours), so a pillar keeps its slot while a particle
+    crosses cells and per-slot contact history needs no remapping: a pillar leaves the slot
+    only when the particle is out of its reach, where its history is zero.
     """
 
     pillars: tuple[Pillar, ...]
@@ -84,10 +87,21 @@ def pillar_grid(pillars: tuple[Pillar, ...], lo, hi, reach: float) -> PillarGrid
     nearest = np.clip(xy[None], cell_lo[:, None], cell_lo[:, None] + cell)
     gap = np.linalg.norm(xy[None] - nearest, axis=-1)
     near = gap <= (radius + reach) * (1.0 + 1e-6)
-    width = max(int(near.sum(1).max(initial=0)), 1)
-    order = np.argsort(~near, axis=1, kind="stable")[:, :width]
-    table = np.where(np.take_along_axis(near, order, 1), order, len(pillars)).astype(np.int32)
+    colour = _colour(near)
+    table = np.full((near.shape[0], int(colour.max(initial=0)) + 1), len(pillars), np.int32)
+    cells, ks = np.nonzero(near)
+    table[cells, colour[ks]] = ks
     return PillarGrid(pillars, tuple(lo), cell, shape, table)
+
+
+def _colour(near):
+    """Greedy colouring of pillars so that pillars sharing a cell (row of ``near``) differ."""
+    shared = (near.T.astype(np.int64) @ near.astype(np.int64)) > 0
+    colour = np.full(near.shape[1], -1, np.int64)
+    for k in range(near.shape[1]):
+        used = set(colour[shared[k]].tolist())
+        colour[k] = next(c for c in range(near.shape[1] + 1) if c not in used)
+    return colour
 
 
 def pillar_candidates(position, grid: PillarGrid):

@@ -3,10 +3,11 @@
 ``step(state, params) -> state`` is pure. A *chunk* is ``n_frames`` output frames of
 ``system.stride`` steps each, run by nested ``lax.scan``; the inner scan is
 wrapped in ``jax.checkpoint`` so reverse-mode memory grows like frames + stride
-(about sqrt(T) when stride ~ sqrt(T)), not like T. Every chunk starts with a forced
-neighbour rebuild, so a chunk's result depends only on its start state: this is
-what makes overflow replays and ``--resume`` give the same result as a run that
-never stopped.
+(about sqrt(T) when stride ~ sqrt(T)), not like T. The contact lists are part of the
+state (candidates, their reference positions and the pair rows), so a chunk's result
+depends only on its start state: ``--resume`` restores that state exactly, and an
+overflow replay restarts from it on wider rows (:func:`jdem.neighbors.widen`). Lists are
+rebuilt only when the Verlet check asks for it, never just because a call starts.
 """
 
 from __future__ import annotations
@@ -17,8 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from jdem import neighbors
-from jdem.forces import make_force_fn, pillar_grids
-from jdem.geometry import pillar_candidates
+from jdem.forces import make_force_fn
 from jdem.pytree import pytree_dataclass
 from jdem.state import ESCAPED, NOT_FINITE, OVERFLOW, State
 from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
@@ -43,33 +43,25 @@ class Frames:
     pressure: jax.Array
 
 
-def _remap_all(history, old, new, system):
-    """Carry the per-slot gravel-gravel histories to rebuilt pair rows (no-op otherwise)."""
+def _update_lists(nbrs, history, x, radius, system: System):
+    """Rebuild the contact lists if stale and carry the pair histories over.
+
+    One ``lax.cond`` around the whole rebuild: steps without a rebuild pay only for the
+    Verlet displacement check.
+    """
     keys = [k for k in history if k.startswith("gg")]
-    if not keys:
-        return history
-    idx_old, idx_new = old["gg"].idx, new["gg"].idx
 
-    def remap(h):
-        return {
-            k: neighbors.remap_history(v, idx_old, idx_new, system.n_gravel) for k, v in h.items()
+    def rebuild(args):
+        old, h = args
+        new = neighbors.rebuild(old, x, radius, system)
+        remapped = {
+            k: neighbors.remap_history(h[k], old["gg"].idx, new["gg"].idx, system.n_gravel)
+            for k in keys
         }
+        return new, {**h, **remapped}
 
-    per_slot = {k: history[k] for k in keys}
-    return {**history, **jax.lax.cond(jnp.any(idx_old != idx_new), remap, lambda h: h, per_slot)}
-
-
-def _remap_pillars(history, x_old, x_new, system):
-    """Carry the gravel-pillar histories when a sphere's candidate pillars change."""
-    keys = [k for k in history if k.startswith("gp")]
-    if not keys:
-        return history
-    grid = pillar_grids(system)["gp"]
-    ng = system.n_gravel
-    old = pillar_candidates(x_old[:ng], grid)
-    new = pillar_candidates(x_new[:ng], grid)
-    pad = len(system.pillars)
-    return {**history, **{k: neighbors.remap_history(history[k], old, new, pad) for k in keys}}
+    stale = neighbors.stale(nbrs, x, system)
+    return jax.lax.cond(stale, rebuild, lambda args: args, (nbrs, history))
 
 
 def _health(state: State, position, velocity, system: System):
@@ -107,9 +99,7 @@ def make_step(system: System):
         if rotation:
             inv_i = 1.0 / p.inertia[:, None]
             w_half = state.omega + 0.5 * dt * state.torque * inv_i
-        nbrs = neighbors.update(state.nbrs, x, p.radius, system)
-        history = _remap_all(state.history, state.nbrs, nbrs, system)
-        history = _remap_pillars(history, state.position, x, system)
+        nbrs, history = _update_lists(state.nbrs, state.history, x, p.radius, system)
         out = force_fn(x, v_half, w_half, history, nbrs, p, params)
         force = out.force + p.mass[:, None] * params.gravity
         v = v_half + 0.5 * dt * force * inv_m
@@ -169,15 +159,6 @@ def _frame(state: State, params) -> Frames:
     )
 
 
-def start_chunk(state: State, params, system: System) -> State:
-    """Forced neighbour rebuild (history remapped) and, at step 0, force priming."""
-    nbrs = neighbors.update(
-        neighbors.force_rebuild(state.nbrs), state.position, state.particles.radius, system
-    )
-    state = state.replace(history=_remap_all(state.history, state.nbrs, nbrs, system), nbrs=nbrs)
-    return prime_at_start(state, params, system)
-
-
 def prime_at_start(state: State, params, system: System) -> State:
     """At step 0, evaluate the forces of the current parameters (identity afterwards)."""
     return jax.lax.cond(state.step == 0, make_prime(system), lambda s, _: s, state, params)
@@ -199,7 +180,7 @@ def make_rollout(system: System, n_frames: int, checkpoint: bool = True):
     inner = jax.checkpoint(frame_steps) if checkpoint else frame_steps
 
     def rollout(state: State, params):
-        state = start_chunk(state, params, system)
+        state = prime_at_start(state, params, system)
 
         def body(s, _):
             s = inner(s, params)

@@ -197,21 +197,33 @@ def _cell_list_fns(system: System, name: str):
     )
 
 
-def update(lists: dict, position, radius, system: System) -> dict:
-    """Verlet update: rebuild where a particle moved more than skin/2, then re-derive pairs."""
-    out = {}
+def stale(lists: dict, position, system: System):
+    """True when a particle moved more than skin/2 since the last rebuild (Verlet check)."""
+    flags = []
     for name, cl in lists.items():
+        dx = species_positions(name, position, system) - cl.candidates.reference_position
+        flags.append(jnp.max(jnp.sum(dx * dx, -1), initial=0.0) > (0.5 * system.skin) ** 2)
+    return jnp.any(jnp.stack(flags)) if flags else jnp.asarray(False)
+
+
+def rebuild(lists: dict, position, radius, system: System) -> dict:
+    """Rebuild every list now: jax-md candidates, then the pair rows derived from them."""
+    out = {}
+    for name, cl in force_rebuild(lists).items():
         cand = cl.candidates.update(species_positions(name, position, system))
-        rebuilt = jnp.any(cand.reference_position != cl.candidates.reference_position)
-        idx, over = jax.lax.cond(
-            rebuilt,
-            lambda c=cand, name=name, w=cl.idx.shape[1]: derive_pairs(
-                name, c.idx, position, radius, w, system
-            ),
-            lambda cl=cl: (cl.idx, jnp.asarray(False)),
-        )
+        idx, over = derive_pairs(name, cand.idx, position, radius, cl.idx.shape[1], system)
         out[name] = ContactList(cand, idx, cl.overflow | over)
     return out
+
+
+def update(lists: dict, position, radius, system: System) -> dict:
+    """Verlet update: rebuild every list if a particle moved more than skin/2."""
+    return jax.lax.cond(
+        stale(lists, position, system),
+        lambda ls: rebuild(ls, position, radius, system),
+        lambda ls: ls,
+        lists,
+    )
 
 
 def force_rebuild(lists: dict) -> dict:
@@ -254,7 +266,8 @@ def remap_history(history, idx_old, idx_new, pad: int):
       rows, zero for a partner that is new. Contacts that ended already hold zeros.
     """
     match = (idx_new[:, :, None] == idx_old[:, None, :]) & (idx_new[:, :, None] < pad)
-    return jnp.einsum("nab,nbk->nak", match.astype(history.dtype), history)
+    # elementwise select-and-sum: XLA:CPU runs an einsum here as n tiny matmuls
+    return jnp.sum(jnp.where(match[..., None], history[:, None], 0.0), axis=2)
 
 
 def _pad_columns(a, width, value):
@@ -267,9 +280,9 @@ def widen(lists_old: dict, lists_wide: dict, history: dict, system: System):
     """Move a chunk-start state onto wider lists without changing its contacts.
 
     ``lists_wide`` are freshly allocated lists with more capacity. Their candidate and pair
-    rows are replaced by the old rows padded to the new widths, and the "gg" history is
-    padded the same way, so the first (forced) rebuild remaps history exactly as a run with
-    ample capacity would.
+    rows and reference positions are replaced by the old ones (rows padded to the new widths),
+    and the "gg" history is padded the same way: the state's contacts and its next rebuild
+    are those of the old state, only with room to spare.
     """
     out, hist = {}, dict(history)
     for name, wide in lists_wide.items():
@@ -280,6 +293,7 @@ def widen(lists_old: dict, lists_wide: dict, history: dict, system: System):
         cand = dataclasses.replace(
             wide.candidates,
             idx=_pad_columns(old.candidates.idx, c_width, cand_pad),
+            reference_position=old.candidates.reference_position,
             max_occupancy=c_width,
         )
         out[name] = ContactList(

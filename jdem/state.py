@@ -41,9 +41,11 @@ class State:
       position, velocity: (N, 3) [m], [m/s].
       force: (N, 3) total force of the last evaluation, gravity included [N].
       omega, torque: (n_gravel, 3) [rad/s], [N m], or None without rotation.
-      history: dict of tangential displacements [m]: "gg" (n_gravel, C, 3),
-        "gw" (n_gravel, planes, 3), "gp" (n_gravel, pillars, 3); empty without friction.
-      nbrs: dict of jax-md NeighborList ("gg", "ww", "wg").
+      history: dict of tangential displacements [m]: "gg" (n_gravel, C, 3) per pair slot,
+        "gw" (n_gravel, planes, 3), "gp" (n_gravel, M, 3) per candidate-pillar slot
+        (:class:`jdem.geometry.PillarGrid`); "_roll" keys hold rolling angles [rad];
+        empty without friction.
+      nbrs: dict of :class:`jdem.neighbors.ContactList` ("gg", "ww", "wg").
       wall_force: (planes, 3) force of the particles on each plane [N].
       pillar_force: (pillars, 3) force of the particles on each pillar [N].
       pressure: (n_water,) water-particle internal pressure [Pa].

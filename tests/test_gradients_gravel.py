@@ -114,7 +114,7 @@ def test_run_exercises_contacts_friction_and_rebuilds(problem):
     assert slip.max() > 0.1  # spheres slide on the bed (Coulomb limit active, mu matters)
     # At least one neighbour rebuild after the chunk-start one: the list's reference
     # positions moved on.
-    start = integrate.start_chunk(state, scene.params, scene.system)
+    start = integrate.prime_at_start(state, scene.params, scene.system)
     moved = np.abs(
         np.asarray(final.nbrs["gg"].candidates.reference_position)
         - np.asarray(start.nbrs["gg"].candidates.reference_position)

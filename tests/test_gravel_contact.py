@@ -284,7 +284,7 @@ def history_run(make_scene, restart_at, skin):
     step = jdem.make_step(scene.system)
 
     def run(state, params):
-        state = integrate.start_chunk(state, params, scene.system)
+        state = integrate.prime_at_start(state, params, scene.system)
 
         def body(s, _):
             s = step(s, params)
