@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from jdem import neighbors
 from jdem.contact import drag, gravel, water
-from jdem.geometry import pillar_distance, pillar_grid, plane_distance, safe_norm
+from jdem.geometry import cross, pillar_distance, pillar_grid, plane_distance, safe_norm
 from jdem.pytree import pytree_dataclass
 from jdem.system import (
     GRAVEL_GRAVEL,
@@ -93,7 +93,7 @@ def gravel_contact(
             gravel.rotate_history(xi, n), vt, fn, m_eff, k_t, cp, dt, touching
         )
         f = f + ft
-        n_ft = jnp.cross(n, ft)  # both contact points: torque -r n x f_t on i and on j
+        n_ft = cross(n, ft)  # both contact points: torque -r n x f_t on i and on j
         torque_i = -r_i[..., None] * n_ft
         torque_j = None if r_j is None else -r_j[..., None] * n_ft
     if system.has(ROLLING):
@@ -137,7 +137,7 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
     v_rel = v[:ng, None] - v[idx]
     omega_rel = None
     if w is not None:
-        v_rel = v_rel - jnp.cross(r_i[..., None] * w[:, None] + r_j[..., None] * w[idx], n)
+        v_rel = v_rel - cross(r_i[..., None] * w[:, None] + r_j[..., None] * w[idx], n)
         omega_rel = w[:, None] - w[idx]
     m_eff = m[:, None] * m[idx] / (m[:, None] + m[idx])
     r_eff = r_i * r_j / (r_i + r_j)
@@ -156,9 +156,10 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
         system,
         params.dt,
     )
-    force = f.sum(1) - _scatter(f, idx, ng)
-    torque = None if t_i is None else t_i.sum(1) + _scatter(t_j, idx, ng)
-    return force, torque, hist
+    if t_i is None:
+        return f.sum(1) - _scatter(f, idx, ng), None, hist
+    on_partner = _scatter(jnp.concatenate([-f, t_j], -1), idx, ng)  # one pass for both
+    return f.sum(1) + on_partner[:, :3], t_i.sum(1) + on_partner[:, 3:], hist
 
 
 def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
@@ -170,7 +171,7 @@ def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
     v_rel = jnp.broadcast_to(v[:ng, None], n.shape)
     omega_rel = None
     if w is not None:
-        v_rel = v_rel - jnp.cross(r[..., None] * w[:, None], n)
+        v_rel = v_rel - cross(r[..., None] * w[:, None], n)
         omega_rel = jnp.broadcast_to(w[:, None], n.shape)
     m_eff = jnp.broadcast_to(m, q.shape)
     r_eff = jnp.broadcast_to(r, q.shape)

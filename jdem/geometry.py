@@ -22,6 +22,17 @@ def safe_norm(v, axis=-1, keepdims=False):
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
 
 
+def cross(a, b):
+    """Cross product over the last axis, component by component.
+
+    Same values as ``jnp.cross``, which moves the axis and restacks it: on XLA:CPU that
+    costs a transpose of every (rows, slots, 3) operand (measured: 0.45 ms of a 2.5 ms step).
+    """
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def plane_arrays(planes: tuple[Plane, ...], dtype):
     """Points (P, 3) and inward unit normals (P, 3) of the planes [m, -]."""
     points = jnp.asarray([p.point for p in planes], dtype).reshape(-1, 3)

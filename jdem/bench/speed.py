@@ -412,10 +412,11 @@ def profile_pieces(scene, state, params, k: int) -> dict:
     return out
 
 
-def _worker(spec: str) -> int:
+def _worker(spec: str, measure_fn=None) -> int:
+    """Run ``measure_fn`` (default :func:`measure`) on a JSON case; print its JSON result."""
     case = json.loads(spec)
     try:
-        result = measure(case)
+        result = (measure_fn or measure)(case)
     except Exception as err:  # reported, not raised: the parent prints and records it
         import traceback
 
@@ -428,10 +429,10 @@ def _worker(spec: str) -> int:
     return 0
 
 
-def run_case(case: dict, timeout: float) -> dict:
-    """Run :func:`measure` for ``case`` in a fresh Python process."""
+def run_case(case: dict, timeout: float, module: str = "jdem.bench.speed") -> dict:
+    """Run ``module``'s worker (default :func:`measure`) for ``case`` in a fresh process."""
     env = dict(os.environ)
-    cmd = [sys.executable, "-m", "jdem.bench.speed", "--worker", json.dumps(case)]
+    cmd = [sys.executable, "-m", module, "--worker", json.dumps(case)]
     if case.get("cpus"):
         # Pinned before the interpreter starts, so XLA sizes its thread pool to the cores.
         env.setdefault("OMP_NUM_THREADS", str(case["cpus"]))
