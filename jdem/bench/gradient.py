@@ -1,13 +1,16 @@
 """``jdem bench gradient``: what a gradient costs against a forward run and finite differences.
 
-On the seed scene (``sabo_dam_seed``, 570 particles) over a fixed simulated time, the three
-observables of the sensitivity notebook — smooth captured fraction, smooth outflow volume and
-the mean streamwise dam force — as functions of theta = (eta_w, eta_g, s_E):
+On the seed scene (``sabo_dam_seed``, 570 particles) over a fixed simulated time (default 0.05 s:
+the collapsing water column pushes into the gravel block, nothing reaches the dam yet, so the
+capture observables would have zero derivatives), three observables that respond to every
+coefficient, as functions of theta = (eta_w, eta_g, s_E): the water front (98 % quantile of
+water x) and the mean gravel x at the end [m], and the mean water pressure over the frames [Pa]:
 
 - ``forward``: one jitted rollout (the cost unit);
 - ``jacfwd``: the full 3 x 3 Jacobian in forward mode (3 tangents carried through the scan);
 - ``jacrev``: the same Jacobian in reverse mode (3 VJPs through the checkpointed scan);
-- ``grad``: the reverse-mode gradient of one scalar (the dam force), what a calibration loss needs;
+- ``grad``: the reverse-mode gradient of one scalar (the water front), what a calibration loss
+  needs;
 - ``fd``: what a user of a non-differentiable engine (LAMMPS) does instead: central finite
   differences, 2P + 1 = 7 forward runs (relative step ``--fd-step``), timed as 7 calls of the
   compiled forward function (no recompile: theta is traced).
@@ -36,9 +39,7 @@ from jdem.bench.speed import _memory, _worker, machine, maxrss_mb, run_case
 
 MODES = ("forward", "jacfwd", "jacrev", "grad", "fd")
 PARAMETERS = ("eta_w", "eta_g", "s_E")
-OBSERVABLES = ("captured_fraction", "outflow_volume", "mean_dam_force_x")
-SMOOTH_WIDTH = 1e-3
-"""Sigmoid width of the smooth captured-fraction / outflow observables [m]."""
+OBSERVABLES = ("water_front", "mean_gravel_x", "mean_water_pressure")
 
 
 def observables_fn(scene):
@@ -49,8 +50,7 @@ def observables_fn(scene):
     from jdem import observe
 
     kind = jnp.asarray(scene.kind)
-    radius = scene.state.particles.radius
-    dam_x = observe.dam_line(scene)
+    ng = scene.system.n_gravel
     rollout = jdem.make_rollout(scene.system, scene.n_frames)
 
     def observables(theta):
@@ -59,11 +59,7 @@ def observables_fn(scene):
         final, frames = rollout(scene.state, scene.params.replace(water=water))
         x = final.position
         return jnp.stack(
-            [
-                observe.captured_fraction(x, radius, kind, dam_x, width=SMOOTH_WIDTH),
-                observe.outflow_volume(x, radius, kind, dam_x, width=SMOOTH_WIDTH),
-                jnp.mean(frames.pillar_force[:, :, 0].sum(1)),
-            ]
+            [observe.water_front(x, kind), jnp.mean(x[:ng, 0]), jnp.mean(frames.pressure)]
         )
 
     return observables
@@ -110,7 +106,7 @@ def measure(case: dict) -> dict:
         "fd": observables,
         "jacfwd": jax.jacfwd(observables),
         "jacrev": jax.jacrev(observables),
-        "grad": jax.grad(lambda th: observables(th)[2]),
+        "grad": jax.grad(lambda th: observables(th)[0]),
     }[mode]
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(theta).compile()
@@ -156,7 +152,7 @@ def compare(results: dict) -> dict:
         if "jacobian" in results.get("jacrev", {}):
             out["jacrev_vs_jacfwd"] = rel(results["jacrev"]["jacobian"], jf)
         if "gradient" in results.get("grad", {}):
-            out["grad_vs_jacfwd_row"] = rel(results["grad"]["gradient"], np.asarray(jf)[2])
+            out["grad_vs_jacfwd_row"] = rel(results["grad"]["gradient"], np.asarray(jf)[0])
         if "jacobian" in results.get("fd", {}):
             out["fd_vs_jacfwd"] = rel(results["fd"]["jacobian"], jf)
     return out

@@ -1,0 +1,98 @@
+"""The pair rows and the pillar grid against brute force (issue 4's speed structures).
+
+The derived structures must not change the physics: every pair that can touch before the next
+rebuild is listed exactly once, and the pillar lookup gives the same gaps and normals as testing
+every pillar. Checked on the shipped seed scene (three species lists, three pillars) after a
+random displacement, and on a scaled wide flume (19 pillars).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import jdem
+from jdem import neighbors
+from jdem.bench.scaled import scaled_scene
+from jdem.geometry import pillar_distance, pillar_grid
+
+
+def _brute_pairs(x, r, rows, partners, skin, half):
+    """Set of (row, partner) pairs, local indices, with d < r_i + r_j + skin."""
+    xr, xp = x[rows], x[partners]
+    d = np.linalg.norm(xr[:, None] - xp[None], axis=-1)
+    near = d < r[rows][:, None] + r[partners][None] + skin
+    if half:
+        near &= np.arange(len(xr))[:, None] < np.arange(len(xp))[None]
+    return {(int(i), int(j)) for i, j in zip(*np.nonzero(near), strict=True)}
+
+
+@pytest.fixture(scope="module")
+def seed_state():
+    scene = jdem.load_scene("sabo_dam_seed", {"precision": "float64"})
+    rng = np.random.default_rng(4)
+    x = np.asarray(scene.state.position) + rng.normal(0.0, 1.5e-3, scene.state.position.shape)
+    x[scene.system.n_gravel :, 0] += 0.04  # water column into the gravel block: wg pairs too
+    lists = neighbors.allocate(
+        neighbors.neighbor_fns(scene.system),
+        x,
+        scene.state.particles.radius,
+        scene.system,
+        neighbors.grown(scene.state.nbrs, 3),
+    )
+    return scene, x, lists
+
+
+def test_pair_rows_hold_every_pair_within_reach_once(seed_state):
+    scene, x, lists = seed_state
+    system = scene.system
+    r = np.asarray(scene.state.particles.radius)
+    ng, n = system.n_gravel, system.n
+    species = {"gg": (slice(0, ng), slice(0, ng), True), "ww": (slice(ng, n), slice(ng, n), True)}
+    species["wg"] = (slice(ng, n), slice(0, ng), False)
+    assert not bool(neighbors.overflowed(lists))
+    for name, (rows, partners, half) in species.items():
+        idx = np.asarray(lists[name].idx)
+        pad = neighbors.pad_value(name, system)
+        listed = [(i, int(j)) for i, row in enumerate(idx) for j in row if j < pad]
+        assert len(listed) == len(set(listed)), f"{name}: a pair listed twice"
+        expected = _brute_pairs(x, r, rows, partners, system.skin, half)
+        assert set(listed) == expected, name
+        assert len(expected) > 20, name  # the displaced seed has contacts of every kind
+
+
+def test_pillar_grid_equals_dense_test():
+    """Scaled 5,000-particle gravel flume: 19 pillars, each sphere sees <= 2 candidates."""
+    scene = jdem.load_scene(scaled_scene(5000, "gravel", "float64"))
+    system = scene.system
+    pillars = system.pillars
+    assert len(pillars) == 19
+    reach = system.radius_max[0]
+    grid = pillar_grid(pillars, system.domain_lo, system.domain_hi, reach)
+    assert grid.width == 2
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(system.domain_lo), np.asarray(system.domain_hi)
+    x = rng.uniform(lo, hi, (20000, 3))
+    x[:, 0] = rng.uniform(pillars[0].x - 0.02, pillars[0].x + 0.02, len(x))  # near the dam line
+    cand, gap, normal = (np.asarray(a) for a in pillar_distance(x, grid))
+    # brute force: every pillar (capsule: distance to the axis segment minus radius)
+    axis = np.asarray([[p.x, p.y] for p in pillars])
+    z0, z1 = np.asarray([p.z0 for p in pillars]), np.asarray([p.z1 for p in pillars])
+    closest = np.concatenate(
+        [
+            np.broadcast_to(axis, (len(x), len(pillars), 2)),
+            np.clip(x[:, None, 2], z0, z1)[..., None],
+        ],
+        -1,
+    )
+    delta = x[:, None] - closest
+    dist = np.linalg.norm(delta, axis=-1) - np.asarray([p.radius for p in pillars])
+    touching = dist < reach
+    assert touching.sum() > 1000
+    for i, k in zip(*np.nonzero(touching), strict=True):
+        (slot,) = np.nonzero(cand[i] == k)[0]
+        np.testing.assert_allclose(gap[i, slot], dist[i, k], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(normal[i, slot], delta[i, k] / (dist[i, k] + pillars[k].radius))
+    # every pillar lives in one table column only, so its history slot never moves
+    for k in range(len(pillars)):
+        assert len(set(np.nonzero(grid.table == k)[1].tolist())) == 1
