@@ -104,7 +104,7 @@ WATER_SPEC = {
 NEIGHBOR = {
     "skin": Field("float", None, positive=True, doc="Verlet skin [m], default 0.25 d_min"),
     "capacity_multiplier": Field("float", 1.5, positive=True),
-    "min_capacity": Field("int", 12, positive=True, doc="smallest row width"),
+    "min_capacity": Field("int", 12, positive=True, doc="smallest candidate-row width"),
     "cell_list": Field("str", "auto", choices=("auto", "on", "off")),
 }
 OBSERVE = {
