@@ -295,17 +295,24 @@ def profile_pieces(scene, state, params, k: int) -> dict:
     )
 
     system = scene.system
-    force_fn = make_force_fn(system)
     step = make_step(system)
     p = state.particles
 
-    @jax.jit
-    def forces(state):
-        def body(x, _):
-            out = force_fn(x, state.velocity, state.omega, state.history, state.nbrs, p, params)
-            return x + 1e-30 * out.force, None
+    def term_forces(terms):
+        """k force evaluations of the scene restricted to ``terms``, in one jit."""
+        fn = make_force_fn(dataclasses.replace(system, terms=frozenset(terms)))
 
-        return jax.lax.scan(body, state.position, None, length=k)[0]
+        @jax.jit
+        def run(state):
+            def body(x, _):
+                out = fn(x, state.velocity, state.omega, state.history, state.nbrs, p, params)
+                return x + 1e-30 * out.force, None
+
+            return jax.lax.scan(body, state.position, None, length=k)[0]
+
+        return run
+
+    forces = term_forces(system.terms)
 
     def list_updates(forced):
         """k neighbour updates in one jit: forced rebuilds, or the Verlet displacement check."""
@@ -340,19 +347,6 @@ def profile_pieces(scene, state, params, k: int) -> dict:
             return (new, count + rebuilt.astype(jnp.int32)), None
 
         return jax.lax.scan(body, (state, jnp.asarray(0, jnp.int32)), None, length=k)[0]
-
-    def term_forces(terms):
-        fn = make_force_fn(dataclasses.replace(system, terms=frozenset(terms)))
-
-        @jax.jit
-        def run(state):
-            def body(x, _):
-                out = fn(x, state.velocity, state.omega, state.history, state.nbrs, p, params)
-                return x + 1e-30 * out.force, None
-
-            return jax.lax.scan(body, state.position, None, length=k)[0]
-
-        return run
 
     @jax.jit
     def remap(state):
