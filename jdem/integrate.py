@@ -43,11 +43,14 @@ class Frames:
     pressure: jax.Array
 
 
-def _update_lists(nbrs, history, x, radius, system: System):
+def _update_lists(nbrs, history, x, radius, system: System, axis_name=None):
     """Rebuild the contact lists if stale and carry the pair histories over.
 
     One ``lax.cond`` around the whole rebuild: steps without a rebuild pay only for the
-    Verlet displacement check.
+    Verlet displacement check. Under ``jax.vmap(..., axis_name=axis_name)`` (an ensemble) the
+    predicate is reduced over the batch, so the cond stays a cond: every member is rebuilt
+    when any needs it (a rebuild changes no force), instead of ``vmap`` turning the cond into
+    a select that rebuilds every member at every step.
     """
     keys = [k for k in history if k.startswith("gg")]
 
@@ -61,6 +64,8 @@ def _update_lists(nbrs, history, x, radius, system: System):
         return new, {**h, **remapped}
 
     stale = neighbors.stale(nbrs, x, system)
+    if axis_name is not None:
+        stale = jax.lax.psum(stale.astype(jnp.int32), axis_name) > 0
     return jax.lax.cond(stale, rebuild, lambda args: args, (nbrs, history))
 
 
@@ -84,8 +89,11 @@ def _health(state: State, position, velocity, system: System):
     return jnp.where(record, new, state.health)
 
 
-def make_step(system: System):
-    """Return the pure velocity-Verlet ``step(state, params) -> state``."""
+def make_step(system: System, axis_name=None):
+    """Return the pure velocity-Verlet ``step(state, params) -> state``.
+
+    ``axis_name``: the vmap axis of an ensemble (see :func:`make_ensemble_rollout`), else None.
+    """
     force_fn = make_force_fn(system)
     rotation = system.has(ROTATION)
     has_history = system.has(TANGENTIAL) or system.has(ROLLING)
@@ -99,7 +107,7 @@ def make_step(system: System):
         if rotation:
             inv_i = 1.0 / p.inertia[:, None]
             w_half = state.omega + 0.5 * dt * state.torque * inv_i
-        nbrs, history = _update_lists(state.nbrs, state.history, x, p.radius, system)
+        nbrs, history = _update_lists(state.nbrs, state.history, x, p.radius, system, axis_name)
         out = force_fn(x, v_half, w_half, history, nbrs, p, params)
         force = out.force + p.mass[:, None] * params.gravity
         v = v_half + 0.5 * dt * force * inv_m
@@ -164,13 +172,19 @@ def prime_at_start(state: State, params, system: System) -> State:
     return jax.lax.cond(state.step == 0, make_prime(system), lambda s, _: s, state, params)
 
 
-def make_rollout(system: System, n_frames: int, checkpoint: bool = True):
-    """Return pure ``rollout(state, params) -> (state, Frames)`` over ``n_frames`` frames.
+def make_rollout(
+    system: System, n_frames: int, checkpoint: bool = True, record=None, axis_name=None
+):
+    """Return pure ``rollout(state, params) -> (state, frames)`` over ``n_frames`` frames.
 
-    Each frame is ``system.stride`` steps; the frame records the state after them.
-    Differentiable in reverse mode (checkpointed inner scan) and forward mode.
+    Each frame is ``system.stride`` steps; the frame records the state after them:
+    ``record(state, params)`` (any pytree; default :class:`Frames`). A ``record`` that keeps
+    only observables (:func:`jdem.observe.make_profiles_fn`) stores no (F, N, 3) positions, so a
+    long differentiated run holds only its checkpoints. Differentiable in reverse mode
+    (checkpointed inner scan) and forward mode.
     """
-    step = make_step(system)
+    step = make_step(system, axis_name)
+    record = _frame if record is None else record
 
     def frame_steps(state, params):
         return jax.lax.scan(
@@ -184,11 +198,28 @@ def make_rollout(system: System, n_frames: int, checkpoint: bool = True):
 
         def body(s, _):
             s = inner(s, params)
-            return s, _frame(s, params)
+            return s, record(s, params)
 
         return jax.lax.scan(body, state, None, length=n_frames)
 
     return rollout
+
+
+ENSEMBLE_AXIS = "ensemble"
+
+
+def make_ensemble_rollout(
+    system: System, n_frames: int, checkpoint: bool = True, record=None, batch_params: bool = False
+):
+    """:func:`make_rollout` over a batch of K states (leading axis), stepped as one program.
+
+    ``states`` carry a leading member axis (different packings, or copies of one state);
+    ``params`` are shared, or batched too when ``batch_params`` (a CMA-ES population). The
+    members share one rebuild decision per step (:func:`_update_lists`) and one row width
+    (an overflow of any member widens all: :func:`jdem.checked.call`).
+    """
+    rollout = make_rollout(system, n_frames, checkpoint, record, axis_name=ENSEMBLE_AXIS)
+    return jax.vmap(rollout, in_axes=(0, 0 if batch_params else None), axis_name=ENSEMBLE_AXIS)
 
 
 @functools.lru_cache(maxsize=64)
@@ -206,3 +237,9 @@ def compiled_step(system: System):
 def compiled_rollout(system: System, n_frames: int, checkpoint: bool = True):
     """The jitted rollout for a scene, cached so loops never recompile."""
     return jax.jit(make_rollout(system, n_frames, checkpoint))
+
+
+@functools.lru_cache(maxsize=64)
+def compiled_ensemble_rollout(system: System, n_frames: int, batch_params: bool = False):
+    """The jitted :func:`make_ensemble_rollout` (full frames), cached per System."""
+    return jax.jit(make_ensemble_rollout(system, n_frames, batch_params=batch_params))

@@ -249,9 +249,10 @@ def overflowed(lists: dict):
 
 
 def capacities(lists: dict) -> dict:
-    """Row widths per list: (candidate slots, pair slots)."""
+    """Row widths per list: (candidate slots, pair slots); batched lists give the same."""
     return {
-        name: (int(cl.candidates.idx.shape[1]), int(cl.idx.shape[1])) for name, cl in lists.items()
+        name: (int(cl.candidates.idx.shape[-1]), int(cl.idx.shape[-1]))
+        for name, cl in lists.items()
     }
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
-from jdem import io, neighbors, observe, stability
+from jdem import checked, io, neighbors, observe, stability
 from jdem.integrate import compiled_rollout
 from jdem.state import HEALTH_REASONS
 from jdem.system import KIND_NAMES
@@ -89,14 +89,6 @@ class _Progress:
             self.bar.close()
 
 
-def _widen(start, system, fns):
-    wide = neighbors.allocate(
-        fns, start.position, start.particles.radius, system, neighbors.grown(start.nbrs)
-    )
-    nbrs, history = neighbors.widen(start.nbrs, wide, start.history, system)
-    return start.replace(nbrs=nbrs, history=history)
-
-
 def _describe_failure(scene, health):
     step, particle, reason = (int(v) for v in health)
     kind = KIND_NAMES[int(scene.kind[particle])]
@@ -116,7 +108,6 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
     frames computed so far are flushed) on NaN/inf, escape or energy blow-up.
     """
     system, params = scene.system, scene.params
-    fns = neighbors.neighbor_fns(system)
     writer = io.RunWriter(path, scene, resume=resume) if path else None
     state, done = scene.state, 0
     if resume:
@@ -130,16 +121,19 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
     try:
         while done < scene.n_frames:
             count = min(system.chunk_frames, scene.n_frames - done)
-            key = (count, tuple(sorted(neighbors.capacities(state.nbrs).items())))
-            if key not in executables:
-                t0 = time.perf_counter()
-                executables[key] = compiled_rollout(system, count).lower(state, params).compile()
-                compile_s += time.perf_counter() - t0
-            new, frames = executables[key](state, params)
-            jax.block_until_ready(new.position)
-            if bool(neighbors.overflowed(new.nbrs)):
-                state, replays = _widen(state, system, fns), replays + 1
-                continue
+
+            def chunk(start, count=count):
+                nonlocal compile_s
+                key = (count, tuple(sorted(neighbors.capacities(start.nbrs).items())))
+                if key not in executables:
+                    t0 = time.perf_counter()
+                    rollout = compiled_rollout(system, count)
+                    executables[key] = rollout.lower(start, params).compile()
+                    compile_s += time.perf_counter() - t0
+                return jax.block_until_ready(executables[key](start, params))
+
+            (new, frames), state, widened = checked.call(chunk, state, system)
+            replays += widened
             frames = jax.tree_util.tree_map(np.asarray, frames)
             health = np.asarray(new.health)
             if health[0] >= 0:

@@ -112,18 +112,9 @@ def build(case: dict):
 
 def widen(scene, state, extra: int):
     """``state`` on lists with ``extra`` more slots per row (0: doubled, as jdem.runner does)."""
-    from jdem import neighbors
+    from jdem import checked
 
-    fns = neighbors.neighbor_fns(scene.system)
-    wide = neighbors.allocate(
-        fns,
-        state.position,
-        state.particles.radius,
-        scene.system,
-        neighbors.grown(state.nbrs, 1, extra) if extra else neighbors.grown(state.nbrs),
-    )
-    nbrs, history = neighbors.widen(state.nbrs, wide, state.history, scene.system)
-    return state.replace(nbrs=nbrs, history=history)
+    return checked.widen(state, scene.system, 1 if extra else 2, extra)
 
 
 def _check(final):

@@ -208,14 +208,9 @@ def _same_params(a, b) -> bool:
 
 def spare_capacity(state, system, extra=EXTRA_CAPACITY):
     """``state`` on neighbour lists with ``extra`` spare slots per row (history padded)."""
-    from jdem import neighbors
+    from jdem import checked
 
-    fns = neighbors.neighbor_fns(system)
-    wide = neighbors.allocate(
-        fns, state.position, state.particles.radius, system, neighbors.grown(state.nbrs, 1, extra)
-    )
-    nbrs, history = neighbors.widen(state.nbrs, wide, state.history, system)
-    return state.replace(nbrs=nbrs, history=history)
+    return checked.widen(state, system, 1, extra)
 
 
 @dataclasses.dataclass
@@ -236,24 +231,21 @@ def trial(system, state, params, dt, t_end, budget, mass) -> Trial:
     import jax
     import jax.numpy as jnp
 
-    from jdem import neighbors
+    from jdem import checked
     from jdem.integrate import compiled_rollout
-    from jdem.runner import _widen, kinetic_energy
+    from jdem.runner import kinetic_energy
     from jdem.state import HEALTH_REASONS
 
     t0 = time.perf_counter()
     params = dataclasses.replace(params, dt=jnp.asarray(dt, params.dt.dtype))
-    fns = neighbors.neighbor_fns(system)
     n_frames = math.ceil(t_end / dt / system.stride - 1e-9)
     done = replays = 0
     ke_max = 0.0
     while done < n_frames:
         count = CHUNK_FRAMES if n_frames - done >= CHUNK_FRAMES else 1
-        new, frames = compiled_rollout(system, count)(state, params)
-        jax.block_until_ready(new.position)
-        if bool(neighbors.overflowed(new.nbrs)):
-            state, replays = _widen(state, system, fns), replays + 1
-            continue
+        roll = compiled_rollout(system, count)
+        (new, frames), state, widened = checked.call(lambda s, r=roll: r(s, params), state, system)
+        replays += widened
         health = np.asarray(new.health)
         ke = kinetic_energy(jax.tree_util.tree_map(np.asarray, frames), mass)
         finite = ke[np.isfinite(ke)]
