@@ -1,0 +1,167 @@
+"""Where everything is at the start: walls, pillars and particle blocks, and the checks that the
+particles fit (inside the walls, clear of the pillars and of each other). NumPy, host side."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jdem import packing
+from jdem.materials import water_density
+from jdem.schema import SceneError
+from jdem.system import GRAVEL, WATER, Pillar, Plane
+
+OVERLAP_TOLERANCE = 1e-3
+"""Largest initial overlap accepted, as a fraction of the smallest radius [-]."""
+
+
+def pillars(cfg) -> tuple[Pillar, ...]:
+    """Every pillar of the ``[[pillars]]`` groups (rows of ``count`` centred across the width)."""
+    dom, out = cfg["domain"], []
+    for i, pc in enumerate(cfg["pillars"]):
+        path = f"pillars[{i}]"
+        if pc["y"] is not None:
+            ys = pc["y"]
+        elif pc["count"] is not None and pc["gap"] is not None:
+            pitch = pc["diameter"] + pc["gap"]
+            ys = [
+                dom["width"] / 2 + (k - (pc["count"] - 1) / 2) * pitch for k in range(pc["count"])
+            ]
+        else:
+            raise SceneError(f"{path}: give either y = [...] or count and gap")
+        height = pc["height"] if pc["height"] is not None else dom["height"]
+        for y in ys:
+            if not 0.0 < y < dom["width"]:
+                raise SceneError(f"{path}.y = {y!r}: outside the flume width 0..{dom['width']}")
+            out.append(
+                Pillar(
+                    pc["x"], float(y), pc["z0"], pc["z0"] + height, pc["diameter"] / 2, pc["water"]
+                )
+            )
+    return tuple(out)
+
+
+def planes(cfg) -> tuple[Plane, ...]:
+    """The walls named in ``domain.walls`` (normals into the domain)."""
+    L, W, H = (cfg["domain"][k] for k in ("length", "width", "height"))
+    table = {
+        "bed": ((0, 0, 0), (0, 0, 1)),
+        "top": ((0, 0, H), (0, 0, -1)),
+        "left": ((0, 0, 0), (0, 1, 0)),
+        "right": ((0, W, 0), (0, -1, 0)),
+        "upstream": ((0, 0, 0), (1, 0, 0)),
+        "downstream": ((L, 0, 0), (-1, 0, 0)),
+    }
+    names = list(dict.fromkeys(cfg["domain"]["walls"]))
+    return tuple(
+        Plane(n, tuple(map(float, table[n][0])), tuple(map(float, table[n][1]))) for n in names
+    )
+
+
+def block_diameters(block, path, rng) -> np.ndarray:
+    """Diameters [m] of one ``[[particles]]`` block, unshuffled."""
+    if block["diameters"] is not None:
+        counts = block["counts"]
+        if counts is None or len(counts) != len(block["diameters"]):
+            raise SceneError(
+                f"{path}.counts = {counts!r}: needs one count per diameter "
+                f"({len(block['diameters'])})"
+            )
+        return np.repeat(block["diameters"], counts).astype(float)
+    if block["count"] is None:
+        raise SceneError(
+            f"{path}: give diameters + counts, diameter + count, or distribution + count"
+        )
+    dist = block["distribution"]
+    if block["diameter"] is not None:
+        return np.full(block["count"], block["diameter"])
+    if dist is None:
+        raise SceneError(f"{path}: give diameter or distribution with count")
+    if dist["type"] == "uniform":
+        if dist["min"] is None or dist["max"] is None or dist["min"] > dist["max"]:
+            raise SceneError(
+                f"{path}.distribution: uniform needs min <= max, got "
+                f"{dist['min']!r}, {dist['max']!r}"
+            )
+        return rng.uniform(dist["min"], dist["max"], block["count"])
+    if dist["median"] is None:
+        raise SceneError(f"{path}.distribution: lognormal needs median")
+    d = dist["median"] * np.exp(dist["sigma"] * rng.standard_normal(block["count"]))
+    return np.clip(d, dist["min"] or 0.0, dist["max"] or np.inf)
+
+
+def _fill(block, path, d, lo, hi, rng):
+    try:
+        if block["packing"] == "random":
+            return packing.random_fill(d / 2, lo, hi, rng)
+        if block["spacing"] * (1 - 2 * block["jitter"]) < 1:
+            raise SceneError(
+                f"{path}.jitter = {block['jitter']!r}: with spacing "
+                f"{block['spacing']!r} neighbours could overlap; need "
+                f"spacing * (1 - 2 jitter) >= 1"
+            )
+        return packing.lattice_fill(
+            d / 2, lo, hi, block["packing"], block["spacing"], block["jitter"], rng
+        )
+    except packing.PackingError as err:
+        raise SceneError(f"{path}.region = {block['region']}: the region {err}") from err
+
+
+def place_blocks(cfg):
+    """Radii [m], kinds, centres [m], velocities [m/s] and densities [kg/m^3], gravel first."""
+    blocks = sorted(enumerate(cfg["particles"]), key=lambda ib: ib[1]["kind"] != "gravel")
+    radius, kind, centre, velocity, density = [], [], [], [], []
+    for i, block in blocks:
+        path = f"particles[{i}]"
+        rng = np.random.default_rng(block["seed"])
+        d = block_diameters(block, path, rng)
+        lo, hi = np.asarray(block["region"]["min"]), np.asarray(block["region"]["max"])
+        if np.any(hi <= lo):
+            raise SceneError(f"{path}.region: max {hi.tolist()} must exceed min {lo.tolist()}")
+        rng.shuffle(d)
+        x = _fill(block, path, d, lo, hi, rng)
+        rho = block["density"] or (2650.0 if block["kind"] == "gravel" else water_density(cfg))
+        radius.append(d / 2)
+        kind.append(np.full(len(d), GRAVEL if block["kind"] == "gravel" else WATER))
+        centre.append(x)
+        velocity.append(np.broadcast_to(block["velocity"], x.shape))
+        density.append(np.full(len(d), rho))
+    cat = np.concatenate
+    return cat(radius), cat(kind), cat(centre), cat(velocity), cat(density)
+
+
+def check_inside(x, r, planes, pillars):
+    """SceneError naming the first particle through a wall or into a pillar."""
+    for pl in planes:
+        gap = (x - np.asarray(pl.point)) @ np.asarray(pl.normal)
+        bad = np.nonzero(gap < r * (1 - OVERLAP_TOLERANCE))[0]
+        if len(bad):
+            i = bad[0]
+            raise SceneError(
+                f"particle {i} at {np.round(x[i], 6).tolist()} (radius {r[i]:.4g} m) "
+                f"is outside or through the {pl.name!r} wall (gap {gap[i]:.4g} m); "
+                f"move its block's region inside the domain"
+            )
+    for k, pi in enumerate(pillars):
+        z = np.clip(x[:, 2], pi.z0, pi.z1)
+        dist = np.linalg.norm(
+            x - np.stack([np.full_like(z, pi.x), np.full_like(z, pi.y), z], 1), axis=1
+        )
+        bad = np.nonzero(dist - pi.radius < r * (1 - OVERLAP_TOLERANCE))[0]
+        if len(bad):
+            i = bad[0]
+            raise SceneError(
+                f"particle {i} at {np.round(x[i], 6).tolist()} overlaps pillar {k} at "
+                f"x={pi.x}, y={pi.y:.4g}; move its block's region away from the dam"
+            )
+
+
+def check_overlaps(x, r):
+    """SceneError naming the first pair of particles that overlap at the start."""
+    hit = packing.first_overlap(x, r, OVERLAP_TOLERANCE)
+    if hit:
+        i, j, q = hit
+        raise SceneError(
+            f"particles {i} and {j} overlap by {q:.4g} m at start "
+            f"(more than {OVERLAP_TOLERANCE:g} x the smallest radius); "
+            f"check the particle blocks' regions and packing"
+        )

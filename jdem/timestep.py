@@ -1,0 +1,108 @@
+"""The time step of a scene: stability limits of its laws, ``dt = "auto"``, the output stride,
+and the warnings about conditions that run but deserve attention (see jdem.stability)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from jdem import stability
+from jdem.schema import SceneError
+from jdem.system import GRAVEL, GRAVEL_GRAVEL, ROTATION
+
+
+def speed_scale(cfg, centre, velocity) -> float:
+    """Fastest impact speed the scene can reach [m/s]: free fall from the top plus v0."""
+    drop = float(np.max(centre[:, 2])) + cfg["domain"]["length"] * abs(
+        math.sin(math.radians(cfg["slope_deg"]))
+    )
+    v0 = float(np.max(np.linalg.norm(velocity, axis=1), initial=0))
+    return max(math.sqrt(v0**2 + 2 * cfg["gravity"] * drop), 1e-3)
+
+
+def limits(cfg, raw_contact, law, radius, kind, mass, centre, v_scale, terms):
+    """Every stability limit of the scene's laws (a list of jdem.stability.Limit)."""
+    out = []
+    gravel = kind == GRAVEL
+    if gravel.any():
+        m_min = float(mass[gravel].min())
+        r_min = float(radius[gravel].min())
+        for pair, c in raw_contact.items():
+            if pair not in terms:
+                continue
+            m_eff = m_min / 2 if pair == GRAVEL_GRAVEL else m_min
+            r_eff = r_min / 2 if pair == GRAVEL_GRAVEL else r_min
+            out += stability.gravel_limits(pair, c, law, m_eff, r_eff, v_scale, ROTATION in terms)
+    if (~gravel).any():
+        wet = ~gravel
+        depth = float(np.ptp(centre[wet, 2]) + 2 * radius[wet].max())
+        r_g = float(radius[gravel].max()) if gravel.any() else 0.0
+        out += stability.water_limits(
+            cfg["water"],
+            float(radius[wet].min()),
+            float(mass[wet].min()),
+            r_g,
+            v_scale,
+            depth,
+            gravel.any(),
+        )
+    return out
+
+
+def choose_dt(cfg, limit: stability.Limit) -> float:
+    """The scene's dt [s]: ``dt_safety`` x the limit for "auto", else the given dt, checked."""
+    if cfg["dt"] == "auto":
+        if not np.isfinite(limit.dt):
+            raise SceneError(
+                "dt = 'auto': the scene has no contact law to set a time step; give dt"
+            )
+        return cfg["dt_safety"] * limit.dt
+    dt = cfg["dt"]
+    if cfg["dt_check"] and dt > limit.dt:
+        raise SceneError(
+            f"dt = {dt!r}: above the stable limit {limit.dt:.4g} s of the "
+            f"{limit.term} contact ({limit.detail}); use dt <= {limit.dt:.4g} "
+            f'or dt = "auto"'
+        )
+    return dt
+
+
+def output_frames(cfg, dt: float) -> tuple[int, int]:
+    """(steps per frame, frames to record) for the scene's output settings and dt [s]."""
+    if cfg["output_stride"] is not None:
+        stride = cfg["output_stride"]
+    else:
+        interval = cfg["output_interval"] or cfg["duration"] / 50
+        stride = max(1, round(interval / dt))
+    n_frames = max(1, math.ceil(cfg["duration"] / (stride * dt) - 1e-9))
+    return stride, n_frames
+
+
+def warnings(cfg, raw_contact, law, radius, kind, mass, v_scale, dt, terms, precision):
+    """Conditions that run but deserve the user's attention (printed by the CLI)."""
+    out = []
+    gravel = kind == GRAVEL
+    if gravel.any() and law == "linear":
+        for pair, c in raw_contact.items():
+            if pair in terms:
+                heaviest = np.argmax(mass[gravel])
+                m = float(mass[gravel][heaviest]) / (2.0 if pair == GRAVEL_GRAVEL else 1.0)
+                msg = stability.overlap_warning(
+                    pair,
+                    stability.linear_peak_overlap(m, c["kn"], v_scale),
+                    float(radius[gravel][heaviest]),
+                )
+                if msg:
+                    out.append(msg)
+    if precision == "float32":
+        extent = max(cfg["domain"]["length"], cfg["domain"]["width"], cfg["domain"]["height"])
+        slowest = stability.float32_resolution(dt, extent)
+        if slowest > stability.RESOLUTION_WARNING * v_scale:
+            out.append(
+                f"precision = 'float32': with dt = {dt:.3g} s a position step resolves "
+                f"only speeds above {slowest:.3g} m/s at x = {extent:g} m "
+                f"({slowest / v_scale:.1%} of the speed scale {v_scale:.3g} m/s); slow "
+                f"motion is rounded away, use precision = 'float64'"
+            )
+    return out
