@@ -22,6 +22,7 @@ from jdem.scene import Scene, load_scene, shipped_scenes  # noqa: E402
 from jdem.schema import SceneError  # noqa: E402
 from jdem.state import State  # noqa: E402
 from jdem.system import System  # noqa: E402
+from jdem.validate import ParamsError, validate_params  # noqa: E402
 
 __all__ = [
     "SimulationError",
@@ -29,6 +30,7 @@ __all__ = [
     "ContactParams",
     "Frames",
     "Params",
+    "ParamsError",
     "Scene",
     "SceneError",
     "State",
@@ -40,4 +42,5 @@ __all__ = [
     "make_rollout",
     "make_step",
     "shipped_scenes",
+    "validate_params",
 ]

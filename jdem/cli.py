@@ -7,22 +7,46 @@ import sys
 from pathlib import Path
 
 
-def _run(args):
-    from jdem import io
-    from jdem.runner import SimulationError, run
-    from jdem.scene import load_scene, parse_override
+class UsageError(ValueError):
+    """The command line itself is wrong (exit code 2)."""
 
-    overrides = dict(parse_override(item) for item in args.set)
-    if args.resume:
-        text, stored = io.run_scene_source(args.resume)
-        scene = load_scene(_scene_file(text, args.resume), {**stored, **overrides})
-        out = args.resume
-    else:
-        if not args.scene:
-            raise SystemExit("jdem run: give a scene name or file (or --resume RUN.h5)")
-        scene = load_scene(args.scene, overrides)
-        out = args.output or f"runs/{scene.name}.h5"
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
+
+RESUME_KEYS = ("duration", "chunk_frames", "title", "description")
+"""Top-level keys a resumed run may change (plus observe.*): none changes its frames so far."""
+
+
+def _resumable_override(key: str) -> bool:
+    return key in RESUME_KEYS or key == "observe" or key.startswith("observe.")
+
+
+def _resume_scene(args, overrides):
+    """The scene of the run file ``args.resume``, with the overrides a resume allows."""
+    from jdem import io
+    from jdem.scene import load_scene_text, scene_config
+
+    if args.scene:
+        raise io.RunFileError(
+            f"give either a scene or --resume {args.resume}, not both: the run file holds its "
+            f"scene (jdem run --resume {args.resume} [--set duration=...])"
+        )
+    refused = [k for k in overrides if not _resumable_override(k)]
+    if refused:
+        raise io.RunFileError(
+            f"--resume {args.resume}: --set {', '.join(refused)} would change the run in the "
+            f"file; on resume only {', '.join(RESUME_KEYS)} and observe.* can change: start a "
+            f"new run (-o NEW.h5) to change the scene"
+        )
+    attrs = io.check_run_file(args.resume)
+    name, text, stored = io.run_scene_source(args.resume)
+    cfg = scene_config(name, text, stored)
+    if cfg["output_interval"] is None and cfg["output_stride"] is None:
+        # the default spacing is duration / 50: keep the file's when the duration changes
+        stored = {**stored, "output_interval": cfg["duration"] / 50}
+    scene = load_scene_text(name, text, {**stored, **overrides})
+    return scene, attrs
+
+
+def _print_plan(scene, out):
     for warning in scene.warnings:
         print(f"jdem: warning: {warning}", file=sys.stderr)
     s = scene.system
@@ -32,20 +56,54 @@ def _run(args):
     )
     print(
         f"jdem: dt = {scene.dt:.4g} s (limit {scene.limit.dt:.4g} s, {scene.limit.term}), "
-        f"{scene.n_frames} frames of {s.stride} steps, {s.precision} -> {out}"
+        f"{scene.n_frames} frames of {s.stride} steps, {s.precision} -> {out}",
+        flush=True,
     )
-    try:
-        result, _ = run(scene, out, resume=bool(args.resume), progress=not args.quiet)
-    except SimulationError as err:
-        print(f"jdem: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(
-            f"\njdem: interrupted; frames so far are in {out}; continue with "
-            f"`jdem run --resume {out}`",
-            file=sys.stderr,
-        )
-        return 130
+
+
+def _new_output(args, scene) -> str:
+    from jdem.io import RunFileError
+
+    out = args.output or f"runs/{scene.name}.h5"
+    if Path(out).is_dir():
+        raise RunFileError(f"-o {out}: is a directory; give a file name, e.g. {out}/run.h5")
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _run(args):
+    from jdem import interrupts
+    from jdem.checked import ListOverflowError
+    from jdem.runner import SimulationError, run
+    from jdem.scene import load_scene, parse_override
+
+    with interrupts.deferred() as stop:
+        overrides = dict(parse_override(item) for item in args.set)
+        if args.resume:
+            scene, attrs = _resume_scene(args, overrides)
+            out = args.resume
+            if attrs["status"] == "complete" and attrs["frames_written"] == scene.n_frames:
+                print(f"jdem: {out} is complete ({scene.n_frames} frames); nothing to resume")
+                return 0
+        else:
+            if not args.scene:
+                raise UsageError("jdem run: give a scene name or file (or --resume RUN.h5)")
+            scene = load_scene(args.scene, overrides)
+            out = _new_output(args, scene)
+        stop.check()
+        _print_plan(scene, out)
+        try:
+            result, _ = run(scene, out, resume=bool(args.resume), progress=not args.quiet)
+        except (SimulationError, ListOverflowError) as err:
+            print(f"jdem: error: {err}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as err:
+            print(
+                f"jdem: interrupted; frames so far are in {out}; continue with "
+                f"`jdem run --resume {out}`",
+                file=sys.stderr,
+            )
+            return 128 + getattr(err, "signum", 2)
     print(
         f"jdem: wrote {result.frames_written} frames to {out} in {result.wall_seconds:.1f} s "
         f"(compile {result.compile_seconds:.1f} s, {result.particle_steps_per_second:,.0f} "
@@ -54,17 +112,13 @@ def _run(args):
     return 0
 
 
-def _scene_file(text: str, run_path: str) -> Path:
-    """Write the scene text stored in a run file next to it, to reload it by path."""
-    path = Path(run_path).with_suffix(".scene.toml")
-    path.write_text(text)
-    return path
-
-
 def _plot(args):
     from jdem.plot import plot_run
 
-    times = [float(t) for t in args.times.split(",")] if args.times else None
+    try:
+        times = [float(t) for t in args.times.split(",")] if args.times else None
+    except ValueError as err:
+        raise UsageError(f"--times {args.times!r}: give times in s, e.g. 0,0.1,0.2") from err
     for path in plot_run(args.run, args.out, times, animation=args.animate):
         print(f"jdem: wrote {path}")
     return 0
@@ -113,13 +167,28 @@ def main(argv=None) -> int:
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(fn=_bench)
     args = parser.parse_args(argv)
+    return _guarded(args)
+
+
+def _guarded(args) -> int:
+    """Run a subcommand; user errors end in one message and exit code 2, never a traceback."""
+    from jdem.interrupts import Interrupted
+    from jdem.io import RunFileError
     from jdem.schema import SceneError
+    from jdem.validate import ParamsError
 
     try:
         return args.fn(args)
     except SceneError as err:
         print(f"jdem: scene error: {err}", file=sys.stderr)
-        return 2
+    except (RunFileError, ParamsError, UsageError) as err:
+        print(f"jdem: error: {err}", file=sys.stderr)
+    except OSError as err:
+        print(f"jdem: error: {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
+    except KeyboardInterrupt as err:
+        print("jdem: interrupted; nothing was written", file=sys.stderr)
+        return 128 + (err.signum if isinstance(err, Interrupted) else 2)
+    return 2
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from jdem.forces import make_force_fn
 from jdem.pytree import pytree_dataclass
 from jdem.state import ESCAPED, NOT_FINITE, OVERFLOW, State
 from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
+from jdem.validate import Checked
 
 
 @pytree_dataclass
@@ -227,16 +228,22 @@ def compiled_step(system: System):
     """The jitted ``step(state, params) -> state`` of a scene, cached per System.
 
     Like a rollout, it first primes the forces when ``state.step == 0``, so stepping a
-    scene's initial state directly uses the right first half-kick.
+    scene's initial state directly uses the right first half-kick. Concrete ``params`` are
+    checked first, as in :func:`compiled_rollout`.
     """
     step = make_step(system)
-    return jax.jit(lambda state, params: step(prime_at_start(state, params, system), params))
+    jitted = jax.jit(lambda state, params: step(prime_at_start(state, params, system), params))
+    return Checked(jitted, system)
 
 
 @functools.lru_cache(maxsize=64)
 def compiled_rollout(system: System, n_frames: int, checkpoint: bool = True):
-    """The jitted rollout for a scene, cached so loops never recompile."""
-    return jax.jit(make_rollout(system, n_frames, checkpoint))
+    """The jitted rollout for a scene, cached so loops never recompile.
+
+    Concrete ``params`` are checked first (:func:`jdem.validate.validate_params`: structure,
+    dtype, shape, finite, sign); under tracing the call goes straight to the jitted function.
+    """
+    return Checked(jax.jit(make_rollout(system, n_frames, checkpoint)), system)
 
 
 @functools.lru_cache(maxsize=64)

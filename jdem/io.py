@@ -3,19 +3,25 @@
 Layout (documented in docs/OUTPUT.md; every dataset has a ``units`` attribute):
 
   /            attrs: jdem_version, scene_name, scene_text, overrides (JSON), params (JSON),
-                      system (JSON), dt, stride, n_frames_planned, frames_written, status
+                      system (JSON), fingerprint (JSON), dt, stride, duration,
+                      n_frames_planned, frames_written, status
   particles/   radius (N), mass (N), kind (N; attr names = "gravel,water")
   walls/       names, point (P,3), normal (P,3);  pillars/ x, y, z0, z1, radius, water
   frames/      time (F), step (F), position (F,N,3), velocity (F,N,3), omega (F,Ng,3),
                wall_force (F,P,3), pillar_force (F,K,3), pressure (F,Nw)
   profiles/    capture profiles (jdem.observe), written at the end of a run
   restart/     the state after the last written frame (for ``jdem run --resume``)
+
+Numeric datasets carry Fletcher-32 checksums, so a damaged file is found when it is opened
+(:func:`check_run_file`), not after a compile.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+from pathlib import Path
 
 import h5py
 import jax.numpy as jnp
@@ -36,6 +42,46 @@ FRAME_UNITS = {
     "pillar_force": "N",
     "pressure": "Pa",
 }
+RESTART_UNITS = {
+    **FRAME_UNITS,
+    "force": "N",
+    "torque": "N m",
+    "health": "1",
+    "history": "m",  # tangential spring displacement xi
+    "history_roll": "rad",  # accumulated rolling angle
+    "idx": "1",
+    "pairs": "1",
+    "reference_position": "m",
+}
+STATE_KEYS = (
+    "position",
+    "velocity",
+    "force",
+    "omega",
+    "torque",
+    "wall_force",
+    "pillar_force",
+    "pressure",
+    "step",
+    "health",
+)
+REQUIRED_ATTRS = (
+    "scene_name",
+    "scene_text",
+    "overrides",
+    "params",
+    "system",
+    "stride",
+    "n_frames_planned",
+    "frames_written",
+    "status",
+)
+OUTPUT_FIELDS = ("stride", "chunk_frames")
+"""System fields that only shape the output: a resumed run may differ in chunk_frames."""
+
+
+class RunFileError(ValueError):
+    """A run file is missing, unreadable, damaged, or does not fit the scene it is used with."""
 
 
 def _system_json(system) -> str:
@@ -44,10 +90,45 @@ def _system_json(system) -> str:
     return json.dumps(d)
 
 
+def _digest(*arrays) -> str:
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def fingerprint(scene) -> dict:
+    """What a restart point must share with the scene besides its System and Params JSON.
+
+    ``particles``: radii, masses, kinds; ``initial_state``: the start positions and velocities.
+    """
+    p, st = scene.state.particles, scene.state
+    return {
+        "particles": _digest(p.radius, p.mass, scene.kind),
+        "initial_state": _digest(st.position, st.velocity),
+    }
+
+
 def _chunks(shape) -> tuple:
     """HDF5 chunk of about 1 MiB along the frame axis (every dimension >= 1)."""
     per_frame = 8 * max(1, int(np.prod(shape)))
     return (max(1, min(64, 2**20 // per_frame)),) + tuple(max(1, d) for d in shape)
+
+
+def write_dataset(group, name: str, data, units: str, **attrs):
+    """A dataset with a ``units`` attribute; numeric, non-empty arrays get a checksum."""
+    data = np.asarray(data)
+    checksum = data.dtype.kind in "biuf" and data.ndim > 0 and data.size > 0
+    ds = group.create_dataset(name, data=data, fletcher32=checksum)
+    ds.attrs.update(units=units, **attrs)
+    return ds
+
+
+def _strings(group, name: str, values):
+    ds = group.create_dataset(name, data=list(values), dtype=h5py.string_dtype())
+    ds.attrs["units"] = "1"
 
 
 class RunWriter:
@@ -55,43 +136,37 @@ class RunWriter:
 
     def __init__(self, path, scene, resume: bool = False):
         self.scene = scene
-        self.file = h5py.File(path, "a" if resume else "w")
+        self.file = _open(path, "a" if resume else "w")
         if not resume:
             self._create(scene)
+            self.write_restart(scene.state)
 
     def _create(self, scene):
         f, system = self.file, scene.system
         f.attrs.update(
             jdem_version=__version__,
             scene_name=scene.name,
-            scene_text=scene.text,
-            overrides=json.dumps(scene.overrides),
             params=json.dumps(to_dict(scene.params)),
-            system=_system_json(system),
+            fingerprint=json.dumps(fingerprint(scene)),
             dt=scene.dt,
             stride=system.stride,
-            n_frames_planned=scene.n_frames,
             frames_written=0,
             status="running",
         )
+        self.set_plan(scene)
         p = scene.state.particles
         g = f.create_group("particles")
-        g.create_dataset("radius", data=np.asarray(p.radius)).attrs["units"] = "m"
-        g.create_dataset("mass", data=np.asarray(p.mass)).attrs["units"] = "kg"
-        kind = g.create_dataset("kind", data=np.asarray(scene.kind, np.int8))
-        kind.attrs.update(names=",".join(KIND_NAMES), units="1")
+        write_dataset(g, "radius", p.radius, "m")
+        write_dataset(g, "mass", p.mass, "kg")
+        write_dataset(g, "kind", np.asarray(scene.kind, np.int8), "1", names=",".join(KIND_NAMES))
         w = f.create_group("walls")
-        w.create_dataset("names", data=[pl.name for pl in system.planes], dtype=h5py.string_dtype())
-        w.create_dataset("point", data=np.reshape([pl.point for pl in system.planes], (-1, 3)))
-        w.create_dataset("normal", data=np.reshape([pl.normal for pl in system.planes], (-1, 3)))
+        _strings(w, "names", [pl.name for pl in system.planes])
+        write_dataset(w, "point", np.reshape([pl.point for pl in system.planes], (-1, 3)), "m")
+        write_dataset(w, "normal", np.reshape([pl.normal for pl in system.planes], (-1, 3)), "1")
         pg = f.create_group("pillars")
         for key in ("x", "y", "z0", "z1", "radius"):
-            pg.create_dataset(
-                key, data=np.asarray([getattr(pi, key) for pi in system.pillars], float)
-            ).attrs["units"] = "m"
-        pg.create_dataset(
-            "water", data=[pi.water for pi in system.pillars], dtype=h5py.string_dtype()
-        )
+            write_dataset(pg, key, [getattr(pi, key) for pi in system.pillars], "m")
+        _strings(pg, "water", [pi.water for pi in system.pillars])
         fr = f.create_group("frames")
         state = scene.state
         shapes = {
@@ -115,9 +190,21 @@ class RunWriter:
                 maxshape=(None,) + shape,
                 dtype=np.int64 if key == "step" else dtype,
                 chunks=_chunks(shape),
+                fletcher32=True,
             )
             ds.attrs["units"] = FRAME_UNITS[key]
         f.flush()
+
+    def set_plan(self, scene):
+        """Record what the scene asks for: text, overrides, System, duration, frames."""
+        self.file.attrs.update(
+            scene_text=scene.text,
+            overrides=json.dumps(scene.overrides),
+            system=_system_json(scene.system),
+            duration=float(scene.config["duration"]),
+            n_frames_planned=scene.n_frames,
+        )
+        self.file.flush()
 
     @property
     def frames_written(self) -> int:
@@ -137,37 +224,32 @@ class RunWriter:
         self.file.flush()
 
     def write_restart(self, state: State):
-        """Replace the restart group with ``state`` (the state after the last written frame)."""
-        if "restart" in self.file:
-            del self.file["restart"]
-        g = self.file.create_group("restart")
+        """Replace the restart group with ``state`` (the state after the last written frame).
+
+        The new group is written beside the old one and then moved into place, so the file
+        always holds one complete restart point.
+        """
+        g = self.file.create_group("restart_new")
         g.attrs["frames"] = self.frames_written
-        for key in (
-            "position",
-            "velocity",
-            "force",
-            "omega",
-            "torque",
-            "wall_force",
-            "pillar_force",
-            "pressure",
-            "step",
-            "health",
-        ):
+        for key in STATE_KEYS:
             value = getattr(state, key)
             if value is not None:
-                g.create_dataset(key, data=np.asarray(value))
+                write_dataset(g, key, value, RESTART_UNITS[key])
         for key, value in state.history.items():
-            g.create_dataset(f"history/{key}", data=np.asarray(value))
+            unit = RESTART_UNITS["history_roll" if key.endswith("_roll") else "history"]
+            write_dataset(g, f"history/{key}", value, unit)
         for name, cl in state.nbrs.items():
             sub = g.create_group(f"nbrs/{name}")
             nb = cl.candidates
-            sub.create_dataset("idx", data=np.asarray(nb.idx))
-            sub.create_dataset("pairs", data=np.asarray(cl.idx))
-            sub.create_dataset("reference_position", data=np.asarray(nb.reference_position))
+            write_dataset(sub, "idx", nb.idx, "1")
+            write_dataset(sub, "pairs", cl.idx, "1")
+            write_dataset(sub, "reference_position", nb.reference_position, "m")
             sub.attrs["cell_list_capacity"] = (
                 -1 if nb.cell_list_capacity is None else int(nb.cell_list_capacity)
             )
+        if "restart" in self.file:
+            del self.file["restart"]
+        self.file.move("restart_new", "restart")
         self.file.flush()
 
     def write_group(self, name: str, data: dict, units: dict):
@@ -176,7 +258,7 @@ class RunWriter:
             del self.file[name]
         g = self.file.create_group(name)
         for key, value in data.items():
-            g.create_dataset(key, data=np.asarray(value)).attrs["units"] = units.get(key, "1")
+            write_dataset(g, key, value, units.get(key, "1"))
         self.file.flush()
 
     def truncate(self, count: int):
@@ -194,9 +276,125 @@ class RunWriter:
         self.file.close()
 
 
+def _os_error(path, err: Exception) -> RunFileError:
+    """A RunFileError that says what HDF5's message means for the user."""
+    text = str(err)
+    if "truncated file" in text:
+        why = "is truncated (cut off while being written or copied); it cannot be read"
+    elif "file signature not found" in text:
+        why = "is not an HDF5 file"
+    elif "lock" in text:
+        why = "is open in another process (is a run still writing it?); wait for it to end"
+    elif isinstance(err, IsADirectoryError) or Path(path).is_dir():
+        why = "is a directory, not a run file; give the .h5 file"
+    else:
+        why = f"cannot be opened ({text})"
+    return RunFileError(f"run file {str(path)!r} {why}")
+
+
+def _open(path, mode: str):
+    """h5py.File(path, mode) with the user's error for a missing, locked or damaged file."""
+    if mode == "r" and not Path(path).exists():
+        raise RunFileError(f"run file {str(path)!r} does not exist")
+    try:
+        return h5py.File(path, mode)
+    except (OSError, ValueError) as err:
+        raise _os_error(path, err) from err
+
+
+def _read_all(f) -> str | None:
+    """Name of the first object of an open file that cannot be read back, or None."""
+    bad = []
+
+    def visit(name, obj):
+        if bad:
+            return
+        try:
+            if isinstance(obj, h5py.Dataset):
+                obj[()]
+            dict(obj.attrs)
+        except (OSError, KeyError, RuntimeError, ValueError, TypeError) as err:
+            bad.append(f"{name} ({err})")
+
+    try:
+        f.visititems(visit)
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError) as err:
+        return f"the group structure ({err})"
+    return bad[0] if bad else None
+
+
+def _inconsistency(f) -> str | None:
+    """What does not add up between the attributes, frames and restart point, or None."""
+    n = int(f.attrs["frames_written"])
+    for key, ds in f["frames"].items():
+        if ds.shape[0] < n:
+            return f"frames/{key} has {ds.shape[0]} frames, frames_written says {n}"
+    if "restart" not in f:
+        return None
+    g = f["restart"]
+    k = int(g.attrs.get("frames", -1))
+    if not 0 <= k <= n:
+        return f"the restart point is at frame {k}, the file has {n}"
+    if "step" in g and k > 0 and int(g["step"][()]) != int(f["frames/step"][k - 1]):
+        return f"restart/step {int(g['step'][()])} is not the step of frame {k}"
+    return None
+
+
+def _mark_corrupt(path, why: str):
+    """Best effort: record in the file's status that it is damaged (keeps the status true)."""
+    try:
+        with h5py.File(path, "r+") as f:
+            f.attrs["status"] = f"corrupt: {why}; not resumable"
+    except (OSError, KeyError, RuntimeError, ValueError):
+        pass
+
+
+def check_run_file(path) -> dict:
+    """Open a run file, read every object back (checksums) and return its root attributes.
+
+    Raises:
+      RunFileError for a missing path, a directory, a file that is not HDF5, truncated,
+      locked by a running writer, not a jdem run file, damaged (the first unreadable object
+      is named and the status set to "corrupt: ..."), or inconsistent.
+    """
+    with _open(path, "r") as f:
+        try:
+            attrs = dict(f.attrs)
+        except (OSError, KeyError, RuntimeError, ValueError) as err:
+            raise RunFileError(
+                f"run file {str(path)!r} is corrupted: its attributes ({err})"
+            ) from err
+        missing = [a for a in REQUIRED_ATTRS if a not in attrs]
+        if missing or "frames" not in f:
+            raise RunFileError(
+                f"{str(path)!r} is not a jdem run file (missing {', '.join(missing) or 'frames'})"
+            )
+        bad = _read_all(f)
+        wrong = None if bad else _inconsistency(f)
+    if bad:
+        _mark_corrupt(path, f"{bad} unreadable")
+        raise RunFileError(
+            f"run file {str(path)!r} is corrupted: {bad} cannot be read back; its frames "
+            f"cannot be trusted and the run cannot be resumed: start a new run"
+        )
+    if wrong:
+        raise RunFileError(
+            f"run file {str(path)!r} is inconsistent: {wrong}; it cannot be resumed: "
+            f"start a new run"
+        )
+    return attrs
+
+
 def read_frames(path) -> dict:
-    """All frames of a run file as NumPy arrays, plus particles/geometry under their keys."""
-    with h5py.File(path, "r") as f:
+    """All frames of a run file as NumPy arrays, plus particles/geometry under their keys.
+
+    Raises RunFileError (see :func:`check_run_file`) for a missing or damaged file, or one
+    without frames.
+    """
+    attrs = check_run_file(path)
+    if int(attrs["frames_written"]) == 0:
+        raise RunFileError(f"run file {str(path)!r} has no frames yet (status: {attrs['status']})")
+    with _open(path, "r") as f:
         out = {key: f["frames"][key][()] for key in f["frames"]}
         for key in f["particles"]:
             out[key] = f["particles"][key][()]
@@ -210,17 +408,51 @@ def read_frames(path) -> dict:
     return out
 
 
-def run_scene_source(path) -> tuple[str, dict]:
-    """(scene text, overrides) stored in a run file, to rebuild its Scene."""
-    with h5py.File(path, "r") as f:
-        return f.attrs["scene_text"], json.loads(f.attrs["overrides"])
+def run_scene_source(path) -> tuple[str, str, dict]:
+    """(scene name, scene text, overrides) stored in a run file, to rebuild its Scene."""
+    with _open(path, "r") as f:
+        return f.attrs["scene_name"], f.attrs["scene_text"], json.loads(f.attrs["overrides"])
+
+
+def _json_differences(stored: dict, current: dict, prefix: str, skip=()) -> list[str]:
+    out = []
+    for key in sorted(set(stored) | set(current)):
+        if key in skip:
+            continue
+        a, b = stored.get(key), current.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _json_differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}: file {json.dumps(a)}, scene {json.dumps(b)}")
+    return out
+
+
+def scene_differences(attrs: dict, scene) -> list[str]:
+    """How ``scene`` differs from the scene that wrote a run file (its restart point's shapes
+    and physics): System fields other than the output ones, Params, particles, initial state.
+    """
+    out = _json_differences(
+        json.loads(attrs["system"]), json.loads(_system_json(scene.system)), "", OUTPUT_FIELDS
+    )
+    out += _json_differences(json.loads(attrs["params"]), to_dict(scene.params), "params.")
+    stored = json.loads(attrs.get("fingerprint", "{}"))
+    current = fingerprint(scene)
+    out += [
+        f"{key.replace('_', ' ')} (another packing, sizes or seed)"
+        for key in stored
+        if stored[key] != current[key]
+    ]
+    return out
 
 
 def read_restart(path, scene) -> tuple[State, int]:
     """The restart State of a run file (exactly as it was in memory) and its frame count."""
-    with h5py.File(path, "r") as f:
+    with _open(path, "r") as f:
         if "restart" not in f:
-            raise ValueError(f"{path}: no restart point (the run wrote no complete chunk)")
+            raise RunFileError(
+                f"run file {str(path)!r} has no restart point (written by a jdem that stored one "
+                f"only after the first chunk): start a new run"
+            )
         g = f["restart"]
         dtype = np.dtype(scene.system.precision)
         state = scene.state
@@ -231,6 +463,11 @@ def read_restart(path, scene) -> tuple[State, int]:
         nbrs = {}
         for name, cl in state.nbrs.items():
             sub = g[f"nbrs/{name}"]
+            if "pairs" not in sub:
+                raise RunFileError(
+                    f"run file {str(path)!r}: its restart point predates the pair rows; "
+                    f"it cannot be resumed: start a new run"
+                )
             idx = jnp.asarray(sub["idx"][()], jnp.int32)
             cap = int(sub.attrs["cell_list_capacity"])
             candidates = dataclasses.replace(
@@ -257,3 +494,50 @@ def read_restart(path, scene) -> tuple[State, int]:
             health=jnp.asarray(g["health"][()], jnp.int32),
         )
         return state, int(g.attrs["frames"])
+
+
+NOT_RESUMABLE = ("failed", "corrupt")
+"""Status prefixes of a file that cannot be resumed (a resumed failure fails again)."""
+
+
+def check_resume(path, scene) -> dict:
+    """Check that the run file ``path`` can be continued by ``scene``; return its attributes.
+
+    Raises:
+      RunFileError when the file is damaged (:func:`check_run_file`), failed, belongs to
+      another scene (:func:`scene_differences`), spaces its frames differently, or already
+      holds more frames than ``scene`` asks for.
+    """
+    attrs = check_run_file(path)
+    where = f"run file {str(path)!r}"
+    status = str(attrs["status"])
+    if status.startswith(NOT_RESUMABLE):
+        raise RunFileError(
+            f"{where} cannot be resumed: its status is {status!r}; a resumed failure fails "
+            f"again the same way: change the scene and start a new run"
+        )
+    differences = scene_differences(attrs, scene)
+    if differences:
+        shown = "; ".join(differences[:6]) + ("; ..." if len(differences) > 6 else "")
+        raise RunFileError(
+            f"{where} was written by scene {attrs['scene_name']!r}, which differs from the "
+            f"scene {scene.name!r} given to resume it: {shown}. A resumed run continues "
+            f"exactly the run in the file (only duration, chunk_frames and observe.* may "
+            f"change): resume it with `jdem run --resume {path}`, or start a new run"
+        )
+    if int(attrs["stride"]) != scene.system.stride:
+        raise RunFileError(
+            f"{where} records a frame every {int(attrs['stride'])} steps, the scene every "
+            f"{scene.system.stride}: the frame spacing (output_interval, output_stride) cannot "
+            f"change on resume; load the scene with output_stride = {int(attrs['stride'])}"
+        )
+    with _open(path, "r") as f:
+        restart_frames = int(f["restart"].attrs["frames"]) if "restart" in f else 0
+    if scene.n_frames < restart_frames:
+        t = restart_frames * scene.system.stride * scene.dt
+        raise RunFileError(
+            f"{where} already holds {restart_frames} frames (t = {t:.6g} s), more than the "
+            f"{scene.n_frames} frames of duration = {scene.config['duration']!r} s: give a "
+            f"duration >= {t:.6g} s"
+        )
+    return attrs

@@ -10,8 +10,27 @@ GAP = 1e-3
 FCC_BASIS = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
 
 
+MAX_LAYER_SITES = 10**8
+"""Most lattice sites per layer of a region (more means a region far too large to fill)."""
+
+
 class PackingError(ValueError):
     """The region cannot hold the requested particles."""
+
+
+def _layers_cap(lo, hi, pitch, kind, n) -> np.ndarray:
+    """``hi`` lowered to the layers that ``n`` sites need (+1): the sites fill the bottom
+    layers first, so the first ``n`` are the same, and a tall region allocates no more."""
+    step = pitch if kind == "cubic" else pitch * np.sqrt(2.0)
+    across = np.floor(np.maximum(hi[:2] - lo[:2], 0) / step + 1e-9) + 1
+    per_layer = float(np.prod(across))  # a lower bound of the sites per layer of height step
+    if per_layer > MAX_LAYER_SITES:
+        raise PackingError(
+            f"holds {per_layer:.3g} lattice sites of pitch {pitch:.4g} m per layer: far more "
+            f"than {n} particles need; shrink the region"
+        )
+    layers = np.ceil(n / per_layer) + 1
+    return np.array([hi[0], hi[1], min(hi[2], lo[2] + layers * step)])
 
 
 def lattice_sites(lo, hi, pitch, kind="cubic"):
@@ -48,7 +67,8 @@ def lattice_fill(radii, lo, hi, kind="cubic", spacing=1.0, jitter=0.0, rng=None)
     r_max = float(np.max(radii))
     pitch = 2.0 * r_max * (1.0 + GAP) * spacing
     margin = r_max + jitter * pitch
-    sites = lattice_sites(np.asarray(lo) + margin, np.asarray(hi) - margin, pitch, kind)
+    lo, hi = np.asarray(lo, float) + margin, np.asarray(hi, float) - margin
+    sites = lattice_sites(lo, _layers_cap(lo, hi, pitch, kind, len(radii)), pitch, kind)
     if len(sites) < len(radii):
         raise PackingError(
             f"holds {len(sites)} lattice sites of pitch {pitch:.4g} m, "

@@ -13,6 +13,12 @@ from jdem.system import GRAVEL, WATER, Pillar, Plane
 OVERLAP_TOLERANCE = 1e-3
 """Largest initial overlap accepted, as a fraction of the smallest radius [-]."""
 
+MAX_PARTICLES = 1_000_000
+"""Most particles a scene may hold; checked from the counts before anything is allocated."""
+
+MAX_RANDOM = 20_000
+"""Most particles of one ``packing = "random"`` block (random sequential addition is O(N^2))."""
+
 
 def pillars(cfg) -> tuple[Pillar, ...]:
     """Every pillar of the ``[[pillars]]`` groups (rows of ``count`` centred across the width)."""
@@ -28,6 +34,15 @@ def pillars(cfg) -> tuple[Pillar, ...]:
             ]
         else:
             raise SceneError(f"{path}: give either y = [...] or count and gap")
+        if not 0.0 <= pc["x"] <= dom["length"]:
+            raise SceneError(
+                f"{path}.x = {pc['x']!r}: outside the flume length 0..{dom['length']} m"
+            )
+        if not 0.0 <= pc["z0"] < dom["height"]:
+            raise SceneError(
+                f"{path}.z0 = {pc['z0']!r}: the pillar foot must lie in the domain height "
+                f"0 <= z0 < {dom['height']} m (the bed is z = 0)"
+            )
         height = pc["height"] if pc["height"] is not None else dom["height"]
         for y in ys:
             if not 0.0 < y < dom["width"]:
@@ -40,8 +55,8 @@ def pillars(cfg) -> tuple[Pillar, ...]:
     return tuple(out)
 
 
-def planes(cfg) -> tuple[Plane, ...]:
-    """The walls named in ``domain.walls`` (normals into the domain)."""
+def faces(cfg) -> tuple[Plane, ...]:
+    """The six faces of the domain box, whether or not they are walls (normals inward)."""
     L, W, H = (cfg["domain"][k] for k in ("length", "width", "height"))
     table = {
         "bed": ((0, 0, 0), (0, 0, 1)),
@@ -51,10 +66,42 @@ def planes(cfg) -> tuple[Plane, ...]:
         "upstream": ((0, 0, 0), (1, 0, 0)),
         "downstream": ((L, 0, 0), (-1, 0, 0)),
     }
-    names = list(dict.fromkeys(cfg["domain"]["walls"]))
     return tuple(
-        Plane(n, tuple(map(float, table[n][0])), tuple(map(float, table[n][1]))) for n in names
+        Plane(name, tuple(map(float, p)), tuple(map(float, u))) for name, (p, u) in table.items()
     )
+
+
+def planes(cfg) -> tuple[Plane, ...]:
+    """The walls named in ``domain.walls`` (normals into the domain)."""
+    by_name = {pl.name: pl for pl in faces(cfg)}
+    return tuple(by_name[n] for n in dict.fromkeys(cfg["domain"]["walls"]))
+
+
+def block_count(block) -> int:
+    """Particles a block asks for (0 when its sizes are incomplete: reported later)."""
+    if block["diameters"] is not None and block["counts"] is not None:
+        return sum(block["counts"])
+    return block["count"] or 0
+
+
+def check_counts(cfg):
+    """SceneError for an empty scene or absurd counts, before anything is allocated."""
+    if not cfg["particles"]:
+        raise SceneError("particles = []: a scene needs at least one [[particles]] block")
+    total = 0
+    for i, block in enumerate(cfg["particles"]):
+        n = block_count(block)
+        if block["packing"] == "random" and n > MAX_RANDOM:
+            raise SceneError(
+                f"particles[{i}]: {n} particles with packing = 'random' (placed one by one, "
+                f"O(N^2)): at most {MAX_RANDOM}; use packing = 'fcc' with a jitter"
+            )
+        total += n
+    if total > MAX_PARTICLES:
+        raise SceneError(
+            f"particles: {total} particles in all, more than jdem's limit of {MAX_PARTICLES}; "
+            f"reduce the counts"
+        )
 
 
 def block_diameters(block, path, rng) -> np.ndarray:
@@ -86,7 +133,13 @@ def block_diameters(block, path, rng) -> np.ndarray:
     if dist["median"] is None:
         raise SceneError(f"{path}.distribution: lognormal needs median")
     d = dist["median"] * np.exp(dist["sigma"] * rng.standard_normal(block["count"]))
-    return np.clip(d, dist["min"] or 0.0, dist["max"] or np.inf)
+    d = np.clip(d, dist["min"] or 0.0, dist["max"] or np.inf)
+    if not np.all(np.isfinite(d) & (d > 0)):
+        raise SceneError(
+            f"{path}.distribution: sigma = {dist['sigma']!r} draws diameters of 0 or inf m; "
+            f"give min and max, or a smaller sigma"
+        )
+    return d
 
 
 def _fill(block, path, d, lo, hi, rng):
@@ -129,16 +182,25 @@ def place_blocks(cfg):
     return cat(radius), cat(kind), cat(centre), cat(velocity), cat(density)
 
 
-def check_inside(x, r, planes, pillars):
-    """SceneError naming the first particle through a wall or into a pillar."""
-    for pl in planes:
-        gap = (x - np.asarray(pl.point)) @ np.asarray(pl.normal)
-        bad = np.nonzero(gap < r * (1 - OVERLAP_TOLERANCE))[0]
-        if len(bad):
-            i = bad[0]
+def _through(x, r, plane) -> tuple[int, float] | None:
+    """(first particle whose sphere crosses ``plane``, its centre's gap [m]), or None."""
+    gap = (x - np.asarray(plane.point)) @ np.asarray(plane.normal)
+    bad = np.nonzero(~(gap >= r * (1 - OVERLAP_TOLERANCE)))[0]
+    return (int(bad[0]), float(gap[bad[0]])) if len(bad) else None
+
+
+def check_inside(x, r, planes, pillars, box=()):
+    """SceneError naming the first particle through a wall, out of the domain box (``box``:
+    its six faces) or into a pillar."""
+    walls = {pl.name for pl in planes}
+    for pl in (*planes, *(f for f in box if f.name not in walls)):
+        hit = _through(x, r, pl)
+        if hit is not None:
+            i, gap = hit
+            where = f"the {pl.name!r} wall" if pl.name in walls else f"the open {pl.name} face"
             raise SceneError(
                 f"particle {i} at {np.round(x[i], 6).tolist()} (radius {r[i]:.4g} m) "
-                f"is outside or through the {pl.name!r} wall (gap {gap[i]:.4g} m); "
+                f"is outside or through {where} of the domain (gap {gap:.4g} m); "
                 f"move its block's region inside the domain"
             )
     for k, pi in enumerate(pillars):

@@ -15,10 +15,11 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
-from jdem import checked, io, neighbors, observe, stability
+from jdem import checked, interrupts, io, neighbors, observe, stability
 from jdem.integrate import compiled_rollout
 from jdem.state import HEALTH_REASONS
 from jdem.system import KIND_NAMES
+from jdem.validate import reference_params, validate_params
 
 
 class SimulationError(RuntimeError):
@@ -100,91 +101,130 @@ def _describe_failure(scene, health):
     )
 
 
+def _energy_failure(scene, frames, bad, budget) -> SimulationError:
+    step = int(frames.step[bad])
+    v = np.asarray(frames.velocity[bad], float)
+    m = np.asarray(scene.state.particles.mass)
+    worst = int(np.argmax(m * np.sum(v * v, 1)))
+    return SimulationError(
+        f"run stopped at step {step} (t = {step * scene.dt:.6g} s): the kinetic energy "
+        f"exceeds 10x the energy available in the scene ({budget:.4g} J), the explicit "
+        f"scheme is unstable (fastest: particle {worst}, "
+        f"{KIND_NAMES[int(scene.kind[worst])]}, {np.linalg.norm(v[worst]):.3g} m/s); "
+        f"reduce dt (now {scene.dt:.3g} s, estimated limit "
+        f"{scene.limit.dt:.3g} s from {scene.limit.term})",
+        step,
+        worst,
+    )
+
+
+def _write_checked(writer, scene, frames, new, budget):
+    """Append a chunk's frames (those before a failure) and its restart point, or raise."""
+    health = np.asarray(new.health)
+    if health[0] >= 0:
+        if writer:
+            writer.append(frames, int(np.sum(frames.step < health[0])))
+        raise SimulationError(_describe_failure(scene, health), int(health[0]), int(health[1]))
+    bad = stability.energy_blowup(kinetic_energy(frames, scene.state.particles.mass), budget)
+    if bad >= 0:
+        if writer:
+            writer.append(frames, bad)
+        raise _energy_failure(scene, frames, bad, budget)
+    if writer:
+        writer.append(frames)
+        writer.write_restart(new)
+
+
+def _open_writer(scene, path, resume):
+    """(writer, start state, frames done) for a new run file or one to resume."""
+    if not path:
+        return None, scene.state, 0
+    if not resume:
+        return io.RunWriter(path, scene), scene.state, 0
+    io.check_resume(path, scene)
+    writer = io.RunWriter(path, scene, resume=True)
+    state, done = io.read_restart(path, scene)
+    writer.truncate(done)
+    writer.set_plan(scene)
+    writer.set_status("running")
+    return writer, state, done
+
+
+def _resume_hint(path) -> str:
+    return f"resume with `jdem run --resume {path}`"
+
+
 def run(scene, path=None, resume: bool = False, progress: bool = True, write_profiles=True):
     """Run ``scene`` to its duration in checked chunks, writing frames to ``path`` (HDF5).
 
-    With ``resume`` the run continues from the restart point stored in ``path`` and
-    gives the same frames as an uninterrupted run. Raises SimulationError (after the
-    frames computed so far are flushed) on NaN/inf, escape or energy blow-up.
+    With ``resume`` the run continues from the restart point stored in ``path`` and gives the
+    same frames as an uninterrupted run; the file must belong to ``scene`` (same System apart
+    from output settings, same Params, particles and initial state: a longer or shorter
+    duration is fine). Ctrl-C (SIGINT) and SIGTERM stop the run at the next safe point (after
+    a compile or a chunk): the file is marked interrupted, stays resumable, and
+    :class:`jdem.interrupts.Interrupted` (a KeyboardInterrupt) is raised.
+
+    Raises:
+      jdem.ParamsError: ``scene.params`` do not fit the scene (before anything is written).
+      jdem.io.RunFileError: the file cannot be written, or cannot be resumed with this scene.
+      SimulationError: NaN/inf, escape or energy blow-up (the frames before it are flushed).
     """
     system, params = scene.system, scene.params
-    writer = io.RunWriter(path, scene, resume=resume) if path else None
-    state, done = scene.state, 0
-    if resume:
-        state, done = io.read_restart(path, scene)
-        writer.truncate(done)
-    budget = energy_budget(scene)
-    bar = _Progress(scene, progress)
-    bar.update(done, done, 0)
-    t_start, compile_s, replays, steps_run = time.perf_counter(), 0.0, 0, 0
-    executables = {}
-    try:
-        while done < scene.n_frames:
-            count = min(system.chunk_frames, scene.n_frames - done)
+    validate_params(params, reference_params(system, params), "scene.params")
+    with interrupts.deferred() as stop:
+        writer, state, done = _open_writer(scene, path, resume)
+        budget = energy_budget(scene)
+        bar = _Progress(scene, progress)
+        bar.update(done, done, 0)
+        t_start, compile_s, replays, steps_run = time.perf_counter(), 0.0, 0, 0
+        executables = {}
+        try:
+            stop.check()
+            while done < scene.n_frames:
+                count = min(system.chunk_frames, scene.n_frames - done)
 
-            def chunk(start, count=count):
-                nonlocal compile_s
-                key = (count, tuple(sorted(neighbors.capacities(start.nbrs).items())))
-                if key not in executables:
-                    t0 = time.perf_counter()
-                    rollout = compiled_rollout(system, count)
-                    executables[key] = rollout.lower(start, params).compile()
-                    compile_s += time.perf_counter() - t0
-                return jax.block_until_ready(executables[key](start, params))
+                def chunk(start, count=count):
+                    nonlocal compile_s
+                    key = (count, tuple(sorted(neighbors.capacities(start.nbrs).items())))
+                    if key not in executables:
+                        t0 = time.perf_counter()
+                        rollout = compiled_rollout(system, count)
+                        executables[key] = rollout.lower(start, params).compile()
+                        compile_s += time.perf_counter() - t0
+                        stop.check()  # a safe point: the compile is done, nothing is running
+                    return jax.block_until_ready(executables[key](start, params))
 
-            (new, frames), state, widened = checked.call(chunk, state, system)
-            replays += widened
-            frames = jax.tree_util.tree_map(np.asarray, frames)
-            health = np.asarray(new.health)
-            if health[0] >= 0:
-                good = int(np.sum(frames.step < health[0]))
-                if writer:
-                    writer.append(frames, good)
-                raise SimulationError(
-                    _describe_failure(scene, health), int(health[0]), int(health[1])
-                )
-            bad = stability.energy_blowup(
-                kinetic_energy(frames, scene.state.particles.mass), budget
-            )
-            if bad >= 0:
-                if writer:
-                    writer.append(frames, bad)
-                step = int(frames.step[bad])
-                v = np.asarray(frames.velocity[bad], float)
-                m = np.asarray(scene.state.particles.mass)
-                worst = int(np.argmax(m * np.sum(v * v, 1)))
-                raise SimulationError(
-                    f"run stopped at step {step} (t = {step * scene.dt:.6g} s): the kinetic energy "
-                    f"exceeds 10x the energy available in the scene ({budget:.4g} J), the explicit "
-                    f"scheme is unstable (fastest: particle {worst}, "
-                    f"{KIND_NAMES[int(scene.kind[worst])]}, {np.linalg.norm(v[worst]):.3g} m/s); "
-                    f"reduce dt (now {scene.dt:.3g} s, estimated limit "
-                    f"{scene.limit.dt:.3g} s from {scene.limit.term})",
-                    step,
-                    worst,
-                )
+                (new, frames), state, widened = checked.call(chunk, state, system)
+                replays += widened
+                frames = jax.tree_util.tree_map(np.asarray, frames)
+                _write_checked(writer, scene, frames, new, budget)
+                state, done = new, done + count
+                steps_run += count * system.stride
+                bar.compile_seconds = compile_s
+                bar.update(done, count, steps_run)
+                stop.check()  # a safe point: the chunk and its restart point are on disk
             if writer:
-                writer.append(frames)
-                writer.write_restart(new)
-            state, done = new, done + count
-            steps_run += count * system.stride
-            bar.compile_seconds = compile_s
-            bar.update(done, count, steps_run)
-        if writer:
-            writer.set_status("complete")
-    except KeyboardInterrupt:
-        if writer:
-            writer.set_status(f"interrupted after {done} frames; resume with --resume")
-        raise
-    except SimulationError as err:
-        if writer:
-            writer.set_status(f"failed: {err}")
-        raise
-    finally:
-        bar.close()
-        if writer:
-            if write_profiles and writer.frames_written:
-                observe.write_profiles(writer, scene)
-            writer.close()
+                writer.set_status("complete")
+        except KeyboardInterrupt:
+            if writer:
+                writer.set_status(f"interrupted after {done} frames; {_resume_hint(path)}")
+            raise
+        except (SimulationError, checked.ListOverflowError) as err:
+            if writer:
+                writer.set_status(f"failed: {err}")
+            raise
+        except Exception as err:
+            if writer:
+                writer.set_status(
+                    f"stopped by {type(err).__name__} after {done} frames: {err}; "
+                    f"{_resume_hint(path)}"
+                )
+            raise
+        finally:
+            bar.close()
+            if writer:
+                if write_profiles and writer.frames_written:
+                    observe.write_profiles(writer, scene)
+                writer.close()
     wall = time.perf_counter() - t_start
     return RunResult(path, done, wall, compile_s, steps_run, replays, system.n), state

@@ -31,6 +31,7 @@ from jdem.schema import SceneError, check_table
 from jdem.state import State
 from jdem.system import GRAVEL, WATER, System
 from jdem.terms import list_cutoffs, select_terms
+from jdem.validate import ParamsError, validate_params
 
 __all__ = [
     "Scene",
@@ -40,8 +41,10 @@ __all__ = [
     "dumps_toml",
     "initial_state",
     "load_scene",
+    "load_scene_text",
     "parse_override",
     "read_scene_text",
+    "scene_config",
     "shipped_scenes",
 ]
 
@@ -88,7 +91,12 @@ def read_scene_text(name_or_path: str | Path | dict) -> tuple[str, str]:
     if path.suffix == ".toml" or path.exists():
         if not path.exists():
             raise SceneError(f"scene file {str(path)!r} does not exist")
-        return path.stem, path.read_text()
+        if path.is_dir():
+            raise SceneError(f"scene path {str(path)!r} is a directory; give a .toml file")
+        try:
+            return path.stem, path.read_text()
+        except (OSError, UnicodeDecodeError) as err:
+            raise SceneError(f"scene file {str(path)!r} cannot be read: {err}") from err
     shipped = resources.files("jdem.scenes").joinpath(f"{name_or_path}.toml")
     if not shipped.is_file():
         raise SceneError(
@@ -126,12 +134,21 @@ def load_scene(name_or_path: str | Path | dict, overrides: dict | None = None, *
       SceneError naming the field and the value, before any compilation.
     """
     name, text = read_scene_text(name_or_path)
+    return load_scene_text(name, text, {**(overrides or {}), **kw})
+
+
+def scene_config(name: str, text: str, overrides: dict) -> dict:
+    """The validated config dict of scene ``text`` with ``overrides`` (no placement yet)."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"scene {name!r} is not valid TOML: {err}") from err
-    overrides = {**(overrides or {}), **kw}
-    cfg = check_table("", apply_overrides(raw, overrides), TOP)
+    return check_table("", apply_overrides(raw, overrides), TOP)
+
+
+def load_scene_text(name: str, text: str, overrides: dict) -> Scene:
+    """:func:`load_scene` of a scene file's text (e.g. the one stored in a run file)."""
+    cfg = scene_config(name, text, overrides)
     precision.set_precision(cfg["precision"])
     return build_scene(name, text, cfg, overrides)
 
@@ -166,9 +183,9 @@ def _system(cfg, terms, law, planes, pillars, radius, kind, stride) -> System:
 
 
 def _params(cfg, dt, contact, has_water) -> Params:
-    """The traced Params of a scene, in its precision."""
+    """The traced Params of a scene, in its precision (every value must survive the cast)."""
     theta, g = math.radians(cfg["slope_deg"]), cfg["gravity"]
-    return as_arrays(
+    params = as_arrays(
         Params(
             dt=dt,
             gravity=np.array([g * math.sin(theta), 0.0, -g * math.cos(theta)]),
@@ -177,10 +194,31 @@ def _params(cfg, dt, contact, has_water) -> Params:
         ),
         precision.dtype(cfg["precision"]),
     )
+    try:
+        validate_params(params, params, where="")
+    except ParamsError as err:
+        raise SceneError(f"{err} in {cfg['precision']}: {OUT_OF_RANGE}") from err
+    return params
+
+
+OUT_OF_RANGE = "out of the precision's range; use precision = 'float64' or values in range"
+
+
+def _check_particles(radius, mass, name: str):
+    """SceneError when radii or masses do not survive the cast to the scene precision."""
+    dtype = precision.dtype(name)
+    for what, values in (("radius", radius), ("mass", mass)):
+        cast = np.asarray(values).astype(dtype)
+        if not np.all(np.isfinite(cast) & (cast > 0)):
+            raise SceneError(
+                f"particles: a {what} of {values[~(np.isfinite(cast) & (cast > 0))][0]:.4g} "
+                f"is 0 or inf in {name} (check diameter and density): {OUT_OF_RANGE}"
+            )
 
 
 def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
     """Turn a validated config into System, Params and the initial State."""
+    placement.check_counts(cfg)
     radius, kind, centre, velocity, density = placement.place_blocks(cfg)
     ng, nw = int(np.sum(kind == GRAVEL)), int(np.sum(kind == WATER))
     if nw and cfg["water"] is None:
@@ -188,22 +226,23 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
             "water: a [water] table (eta_w, eta_g, s_E) is required for water particles"
         )
     planes, pillars = placement.planes(cfg), placement.pillars(cfg)
-    placement.check_inside(centre, radius, planes, pillars)
+    placement.check_inside(centre, radius, planes, pillars, placement.faces(cfg))
     placement.check_overlaps(centre, radius)
     contact, raw_contact, law = contact_params(cfg, ng > 0)
     terms = select_terms(ng, nw, planes, pillars, raw_contact)
     mass = density * 4.0 / 3.0 * np.pi * radius**3
+    _check_particles(radius, mass, cfg["precision"])
 
     v_scale = timestep.speed_scale(cfg, centre, velocity)
     limits = timestep.limits(cfg, raw_contact, law, radius, kind, mass, centre, v_scale, terms)
     limit = stability.critical_dt(limits) if limits else stability.Limit("none", np.inf, "")
     dt = timestep.choose_dt(cfg, limit)
-    stride, n_frames = timestep.output_frames(cfg, dt)
+    stride, n_frames, frames_warning = timestep.output_frames(cfg, dt)
     system = _system(cfg, terms, law, planes, pillars, radius, kind, stride)
     dtype = precision.dtype(cfg["precision"])
     warnings = timestep.warnings(
         cfg, raw_contact, law, radius, kind, mass, v_scale, dt, terms, cfg["precision"]
-    )
+    ) + ([frames_warning] if frames_warning else [])
     return Scene(
         name=name,
         text=text,

@@ -44,7 +44,7 @@ BLOCK = {
     "region": Field("table", REQUIRED, spec=REGION),
     "packing": Field("str", "cubic", choices=("cubic", "fcc", "random")),
     "spacing": Field("float", 1.0, positive=True),
-    "seed": Field("int", 0),
+    "seed": Field("int", 0, nonnegative=True),
     "jitter": Field("float", 0.0, nonnegative=True, doc="random site offset / pitch"),
     "velocity": Field("vec3", [0.0, 0.0, 0.0]),
 }

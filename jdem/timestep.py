@@ -50,8 +50,17 @@ def limits(cfg, raw_contact, law, radius, kind, mass, centre, v_scale, terms):
     return out
 
 
+MAX_STEPS = 10**9
+"""Most time steps a run may take (a scene asking for more has a dt or duration typo)."""
+
+
 def choose_dt(cfg, limit: stability.Limit) -> float:
     """The scene's dt [s]: ``dt_safety`` x the limit for "auto", else the given dt, checked."""
+    if not limit.dt > 0:
+        raise SceneError(
+            f"the stable time step of the {limit.term} contact is {limit.dt:.3g} s "
+            f"({limit.detail}): its stiffness is out of proportion to the particle masses"
+        )
     if cfg["dt"] == "auto":
         if not np.isfinite(limit.dt):
             raise SceneError(
@@ -68,15 +77,50 @@ def choose_dt(cfg, limit: stability.Limit) -> float:
     return dt
 
 
-def output_frames(cfg, dt: float) -> tuple[int, int]:
-    """(steps per frame, frames to record) for the scene's output settings and dt [s]."""
+def _spacing(cfg, dt: float) -> tuple[int, float, str]:
+    """(steps per frame, frames the duration holds, how the spacing was given)."""
+    duration = cfg["duration"]
     if cfg["output_stride"] is not None:
         stride = cfg["output_stride"]
-    else:
-        interval = cfg["output_interval"] or cfg["duration"] / 50
-        stride = max(1, round(interval / dt))
-    n_frames = max(1, math.ceil(cfg["duration"] / (stride * dt) - 1e-9))
-    return stride, n_frames
+        return stride, duration / (stride * dt), f"output_stride = {stride} steps of {dt:.4g} s"
+    interval = cfg["output_interval"] or duration / 50
+    given = "output_interval" if cfg["output_interval"] else "duration / 50"
+    stride = max(1, round(interval / dt))
+    if round(interval / dt) < 1:  # frames every step: the interval is below dt / 2
+        return stride, duration / dt, f"one step of dt = {dt:.4g} s ({given} < dt / 2)"
+    # Counting intervals, not rounded strides: the stride rounding (< dt / 2 per frame) must
+    # not add a frame (0.2 s at 0.01 s is 20 frames, whatever dt).
+    return stride, duration / interval, f"{given} = {interval:.4g} s"
+
+
+def output_frames(cfg, dt: float) -> tuple[int, int, str | None]:
+    """(steps per frame, frames to record, a warning or None) for the scene's output and dt.
+
+    The run ends at the first frame at or after ``duration``; a duration shorter than one
+    frame is an error (the run would go on to the first frame), one that is not a whole
+    number of frames gets a warning naming the time the run ends at.
+    """
+    stride, frames, given = _spacing(cfg, dt)
+    duration = cfg["duration"]
+    if frames < 1 - 1e-6:
+        raise SceneError(
+            f"duration = {duration!r} s: shorter than one output frame ({given}); the run "
+            f"would go on to the first frame at t = {stride * dt:.4g} s. Give a shorter "
+            f"output interval, e.g. output_interval = {duration / 10:.3g}"
+        )
+    n_frames = math.ceil(frames - 1e-6)
+    if n_frames * stride > MAX_STEPS:
+        raise SceneError(
+            f"duration = {duration!r} s at dt = {dt:.4g} s is {n_frames * stride:.3g} steps, "
+            f"more than {MAX_STEPS:.0e}: check dt and duration"
+        )
+    warning = None
+    if n_frames - frames > 1e-6:
+        warning = (
+            f"duration = {duration!r} s is not a whole number of output frames ({given}): "
+            f"the run ends at the next frame, t = {n_frames * stride * dt:.6g} s"
+        )
+    return stride, n_frames, warning
 
 
 def warnings(cfg, raw_contact, law, radius, kind, mass, v_scale, dt, terms, precision):

@@ -126,7 +126,8 @@ def test_hdf5_layout_units_and_provenance(ample):
             assert key in f.attrs
         assert f.attrs["status"] == "complete"
     # the stored scene text and overrides rebuild the same scene
-    text, overrides = io.run_scene_source(path)
+    name, text, overrides = io.run_scene_source(path)
+    assert name == "inline"
     assert "gravel-gravel" in text and overrides["neighbor.capacity_multiplier"] == 4.0
 
 
