@@ -1,4 +1,4 @@
-"""Command line: ``jdem run | plot | scenes | bench``."""
+"""Command line: ``jdem run | plot | export | scenes | bench``."""
 
 from __future__ import annotations
 
@@ -124,6 +124,14 @@ def _plot(args):
     return 0
 
 
+def _export(args):
+    from jdem.export import FORMATS
+
+    path = FORMATS[args.format](args.run, args.output)
+    print(f"jdem: wrote {path}")
+    return 0
+
+
 def _scenes(_args):
     from jdem.scene import shipped_scenes
 
@@ -160,6 +168,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="output folder (default: next to the run file)")
     p.add_argument("--animate", action="store_true", help="also write an animation (GIF/MP4)")
     p.set_defaults(fn=_plot)
+    p = sub.add_parser("export", help="write a run as XDMF (ParaView) or a LAMMPS dump (OVITO)")
+    p.add_argument("run", help="HDF5 run file")
+    p.add_argument("--format", required=True, choices=("xdmf", "lammps-dump"))
+    p.add_argument("-o", "--output", help="output file (default: beside the run, .xdmf / .dump)")
+    p.set_defaults(fn=_export)
     p = sub.add_parser("scenes", help="list the shipped scenes")
     p.set_defaults(fn=_scenes)
     p = sub.add_parser("bench", help="benchmarks: speed | accuracy | stability | gradient")

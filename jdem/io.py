@@ -136,7 +136,7 @@ class RunWriter:
 
     def __init__(self, path, scene, resume: bool = False):
         self.scene = scene
-        self.file = _open(path, "a" if resume else "w")
+        self.file = open_run_file(path, "a" if resume else "w")
         if not resume:
             self._create(scene)
             self.write_restart(scene.state)
@@ -292,7 +292,7 @@ def _os_error(path, err: Exception) -> RunFileError:
     return RunFileError(f"run file {str(path)!r} {why}")
 
 
-def _open(path, mode: str):
+def open_run_file(path, mode: str = "r"):
     """h5py.File(path, mode) with the user's error for a missing, locked or damaged file."""
     if mode == "r" and not Path(path).exists():
         raise RunFileError(f"run file {str(path)!r} does not exist")
@@ -357,7 +357,7 @@ def check_run_file(path) -> dict:
       locked by a running writer, not a jdem run file, damaged (the first unreadable object
       is named and the status set to "corrupt: ..."), or inconsistent.
     """
-    with _open(path, "r") as f:
+    with open_run_file(path, "r") as f:
         try:
             attrs = dict(f.attrs)
         except (OSError, KeyError, RuntimeError, ValueError) as err:
@@ -394,7 +394,7 @@ def read_frames(path) -> dict:
     attrs = check_run_file(path)
     if int(attrs["frames_written"]) == 0:
         raise RunFileError(f"run file {str(path)!r} has no frames yet (status: {attrs['status']})")
-    with _open(path, "r") as f:
+    with open_run_file(path, "r") as f:
         out = {key: f["frames"][key][()] for key in f["frames"]}
         for key in f["particles"]:
             out[key] = f["particles"][key][()]
@@ -410,7 +410,7 @@ def read_frames(path) -> dict:
 
 def run_scene_source(path) -> tuple[str, str, dict]:
     """(scene name, scene text, overrides) stored in a run file, to rebuild its Scene."""
-    with _open(path, "r") as f:
+    with open_run_file(path, "r") as f:
         return f.attrs["scene_name"], f.attrs["scene_text"], json.loads(f.attrs["overrides"])
 
 
@@ -447,7 +447,7 @@ def scene_differences(attrs: dict, scene) -> list[str]:
 
 def read_restart(path, scene) -> tuple[State, int]:
     """The restart State of a run file (exactly as it was in memory) and its frame count."""
-    with _open(path, "r") as f:
+    with open_run_file(path, "r") as f:
         if "restart" not in f:
             raise RunFileError(
                 f"run file {str(path)!r} has no restart point (written by a jdem that stored one "
@@ -531,7 +531,7 @@ def check_resume(path, scene) -> dict:
             f"{scene.system.stride}: the frame spacing (output_interval, output_stride) cannot "
             f"change on resume; load the scene with output_stride = {int(attrs['stride'])}"
         )
-    with _open(path, "r") as f:
+    with open_run_file(path, "r") as f:
         restart_frames = int(f["restart"].attrs["frames"]) if "restart" in f else 0
     if scene.n_frames < restart_frames:
         t = restart_frames * scene.system.stride * scene.dt

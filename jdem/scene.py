@@ -216,11 +216,32 @@ def _check_particles(radius, mass, name: str):
             )
 
 
+MAX_DEPOSIT_BINS = 100_000
+"""Most deposit-profile bins along the flume (observe.deposit_bin)."""
+
+
+def _check_sizes(cfg, n: int):
+    """SceneError for list widths or profile bins that would allocate absurd arrays."""
+    nb, obs = cfg["neighbor"], cfg["observe"]
+    if nb["min_capacity"] > max(n, 12):
+        raise SceneError(
+            f"neighbor.min_capacity = {nb['min_capacity']!r}: more slots than the scene's "
+            f"{n} particles; give at most {max(n, 12)}"
+        )
+    bins = cfg["domain"]["length"] / obs["deposit_bin"]
+    if bins > MAX_DEPOSIT_BINS:
+        raise SceneError(
+            f"observe.deposit_bin = {obs['deposit_bin']!r}: {bins:.3g} bins over the "
+            f"{cfg['domain']['length']} m flume, more than {MAX_DEPOSIT_BINS}; give a larger bin"
+        )
+
+
 def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
     """Turn a validated config into System, Params and the initial State."""
     placement.check_counts(cfg)
     radius, kind, centre, velocity, density = placement.place_blocks(cfg)
     ng, nw = int(np.sum(kind == GRAVEL)), int(np.sum(kind == WATER))
+    _check_sizes(cfg, ng + nw)
     if nw and cfg["water"] is None:
         raise SceneError(
             "water: a [water] table (eta_w, eta_g, s_E) is required for water particles"

@@ -72,7 +72,7 @@ WATER_SPEC = {
 }
 NEIGHBOR = {
     "skin": Field("float", None, positive=True, doc="Verlet skin [m], default 0.25 d_min"),
-    "capacity_multiplier": Field("float", 1.5, positive=True),
+    "capacity_multiplier": Field("float", 1.5, positive=True, maximum=64.0),
     "min_capacity": Field("int", 12, positive=True, doc="smallest candidate-row width"),
     "cell_list": Field("str", "auto", choices=("auto", "on", "off")),
 }
@@ -86,7 +86,7 @@ TOP = {
     "description": Field("str", ""),
     "precision": Field("str", "float32", choices=("float32", "float64")),
     "dt": Field("number_or_auto", "auto", positive=True),
-    "dt_safety": Field("float", 0.1, positive=True),
+    "dt_safety": Field("float", 0.1, positive=True, maximum=1.0, doc="fraction of dt_crit"),
     "dt_check": Field("bool", True),
     "duration": Field("float", REQUIRED, positive=True, doc="simulated time [s]"),
     "output_interval": Field("float", None, positive=True),

@@ -18,12 +18,13 @@ REQUIRED = object()
 @dataclasses.dataclass(frozen=True)
 class Field:
     """One key of a table: kind in {float, int, str, bool, vec3, floats, ints, strs, table, tables,
-    number_or_auto}; ``default`` REQUIRED when the key must be given."""
+    number_or_auto}; ``default`` REQUIRED when the key must be given; ``maximum`` inclusive."""
 
     kind: str
     default: Any = None
     positive: bool = False
     nonnegative: bool = False
+    maximum: float | None = None
     choices: tuple = ()
     spec: dict | None = None
     doc: str = ""
@@ -44,6 +45,8 @@ def _number(path, value, f: Field, integer=False):
         _fail(path, value, "must be > 0")
     if f.nonnegative and value < 0:
         _fail(path, value, "must be >= 0")
+    if f.maximum is not None and value > f.maximum:
+        _fail(path, value, f"must be <= {f.maximum:g}")
     return int(value) if integer else float(value)
 
 
@@ -74,6 +77,7 @@ def check_value(path: str, value, f: Field):
             {"vec3": "float", "floats": "float", "ints": "int", "strs": "str"}[kind],
             positive=f.positive,
             nonnegative=f.nonnegative,
+            maximum=f.maximum,
             choices=f.choices,
         )
         return [check_value(f"{path}[{i}]", v, item) for i, v in enumerate(value)]
