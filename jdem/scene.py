@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import warnings
 from importlib import resources
 from pathlib import Path
 
@@ -185,15 +186,17 @@ def _system(cfg, terms, law, planes, pillars, radius, kind, stride) -> System:
 def _params(cfg, dt, contact, has_water) -> Params:
     """The traced Params of a scene, in its precision (every value must survive the cast)."""
     theta, g = math.radians(cfg["slope_deg"]), cfg["gravity"]
-    params = as_arrays(
-        Params(
-            dt=dt,
-            gravity=np.array([g * math.sin(theta), 0.0, -g * math.cos(theta)]),
-            contact=contact,
-            water=water_params(cfg) if has_water else None,
-        ),
-        precision.dtype(cfg["precision"]),
-    )
+    with warnings.catch_warnings():  # an overflowing cast is reported below, by name
+        warnings.simplefilter("ignore", RuntimeWarning)
+        params = as_arrays(
+            Params(
+                dt=dt,
+                gravity=np.array([g * math.sin(theta), 0.0, -g * math.cos(theta)]),
+                contact=contact,
+                water=water_params(cfg) if has_water else None,
+            ),
+            precision.dtype(cfg["precision"]),
+        )
     try:
         validate_params(params, params, where="")
     except ParamsError as err:
@@ -208,7 +211,9 @@ def _check_particles(radius, mass, name: str):
     """SceneError when radii or masses do not survive the cast to the scene precision."""
     dtype = precision.dtype(name)
     for what, values in (("radius", radius), ("mass", mass)):
-        cast = np.asarray(values).astype(dtype)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            cast = np.asarray(values).astype(dtype)
         if not np.all(np.isfinite(cast) & (cast > 0)):
             raise SceneError(
                 f"particles: a {what} of {values[~(np.isfinite(cast) & (cast > 0))][0]:.4g} "
@@ -261,7 +266,7 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
     stride, n_frames, frames_warning = timestep.output_frames(cfg, dt)
     system = _system(cfg, terms, law, planes, pillars, radius, kind, stride)
     dtype = precision.dtype(cfg["precision"])
-    warnings = timestep.warnings(
+    notes = timestep.warnings(
         cfg, raw_contact, law, radius, kind, mass, v_scale, dt, terms, cfg["precision"]
     ) + ([frames_warning] if frames_warning else [])
     return Scene(
@@ -275,5 +280,5 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
         kind=kind,
         n_frames=n_frames,
         limit=limit,
-        warnings=tuple(warnings),
+        warnings=tuple(notes),
     )

@@ -38,6 +38,10 @@ def _fail(path: str, why: str):
     raise ParamsError(f"{path}: {why}")
 
 
+def _bad_value(path: str, host: np.ndarray, why: str):
+    raise ParamsError(f"{path} = {_show(host)}: {why}")
+
+
 def _check_leaf(path: str, value, ref) -> None:
     """dtype, shape, finiteness and sign of one leaf against its reference leaf."""
     dtype = getattr(value, "dtype", None)
@@ -53,14 +57,14 @@ def _check_leaf(path: str, value, ref) -> None:
         _fail(path, f"shape {tuple(value.shape)}, expected {tuple(ref.shape)}")
     host = np.asarray(value)
     if not np.all(np.isfinite(host)):
-        _fail(path, f"= {_show(host)}: must be finite")
+        _bad_value(path, host, "must be finite")
     name = path.rsplit(".", 1)[-1]
     if name in POSITIVE and not np.all(host > 0):
-        _fail(path, f"= {_show(host)}: must be > 0")
+        _bad_value(path, host, "must be > 0")
     if name != "gravity" and name not in POSITIVE and not np.all(host >= 0):
-        _fail(path, f"= {_show(host)}: must be >= 0")
+        _bad_value(path, host, "must be >= 0")
     if name in BELOW and not np.all(host < BELOW[name]):
-        _fail(path, f"= {_show(host)}: must be < {BELOW[name]}")
+        _bad_value(path, host, f"must be < {BELOW[name]}")
 
 
 def _join(path: str, key) -> str:

@@ -79,3 +79,22 @@ def test_lammps_dump_export_is_read_back_by_ase(seed_run, tmp_path):
 def test_export_of_a_missing_file_is_a_user_error(tmp_path, capsys):
     assert cli.main(["export", str(tmp_path / "none.h5"), "--format", "xdmf"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_every_dataset_has_units(seed_run):
+    """docs/OUTPUT.md: every dataset carries a ``units`` attribute (walls, pillars, restart)."""
+    path, _ = seed_run
+    missing = []
+
+    def visit(name, obj):
+        if isinstance(obj, h5py.Dataset) and "units" not in obj.attrs:
+            missing.append(name)
+
+    with h5py.File(path, "r") as f:
+        f.visititems(visit)
+        for name in ("walls/point", "walls/normal", "walls/names", "pillars/water"):
+            assert name in f
+        assert f["restart/position"].attrs["units"] == "m"
+        assert f["restart/history/gg"].attrs["units"] == "m"
+        assert f["restart/nbrs/gg/idx"].attrs["units"] == "1"
+    assert missing == []

@@ -74,6 +74,33 @@ CASES = [
         {"pillars": [{"diameter": 0.01, "x": 0.02, "y": [0.005]}]},
         r"particle \d+ .* overlaps pillar 0",
     ),
+    # issue 10, case 5
+    ({"particles": []}, r"particles = \[\]: a scene needs at least one \[\[particles\]\] block"),
+    (
+        {"pillars": [{"diameter": 0.01, "x": 0.9, "y": [0.02]}]},
+        r"pillars\[0\]\.x = 0\.9: outside the flume length 0\.\.0\.1 m",
+    ),
+    (
+        {"pillars": [{"diameter": 0.01, "x": 0.055, "y": [0.02], "z0": -1.0}]},
+        r"pillars\[0\]\.z0 = -1\.0: the pillar foot must lie in the domain height",
+    ),
+    (
+        {"particles__0__region": {"min": [0.0, 0.0, 0.12], "max": [0.05, 0.05, 0.2]}},
+        r"particle \d+ at .* is outside or through the open top face of the domain",
+    ),
+    ({"particles__0__count": 10**9}, r"particles: 1000000004 particles in all, more than"),
+    (
+        {"particles__0__packing": "random", "particles__0__count": 10**5},
+        r"particles\[0\]: 100000 particles with packing = 'random'",
+    ),
+    ({"particles__0__seed": -1}, r"particles\[0\]\.seed = -1: must be >= 0"),
+    ({"neighbor": {"min_capacity": 10**9}}, r"neighbor\.min_capacity = 1000000000: more slots"),
+    ({"observe": {"deposit_bin": 1e-30}}, r"observe\.deposit_bin = 1e-30: 1e\+29 bins"),
+    ({"dt_safety": 2.0}, r"dt_safety = 2\.0: must be <= 1"),
+    (
+        {"contact__gravel-gravel__rolling_friction": 1e39},
+        r"contact\.gravel-gravel\.mu_roll = inf: must be finite in float32: out of the",
+    ),
 ]
 
 
@@ -95,6 +122,22 @@ def test_bad_override_names_the_key():
         from jdem.scene import parse_override
 
         parse_override("duration")
+
+
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ({"pillars.0.x": 0.05}, r"override pillars\.0\.x: the scene has no pillars list"),
+        ({"particles.0": 5}, r"override particles\.0: particles\.0 is a whole table; set one"),
+        ({"particles.0.region.min.1": 0.01}, None),  # one number of a list: allowed
+    ],
+)
+def test_overrides_into_lists_name_what_is_wrong(override, message):
+    if message is None:
+        assert jdem.load_scene(scene_with(), override).system.n_gravel == 4
+        return
+    with pytest.raises(SceneError, match=message):
+        jdem.load_scene(scene_with(), override)
 
 
 def test_unknown_scene_name_lists_the_shipped_ones():
