@@ -4,9 +4,17 @@ Each observable has an exact form and, where the exact one is piecewise constant
 in the particle positions, a smooth form with a length scale ``width`` [m] for
 gradients (``width=None`` gives the exact form). All take one frame's arrays and
 are pure JAX, so they work inside ``jax.grad`` and ``jax.vmap`` over frames.
+
+:func:`make_profiles_fn` is the one definition of a scene's profiles (like jax-md's energy
+factories): it returns ``profiles_fn(frame) -> {name: value}`` for one frame (a
+:class:`jdem.State` or one entry of :class:`jdem.Frames`). The runner maps it exactly over the
+stored frames; a calibration loss passes it, smooth, as the rollout's ``record`` so that a long
+differentiated run stores observables only, never (F, N, 3) positions.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import h5py
 import jax
@@ -85,49 +93,110 @@ def deposit_times(scene) -> np.ndarray:
     return np.asarray(times, float)
 
 
-def profiles(scene, frames: dict) -> tuple[dict, dict]:
-    """Time series of every capture profile for recorded ``frames`` (NumPy dict).
+def deposit_edges(scene) -> np.ndarray:
+    """Bin edges of the deposit profile along the flume [m] (``observe.deposit_bin`` wide)."""
+    length = scene.config["domain"]["length"]
+    return np.arange(0.0, length + 1e-12, scene.config["observe"]["deposit_bin"])
 
-    Returns (data, units) for the HDF5 group ``profiles``.
+
+PROFILE_UNITS = {
+    "time": "s",
+    "captured_fraction": "1",
+    "outflow_volume": "m^3",
+    "pillar_force": "N",
+    "water_front": "m",
+    "deposit_height": "m",
+}
+"""Every profile :func:`make_profiles_fn` can give, with its units."""
+
+
+def available_profiles(scene) -> tuple[str, ...]:
+    """The profiles that exist for ``scene`` (a dam line for capture, water for the front...)."""
+    ng, nw = scene.system.n_gravel, scene.system.n_water
+    dam = dam_line(scene) is not None
+    have = {
+        "captured_fraction": dam and ng > 0,
+        "outflow_volume": dam and nw > 0,
+        "pillar_force": bool(scene.system.pillars),
+        "water_front": nw > 0,
+        "deposit_height": ng > 0,
+    }
+    return tuple(name for name, ok in have.items() if ok)
+
+
+def make_profiles_fn(scene, width=None, names=None, edges=None):
+    """Return ``profiles_fn(frame) -> {name: array}``, the capture profiles of one frame.
+
+    Args:
+      scene: the Scene (kinds, radii, dam line, flume length).
+      width: smoothing length [m] of the piecewise-constant profiles, None for exact.
+      names: profiles to compute (default :func:`available_profiles`); see PROFILE_UNITS.
+      edges: deposit bin edges [m] (default :func:`deposit_edges`).
+    ``frame`` needs ``position`` (N, 3) and, for the dam force, ``pillar_force`` (K, 3);
+    "pillar_force" is the total (3,) force on the dam [N], "deposit_height" one value per bin.
     """
+    names = available_profiles(scene) if names is None else tuple(names)
+    missing = set(names) - set(available_profiles(scene))
+    if missing:
+        raise ValueError(
+            f"profiles {sorted(missing)} do not exist for scene {scene.name!r} "
+            f"(available: {', '.join(available_profiles(scene))})"
+        )
     kind = jnp.asarray(scene.kind)
-    radius = jnp.asarray(frames["radius"])
-    position = jnp.asarray(frames["position"])
-    time = frames["time"]
-    data = {"time": time}
-    units = {"time": "s"}
+    radius = scene.state.particles.radius
     dam_x = dam_line(scene)
-    n_gravel, n_water = scene.system.n_gravel, scene.system.n_water
+    bins = jnp.asarray(deposit_edges(scene) if edges is None else edges, radius.dtype)
+    laws = {
+        "captured_fraction": lambda f: captured_fraction(f.position, radius, kind, dam_x, width),
+        "outflow_volume": lambda f: outflow_volume(f.position, radius, kind, dam_x, width),
+        "pillar_force": lambda f: dam_force(f.pillar_force),
+        "water_front": lambda f: water_front(f.position, kind),
+        "deposit_height": lambda f: deposit_height(f.position, radius, kind, bins, width),
+    }
+
+    def profiles_fn(frame) -> dict:
+        return {name: laws[name](frame) for name in names}
+
+    return profiles_fn
+
+
+def profiles(scene, frames) -> tuple[dict, dict]:
+    """Time series of every capture profile for recorded ``frames`` (NumPy arrays).
+
+    ``frames`` has ``time``, ``position`` and (with pillars) ``pillar_force``; the deposit
+    profile is given at the scene's ``observe.deposit_times``. Returns (data, units) for the
+    HDF5 group ``profiles``.
+    """
+    time = np.asarray(frames["time"])
+    frame = _FrameArrays(
+        position=jnp.asarray(frames["position"]),
+        pillar_force=jnp.asarray(frames.get("pillar_force", np.zeros((len(time), 0, 3)))),
+    )
+    names = available_profiles(scene)
+    series = jax.vmap(make_profiles_fn(scene, names=[n for n in names if n != "deposit_height"]))
+    data = {"time": time, **series(frame)}
+    units = {name: PROFILE_UNITS[name] for name in data}
+    dam_x = dam_line(scene)
     if dam_x is not None:
-        data["dam_x"] = dam_x
-        units["dam_x"] = "m"
-        if n_gravel:
-            data["captured_fraction"] = jax.vmap(
-                lambda x: captured_fraction(x, radius, kind, dam_x)
-            )(position)
-        if n_water:
-            data["outflow_volume"] = jax.vmap(lambda x: outflow_volume(x, radius, kind, dam_x))(
-                position
-            )
-            units["outflow_volume"] = "m^3"
-    if scene.system.pillars:
-        data["pillar_force"] = np.sum(frames["pillar_force"], axis=1)
-        units["pillar_force"] = "N"
-    if n_water:
-        data["water_front"] = jax.vmap(lambda x: water_front(x, kind))(position)
-        units["water_front"] = "m"
-    if n_gravel:
-        length = scene.config["domain"]["length"]
-        edges = np.arange(0.0, length + 1e-12, scene.config["observe"]["deposit_bin"])
-        wanted = deposit_times(scene)
-        at = np.clip(np.searchsorted(time, wanted), 0, len(time) - 1)
+        data["dam_x"], units["dam_x"] = dam_x, "m"
+    if "deposit_height" in names:
+        edges = deposit_edges(scene)
+        at = np.clip(np.searchsorted(time, deposit_times(scene)), 0, len(time) - 1)
+        deposit = jax.vmap(make_profiles_fn(scene, names=["deposit_height"], edges=edges))
         data["deposit_x"] = 0.5 * (edges[:-1] + edges[1:])
         data["deposit_time"] = time[at]
-        data["deposit_height"] = jax.vmap(
-            lambda x: deposit_height(x, radius, kind, jnp.asarray(edges))
-        )(position[at])
+        data["deposit_height"] = deposit(jax.tree_util.tree_map(lambda a: a[at], frame))[
+            "deposit_height"
+        ]
         units.update(deposit_x="m", deposit_time="s", deposit_height="m")
     return {k: np.asarray(v) for k, v in data.items()}, units
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _FrameArrays:
+    position: jax.Array
+    pillar_force: jax.Array
 
 
 def write_profiles(writer, scene):
@@ -139,6 +208,5 @@ def write_profiles(writer, scene):
         for key in ("time", "position", "pillar_force")
         if key in f["frames"]
     }
-    frames["radius"] = f["particles/radius"][()]
     data, units = profiles(scene, frames)
     writer.write_group("profiles", data, units)

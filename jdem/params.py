@@ -104,3 +104,63 @@ def to_dict(params: Params) -> dict:
     if params.water is not None:
         out["water"] = {k: leaf(v) for k, v in dataclasses.asdict(params.water).items()}
     return out
+
+
+class ParamPathError(ValueError):
+    """A dotted parameter name that is not a coefficient of the scene."""
+
+
+ALIASES = {"rolling_friction": "mu_roll"}
+"""Scene-file key -> Params field, where the two differ (``contact.PAIR.rolling_friction``)."""
+
+
+def leaf_paths(params: Params) -> list[str]:
+    """Dotted names of every scalar coefficient: "dt", "water.eta_w", "contact.gravel-wall.mu"."""
+    out = ["dt"]
+    for pair, cp in params.contact.items():
+        out += [f"contact.{pair}.{f.name}" for f in dataclasses.fields(cp)]
+    if params.water is not None:
+        out += [f"water.{f.name}" for f in dataclasses.fields(params.water)]
+    return out
+
+
+def _split(params: Params, path: str) -> tuple[str, ...]:
+    parts = path.split(".")
+    parts[-1] = ALIASES.get(parts[-1], parts[-1])
+    if ".".join(parts) not in leaf_paths(params):
+        import difflib
+
+        close = difflib.get_close_matches(path, leaf_paths(params), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ParamPathError(
+            f"parameter {path!r}: not a coefficient of this scene{hint}; "
+            f"known: {', '.join(leaf_paths(params))}"
+        )
+    return tuple(parts)
+
+
+def get_leaf(params: Params, path: str) -> jax.Array:
+    """The coefficient at dotted ``path`` (the keys of ``--set``: "water.eta_w")."""
+    parts = _split(params, path)
+    if parts == ("dt",):
+        return params.dt
+    if parts[0] == "water":
+        return getattr(params.water, parts[1])
+    return getattr(params.contact[parts[1]], parts[2])
+
+
+def replace_leaves(params: Params, values: dict) -> Params:
+    """``params`` with the coefficients at dotted paths replaced (like Brax's ``tree_replace``).
+
+    Values keep their traced identity (no cast), so ``jax.grad`` flows through them.
+    """
+    water, contact, dt = params.water, dict(params.contact), params.dt
+    for path, value in values.items():
+        parts = _split(params, path)
+        if parts == ("dt",):
+            dt = value
+        elif parts[0] == "water":
+            water = dataclasses.replace(water, **{parts[1]: value})
+        else:
+            contact[parts[1]] = dataclasses.replace(contact[parts[1]], **{parts[2]: value})
+    return params.replace(dt=dt, water=water, contact=contact)
