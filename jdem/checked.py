@@ -31,8 +31,8 @@ def _member(state, index):
     return jax.tree_util.tree_map(lambda a: a[index], state)
 
 
-def widen(state, system, factor: int = 2, extra: int = 0):
-    """``state`` on contact lists ``factor`` x as wide (+ ``extra`` slots), contacts unchanged.
+def widen_to(state, system, widths: dict):
+    """``state`` on contact lists at least ``widths`` {list: (candidate, pair slots)} wide.
 
     The wider lists are allocated on the host from the (first) member's positions; every
     member's rows, reference positions and histories are padded to those widths
@@ -41,13 +41,7 @@ def widen(state, system, factor: int = 2, extra: int = 0):
     fns = neighbors.neighbor_fns(system)
     shape = batch_shape(state)
     first = _member(state, (0,) * len(shape)) if shape else state
-    wide = neighbors.allocate(
-        fns,
-        first.position,
-        first.particles.radius,
-        system,
-        neighbors.grown(first.nbrs, factor, extra),
-    )
+    wide = neighbors.allocate(fns, first.position, first.particles.radius, system, widths)
 
     def pad(nbrs, history):
         return neighbors.widen(nbrs, wide, history, system)
@@ -58,25 +52,49 @@ def widen(state, system, factor: int = 2, extra: int = 0):
     return state.replace(nbrs=nbrs, history=history)
 
 
+def widen(state, system, factor: int = 2, extra: int = 0):
+    """``state`` on contact lists ``factor`` x as wide (+ ``extra`` slots), contacts unchanged."""
+    return widen_to(state, system, neighbors.grown(state.nbrs, factor, extra))
+
+
+def stack(states, system):
+    """One batched state (leading member axis) from single states of one System.
+
+    Members may have been allocated with different row widths (different packings): each is
+    widened to the widest first, so that they share one compiled program.
+    """
+    caps = [neighbors.capacities(s.nbrs) for s in states]
+    widest = {name: tuple(max(c[name][i] for c in caps) for i in range(2)) for name in caps[0]}
+    same = [
+        s if c == widest else widen_to(s, system, widest) for s, c in zip(states, caps, strict=True)
+    ]
+    return jax.tree_util.tree_map(lambda *a: jax.numpy.stack(a), *same)
+
+
 def overflowed(final) -> bool:
     """True when any list of ``final`` (any member of a batch) ran out of room."""
     return bool(np.any(np.asarray(neighbors.overflowed(final.nbrs))))
 
 
-def call(fn, state, system, final_of=lambda out: out[0], max_widenings: int = MAX_WIDENINGS):
+def _final_overflowed(out) -> bool:
+    return overflowed(out[0])
+
+
+def call(fn, state, system, overflowed_of=_final_overflowed, max_widenings: int = MAX_WIDENINGS):
     """Run ``fn(state)`` until no list overflowed, widening ``state`` between tries.
 
     Args:
       fn: state -> output; usually a jitted rollout closed over its parameters. It is
         called again on each widened state (a new shape: a jitted ``fn`` recompiles).
       state: the start state (single or batched).
-      final_of: output -> the final State whose lists are checked.
+      overflowed_of: output -> whether a list overflowed (default: the lists of the final
+        State, ``output[0]``).
     Returns:
       (output, start state actually used, number of replays).
     """
     for replays in range(max_widenings + 1):
         out = fn(state)
-        if not overflowed(final_of(out)):
+        if not bool(np.any(np.asarray(overflowed_of(out)))):
             return out, state, replays
         state = widen(state, system)
     raise ListOverflowError(

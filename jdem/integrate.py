@@ -63,6 +63,7 @@ def _update_lists(nbrs, history, x, radius, system: System, axis_name=None):
         }
         return new, {**h, **remapped}
 
+    x = jax.lax.stop_gradient(x)  # the lists are integer structure: no tangent through them
     stale = neighbors.stale(nbrs, x, system)
     if axis_name is not None:
         stale = jax.lax.psum(stale.astype(jnp.int32), axis_name) > 0

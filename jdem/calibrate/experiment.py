@@ -1,0 +1,279 @@
+"""One experiment of a fit: a scene, its packings, its measured series, and their prediction.
+
+An :class:`Experiment` holds K members of one scene that differ only in the packing seeds of
+their particle blocks (the jitter of the lattice and the shuffle of sizes), stacked into one
+batched state, and the measured series it is compared with. It compiles, once per shape:
+
+- ``forward(states, thetas)``: the predicted series of M member rollouts (M = K, or a CMA-ES
+  population x K), each with its own theta, as one ``vmap``ped program;
+- ``jacobian(states, theta)``: the same for one theta with its forward-mode Jacobian
+  (``jax.jacfwd``: P tangents ride along the scan, no trajectory memory);
+- ``value_and_grad(states, theta)``: reverse mode through the checkpointed scan.
+
+A *window* of w frames cuts the derivative every w frames: each window starts from the
+current-theta trajectory's state with its gradient stopped (truncated backpropagation, SHAC),
+so the tangents cannot grow for longer than a window; the values are those of the full run.
+
+The prediction of a series is the ensemble mean over the members; the residual is
+(mean - measured) / sigma. The rollout records only the profiles the series need
+(:func:`jdem.observe.make_profiles_fn`, smooth with ``width``), never positions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jdem import checked, neighbors, observe
+from jdem.integrate import ENSEMBLE_AXIS, make_rollout
+from jdem.scene import load_scene
+
+SEED_STRIDE = 1000
+"""Member k's packing seeds are the scene's seeds + k * SEED_STRIDE (k = 0: the scene itself)."""
+
+SERIES_PROFILE = {
+    "captured_fraction": ("captured_fraction", None),
+    "outflow_volume": ("outflow_volume", None),
+    "pillar_force_x": ("pillar_force", 0),
+    "water_front": ("water_front", None),
+    "deposit_height": ("deposit_height", None),
+}
+"""Observable of a measured series -> (profile of jdem.observe, component)."""
+
+
+def member_scenes(source, overrides: dict, members: int, first: int = 0):
+    """``members`` scenes of ``source`` that differ only in their packing seeds.
+
+    Member k (k = first, first + 1, ...) adds k * SEED_STRIDE to every particle block's seed;
+    k = 0 is the scene as given. Members of one scene share the System (one compiled program).
+    """
+    base = load_scene(source, overrides)
+    out = []
+    for k in range(first, first + members):
+        if k == 0:
+            out.append(base)
+            continue
+        seeds = {
+            f"particles.{i}.seed": block["seed"] + SEED_STRIDE * k
+            for i, block in enumerate(base.config["particles"])
+        }
+        out.append(load_scene(source, {**overrides, **seeds}))
+    return out
+
+
+def deposit_edges_at(x) -> np.ndarray:
+    """Bin edges [m] centred on the measured positions ``x`` (M,) (midpoints between them)."""
+    x = np.asarray(x, float)
+    if len(x) == 1:
+        raise ValueError("a deposit profile needs at least two positions")
+    mid = 0.5 * (x[1:] + x[:-1])
+    return np.concatenate([[x[0] - (mid[0] - x[0])], mid, [x[-1] + (x[-1] - mid[-1])]])
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """The measured values of an experiment, flattened: value and sigma (R,), and where each
+    series sits in the flat vector (``slices``)."""
+
+    value: np.ndarray
+    sigma: np.ndarray
+    slices: dict
+
+
+class Experiment:
+    """K packings of one scene against one set of measured series (see the module doc).
+
+    Args:
+      name: experiment name (reports, HDF5 groups).
+      scenes: the member scenes (:func:`member_scenes`), same System.
+      series: {id: Series} measured data (jdem.measured); only points up to ``horizon`` [s]
+        are kept (all when None).
+      space: the fit's ParameterSpace.
+      width: smoothing length [m] of the capture profiles (None: exact, no gradient).
+      weight: multiplies the experiment's squared residuals in the loss.
+    """
+
+    def __init__(self, name, scenes, series: dict, space, width=None, weight=1.0, horizon=None):
+        self.name, self.space, self.width, self.weight = name, space, width, float(weight)
+        self.scene = scenes[0]
+        self.system = self.scene.system
+        self.base_params = self.scene.params
+        self.states = checked.stack([s.state for s in scenes], self.system)
+        self.members = len(scenes)
+        self.series = _within(series, horizon)
+        if not self.series:
+            raise ValueError(f"experiment {name!r}: no measured point within the horizon")
+        self.frame_dt = self.system.stride * self.scene.dt
+        t_last = max(_last_time(s) for s in self.series.values())
+        self.n_frames = max(1, math.ceil(t_last / self.frame_dt - 1e-9))
+        self.target = _flatten(self.series)
+        self._record = self._make_record()
+        self._compiled = {}
+
+    @property
+    def horizon(self) -> float:
+        """Simulated time of each member rollout [s]."""
+        return self.n_frames * self.frame_dt
+
+    @property
+    def size(self) -> int:
+        return len(self.target.value)
+
+    def _make_record(self):
+        names = sorted({SERIES_PROFILE[s.observable][0] for s in self.series.values()})
+        plain = [n for n in names if n != "deposit_height"]
+        fns = {"": observe.make_profiles_fn(self.scene, self.width, plain)} if plain else {}
+        for sid, s in self.series.items():
+            if s.observable == "deposit_height":
+                edges = deposit_edges_at(s.coordinate)
+                fns[sid] = observe.make_profiles_fn(
+                    self.scene, self.width, ["deposit_height"], edges
+                )
+
+        def record(state, params=None):
+            out = {}
+            for key, fn in fns.items():
+                for name, value in fn(state).items():
+                    out[key or name] = value
+            return out
+
+        return record
+
+    def _predict(self, rec0, rec):
+        """Flat predictions (R,) of one member from its records at t = 0 and at each frame."""
+        rec = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), rec0, rec)
+        times = jnp.arange(self.n_frames + 1) * self.frame_dt
+        out = []
+        for sid, s in self.series.items():
+            profile, comp = SERIES_PROFILE[s.observable]
+            if s.observable == "deposit_height":
+                at = jnp.asarray(s.time, times.dtype)
+                out.append(jax.vmap(lambda col, at=at: jnp.interp(at, times, col), 1)(rec[sid]))
+                continue
+            values = rec[profile] if comp is None else rec[profile][:, comp]
+            out.append(jnp.interp(jnp.asarray(s.coordinate, times.dtype), times, values))
+        return jnp.concatenate(out)
+
+    def _rollout(self, window):
+        """member(state, params) -> (final state, records) with the derivative cut every
+        ``window`` frames (None: never)."""
+        w = self.n_frames if window is None else max(1, min(window, self.n_frames))
+        n_win, rest = divmod(self.n_frames, w)
+        full = make_rollout(self.system, w, record=self._record, axis_name=ENSEMBLE_AXIS)
+        tail = make_rollout(self.system, rest, record=self._record, axis_name=ENSEMBLE_AXIS)
+
+        def member(state, params):
+            def body(s, _):
+                return full(jax.lax.stop_gradient(s), params)
+
+            s, rec = jax.lax.scan(body, state, None, length=n_win)
+            rec = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), rec)
+            if rest:
+                s, more = tail(jax.lax.stop_gradient(s), params)
+                rec = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), rec, more)
+            return s, rec
+
+        return member
+
+    def _member_prediction(self, window):
+        rollout = self._rollout(window)
+
+        def predict(state, theta):
+            params = self.space.to_params(theta, self.base_params)
+            final, rec = rollout(state, params)
+            pred = self._predict(self._record(state), rec)
+            return pred, (final.health, neighbors.overflowed(final.nbrs))
+
+        return predict
+
+    def residuals(self, member_predictions):
+        """Weighted residuals (R,) of the ensemble mean of (K, R) member predictions."""
+        xp = jnp if isinstance(member_predictions, jax.Array) else np
+        mean = xp.mean(member_predictions, axis=0)
+        return math.sqrt(self.weight) * (mean - self.target.value) / self.target.sigma
+
+    def compiled(self, kind: str, window=None):
+        """The jitted function ``kind`` ("forward", "jacobian", "value_and_grad")."""
+        key = (kind, window)
+        if key not in self._compiled:
+            self._compiled[key] = jax.jit(self._build(kind, window))
+        return self._compiled[key]
+
+    def _build(self, kind, window):
+        predict = self._member_prediction(window)
+        batched = jax.vmap(predict, in_axes=(0, 0), axis_name=ENSEMBLE_AXIS)
+        shared = jax.vmap(predict, in_axes=(0, None), axis_name=ENSEMBLE_AXIS)
+        if kind == "forward":
+            return batched
+        if kind == "jacobian":
+
+            def jacobian(states, theta):
+                def f(th):
+                    pred, aux = shared(states, th)
+                    return pred, (pred, aux)
+
+                jac, (pred, aux) = jax.jacfwd(f, has_aux=True)(theta)
+                return pred, jac, aux
+
+            return jacobian
+        if kind == "value_and_grad":
+
+            def loss(theta, states):
+                pred, aux = shared(states, theta)
+                r = self.residuals(pred)
+                return 0.5 * jnp.sum(r * r), (pred, aux)
+
+            def value_and_grad(states, theta):
+                (value, (pred, aux)), grad = jax.value_and_grad(loss, has_aux=True)(theta, states)
+                return pred, value, grad, aux
+
+            return value_and_grad
+        raise ValueError(f"unknown kind {kind!r}")
+
+    def tiled_states(self, copies: int):
+        """The member states repeated ``copies`` times: (copies * K, ...), candidate-major."""
+        return jax.tree_util.tree_map(
+            lambda a: jnp.tile(a, (copies,) + (1,) * (a.ndim - 1)), self.states
+        )
+
+
+def _last_time(s) -> float:
+    return float(s.time) if s.observable == "deposit_height" else float(np.max(s.coordinate))
+
+
+def _within(series: dict, horizon) -> dict:
+    """The series restricted to points at times <= horizon (a series with none is dropped)."""
+    if horizon is None:
+        return dict(series)
+    out = {}
+    for sid, s in series.items():
+        if s.observable not in SERIES_PROFILE:
+            raise ValueError(f"series {sid!r}: observable {s.observable!r} cannot be simulated")
+        if s.observable == "deposit_height":
+            if s.time <= horizon + 1e-12:
+                out[sid] = s
+            continue
+        keep = np.asarray(s.coordinate) <= horizon + 1e-12
+        if keep.any():
+            out[sid] = dataclasses.replace(
+                s,
+                coordinate=np.asarray(s.coordinate)[keep],
+                value=np.asarray(s.value)[keep],
+                sigma=np.asarray(s.sigma)[keep],
+            )
+    return out
+
+
+def _flatten(series: dict) -> Target:
+    values, sigmas, slices, start = [], [], {}, 0
+    for sid, s in series.items():
+        n = len(s.value)
+        values.append(np.asarray(s.value, float))
+        sigmas.append(np.asarray(s.sigma, float))
+        slices[sid] = slice(start, start + n)
+        start += n
+    return Target(np.concatenate(values), np.concatenate(sigmas), slices)

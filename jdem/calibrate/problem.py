@@ -1,0 +1,189 @@
+"""A fit problem: experiments sharing one parameter space, evaluated in checked batches.
+
+:class:`Problem` is what estimators and optimisers talk to. It evaluates the stacked
+residuals r(theta) (R,) of all its experiments (each the ensemble mean over that experiment's
+packings, divided by sigma, times sqrt(weight)), for a batch of thetas at once (CMA-ES
+populations, smoothed-gradient perturbations, line searches), or with their forward-mode
+Jacobian, or with a reverse-mode gradient. Every call goes through :func:`jdem.checked.call`
+(a call whose contact lists overflowed is redone on wider lists, never silently wrong), is
+timed apart from its compilation, and is charged in **forward-run equivalents**: its wall time
+over the time of one member's forward run of every experiment, measured at set-up in the same
+process (``unit_seconds``). A candidate whose run blows up (NaN, escape) is reported as failed
+with the reason, not raised.
+
+The loss is L = 0.5 |r|^2 (chi^2 / 2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jdem import checked, neighbors
+from jdem.state import HEALTH_REASONS
+
+
+@dataclasses.dataclass
+class Evaluation:
+    """Residuals of a batch of B thetas.
+
+    residuals (B, R); members: per experiment (B, K, R_e) member predictions; failed: (B,)
+    reason or "" per candidate; seconds: wall time (no compile); runs: member rollouts.
+    """
+
+    residuals: np.ndarray
+    members: list
+    failed: list
+    seconds: float
+    runs: int
+
+    @property
+    def loss(self) -> np.ndarray:
+        """0.5 |r|^2 per candidate (inf where failed)."""
+        value = 0.5 * np.sum(self.residuals**2, axis=1)
+        return np.where([bool(f) for f in self.failed], np.inf, value)
+
+
+@dataclasses.dataclass
+class Linearisation:
+    """r(theta) (R,) and a derivative: the Jacobian (R, P) (forward mode) or only the gradient
+    of L (P,) (reverse mode); per experiment the member Jacobians (K, R_e, P) when known."""
+
+    residuals: np.ndarray
+    jacobian: np.ndarray | None
+    gradient: np.ndarray
+    member_jacobians: list | None
+    members: list
+    failed: str
+    seconds: float
+    runs: int
+
+
+class Problem:
+    """Experiments that share one :class:`~jdem.calibrate.space.ParameterSpace`."""
+
+    def __init__(self, experiments, space):
+        self.experiments, self.space = list(experiments), space
+        self._executables = {}
+        self.compile_seconds = 0.0
+        self.unit_seconds = None
+
+    @property
+    def size(self) -> int:
+        return sum(e.size for e in self.experiments)
+
+    def windows(self, window_s):
+        """The derivative window in frames of each experiment (None: the whole run)."""
+        if window_s is None:
+            return [None] * len(self.experiments)
+        return [max(1, round(window_s / e.frame_dt)) for e in self.experiments]
+
+    def _run(self, exp, kind, window, states, arg):
+        """Call a compiled function of ``exp`` through the checked loop; (output, seconds)."""
+        exe_key = (id(exp), kind, window)
+
+        def call(s):
+            caps = tuple(sorted(neighbors.capacities(s.nbrs).items()))
+            key = (*exe_key, checked.batch_shape(s), caps)
+            if key not in self._executables:
+                t0 = time.perf_counter()
+                fn = exp.compiled(kind, window)
+                self._executables[key] = fn.lower(s, arg).compile()
+                self.compile_seconds += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            out = jax.block_until_ready(self._executables[key](s, arg))
+            return out, time.perf_counter() - t0
+
+        (out, seconds), used, replays = checked.call(
+            call, states, exp.system, overflowed_of=lambda o: o[0][-1][1]
+        )
+        if replays:  # keep the wider lists for the members (every copy has the same widths)
+            exp.states = jax.tree_util.tree_map(lambda a: a[: exp.members], used)
+        return out, seconds
+
+    def evaluate(self, thetas) -> Evaluation:
+        """Residuals of every theta in ``thetas`` (B, P), all members of all experiments."""
+        thetas = np.atleast_2d(np.asarray(thetas, float))
+        b = len(thetas)
+        residuals, members, failed, seconds, runs = [], [], [""] * b, 0.0, 0
+        for exp in self.experiments:
+            dtype = exp.base_params.dt.dtype
+            arg = jnp.asarray(np.repeat(thetas, exp.members, axis=0), dtype)
+            (pred, (health, _)), sec = self._run(exp, "forward", None, exp.tiled_states(b), arg)
+            seconds, runs = seconds + sec, runs + b * exp.members
+            pred = np.asarray(pred, float).reshape(b, exp.members, -1)
+            health = np.asarray(health).reshape(b, exp.members, 3)
+            for i in range(b):
+                failed[i] = failed[i] or _failure(exp, pred[i], health[i])
+            members.append(pred)
+            residuals.append(np.stack([exp.residuals(p) for p in pred]))
+        return Evaluation(np.concatenate(residuals, 1), members, failed, seconds, runs)
+
+    def linearise(self, theta, window_s=None, mode="forward") -> Linearisation:
+        """r(theta) and its derivative, cut every ``window_s`` seconds (None: never).
+
+        ``mode`` "forward": the Jacobian by ``jax.jacfwd`` (P tangents through the scan);
+        "reverse": the gradient of L by ``jax.grad`` through the checkpointed scan.
+        """
+        theta = np.asarray(theta, float)
+        res, jacs, grads, member_jacs, members = [], [], [], [], []
+        failed, seconds, runs = "", 0.0, 0
+        for exp, window in zip(self.experiments, self.windows(window_s), strict=True):
+            arg = jnp.asarray(theta, exp.base_params.dt.dtype)
+            kind = "jacobian" if mode == "forward" else "value_and_grad"
+            out, sec = self._run(exp, kind, window, exp.states, arg)
+            seconds, runs = seconds + sec, runs + exp.members
+            pred, aux = np.asarray(out[0], float), out[-1]
+            failed = failed or _failure(exp, pred, np.asarray(aux[0]))
+            r = exp.residuals(pred)
+            res.append(r)
+            members.append(pred)
+            if mode == "forward":
+                jk = np.asarray(out[1], float)  # (K, R, P)
+                scale = np.sqrt(exp.weight) / exp.target.sigma
+                jacs.append(scale[:, None] * jk.mean(0))
+                member_jacs.append(jk)
+            else:
+                grads.append(np.asarray(out[2], float))
+        r = np.concatenate(res)
+        if mode == "forward":
+            jac = np.concatenate(jacs)
+            return Linearisation(r, jac, jac.T @ r, member_jacs, members, failed, seconds, runs)
+        grad = np.sum(grads, axis=0)
+        return Linearisation(r, None, grad, None, members, failed, seconds, runs)
+
+    def measure_unit(self, theta):
+        """Time one forward run of one member of every experiment (after compiling): the unit
+        of :meth:`cost`, measured on a forward batch of each experiment's K members."""
+        self.evaluate(theta[None])  # compile
+        unit = 0.0
+        for exp in self.experiments:
+            arg = jnp.asarray(np.repeat(theta[None], exp.members, 0), exp.base_params.dt.dtype)
+            _, sec = self._run(exp, "forward", None, exp.states, arg)
+            unit += sec / exp.members
+        self.unit_seconds = unit
+        return unit
+
+    def cost(self, seconds: float) -> float:
+        """Forward-run equivalents of ``seconds`` of wall time."""
+        if self.unit_seconds is None:
+            raise RuntimeError("call measure_unit first")
+        return seconds / self.unit_seconds
+
+
+def _failure(exp, pred, health) -> str:
+    """Why a candidate's members failed ("" when all ran cleanly)."""
+    bad = np.nonzero(np.asarray(health)[:, 0] >= 0)[0]
+    if len(bad):
+        step, particle, reason = (int(v) for v in np.asarray(health)[bad[0]])
+        return (
+            f"{exp.name}: member {int(bad[0])} stopped at step {step} "
+            f"(t = {step * exp.scene.dt:.4g} s): particle {particle} {HEALTH_REASONS[reason]}"
+        )
+    if not np.all(np.isfinite(pred)):
+        return f"{exp.name}: non-finite prediction"
+    return ""
