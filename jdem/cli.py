@@ -84,6 +84,90 @@ def _bench(args):
     return module.main(args.rest) or 0
 
 
+def _data_import(args):
+    import dataclasses
+
+    from jdem.measured import DataError, MeasuredData, import_csv, read_measured, write_measured
+
+    series = import_csv(
+        args.csv,
+        observable=args.observable,
+        coordinate_column=args.coordinate_column,
+        value_column=args.value_column,
+        sigma_column=args.sigma_column,
+        sigma=args.sigma,
+        units=args.units,
+        coordinate_units=args.coordinate_units,
+        time=args.time,
+        source=args.source or "",
+        value_scale=args.value_scale,
+        coordinate_scale=args.coordinate_scale,
+    )
+    out = Path(args.output)
+    if out.exists() and args.append:
+        data = read_measured(out)
+        if args.id in data.series:
+            raise DataError(f"{out}: series/{args.id} exists; choose another --id")
+        changes = {"series": {**data.series, args.id: series}}
+        changes.update({k: getattr(args, k) for k in ("title", "notes") if getattr(args, k)})
+        data = dataclasses.replace(data, **changes)
+    elif out.exists() and not args.force:
+        raise DataError(f"{out}: exists; give --append to add a series or --force to replace it")
+    else:
+        if not args.source:
+            raise DataError(f"{out}: a new data file needs --source (citation or lab/instrument)")
+        data = MeasuredData(
+            title=args.title or Path(args.csv).stem,
+            source=args.source,
+            notes=args.notes or "",
+            series={args.id: series},
+        )
+    write_measured(out, data)
+    print(f"jdem: wrote series/{args.id} ({len(series)} points, {series.observable}) to {out}")
+    return 0
+
+
+def _data_show(args):
+    from jdem.measured import read_measured, summary
+
+    print(f"{args.file}:")
+    print(summary(read_measured(args.file), values=args.values))
+    return 0
+
+
+def _add_data_commands(sub):
+    """``jdem data import | show``: measured data for calibration (docs/DATA.md)."""
+    from jdem.measured import OBSERVABLES
+
+    data = sub.add_parser("data", help="measured data for calibration: import CSV, show a file")
+    cmds = data.add_subparsers(dest="data_command", required=True)
+    p = cmds.add_parser("import", help="add a CSV series to a measured-data HDF5 file")
+    p.add_argument("csv", help="CSV file: a header line, then rows; '#' lines are comments")
+    p.add_argument("-o", "--output", required=True, help="measured-data HDF5 file to write")
+    p.add_argument("--id", required=True, help="series id, e.g. water_front")
+    p.add_argument("--observable", required=True, choices=list(OBSERVABLES))
+    p.add_argument("--coordinate-column", required=True, help="column of times or x positions")
+    p.add_argument("--value-column", required=True, help="column of measured values")
+    group = p.add_mutually_exclusive_group(required=True)
+    group.add_argument("--sigma-column", help="column of one-standard-deviation uncertainties")
+    group.add_argument("--sigma", type=float, help="one uncertainty for every point (in --units)")
+    p.add_argument("--units", required=True, help="units of value and sigma: m, mm, N, L, %%, 1")
+    p.add_argument("--coordinate-units", required=True, help="s, ms, m, mm, ... or 1")
+    p.add_argument("--time", type=float, help="when a deposit profile was measured [s]")
+    p.add_argument("--value-scale", help="dimensionless value: formula of its SI factor, e.g. L")
+    p.add_argument("--coordinate-scale", help="dimensionless coordinate, e.g. 'sqrt(L/(2*g))'")
+    p.add_argument("--source", help="citation or lab/instrument (required for a new file)")
+    p.add_argument("--title", help="one-line title of the file (default: the CSV's name)")
+    p.add_argument("--notes", help="free text: conditions, how sigma was chosen")
+    p.add_argument("--append", action="store_true", help="add the series to an existing file")
+    p.add_argument("--force", action="store_true", help="replace an existing file")
+    p.set_defaults(fn=_data_import)
+    p = cmds.add_parser("show", help="summarise a measured-data file")
+    p.add_argument("file", help="measured-data HDF5 file")
+    p.add_argument("--values", action="store_true", help="also print every point")
+    p.set_defaults(fn=_data_show)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="jdem", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -112,13 +196,18 @@ def main(argv=None) -> int:
     p.add_argument("which", choices=("speed", "accuracy", "stability", "gradient"))
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(fn=_bench)
+    _add_data_commands(sub)
     args = parser.parse_args(argv)
+    from jdem.measured import DataError
     from jdem.schema import SceneError
 
     try:
         return args.fn(args)
     except SceneError as err:
         print(f"jdem: scene error: {err}", file=sys.stderr)
+        return 2
+    except DataError as err:
+        print(f"jdem: data error: {err}", file=sys.stderr)
         return 2
 
 
