@@ -542,37 +542,46 @@ def _read_file(f, path) -> MeasuredData:
 
 def write_measured(path, data: MeasuredData) -> None:
     """Write ``data`` to ``path`` (replacing it; written to a temporary file, then renamed)."""
-    from jdem import __version__
-
     if not isinstance(data, MeasuredData):
         raise DataError(f"{path}: expected a MeasuredData, got {type(data).__name__}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
-        f.attrs.update(
-            format=FORMAT,
-            format_version=FORMAT_VERSION,
-            title=data.title,
-            source=data.source,
-            synthetic=data.synthetic,
-            notes=data.notes,
-            jdem_version=__version__,
-        )
-        if data.truth is not None:
-            f.attrs["truth"] = json.dumps(data.truth, sort_keys=True)
-        if data.scene is not None:
-            f.attrs["scene"] = data.scene
-        for key, s in data.series.items():
-            g = f.create_group(f"series/{key}")
-            for name in _SERIES_ATTRS:
-                value = getattr(s, name)
-                if value is not None and value != "":
-                    g.attrs[name] = value
-            units = {"coordinate": s.coordinate_units, "value": s.units, "sigma": s.units}
-            for name, u in units.items():
-                g.create_dataset(name, data=getattr(s, name)).attrs["units"] = u
+    try:
+        with h5py.File(tmp, "w") as f:
+            _write_file(f, data)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, path)
+
+
+def _write_file(f, data: MeasuredData):
+    from jdem import __version__
+
+    f.attrs.update(
+        format=FORMAT,
+        format_version=FORMAT_VERSION,
+        title=data.title,
+        source=data.source,
+        synthetic=data.synthetic,
+        notes=data.notes,
+        jdem_version=__version__,
+    )
+    if data.truth is not None:
+        f.attrs["truth"] = json.dumps(data.truth, sort_keys=True)
+    if data.scene is not None:
+        f.attrs["scene"] = data.scene
+    group = f.create_group("series", track_order=True)  # ids in the order given
+    for key, s in data.series.items():
+        g = group.create_group(key)
+        for name in _SERIES_ATTRS:
+            value = getattr(s, name)
+            if value is not None and value != "":
+                g.attrs[name] = value
+        units = {"coordinate": s.coordinate_units, "value": s.units, "sigma": s.units}
+        for name, u in units.items():
+            g.create_dataset(name, data=getattr(s, name)).attrs["units"] = u
 
 
 # --- CSV -----------------------------------------------------------------------------------
@@ -705,7 +714,8 @@ def import_csv(
         elif err.field == "sigma":
             where = f"sigma = {sigma!r}"
         else:
-            where = f"{err.field} = {err.value!r}"
+            option = err.field.replace("_", "-")
+            where = f"{err.field} (--{option}) = {err.value!r}"
         raise DataError(f"{csv_path}: {where}: {err.why}") from None
 
 

@@ -88,6 +88,7 @@ def good(tmp_path):
 def test_round_trip_is_equal_and_every_dataset_has_units(good):
     data = read_measured(good)
     assert data == synthetic()
+    assert list(data.series) == ["front", "deposit_height_t0.60"]  # the order written
     assert data.series["front"] != data.series["deposit_height_t0.60"]
     with h5py.File(good, "r") as f:
         assert f.attrs["format"] == "jdem-measured-data" and f.attrs["format_version"] == 1
@@ -310,17 +311,11 @@ def test_csv_import_converts_units_and_skips_comments(tmp_path):
     np.testing.assert_allclose(s.sigma, [0.002, 0.002, 0.003])
     assert (s.units, s.coordinate_units) == ("m", "s")
     spaced = write(tmp_path, "x h\n0.1 30\n0.2 20\n", "profile.txt")
-    p = import_csv(
-        spaced,
-        observable="deposit_height",
-        coordinate_column="x",
-        value_column="h",
-        sigma=1.0,
-        units="mm",
-        coordinate_units="m",
-        time=0.6,
-    )
+    kwargs = dict(observable="deposit_height", coordinate_column="x", value_column="h")
+    p = import_csv(spaced, **kwargs, sigma=1.0, units="mm", coordinate_units="m", time=0.6)
     assert p.time == 0.6 and p.coordinate_name == "x"
+    with pytest.raises(DataError, match=r"profile\.txt: time \(--time\) = None: a deposit profile"):
+        import_csv(spaced, **kwargs, sigma=1.0, units="mm", coordinate_units="m")
     np.testing.assert_allclose(p.sigma, 1e-3)
 
 
