@@ -89,19 +89,10 @@ def _data_import(args):
 
     from jdem.measured import DataError, MeasuredData, import_csv, read_measured, write_measured
 
+    options = ("observable", "coordinate_column", "value_column", "sigma_column", "sigma")
+    options += ("units", "coordinate_units", "time", "value_scale", "coordinate_scale")
     series = import_csv(
-        args.csv,
-        observable=args.observable,
-        coordinate_column=args.coordinate_column,
-        value_column=args.value_column,
-        sigma_column=args.sigma_column,
-        sigma=args.sigma,
-        units=args.units,
-        coordinate_units=args.coordinate_units,
-        time=args.time,
-        source=args.source or "",
-        value_scale=args.value_scale,
-        coordinate_scale=args.coordinate_scale,
+        args.csv, source=args.source or "", **{k: getattr(args, k) for k in options}
     )
     out = Path(args.output)
     if out.exists() and args.append:
