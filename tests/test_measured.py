@@ -12,8 +12,10 @@ import h5py
 import numpy as np
 import pytest
 
-from jdem import cli
+from jdem import cli, observe
 from jdem.measured import (
+    COORDINATE_UNITS,
+    OBSERVABLES,
     DataError,
     MeasuredData,
     Series,
@@ -96,6 +98,12 @@ def test_round_trip_is_equal_and_every_dataset_has_units(good):
             assert all(ds.attrs["units"] for ds in g.values())
         assert f["series/deposit_height_t0.60"].attrs["time"] == 0.6
     assert not data.series["front"].sigma.flags.writeable
+
+
+def test_observables_are_the_capture_profiles_in_their_units():
+    for obs in OBSERVABLES.values():
+        assert obs.units == observe.PROFILE_UNITS[obs.profile]
+        assert obs.coordinate_name in COORDINATE_UNITS
 
 
 def test_measured_data_needs_no_truth_and_scalar_sigma_broadcasts():
