@@ -227,6 +227,37 @@ def _stored_units(field, units, si, scale, scale_field):
         )
 
 
+def _increasing(coordinate):
+    step = np.flatnonzero(np.diff(coordinate) <= 0)
+    if len(step):
+        i = step[0] + 1
+        raise _FieldError(
+            "coordinate",
+            coordinate[i],
+            f"not strictly increasing (after {float(coordinate[i - 1])!r}); sort the points or "
+            "remove repeated ones",
+            i,
+        )
+    return coordinate
+
+
+def _profile_time(coordinate_name, time):
+    """The time [s] of a profile along x; None for a time series."""
+    if coordinate_name != "x":
+        if time is not None:
+            raise _FieldError(
+                "time", time, "only a profile along x has a time; a time series has none"
+            )
+        return None
+    if isinstance(time, bool) or not isinstance(time, int | float | np.number):
+        raise _FieldError(
+            "time", time, "a deposit profile needs the time it was measured [s], a number"
+        )
+    if not (math.isfinite(time) and time >= 0):
+        raise _FieldError("time", time, "must be finite and >= 0 [s]")
+    return float(time)
+
+
 @dataclasses.dataclass(frozen=True, eq=False, kw_only=True)
 class Series:
     """One measured series: ``value`` ± ``sigma`` against ``coordinate``.
@@ -274,19 +305,9 @@ class Series:
                 name,
                 f"{self.observable} is measured against {obs.coordinate_name!r}",
             )
-        coordinate = _array("coordinate", self.coordinate)
+        coordinate = _increasing(_array("coordinate", self.coordinate))
         value = _array("value", self.value, len(coordinate))
         sigma = _array("sigma", self.sigma, len(coordinate))
-        step = np.flatnonzero(np.diff(coordinate) <= 0)
-        if len(step):
-            i = step[0] + 1
-            raise _FieldError(
-                "coordinate",
-                coordinate[i],
-                f"not strictly increasing (after {float(coordinate[i - 1])!r}); sort the points or "
-                "remove repeated ones",
-                i,
-            )
         if np.any(sigma <= 0):
             i = np.flatnonzero(sigma <= 0)[0]
             raise _FieldError("sigma", sigma[i], "must be > 0 (one standard deviation)", i)
@@ -298,24 +319,11 @@ class Series:
             self.coordinate_scale,
             "coordinate_scale",
         )
-        time = self.time
-        if name == "x":
-            if isinstance(time, bool) or not isinstance(time, int | float | np.number):
-                raise _FieldError(
-                    "time", time, "a deposit profile needs the time it was measured [s]"
-                )
-            if not (math.isfinite(time) and time >= 0):
-                raise _FieldError("time", time, "must be finite and >= 0 [s]")
-            time = float(time)
-        elif time is not None:
-            raise _FieldError(
-                "time", time, "only a profile along x has a time; a time series has none"
-            )
         _text("source", self.source)
-        for key, v in (("coordinate_name", name), ("coordinate", coordinate), ("value", value)):
+        checked = dict(coordinate_name=name, coordinate=coordinate, value=value, sigma=sigma)
+        checked["time"] = _profile_time(name, self.time)
+        for key, v in checked.items():
             object.__setattr__(self, key, v)
-        object.__setattr__(self, "sigma", sigma)
-        object.__setattr__(self, "time", time)
 
     def __len__(self) -> int:
         return len(self.coordinate)
@@ -633,13 +641,7 @@ def _read_csv(csv_path, delimiter):
     if delimiter is None:
         rows = [(n, line.split()) for n, line in lines]
     else:
-        rows = list(
-            zip(
-                (n for n, _ in lines),
-                csv.reader([ln for _, ln in lines], delimiter=delimiter),
-                strict=True,
-            )
-        )
+        rows = [(n, next(csv.reader([line], delimiter=delimiter))) for n, line in lines]
     header = [c.strip() for c in rows[0][1]]
     return header, [(n, [c.strip() for c in cells]) for n, cells in rows[1:]]
 
@@ -677,7 +679,7 @@ def import_csv(
         raise DataError(f"observable = {observable!r}: unknown; known: {', '.join(OBSERVABLES)}")
     value_units, value_factor = _si("units", units, obs.units, value_scale)
     coord_units, coord_factor = _si(
-        "coordinate units",
+        "coordinate_units",
         coordinate_units,
         COORDINATE_UNITS[obs.coordinate_name],
         coordinate_scale,
