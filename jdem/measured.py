@@ -643,6 +643,9 @@ def _read_csv(csv_path, delimiter):
     else:
         rows = [(n, next(csv.reader([line], delimiter=delimiter))) for n, line in lines]
     header = [c.strip() for c in rows[0][1]]
+    repeated = sorted({c for c in header if header.count(c) > 1})
+    if repeated:
+        raise DataError(f"{csv_path}: line {rows[0][0]}: column names {repeated} repeat")
     return header, [(n, [c.strip() for c in cells]) for n, cells in rows[1:]]
 
 

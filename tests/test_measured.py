@@ -355,6 +355,11 @@ BAD_CSV = {
     "unknown units": (LAB, {"units": "inch"}, r"units = 'inch': unknown units; known: 1, %, m"),
     "wrong units": (LAB, {"units": "N"}, r"units = 'N': this column is in 'm'"),
     "dimensionless without scale": (LAB, {"units": "1"}, r"units = '1': this column is in 'm'"),
+    "repeated column": (
+        LAB.replace("t, front, err", "t, front, t"),
+        {},
+        r"line 3: column names \['t'\] repeat",
+    ),
     "no rows": ("# nothing\nt,front,err\n", {}, r"no data rows after the header"),
 }
 
