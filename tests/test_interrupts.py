@@ -118,7 +118,8 @@ def test_a_signal_at_any_point_ends_cleanly_with_a_truthful_file(interrupted, po
     assert "Traceback" not in err and "jdem: interrupt: stopping at the next safe point" in err
     path = root / f"{point}.h5"
     if point == "loading":
-        assert "nothing was written" in err and not path.exists()
+        assert "interrupted while loading the scene; nothing was written" in err
+        assert not path.exists()
         return
     assert f"continue with `jdem run --resume {path}`" in err
     status, frames = _status(path)
