@@ -137,6 +137,56 @@ def replace_contact(params, pair=None, **values):
     return params.replace(contact=contact)
 
 
+def pile_dict(counts=(6, 6), **top):
+    """A small float64 gravel pile that collapses onto the bed (12 spheres of 8 and 6 mm by
+    default), as a scene dict: frames every 200 steps of 2e-5 s, 2 frames per chunk. ``top``
+    sets top-level keys (None deletes one)."""
+    d = {
+        "precision": "float64",
+        "duration": 0.016,
+        "output_stride": 200,
+        "chunk_frames": 2,
+        "dt": 2e-5,
+        "domain": {"length": 0.04, "width": 0.04, "height": 0.1},
+        "particles": [
+            {
+                "kind": "gravel",
+                "diameters": [0.008, 0.006],
+                "counts": list(counts),
+                "region": {"min": [0.0, 0.0, 0.0], "max": [0.04, 0.04, 0.06]},
+                "spacing": 1.2,
+                "jitter": 0.05,
+                "seed": 3,
+            }
+        ],
+        "contact": {"gravel-gravel": {"kn": 5e3, "zeta_n": 0.3, "mu": 0.5}},
+        "neighbor": {"capacity_multiplier": 4.0},
+    }
+    d.update(top)
+    return {key: value for key, value in d.items() if value is not None}
+
+
+SMALL_SEED = {
+    "particles.0.counts": [3, 3, 3],
+    "particles.1.count": 30,
+    "duration": 0.006,
+    "output_interval": 0.002,
+    "chunk_frames": 2,
+}
+"""The shipped seed scene (gravel, water, pillars) with 9 gravel and 30 water particles."""
+
+
+@pytest.fixture(scope="session")
+def small_seed():
+    """The seed scene with few particles (:data:`SMALL_SEED`), loaded once per session."""
+    return jdem.load_scene("sabo_dam_seed", SMALL_SEED)
+
+
+@pytest.fixture(scope="session")
+def make_pile():
+    return pile_dict
+
+
 @pytest.fixture(scope="session")
 def make_gravel():
     return make_gravel_scene

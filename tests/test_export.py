@@ -17,16 +17,9 @@ meshio = pytest.importorskip("meshio")
 
 
 @pytest.fixture(scope="module")
-def seed_run(tmp_path_factory):
+def seed_run(tmp_path_factory, small_seed):
     path = tmp_path_factory.mktemp("export") / "seed.h5"
-    scene = jdem.load_scene(
-        "sabo_dam_seed",
-        {"particles.0.counts": [3, 3, 3], "particles.1.count": 30},
-        duration=0.006,
-        output_interval=0.002,
-        chunk_frames=2,
-    )
-    jdem.run(scene, str(path), progress=False)
+    jdem.run(small_seed, str(path), progress=False)
     with h5py.File(path, "r") as f:
         frames = {key: f["frames"][key][()] for key in ("time", "step", "position", "velocity")}
         frames["radius"] = f["particles/radius"][()]

@@ -19,50 +19,6 @@ import jdem
 from jdem import ParamsError, SceneError, cli, io
 from jdem.io import RunFileError
 
-PILE = {
-    "precision": "float64",
-    "duration": 0.016,
-    "output_stride": 200,
-    "chunk_frames": 2,
-    "dt": 2e-5,
-    "domain": {"length": 0.04, "width": 0.04, "height": 0.1},
-    "particles": [
-        {
-            "kind": "gravel",
-            "diameters": [0.008, 0.006],
-            "counts": [6, 6],
-            "region": {"min": [0.0, 0.0, 0.0], "max": [0.04, 0.04, 0.06]},
-            "spacing": 1.2,
-            "jitter": 0.05,
-            "seed": 3,
-        }
-    ],
-    "contact": {"gravel-gravel": {"kn": 5e3, "zeta_n": 0.3, "mu": 0.5}},
-    "neighbor": {"capacity_multiplier": 4.0},
-}
-TIMED = {key: value for key, value in PILE.items() if key != "output_stride"}
-WET = {
-    "duration": 0.002,
-    "output_stride": 10,
-    "domain": {"length": 0.1, "width": 0.05, "height": 0.1},
-    "particles": [
-        {
-            "kind": "gravel",
-            "diameter": 0.01,
-            "count": 4,
-            "region": {"min": [0.0, 0.0, 0.0], "max": [0.05, 0.05, 0.02]},
-        },
-        {
-            "kind": "water",
-            "diameter": 0.006,
-            "count": 4,
-            "region": {"min": [0.06, 0.0, 0.0], "max": [0.1, 0.05, 0.02]},
-        },
-    ],
-    "contact": {"gravel-gravel": {"kn": 1e4, "mu": 0.5}},
-    "water": {"eta_w": 1e3, "eta_g": 1.0, "s_E": 0.01},
-}
-
 
 def attrs(path):
     with h5py.File(path, "r") as f:
@@ -75,11 +31,11 @@ def positions(path):
 
 
 @pytest.fixture(scope="module")
-def pile_run(tmp_path_factory):
-    """A complete 4-frame run of PILE, from its TOML file (so the CLI can resume it)."""
+def pile_run(tmp_path_factory, make_pile):
+    """A complete 4-frame run of the pile, from its TOML file (so the CLI can resume it)."""
     root = tmp_path_factory.mktemp("hardening")
     scene_file = root / "pile.toml"
-    scene_file.write_text(jdem.scene.dumps_toml(PILE))
+    scene_file.write_text(jdem.scene.dumps_toml(make_pile()))
     path = root / "pile.h5"
     assert cli.main(["run", str(scene_file), "-o", str(path), "-q"]) == 0
     return scene_file, path
@@ -95,16 +51,18 @@ def pile_copy(pile_run, tmp_path):
 # --- case 2: a duration shorter than one output frame -------------------------------------
 
 
-def test_duration_shorter_than_one_frame_is_refused():
+def test_duration_shorter_than_one_frame_is_refused(make_pile):
+    timed = make_pile(output_stride=None, output_interval=0.01)
     with pytest.raises(SceneError, match=r"duration = 0\.005 s: shorter than one output frame"):
-        jdem.load_scene(TIMED, duration=0.005, output_interval=0.01)
+        jdem.load_scene(timed, duration=0.005)
 
 
-def test_duration_not_a_whole_number_of_frames_warns_with_the_end_time():
-    scene = jdem.load_scene(PILE, duration=0.015)  # frames every 200 x 2e-5 = 0.004 s
+def test_duration_not_a_whole_number_of_frames_warns_with_the_end_time(make_pile):
+    scene = jdem.load_scene(make_pile(), duration=0.015)  # frames every 200 x 2e-5 = 0.004 s
     assert scene.n_frames == 4
     assert any("the run ends at the next frame, t = 0.016 s" in w for w in scene.warnings)
-    exact = jdem.load_scene(TIMED, duration=20 * 0.010009, output_interval=0.010009)
+    timed = make_pile(output_stride=None, output_interval=0.010009)
+    exact = jdem.load_scene(timed, duration=20 * 0.010009)
     assert exact.system.stride == 500  # 500.45 steps rounded down: 0.01 s a frame ...
     assert exact.n_frames == 20 and not exact.warnings  # ... adds no 21st frame
 
@@ -125,9 +83,9 @@ def test_resume_refuses_overrides_that_change_the_run(pile_copy, capsys):
     assert "Traceback" not in err
 
 
-def test_resume_from_python_with_another_scene_names_the_difference(pile_copy):
+def test_resume_from_python_with_another_scene_names_the_difference(pile_copy, make_pile):
     before = attrs(pile_copy)
-    other = jdem.load_scene(PILE, {"particles.0.counts": [5, 5], "contact.gravel-gravel.mu": 0.4})
+    other = jdem.load_scene(make_pile((5, 5)), {"contact.gravel-gravel.mu": 0.4})
     with pytest.raises(RunFileError) as err:
         jdem.run(other, str(pile_copy), resume=True, progress=False)
     message = str(err.value)
@@ -138,8 +96,8 @@ def test_resume_from_python_with_another_scene_names_the_difference(pile_copy):
     assert after["frames_written"] == before["frames_written"] == 4
 
 
-def test_resume_with_another_seed_is_refused(pile_copy):
-    other = jdem.load_scene(PILE, {"particles.0.seed": 4})
+def test_resume_with_another_seed_is_refused(pile_copy, make_pile):
+    other = jdem.load_scene(make_pile(), {"particles.0.seed": 4})
     with pytest.raises(RunFileError, match="initial state"):
         jdem.run(other, str(pile_copy), resume=True, progress=False)
 
@@ -204,19 +162,14 @@ def test_directories_as_scene_or_output_are_named(pile_run, tmp_path, capsys):
     assert "is a directory; give a file name" in capsys.readouterr().err
 
 
-def test_plot_of_a_file_without_frames_is_a_user_error(tmp_path, capsys):
+def test_plot_of_a_file_without_frames_is_a_user_error(tmp_path, capsys, make_pile):
     empty = tmp_path / "empty.h5"
-    io.RunWriter(str(empty), jdem.load_scene(PILE)).close()
+    io.RunWriter(str(empty), jdem.load_scene(make_pile())).close()
     assert cli.main(["plot", str(empty)]) == 2
     assert "has no frames yet (status: running)" in capsys.readouterr().err
 
 
 # --- case 6: parameters at the Python API boundary -----------------------------------------
-
-
-@pytest.fixture(scope="module")
-def wet():
-    return jdem.load_scene(WET)
 
 
 def _water(scene, **values):
@@ -237,13 +190,14 @@ BAD_PARAMS = [
     (lambda s: _water(s, s_E=jnp.asarray(0.0, jnp.float32)), "s_E = 0: must be > 0"),
     (
         lambda s: s.params.replace(contact={}),
-        r"params.contact: keys \[\], expected \['gravel-gravel'",
+        r"params.contact: keys \[\], expected \['gravel-gravel', 'gravel-pillar'",
     ),
 ]
 
 
 @pytest.mark.parametrize("bad,message", BAD_PARAMS, ids=[m for _, m in BAD_PARAMS])
-def test_bad_parameters_are_named_at_every_entry_point(wet, bad, message, tmp_path):
+def test_bad_parameters_are_named_at_every_entry_point(small_seed, bad, message, tmp_path):
+    wet = small_seed
     params = bad(wet)
     with pytest.raises(ParamsError, match=message):
         jdem.validate_params(params, wet.params)
@@ -256,8 +210,9 @@ def test_bad_parameters_are_named_at_every_entry_point(wet, bad, message, tmp_pa
     assert not (tmp_path / "x.h5").exists()
 
 
-def test_the_check_stays_out_of_traces(wet):
+def test_the_check_stays_out_of_traces(small_seed):
     """Under jit/grad tracing the values are unknown: no host check, no ParamsError."""
+    wet = small_seed
     step = jdem.compiled_step(wet.system)
 
     def kinetic(s_e):

@@ -26,27 +26,6 @@ from jdem.scene import dumps_toml
 CHILD = Path(__file__).parent / "helpers" / "interrupt_child.py"
 REPO = Path(jdem.__file__).resolve().parent.parent
 
-PILE = {
-    "precision": "float64",
-    "duration": 0.024,
-    "output_stride": 200,
-    "chunk_frames": 2,
-    "dt": 2e-5,
-    "domain": {"length": 0.04, "width": 0.04, "height": 0.1},
-    "particles": [
-        {
-            "kind": "gravel",
-            "diameters": [0.008, 0.006],
-            "counts": [6, 6],
-            "region": {"min": [0.0, 0.0, 0.0], "max": [0.04, 0.04, 0.06]},
-            "spacing": 1.2,
-            "jitter": 0.05,
-            "seed": 3,
-        }
-    ],
-    "contact": {"gravel-gravel": {"kn": 5e3, "zeta_n": 0.3, "mu": 0.5}},
-    "neighbor": {"capacity_multiplier": 4.0},
-}
 POINTS = ("loading", "compile", "chunk", "hdf5", "term")
 KEYS = ("time", "step", "position", "velocity", "omega", "wall_force")
 
@@ -68,11 +47,11 @@ def _status(path):
 
 
 @pytest.fixture(scope="module")
-def interrupted(tmp_path_factory):
+def interrupted(tmp_path_factory, make_pile):
     """Both children at once (in parallel), then an uninterrupted reference run."""
     root = tmp_path_factory.mktemp("interrupts")
     scene_file = root / "pile.toml"
-    scene_file.write_text(dumps_toml(PILE))
+    scene_file.write_text(dumps_toml(make_pile(duration=0.024)))
     child = subprocess.Popen(
         [sys.executable, str(CHILD), str(scene_file), str(root)],
         stdout=subprocess.PIPE,
