@@ -12,28 +12,6 @@ import jdem.neighbors
 from jdem import cli, io, runner
 from jdem.state import OVERFLOW
 
-PILE = {
-    "precision": "float64",
-    "duration": 0.06,
-    "output_stride": 200,
-    "chunk_frames": 2,
-    "dt": 2e-5,
-    "domain": {"length": 0.04, "width": 0.04, "height": 0.1},
-    "particles": [
-        {
-            "kind": "gravel",
-            "diameters": [0.008, 0.006],
-            "counts": [12, 12],
-            "region": {"min": [0.0, 0.0, 0.0], "max": [0.04, 0.04, 0.06]},
-            "packing": "cubic",
-            "spacing": 1.2,
-            "jitter": 0.05,
-            "seed": 3,
-        }
-    ],
-    "contact": {"gravel-gravel": {"kn": 5e3, "zeta_n": 0.3, "mu": 0.5}},
-}
-
 
 def frames(path):
     with h5py.File(path, "r") as f:
@@ -41,17 +19,23 @@ def frames(path):
 
 
 @pytest.fixture(scope="module")
-def ample(tmp_path_factory):
+def pile(make_pile):
+    """24 spheres that collapse onto the bed (15 frames of 200 steps)."""
+    return make_pile((12, 12), duration=0.06, neighbor=None)
+
+
+@pytest.fixture(scope="module")
+def ample(tmp_path_factory, pile):
     path = tmp_path_factory.mktemp("runs") / "ample.h5"
-    scene = jdem.load_scene(PILE, {"neighbor.capacity_multiplier": 4.0})
+    scene = jdem.load_scene(pile, {"neighbor.capacity_multiplier": 4.0})
     result, _ = runner.run(scene, str(path), progress=False)
     return path, result
 
 
-def test_overflow_replay_gives_the_trajectory_of_ample_capacity(ample, tmp_path):
+def test_overflow_replay_gives_the_trajectory_of_ample_capacity(ample, tmp_path, pile):
     path, result = ample
     assert result.replays == 0
-    small = jdem.load_scene(PILE, {"neighbor.capacity_multiplier": 1.0, "neighbor.min_capacity": 1})
+    small = jdem.load_scene(pile, {"neighbor.capacity_multiplier": 1.0, "neighbor.min_capacity": 1})
     res_small, _ = runner.run(small, str(tmp_path / "small.h5"), progress=False)
     assert res_small.replays >= 1  # the small lists really overflowed (the pile collapses)
     a, b = frames(path), frames(tmp_path / "small.h5")
@@ -65,11 +49,11 @@ def test_overflow_replay_gives_the_trajectory_of_ample_capacity(ample, tmp_path)
 
 
 def test_interrupted_run_keeps_its_frames_and_resumes_to_the_same_result(
-    ample, tmp_path, monkeypatch
+    ample, tmp_path, monkeypatch, pile
 ):
     path, _ = ample
     out = tmp_path / "killed.h5"
-    scene = jdem.load_scene(PILE, {"neighbor.capacity_multiplier": 4.0})
+    scene = jdem.load_scene(pile, {"neighbor.capacity_multiplier": 4.0})
     calls = {"n": 0}
     original = runner._Progress.update
 
@@ -93,9 +77,9 @@ def test_interrupted_run_keeps_its_frames_and_resumes_to_the_same_result(
         np.testing.assert_array_equal(a[key], b[key])
 
 
-def test_blow_up_stops_with_step_and_particle_after_flushing_frames(tmp_path):
+def test_blow_up_stops_with_step_and_particle_after_flushing_frames(tmp_path, pile):
     scene = jdem.load_scene(
-        PILE, {"dt": 2.5e-3, "dt_check": False, "output_stride": 2, "duration": 1.0}
+        pile, {"dt": 2.5e-3, "dt_check": False, "output_stride": 2, "duration": 1.0}
     )
     out = tmp_path / "blow.h5"
     with pytest.raises(runner.SimulationError) as err:
@@ -171,9 +155,9 @@ def test_cli_run_with_overrides_and_plot(tmp_path, capsys):
     assert "above the stable limit" in capsys.readouterr().err
 
 
-def test_escaping_particle_is_named_with_its_step(tmp_path):
+def test_escaping_particle_is_named_with_its_step(tmp_path, pile):
     """No walls: a fast particle leaves the domain box; the in-scan record names it."""
-    scene = jdem.load_scene(PILE, {"domain.walls": [], "gravity": 0.0, "duration": 0.05})
+    scene = jdem.load_scene(pile, {"domain.walls": [], "gravity": 0.0, "duration": 0.05})
     v = np.zeros(scene.state.velocity.shape)
     v[7] = [5.0, 0.0, 0.0]  # 0.04 m box + 2 x 16 mm margin: out after ~14 ms
     state = scene.state.replace(velocity=jnp.asarray(v))
@@ -182,9 +166,9 @@ def test_escaping_particle_is_named_with_its_step(tmp_path):
         runner.run(scene, str(tmp_path / "escape.h5"), progress=False)
 
 
-def test_pure_rollout_records_a_list_overflow_in_health():
+def test_pure_rollout_records_a_list_overflow_in_health(pile):
     scene = jdem.load_scene(
-        PILE, {"neighbor.capacity_multiplier": 1.0, "neighbor.min_capacity": 1, "chunk_frames": 1}
+        pile, {"neighbor.capacity_multiplier": 1.0, "neighbor.min_capacity": 1, "chunk_frames": 1}
     )
     final, _ = jdem.compiled_rollout(scene.system, 15)(scene.state, scene.params)
     assert bool(jdem.neighbors.overflowed(final.nbrs))
