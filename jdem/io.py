@@ -371,10 +371,12 @@ def check_run_file(path) -> dict:
             )
         bad = _read_all(f)
         wrong = None if bad else _inconsistency(f)
+    if bad and "filter returned failure" in bad:
+        bad = f"{bad.split(' ')[0]} (its checksum fails)"
     if bad:
         _mark_corrupt(path, f"{bad} unreadable")
         raise RunFileError(
-            f"run file {str(path)!r} is corrupted: {bad} cannot be read back; its frames "
+            f"run file {str(path)!r} is corrupted: {bad} cannot be read back; the file "
             f"cannot be trusted and the run cannot be resumed: start a new run"
         )
     if wrong:
@@ -414,17 +416,37 @@ def run_scene_source(path) -> tuple[str, str, dict]:
         return f.attrs["scene_name"], f.attrs["scene_text"], json.loads(f.attrs["overrides"])
 
 
+FIRST = ("n_gravel", "n_water", "terms", "law", "precision")
+"""System fields named first when a scene differs from a run file's (they say the most)."""
+
+
+def _show_json(value) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= 60 else f"{text[:57]}..."
+
+
 def _json_differences(stored: dict, current: dict, prefix: str, skip=()) -> list[str]:
     out = []
-    for key in sorted(set(stored) | set(current)):
+    keys = sorted(
+        set(stored) | set(current),
+        key=lambda k: (k not in FIRST, FIRST.index(k) if k in FIRST else 0, k),
+    )
+    for key in keys:
         if key in skip:
             continue
         a, b = stored.get(key), current.get(key)
         if isinstance(a, dict) and isinstance(b, dict):
             out += _json_differences(a, b, f"{prefix}{key}.")
+        elif a != b and _names(a) and _names(b):
+            only_a, only_b = sorted(set(a) - set(b)), sorted(set(b) - set(a))
+            out.append(f"{prefix}{key}: file only {only_a}, scene only {only_b}")
         elif a != b:
-            out.append(f"{prefix}{key}: file {json.dumps(a)}, scene {json.dumps(b)}")
+            out.append(f"{prefix}{key}: file {_show_json(a)}, scene {_show_json(b)}")
     return out
+
+
+def _names(value) -> bool:
+    return isinstance(value, list) and all(isinstance(v, str) for v in value)
 
 
 def scene_differences(attrs: dict, scene) -> list[str]:
@@ -518,7 +540,8 @@ def check_resume(path, scene) -> dict:
         )
     differences = scene_differences(attrs, scene)
     if differences:
-        shown = "; ".join(differences[:6]) + ("; ..." if len(differences) > 6 else "")
+        more = len(differences) - 4
+        shown = "; ".join(differences[:4]) + (f" (and {more} more)" if more > 0 else "")
         raise RunFileError(
             f"{where} was written by scene {attrs['scene_name']!r}, which differs from the "
             f"scene {scene.name!r} given to resume it: {shown}. A resumed run continues "

@@ -150,8 +150,7 @@ def _open_writer(scene, path, resume):
     return writer, state, done
 
 
-def _resume_hint(path) -> str:
-    return f"resume with `jdem run --resume {path}`"
+RESUME_HINT = "resumable: jdem run --resume FILE"
 
 
 def run(scene, path=None, resume: bool = False, progress: bool = True, write_profiles=True):
@@ -207,7 +206,7 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
                 writer.set_status("complete")
         except KeyboardInterrupt:
             if writer:
-                writer.set_status(f"interrupted after {done} frames; {_resume_hint(path)}")
+                writer.set_status(f"interrupted after {done} frames; {RESUME_HINT}")
             raise
         except (SimulationError, checked.ListOverflowError) as err:
             if writer:
@@ -216,8 +215,7 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
         except Exception as err:
             if writer:
                 writer.set_status(
-                    f"stopped by {type(err).__name__} after {done} frames: {err}; "
-                    f"{_resume_hint(path)}"
+                    f"stopped by {type(err).__name__} after {done} frames: {err}; {RESUME_HINT}"
                 )
             raise
         finally:

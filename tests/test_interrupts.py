@@ -102,7 +102,7 @@ def test_a_signal_at_any_point_ends_cleanly_with_a_truthful_file(interrupted, po
         return
     assert f"continue with `jdem run --resume {path}`" in err
     status, frames = _status(path)
-    assert status == f"interrupted after {frames} frames; resume with `jdem run --resume {path}`"
+    assert status == f"interrupted after {frames} frames; resumable: jdem run --resume FILE"
     assert frames == {"compile": 0, "chunk": 4, "term": 4, "hdf5": 2}[point]
 
 
