@@ -16,6 +16,7 @@ from jdem import xla_cpu  # noqa: E402  (before anything creates the JAX CPU bac
 xla_cpu.apply()
 
 from jdem.integrate import Frames, compiled_rollout, compiled_step, make_rollout, make_step  # noqa: E402
+from jdem.io import RunFileError  # noqa: E402
 from jdem.measured import DataError, MeasuredData, Series, read_measured, write_measured  # noqa: E402
 from jdem.params import ContactParams, Params, WaterParams  # noqa: E402
 from jdem.runner import SimulationError, run  # noqa: E402
@@ -37,6 +38,7 @@ __all__ = [
     "Frames",
     "Params",
     "ParamsError",
+    "RunFileError",
     "Scene",
     "SceneError",
     "State",

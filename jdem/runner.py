@@ -221,8 +221,10 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
         finally:
             bar.close()
             if writer:
-                if write_profiles and writer.frames_written:
-                    observe.write_profiles(writer, scene)
-                writer.close()
+                try:
+                    if write_profiles and writer.frames_written:
+                        observe.write_profiles(writer, scene)
+                finally:
+                    writer.close()
     wall = time.perf_counter() - t_start
     return RunResult(path, done, wall, compile_s, steps_run, replays, system.n), state
