@@ -57,7 +57,8 @@ def deferred():
     """Within the block SIGINT and SIGTERM only set a flag (see :class:`Deferral`).
 
     Nested blocks share the outer block's flag. Outside the main thread (where Python cannot
-    install signal handlers) the block defers nothing and the signals keep their handlers.
+    install signal handlers) the block defers nothing and the signals keep their handlers; a
+    signal the process ignores (``nohup``, a background job) stays ignored.
     """
     current = signal.getsignal(signal.SIGINT)
     outer = getattr(current, "__self__", None)
@@ -68,7 +69,11 @@ def deferred():
     if threading.current_thread() is not threading.main_thread():
         yield deferral
         return
-    previous = {s: signal.signal(s, deferral.handler) for s in SIGNALS}
+    previous = {
+        s: signal.signal(s, deferral.handler)
+        for s in SIGNALS
+        if signal.getsignal(s) is not signal.SIG_IGN
+    }
     try:
         yield deferral
     finally:

@@ -30,6 +30,12 @@ POINTS = ("loading", "compile", "chunk", "hdf5", "term")
 KEYS = ("time", "step", "position", "velocity", "omega", "wall_force")
 
 
+def _default_signals():
+    """In the child: SIGINT and SIGTERM as a terminal gives them (a CI runner may ignore them)."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_DFL)
+
+
 def _env():
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
@@ -58,6 +64,7 @@ def interrupted(tmp_path_factory, make_pile):
         stderr=subprocess.PIPE,
         text=True,
         env=_env(),
+        preexec_fn=_default_signals,
     )
     outside = _signal_during_first_compile(scene_file, root / "outside.h5")
     out, err = child.communicate(timeout=300)
@@ -76,6 +83,7 @@ def _signal_during_first_compile(scene_file, out):
         stderr=subprocess.PIPE,
         text=True,
         env=_env(),
+        preexec_fn=_default_signals,
     )
     lines = []
     for line in child.stdout:
