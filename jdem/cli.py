@@ -1,4 +1,4 @@
-"""Command line: ``jdem run | plot | scenes | bench``."""
+"""Command line: ``jdem run | plot | scenes | bench | data | synth | calibrate``."""
 
 from __future__ import annotations
 
@@ -189,7 +189,10 @@ def main(argv=None) -> int:
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(fn=_bench)
     _add_data_commands(sub)
+    _add_calibration_commands(sub)
     args = parser.parse_args(argv)
+    from jdem.calibrate.space import SpaceError
+    from jdem.calibrate.spec import FitError
     from jdem.measured import DataError
     from jdem.schema import SceneError
 
@@ -201,6 +204,94 @@ def main(argv=None) -> int:
     except DataError as err:
         print(f"jdem: data error: {err}", file=sys.stderr)
         return 2
+    except (FitError, SpaceError) as err:
+        print(f"jdem: fit error: {err}", file=sys.stderr)
+        return 2
+
+
+def _synth(args):
+    from jdem.calibrate import synth
+    from jdem.measured import summary, write_measured
+    from jdem.scene import load_scene, parse_override
+
+    overrides = dict(parse_override(item) for item in args.set)
+    scene = load_scene(args.scene, overrides)
+    deposit = [float(t) for t in args.deposit_times.split(",")] if args.deposit_times else []
+    names = args.observables.split(",")
+    if deposit and "deposit_height" not in names:
+        names.append("deposit_height")
+    series = synth.template(scene, names, args.every, deposit)
+    data = synth.synthesize(
+        args.scene, overrides, series, args.members, args.packing, args.noise, args.seed
+    )
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+    write_measured(args.output, data)
+    print(summary(data))
+    print(f"jdem: wrote {args.output}")
+    return 0
+
+
+def _calibrate(args):
+    from jdem.calibrate.fit import run_fit
+    from jdem.calibrate.spec import load_fit
+
+    spec = load_fit(args.fit)
+    out = args.output or str(Path("runs") / (Path(args.fit).stem + ".h5"))
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    if args.resume and not Path(out).is_file():
+        raise SystemExit(f"jdem calibrate: --resume: {out} does not exist")
+    try:
+        results = run_fit(spec, out, resume=args.resume)
+    except KeyboardInterrupt:
+        print(
+            f"\njdem: interrupted; continue with `jdem calibrate {args.fit} -o {out} --resume`",
+            file=sys.stderr,
+        )
+        return 130
+    for name, p in results["parameters"].items():
+        lo, hi = p["interval_95"]
+        truth = results.get("truth", {}).get(name)
+        extra = f" (truth {truth:.4g})" if truth is not None else ""
+        print(
+            f"jdem: {name} = {p['value']:.4g}, 95 % [{lo:.4g}, {hi:.4g}], "
+            f"{p['identifiability']}{extra}"
+        )
+    print(
+        f"jdem: loss {results['loss']:.5g} (reduced chi^2 {results['reduced_chi2']:.3g}) after "
+        f"{results['cost_forward_runs']:.1f} forward-run equivalents; wrote {out}, "
+        f"{Path(out).with_suffix('.json')}, {Path(out).with_suffix('.png')}"
+    )
+    return 0
+
+
+def _add_calibration_commands(sub):
+    p = sub.add_parser("synth", help="synthetic measurements of a scene at known parameters")
+    p.add_argument("scene", help="shipped scene name or path to a .toml file")
+    p.add_argument("-o", "--output", required=True, help="measured-data HDF5 file to write")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="scene overrides; coefficients set here are the stored truth",
+    )
+    p.add_argument(
+        "--observables",
+        default="captured_fraction,outflow_volume,water_front",
+        help="comma-separated time series (jdem.measured.OBSERVABLES)",
+    )
+    p.add_argument("--every", type=float, default=0.02, help="sampling interval [s]")
+    p.add_argument("--deposit-times", help="comma-separated times of deposit profiles [s]")
+    p.add_argument("--members", type=int, default=8, help="packings for the spread (sigma)")
+    p.add_argument("--packing", type=int, default=100, help="the held-out packing measured")
+    p.add_argument("--noise", type=float, default=0.01, help="relative measurement noise")
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    p.set_defaults(fn=_synth)
+    p = sub.add_parser("calibrate", help="fit coefficients to measured profiles (FIT.toml)")
+    p.add_argument("fit", help="fit specification (docs/CALIBRATION.md)")
+    p.add_argument("-o", "--output", help="fit file (HDF5; default runs/FIT.h5)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted fit")
+    p.set_defaults(fn=_calibrate)
 
 
 if __name__ == "__main__":

@@ -145,12 +145,13 @@ def make_profiles_fn(scene, width=None, names=None, edges=None):
     kind = jnp.asarray(scene.kind)
     radius = scene.state.particles.radius
     dam_x = dam_line(scene)
+    quantile = scene.config["observe"]["front_quantile"]
     bins = jnp.asarray(deposit_edges(scene) if edges is None else edges, radius.dtype)
     laws = {
         "captured_fraction": lambda f: captured_fraction(f.position, radius, kind, dam_x, width),
         "outflow_volume": lambda f: outflow_volume(f.position, radius, kind, dam_x, width),
         "pillar_force": lambda f: dam_force(f.pillar_force),
-        "water_front": lambda f: water_front(f.position, kind),
+        "water_front": lambda f: water_front(f.position, kind, quantile),
         "deposit_height": lambda f: deposit_height(f.position, radius, kind, bins, width),
     }
 

@@ -113,6 +113,9 @@ class ParamPathError(ValueError):
 ALIASES = {"rolling_friction": "mu_roll"}
 """Scene-file key -> Params field, where the two differ (``contact.PAIR.rolling_friction``)."""
 
+SCENE_KEYS = {field: key for key, field in ALIASES.items()}
+"""Params field -> scene-file key."""
+
 
 def leaf_paths(params: Params) -> list[str]:
     """Dotted names of every scalar coefficient: "dt", "water.eta_w", "contact.gravel-wall.mu"."""

@@ -111,6 +111,7 @@ OBSERVE = {
     "dam_x": Field("float", None, doc="dam line [m], default: the pillars' x"),
     "deposit_times": Field("floats", [], nonnegative=True),
     "deposit_bin": Field("float", 0.01, positive=True),
+    "front_quantile": Field("float", 0.98, positive=True, doc="water front: quantile of x"),
 }
 TOP = {
     "title": Field("str", ""),

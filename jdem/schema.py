@@ -18,7 +18,8 @@ REQUIRED = object()
 @dataclasses.dataclass(frozen=True)
 class Field:
     """One key of a table: kind in {float, int, str, bool, vec3, floats, ints, strs, table, tables,
-    number_or_auto}; ``default`` REQUIRED when the key must be given."""
+    number_or_auto}; ``default`` REQUIRED when the key must be given. A "table" without
+    ``spec`` has free keys (checked by its user)."""
 
     kind: str
     default: Any = None
@@ -80,7 +81,7 @@ def check_value(path: str, value, f: Field):
     if kind == "table":
         if not isinstance(value, dict):
             _fail(path, value, "expected a table")
-        return check_table(path, value, f.spec)
+        return dict(value) if f.spec is None else check_table(path, value, f.spec)
     if kind == "tables":
         if isinstance(value, dict):
             value = [value]

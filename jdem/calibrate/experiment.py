@@ -30,19 +30,11 @@ import numpy as np
 
 from jdem import checked, neighbors, observe
 from jdem.integrate import ENSEMBLE_AXIS, make_rollout
+from jdem.measured import OBSERVABLES
 from jdem.scene import load_scene
 
 SEED_STRIDE = 1000
 """Member k's packing seeds are the scene's seeds + k * SEED_STRIDE (k = 0: the scene itself)."""
-
-SERIES_PROFILE = {
-    "captured_fraction": ("captured_fraction", None),
-    "outflow_volume": ("outflow_volume", None),
-    "pillar_force_x": ("pillar_force", 0),
-    "water_front": ("water_front", None),
-    "deposit_height": ("deposit_height", None),
-}
-"""Observable of a measured series -> (profile of jdem.observe, component)."""
 
 
 def member_scenes(source, overrides: dict, members: int, first: int = 0):
@@ -95,16 +87,32 @@ class Experiment:
       space: the fit's ParameterSpace.
       width: smoothing length [m] of the capture profiles (None: exact, no gradient).
       weight: multiplies the experiment's squared residuals in the loss.
+      offsets: {series id: value} added to the prediction of a series (its units), e.g. the
+        particle radius between the water front's centres and the measured surface.
     """
 
-    def __init__(self, name, scenes, series: dict, space, width=None, weight=1.0, horizon=None):
+    def __init__(
+        self,
+        name,
+        scenes,
+        series: dict,
+        space,
+        width=None,
+        weight=1.0,
+        horizon=None,
+        offsets=None,
+    ):
         self.name, self.space, self.width, self.weight = name, space, width, float(weight)
+        self.offsets = dict(offsets or {})
         self.scene = scenes[0]
         self.system = self.scene.system
         self.base_params = self.scene.params
         self.states = checked.stack([s.state for s in scenes], self.system)
         self.members = len(scenes)
         self.series = _within(series, horizon)
+        unknown = set(self.offsets) - set(self.series)
+        if unknown:
+            raise ValueError(f"experiment {name!r}: offsets for unknown series {sorted(unknown)}")
         if not self.series:
             raise ValueError(f"experiment {name!r}: no measured point within the horizon")
         self.frame_dt = self.system.stride * self.scene.dt
@@ -124,7 +132,7 @@ class Experiment:
         return len(self.target.value)
 
     def _make_record(self):
-        names = sorted({SERIES_PROFILE[s.observable][0] for s in self.series.values()})
+        names = sorted({OBSERVABLES[s.observable].profile for s in self.series.values()})
         plain = [n for n in names if n != "deposit_height"]
         fns = {"": observe.make_profiles_fn(self.scene, self.width, plain)} if plain else {}
         for sid, s in self.series.items():
@@ -149,13 +157,14 @@ class Experiment:
         times = jnp.arange(self.n_frames + 1) * self.frame_dt
         out = []
         for sid, s in self.series.items():
-            profile, comp = SERIES_PROFILE[s.observable]
+            profile, comp = OBSERVABLES[s.observable].profile, OBSERVABLES[s.observable].component
             if s.observable == "deposit_height":
                 at = jnp.asarray(s.time, times.dtype)
                 out.append(jax.vmap(lambda col, at=at: jnp.interp(at, times, col), 1)(rec[sid]))
                 continue
             values = rec[profile] if comp is None else rec[profile][:, comp]
-            out.append(jnp.interp(jnp.asarray(s.coordinate, times.dtype), times, values))
+            at = jnp.asarray(s.coordinate, times.dtype)
+            out.append(jnp.interp(at, times, values) + self.offsets.get(sid, 0.0))
         return jnp.concatenate(out)
 
     def _rollout(self, window):
@@ -251,8 +260,6 @@ def _within(series: dict, horizon) -> dict:
         return dict(series)
     out = {}
     for sid, s in series.items():
-        if s.observable not in SERIES_PROFILE:
-            raise ValueError(f"series {sid!r}: observable {s.observable!r} cannot be simulated")
         if s.observable == "deposit_height":
             if s.time <= horizon + 1e-12:
                 out[sid] = s

@@ -1,0 +1,327 @@
+"""Running a fit: ``jdem calibrate FIT.toml -o fit.h5 [--resume]``.
+
+:func:`build_problem` turns a :class:`~jdem.calibrate.spec.FitSpec` into a
+:class:`~jdem.calibrate.problem.Problem`: for each experiment the measured data (made
+dimensional with the experiment's ``scale`` symbols), its member packings, and **one dt for the
+whole fit**, the smallest ``dt = "auto"`` over every corner of the parameter box (s_E, eta_w and
+the stiffnesses move the stable step; a fixed dt keeps the loss a smooth function of theta and
+every candidate stable). :func:`run_fit` runs the chosen optimiser, appends every iteration to
+the fit file (flushed: an interrupted fit loses nothing and ``--resume`` continues from the last
+iteration), then estimates the uncertainty (:mod:`jdem.calibrate.uncertainty`), stores the
+measured and fitted profiles with the ensemble band, and writes ``fit.json`` (the fitted values
+under their dotted names with sigma, the loss and the cost) and ``fit.png``.
+
+Fit file layout (HDF5)::
+
+  /            attrs: format = "jdem-fit", jdem_version, title, spec (TOML text), names (JSON),
+                      dt (JSON {experiment: dt}), dt_corner (JSON), unit_seconds, status
+  history/     iteration, theta (I,P), values (I,P), loss, cost, runs, failed (one row per
+               iteration); optimiser-specific columns (accepted, lam, sigma, ...)
+  state/       the optimiser's resumable state after the last iteration
+  result/      theta, values, sigma_log, covariance_log, eigenvalues, chi2, member_values
+  profiles/<experiment>/<series>/  coordinate, measured, sigma, start, fitted, band_low,
+               band_high (member min / max at the fit), start_band_low/high
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from jdem import __version__
+from jdem.calibrate import estimators, optimizers, uncertainty
+from jdem.calibrate.experiment import Experiment, member_scenes
+from jdem.calibrate.problem import Problem
+from jdem.calibrate.spec import FitError
+from jdem.measured import DataError, read_measured
+from jdem.params import SCENE_KEYS
+from jdem.scene import load_scene
+
+FORMAT = "jdem-fit"
+
+
+def scene_overrides(values: dict) -> dict:
+    """Scene-file keys of dotted coefficient values (``mu_roll`` is ``rolling_friction``)."""
+    out = {}
+    for name, v in values.items():
+        parts = name.split(".")
+        parts[-1] = SCENE_KEYS.get(parts[-1], parts[-1])
+        out[".".join(parts)] = float(v)
+    return out
+
+
+def fit_dt(exp_spec, space) -> tuple[float, dict]:
+    """The smallest ``dt = "auto"`` of the experiment's scene over the corners of the box."""
+    best = (math.inf, {})
+    for corner in space.corners():
+        over = {**exp_spec.overrides, **scene_overrides(corner), "dt": "auto"}
+        dt = load_scene(exp_spec.scene, over).dt
+        if dt < best[0]:
+            best = (dt, corner)
+    return best
+
+
+def _series(exp_spec) -> tuple[dict, object]:
+    try:
+        data = read_measured(exp_spec.data)
+    except DataError as err:
+        raise FitError(f"experiment {exp_spec.name!r}: {err}") from err
+    wanted = exp_spec.series or tuple(data.series)
+    missing = [s for s in wanted if s not in data.series]
+    if missing:
+        raise FitError(
+            f"experiment {exp_spec.name!r}: series {missing} not in {exp_spec.data} "
+            f"(it has: {', '.join(data.series)})"
+        )
+    out = {}
+    for sid in wanted:
+        s = data.series[sid]
+        if s.dimensionless:
+            try:
+                s = s.dimensional(**exp_spec.scale)
+            except DataError as err:
+                raise FitError(f"experiments.{exp_spec.name}.scale: {err}") from err
+        out[sid] = s
+    return out, data
+
+
+def build_problem(spec, log=print):
+    """(Problem, details) for a FitSpec; details: dt per experiment, its corner, the data."""
+    method, space = spec.method, spec.space
+    experiments, details = [], {"dt": {}, "dt_corner": {}, "data": {}}
+    for e in spec.experiments:
+        series, data = _series(e)
+        dt, corner = fit_dt(e, space)
+        details["dt"][e.name], details["dt_corner"][e.name] = dt, corner
+        details["data"][e.name] = data
+        start = scene_overrides({c.name: c.start for c in space.coefficients})
+        over = {**e.overrides, **start, "dt": dt}
+        scenes = member_scenes(e.scene, over, method["members"])
+        log(
+            f"jdem: experiment {e.name!r}: {scenes[0].system.n} particles x "
+            f"{method['members']} packings, dt = {dt:.4g} s (stiffest corner: "
+            f"{', '.join(f'{k}={v:g}' for k, v in corner.items())})"
+        )
+        experiments.append(
+            Experiment(
+                e.name, scenes, series, space, method["width"], e.weight, e.horizon, e.offset
+            )
+        )
+    return Problem(experiments, space), details
+
+
+def make_estimator(method, size: int):
+    kind = method["estimator"]
+    if kind == "smoothed":
+        return estimators.Smoothed(method["sigma"], method["pairs"] or size, method["seed"])
+    return estimators.ESTIMATORS[kind](method["window"])
+
+
+def make_optimizer(method, size: int):
+    name, extra = method["optimizer"], {}
+    if method["max_iterations"]:
+        extra["max_iterations"] = method["max_iterations"]
+    if name == "cma-es":
+        return optimizers.CMAES(method["sigma0"], method["popsize"], method["seed"], **extra)
+    est = make_estimator(method, size)
+    if name == "adam":
+        return optimizers.Adam(est, method["learning_rate"], **extra)
+    return optimizers.LevenbergMarquardt(est, **extra)
+
+
+class FitFile:
+    """Append-only fit file: every iteration flushed (see the module doc)."""
+
+    def __init__(self, path, spec, details, problem, resume=False):
+        self.path = Path(path)
+        self.file = h5py.File(self.path, "a" if resume else "w")
+        if not resume:
+            self.file.attrs.update(
+                format=FORMAT,
+                jdem_version=__version__,
+                title=spec.title,
+                spec=spec.text,
+                names=json.dumps(list(spec.space.names)),
+                dt=json.dumps(details["dt"]),
+                dt_corner=json.dumps(details["dt_corner"]),
+                status="running",
+            )
+            self.file.create_group("history")
+        self.file.attrs["unit_seconds"] = problem.unit_seconds
+        self.file.flush()
+
+    def history(self) -> dict:
+        return {k: self.file["history"][k][()] for k in self.file["history"]}
+
+    def state(self):
+        if "state" not in self.file:
+            return None
+        g = self.file["state"]
+        return {k: (g[k][()] if g[k].shape else g[k][()].item()) for k in g}
+
+    def append(self, record: dict):
+        h = self.file["history"]
+        for key, value in record.items():
+            if key == "state":
+                continue
+            value = np.asarray(value if not isinstance(value, str) else value.encode())
+            if key not in h:
+                dtype = h5py.string_dtype() if value.dtype.kind in "SU" else value.dtype
+                h.create_dataset(
+                    key, shape=(0,) + value.shape, maxshape=(None,) + value.shape, dtype=dtype
+                )
+            ds = h[key]
+            ds.resize(ds.shape[0] + 1, axis=0)
+            ds[-1] = value
+        if "state" in self.file:
+            del self.file["state"]
+        g = self.file.create_group("state")
+        for key, value in record["state"].items():
+            g.create_dataset(key, data=np.asarray(value))
+        self.file.flush()
+
+    def write_group(self, name, data: dict):
+        if name in self.file:
+            del self.file[name]
+        g = self.file.create_group(name)
+        for key, value in data.items():
+            if isinstance(value, dict):
+                for sub, arr in value.items():
+                    g.create_dataset(f"{key}/{sub}", data=np.asarray(arr))
+            else:
+                g.create_dataset(key, data=np.asarray(value))
+        self.file.flush()
+
+    def set_status(self, status):
+        self.file.attrs["status"] = status
+        self.file.flush()
+
+    def close(self):
+        self.file.close()
+
+
+def profiles_at(problem, theta, theta0) -> dict:
+    """Measured and simulated series (ensemble mean and member band) at the fit and start."""
+    ev = problem.evaluate(np.stack([theta, theta0]))
+    out = {}
+    for exp, members in zip(problem.experiments, ev.members, strict=True):
+        for sid, s in exp.series.items():
+            cut = exp.target.slices[sid]
+            fit, start = members[0][:, cut], members[1][:, cut]
+            out[f"{exp.name}/{sid}"] = {
+                "coordinate": s.coordinate,
+                "measured": s.value,
+                "sigma": s.sigma,
+                "fitted": fit.mean(0),
+                "band_low": fit.min(0),
+                "band_high": fit.max(0),
+                "start": start.mean(0),
+                "start_band_low": start.min(0),
+                "start_band_high": start.max(0),
+            }
+    return out
+
+
+def run_fit(spec, out, resume=False, log=print) -> dict:
+    """Run the fit ``spec`` to its budget, writing ``out`` (HDF5), ``.json`` and ``.png``.
+
+    Returns the results dict that is written to JSON.
+    """
+    problem, details = build_problem(spec, log)
+    size = spec.space.size
+    opt = make_optimizer(spec.method, size)
+    theta0 = spec.space.theta0
+    t0 = time.perf_counter()
+    unit = problem.measure_unit(theta0)
+    log(
+        f"jdem: one forward run (all experiments, one packing) takes {unit:.3g} s; "
+        f"compile {problem.compile_seconds:.1f} s"
+    )
+    fit_file = FitFile(out, spec, details, problem, resume=resume)
+    state = fit_file.state() if resume else None
+    if resume and state is None:
+        log("jdem: no iteration stored yet; starting the fit from the beginning")
+    names = spec.space.names
+
+    def record(rec):
+        fit_file.append(rec)
+        vals = ", ".join(f"{n}={v:.4g}" for n, v in zip(names, rec["values"], strict=True))
+        note = f" [{rec['failed']}]" if rec.get("failed") else ""
+        log(
+            f"jdem: {opt.name} iteration {rec['iteration']}: loss {rec['loss']:.5g}, {vals}; "
+            f"cost {rec['cost']:.1f} forward runs{note}"
+        )
+
+    try:
+        theta = opt.run(problem, theta0, spec.method["budget"], record, state)
+        unc = uncertainty.estimate(problem, theta, spec.method["uncertainty_step"])
+        fit_file.write_group(
+            "result",
+            {
+                "theta": theta,
+                "values": unc.values,
+                "sigma_log": unc.sigma_psi,
+                "covariance_log": unc.covariance,
+                "eigenvalues": unc.eigenvalues,
+                "eigenvectors": unc.eigenvectors,
+                "member_values": unc.member_values,
+                "chi2": unc.chi2,
+            },
+        )
+        prof = profiles_at(problem, theta, theta0)
+        fit_file.write_group("profiles", prof)
+        hist = fit_file.history()
+        results = results_dict(spec, details, problem, unc, hist, time.perf_counter() - t0)
+        fit_file.set_status("complete")
+    except KeyboardInterrupt:
+        fit_file.set_status("interrupted; continue with --resume")
+        raise
+    except Exception as err:
+        fit_file.set_status(f"failed: {err}")
+        raise
+    finally:
+        fit_file.close()
+    json_path = Path(out).with_suffix(".json")
+    json_path.write_text(json.dumps(results, indent=1) + "\n")
+    from jdem.calibrate.figures import fit_figure
+
+    fit_figure(prof, hist, names, Path(out).with_suffix(".png"), truth=results.get("truth"))
+    return results
+
+
+def results_dict(spec, details, problem, unc, history, wall) -> dict:
+    truth = {}
+    for data in details["data"].values():
+        if data.synthetic and data.truth:
+            truth.update({k: v for k, v in data.truth.items() if k in spec.space.names})
+    out = {
+        "title": spec.title,
+        "parameters": unc.as_dict(),
+        "loss": 0.5 * unc.chi2,
+        "chi2": unc.chi2,
+        "reduced_chi2": unc.chi2 / unc.dof,
+        "iterations": int(history["iteration"][-1]) if "iteration" in history else 0,
+        "cost_forward_runs": float(history["cost"][-1]) if "cost" in history else 0.0,
+        "member_runs": int(history["runs"][-1]) if "runs" in history else 0,
+        "uncertainty_cost_forward_runs": unc.cost,
+        "unit_seconds": problem.unit_seconds,
+        "wall_seconds": wall,
+        "method": spec.method,
+        "dt": details["dt"],
+        "dt_corner": details["dt_corner"],
+    }
+    if truth:
+        out["truth"] = truth
+        out["error_log"] = {
+            n: float(np.log(out["parameters"][n]["value"] / truth[n])) for n in truth
+        }
+        out["covered_95"] = {
+            n: bool(abs(out["error_log"][n]) <= 1.96 * out["parameters"][n]["sigma_log"])
+            for n in truth
+        }
+    return out

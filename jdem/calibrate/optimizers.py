@@ -1,0 +1,245 @@
+"""Optimisers driven from the host, one checked evaluation at a time.
+
+Each optimiser runs ``problem`` from theta0 until its budget (forward-run equivalents) is
+spent or it converges, calling ``log(record)`` after every iteration with a plain dict
+(iteration, theta, loss, cost and runs so far, what happened) and keeping a resumable
+``state`` (plain arrays and numbers, or bytes for CMA-ES) in the record, so that an
+interrupted fit continues where it stopped (:func:`jdem.calibrate.fit.run_fit`). A
+candidate whose run blows up gets an infinite loss and is logged, never raised.
+
+- :class:`LevenbergMarquardt`: Gauss-Newton steps on the residual Jacobian of any estimator
+  that gives one (forward mode, windowed, smoothed), damped as in Nielsen (1999); each trial
+  point costs one forward evaluation (no tangents), a Jacobian is computed only at accepted
+  points.
+- :class:`Adam`: optax's Adam on the gradient of any estimator.
+- :class:`CMAES`: the ``cma`` package's CMA-ES (the gradient-free baseline DEM users use), its
+  population evaluated as one batch.
+
+The optimisers live on the host (not in one jitted ``optimistix``/``optax`` solve) because a
+DEM fit must be able to widen the contact lists between evaluations (a new shape), reject a
+blown-up candidate, log, and resume; the steps themselves are a few P x P operations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+
+import numpy as np
+
+
+@dataclasses.dataclass
+class Tally:
+    """Cost spent so far: forward-run equivalents and member rollouts."""
+
+    cost: float = 0.0
+    runs: int = 0
+
+    def add(self, cost, runs):
+        self.cost += float(cost)
+        self.runs += int(runs)
+
+
+def _record(iteration, theta, loss, tally, problem, **extra) -> dict:
+    theta = np.asarray(theta, float)
+    return {
+        "iteration": iteration,
+        "theta": theta,
+        "values": problem.space.values(theta),
+        "loss": float(loss),
+        "cost": tally.cost,
+        "runs": tally.runs,
+        **extra,
+    }
+
+
+@dataclasses.dataclass
+class LevenbergMarquardt:
+    """Levenberg-Marquardt on the residual Jacobian of ``estimator``.
+
+    Solves (J^T J + lam D) delta = -J^T r with D = diag(J^T J) (scale-invariant, floored),
+    accepts a step that lowers L, and updates lam by the gain ratio rho (Nielsen 1999:
+    lam *= max(1/3, 1 - (2 rho - 1)^3) on success, lam *= nu, nu *= 2 on failure). Stops when
+    the step is below ``xtol`` in theta, or after ``max_iterations`` / the budget.
+    """
+
+    estimator: object
+    lam: float = 1e-2
+    xtol: float = 1e-3
+    max_iterations: int = 30
+    max_step: float = 2.0
+    name: str = "levenberg-marquardt"
+
+    def run(self, problem, theta0, budget, log, state=None):
+        if not getattr(self.estimator, "gives_jacobian", False):
+            raise ValueError(f"{self.estimator.name}: Levenberg-Marquardt needs a Jacobian")
+        s = state or {"theta": np.asarray(theta0, float), "lam": self.lam, "nu": 2.0, "it": 0}
+        tally = Tally(s.get("cost", 0.0), s.get("runs", 0))
+        theta, lam, nu, it = s["theta"], s["lam"], s["nu"], s["it"]
+        est = self.estimator(problem, theta, it)
+        tally.add(est.cost, est.runs)
+        if est.failed:
+            raise RuntimeError(f"the start point failed: {est.failed}")
+        while it < self.max_iterations and tally.cost < budget:
+            it += 1
+            j, r = est.jacobian, est.residuals
+            jtj, g = j.T @ j, j.T @ r
+            d = np.maximum(np.diag(jtj), 1e-9 * max(float(np.max(np.diag(jtj))), 1e-30))
+            step = np.linalg.solve(jtj + lam * np.diag(d), -g)
+            norm = float(np.max(np.abs(step)))
+            if norm > self.max_step:
+                step *= self.max_step / norm
+            trial = problem.evaluate((theta + step)[None])
+            tally.add(problem.cost(trial.seconds), trial.runs)
+            new_loss = float(trial.loss[0])
+            predicted = -(g @ step + 0.5 * step @ jtj @ step)
+            rho = (est.loss - new_loss) / predicted if predicted > 0 else -1.0
+            accepted = bool(np.isfinite(new_loss) and new_loss < est.loss)
+            if accepted:
+                theta = theta + step
+                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+            else:
+                lam, nu = lam * nu, 2.0 * nu
+            rec = _record(
+                it,
+                theta,
+                min(est.loss, new_loss),
+                tally,
+                problem,
+                accepted=accepted,
+                lam=lam,
+                rho=rho,
+                trial_loss=new_loss,
+                failed=trial.failed[0],
+                step=float(np.max(np.abs(step))),
+            )
+            small = float(np.max(np.abs(step))) < self.xtol
+            if accepted and not small and tally.cost < budget:
+                est = self.estimator(problem, theta, it)
+                tally.add(est.cost, est.runs)
+                rec.update(cost=tally.cost, runs=tally.runs)
+            rec["state"] = {
+                "theta": theta,
+                "lam": lam,
+                "nu": nu,
+                "it": it,
+                "cost": tally.cost,
+                "runs": tally.runs,
+            }
+            log(rec)
+            if small:
+                break
+        return theta
+
+
+@dataclasses.dataclass
+class Adam:
+    """optax.adam on ``estimator``'s gradient; the best point seen is returned."""
+
+    estimator: object
+    learning_rate: float = 0.2
+    max_iterations: int = 30
+    name: str = "adam"
+
+    def run(self, problem, theta0, budget, log, state=None):
+        import jax.numpy as jnp
+        import optax
+
+        opt = optax.adam(self.learning_rate)
+        s = state or {"theta": np.asarray(theta0, float), "it": 0}
+        tally = Tally(s.get("cost", 0.0), s.get("runs", 0))
+        theta, it = np.asarray(s["theta"], float), s["it"]
+        opt_state = opt.init(jnp.asarray(theta))
+        if "mu" in s:
+            opt_state = (
+                optax.ScaleByAdamState(
+                    jnp.asarray(s["count"]), jnp.asarray(s["mu"]), jnp.asarray(s["nu"])
+                ),
+                opt_state[1],
+            )
+        best = (s.get("best_loss", np.inf), np.asarray(s.get("best", theta), float))
+        while it < self.max_iterations and tally.cost < budget:
+            est = self.estimator(problem, theta, it)
+            tally.add(est.cost, est.runs)
+            it += 1
+            if est.loss < best[0]:
+                best = (est.loss, theta)
+            rec = _record(it, theta, est.loss, tally, problem, failed=est.failed)
+            if est.failed:
+                theta = best[1]  # step back from a blown-up point
+            else:
+                updates, opt_state = opt.update(jnp.asarray(est.gradient), opt_state)
+                theta = np.asarray(optax.apply_updates(jnp.asarray(theta), updates), float)
+            adam = opt_state[0]
+            rec["state"] = {
+                "theta": theta,
+                "it": it,
+                "cost": tally.cost,
+                "runs": tally.runs,
+                "count": np.asarray(adam.count),
+                "mu": np.asarray(adam.mu),
+                "nu": np.asarray(adam.nu),
+                "best": best[1],
+                "best_loss": best[0],
+            }
+            log(rec)
+        return best[1]
+
+
+@dataclasses.dataclass
+class CMAES:
+    """CMA-ES (``cma.CMAEvolutionStrategy``) in theta, population evaluated as one batch.
+
+    The estimate reported after each generation is the distribution mean (``xfavorite``),
+    the usual choice for a noisy objective; a failed candidate gets an infinite loss.
+    """
+
+    sigma0: float = 1.0
+    popsize: int | None = None
+    seed: int = 1
+    max_iterations: int = 100
+    name: str = "cma-es"
+
+    def run(self, problem, theta0, budget, log, state=None):
+        import cma
+
+        if state and "pickle" in state:
+            es = pickle.loads(bytes(state["pickle"]))
+            tally = Tally(state["cost"], state["runs"])
+        else:
+            opts = {"seed": self.seed, "verbose": -9}
+            if self.popsize:
+                opts["popsize"] = self.popsize
+            es = cma.CMAEvolutionStrategy(np.asarray(theta0, float), self.sigma0, opts)
+            tally = Tally()
+        while es.countiter < self.max_iterations and tally.cost < budget and not es.stop():
+            xs = np.asarray(es.ask())
+            ev = problem.evaluate(xs)
+            tally.add(problem.cost(ev.seconds), ev.runs)
+            losses = ev.loss
+            finite = losses[np.isfinite(losses)]
+            worst = float(finite.max()) if len(finite) else 1e30
+            es.tell(list(xs), list(np.where(np.isfinite(losses), losses, 10.0 * worst + 1.0)))
+            mean = np.asarray(es.result.xfavorite, float)
+            rec = _record(
+                es.countiter,
+                mean,
+                float(np.min(losses)),
+                tally,
+                problem,
+                best_theta=np.asarray(xs[int(np.argmin(losses))]),
+                sigma=float(es.sigma),
+                failed="; ".join(f for f in ev.failed if f),
+            )
+            rec["state"] = {
+                "pickle": np.frombuffer(pickle.dumps(es), np.uint8),
+                "cost": tally.cost,
+                "runs": tally.runs,
+            }
+            log(rec)
+        return np.asarray(es.result.xfavorite, float)
+
+
+OPTIMIZERS = {"levenberg-marquardt": LevenbergMarquardt, "adam": Adam, "cma-es": CMAES}
+"""Optimisers by the name a fit specification uses."""

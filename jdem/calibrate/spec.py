@@ -1,0 +1,195 @@
+"""Fit specification files (TOML, like the scene files): experiments, parameters, method.
+
+::
+
+    title = "eta_w from the Koshizuka & Oka dam break"
+
+    [parameters]                      # dotted Params names, as in --set
+    "water.eta_w" = { lower = 1e2, upper = 1e5, start = 3e3 }      # transform = "log"
+    "water.s_E"   = { lower = 1e-4, upper = 1e-2, start = 1e-3 }
+
+    [method]
+    estimator = "forward"             # forward | reverse | smoothed
+    window = 0.02                     # [s] derivative window (forward / reverse); none: full run
+    optimizer = "levenberg-marquardt" # levenberg-marquardt | adam | cma-es
+    members = 4                       # packings per experiment (ensemble)
+    budget = 200                      # forward-run equivalents
+    width = 1e-3                      # smoothing length of the capture profiles [m]
+
+    [[experiments]]
+    name = "ko"
+    scene = "dam_break_ko"            # shipped name or path (relative to this file)
+    data = "data/koshizuka_oka_1996.h5"
+    set = { duration = 0.18 }         # scene overrides
+    scale = { L = 0.062, g = 9.81 }   # symbols of dimensionless data
+    offset = { water_front = 0.003 }  # added to the prediction of a series [its units]
+
+Every error names the key and the value (:class:`jdem.SceneError` from the shared validator,
+or :class:`FitError`), before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+
+from jdem.calibrate.space import TRANSFORMS, Coefficient, ParameterSpace, SpaceError
+from jdem.schema import REQUIRED, Field, SceneError, check_table
+
+
+class FitError(ValueError):
+    """A fit specification (or its data) is invalid: the message names the key and value."""
+
+
+COEFFICIENT = {
+    "lower": Field("float", REQUIRED),
+    "upper": Field("float", REQUIRED),
+    "start": Field("float", REQUIRED),
+    "transform": Field("str", "log", choices=TRANSFORMS),
+}
+METHOD = {
+    "estimator": Field("str", "forward", choices=("forward", "reverse", "smoothed")),
+    "window": Field("float", None, positive=True, doc="derivative window [s]"),
+    "optimizer": Field(
+        "str", "levenberg-marquardt", choices=("levenberg-marquardt", "adam", "cma-es")
+    ),
+    "members": Field("int", 4, positive=True, doc="packings per experiment"),
+    "budget": Field("float", 200.0, positive=True, doc="forward-run equivalents"),
+    "width": Field("float", 1e-3, positive=True, doc="profile smoothing length [m]"),
+    "max_iterations": Field("int", None, positive=True),
+    "sigma": Field("float", 0.1, positive=True, doc="smoothed: scale in theta"),
+    "pairs": Field("int", None, positive=True, doc="smoothed: antithetic pairs (default P)"),
+    "learning_rate": Field("float", 0.2, positive=True, doc="adam"),
+    "popsize": Field("int", None, positive=True, doc="cma-es population"),
+    "sigma0": Field("float", 1.0, positive=True, doc="cma-es initial step in theta"),
+    "seed": Field("int", 1, doc="smoothed directions / cma-es sampling"),
+    "uncertainty_step": Field("float", 0.1, positive=True, doc="central-difference step in theta"),
+}
+EXPERIMENT = {
+    "name": Field("str", REQUIRED),
+    "scene": Field("str", REQUIRED),
+    "data": Field("str", REQUIRED),
+    "series": Field("strs", None, doc="series ids to fit (default all)"),
+    "weight": Field("float", 1.0, positive=True),
+    "horizon": Field("float", None, positive=True, doc="fit only data up to this time [s]"),
+    "set": Field("table", {}, spec=None),
+    "scale": Field("table", {}, spec=None),
+    "offset": Field("table", {}, spec=None),
+}
+TOP = {
+    "title": Field("str", ""),
+    "parameters": Field("table", REQUIRED, spec=None),
+    "method": Field("table", {}, spec=METHOD),
+    "experiments": Field("tables", REQUIRED, spec=EXPERIMENT),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentSpec:
+    name: str
+    scene: str
+    data: str
+    series: tuple | None
+    weight: float
+    horizon: float | None
+    overrides: dict
+    scale: dict
+    offset: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSpec:
+    """A validated fit specification (paths resolved against the file's folder)."""
+
+    title: str
+    text: str
+    space: ParameterSpace
+    method: dict
+    experiments: tuple
+
+
+def _free_table(path, table, number=False):
+    """A table with free keys (overrides, symbols): numbers only when ``number``."""
+    if not isinstance(table, dict):
+        raise SceneError(f"{path} = {table!r}: expected a table")
+    for key, value in table.items():
+        if number and (
+            not isinstance(value, int | float)
+            or isinstance(value, bool)
+            or not math.isfinite(value)
+        ):
+            raise SceneError(f"{path}.{key} = {value!r}: expected a finite number")
+    return dict(table)
+
+
+def _parameters(table) -> ParameterSpace:
+    if not isinstance(table, dict) or not table:
+        raise FitError(
+            "parameters: give at least one coefficient, e.g. "
+            '"water.eta_w" = { lower = 1e2, upper = 1e5, start = 3e3 }'
+        )
+    out = []
+    for name, entry in table.items():
+        if not isinstance(entry, dict):
+            raise SceneError(f"parameters.{name} = {entry!r}: expected {{lower, upper, start}}")
+        c = check_table(f"parameters.{name}", entry, COEFFICIENT)
+        try:
+            out.append(Coefficient(name, c["lower"], c["upper"], c["start"], c["transform"]))
+        except SpaceError as err:
+            raise FitError(str(err)) from err
+    return ParameterSpace(tuple(out))
+
+
+def _resolve(path: str, folder: Path) -> str:
+    p = Path(path)
+    return str(p if p.is_absolute() or not (folder / p).exists() else folder / p)
+
+
+def load_fit(path) -> FitSpec:
+    """Read and validate the fit specification file ``path`` (paths inside are relative to it)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FitError(f"fit specification {str(path)!r}: no such file")
+    return parse_fit(path.read_text(), path.parent)
+
+
+def parse_fit(text: str, folder=".") -> FitSpec:
+    """Validate fit-specification TOML ``text``; relative paths are looked up in ``folder``."""
+    folder = Path(folder)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise FitError(f"fit specification is not valid TOML: {err}") from err
+    cfg = check_table("", raw, TOP)
+    space = _parameters(cfg["parameters"])
+    experiments = []
+    names = set()
+    for i, e in enumerate(cfg["experiments"]):
+        where = f"experiments[{i}]"
+        if e["name"] in names:
+            raise FitError(f"{where}.name = {e['name']!r}: used twice")
+        names.add(e["name"])
+        experiments.append(
+            ExperimentSpec(
+                name=e["name"],
+                scene=_resolve(e["scene"], folder),
+                data=_resolve(e["data"], folder),
+                series=tuple(e["series"]) if e["series"] else None,
+                weight=e["weight"],
+                horizon=e["horizon"],
+                overrides=_free_table(f"{where}.set", e["set"]),
+                scale=_free_table(f"{where}.scale", e["scale"], number=True),
+                offset=_free_table(f"{where}.offset", e["offset"], number=True),
+            )
+        )
+    method = dict(cfg["method"])
+    if method["estimator"] == "smoothed" and method["window"] is not None:
+        raise FitError("method.window: the smoothed estimator has no window (it runs no tangents)")
+    if method["optimizer"] == "levenberg-marquardt" and method["estimator"] == "reverse":
+        raise FitError(
+            "method: levenberg-marquardt needs a residual Jacobian; use estimator = "
+            '"forward" or "smoothed", or optimizer = "adam" with "reverse"'
+        )
+    return FitSpec(cfg["title"], text, space, method, tuple(experiments))

@@ -1,0 +1,133 @@
+"""Synthetic measurements at known parameters (twin experiments): ``jdem synth``.
+
+A synthetic experiment is one packing that no fit uses (member ``first``, default 100, of
+:func:`jdem.calibrate.experiment.member_scenes`), run at the true parameters and measured with
+the exact (unsmoothed) capture profiles, as a lab would. Its uncertainty is what makes a real
+flume run differ from the model's ensemble mean:
+
+    sigma^2 = spread^2 + (noise * scale)^2 + resolution^2
+
+spread: the standard deviation of the profile over ``members`` packings (the held-out one
+included) at the true parameters, pointwise; noise: a relative measurement error (of the
+series' range), also added to the values as Gaussian noise; resolution: the instrument floor of
+each observable (:data:`RESOLUTION`), which keeps sigma > 0 where every packing agrees (before
+the water arrives). The truth is stored in the file, and the file is marked synthetic.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jdem.calibrate.experiment import Experiment, member_scenes
+from jdem.calibrate.problem import Problem
+from jdem.calibrate.space import ParameterSpace
+from jdem.measured import OBSERVABLES, MeasuredData, Series
+from jdem.params import get_leaf, leaf_paths
+
+RESOLUTION = {
+    "captured_fraction": 1e-3,
+    "outflow_volume": 1e-8,
+    "pillar_force_x": 1e-4,
+    "water_front": 1e-4,
+    "deposit_height": 1e-4,
+}
+"""Instrument floor of each observable, in its SI units (0.1 %, 10 mL, 0.1 mN, 0.1 mm)."""
+
+
+def template(scene, observables, every: float, deposit_times=(), deposit_x=None) -> dict:
+    """Series to synthesise: time series sampled every ``every`` seconds, deposit profiles at
+    ``deposit_times`` on ``deposit_x`` [m] (default: the scene's deposit bins)."""
+    duration = scene.n_frames * scene.system.stride * scene.dt
+    times = np.arange(every, duration + 1e-12, every)
+    out = {}
+    for name in observables:
+        if name not in OBSERVABLES:
+            raise ValueError(f"observable {name!r}: one of {', '.join(OBSERVABLES)}")
+        units = OBSERVABLES[name].units
+        if name == "deposit_height":
+            from jdem.observe import deposit_edges
+
+            edges = deposit_edges(scene)
+            x = 0.5 * (edges[1:] + edges[:-1]) if deposit_x is None else np.asarray(deposit_x)
+            for t in deposit_times:
+                out[f"deposit_height_t{t:.2f}"] = Series(
+                    observable=name,
+                    coordinate=x,
+                    value=np.zeros(len(x)),
+                    sigma=1.0,
+                    units=units,
+                    coordinate_units="m",
+                    time=float(t),
+                )
+            continue
+        out[name] = Series(
+            observable=name,
+            coordinate=times,
+            value=np.zeros(len(times)),
+            sigma=1.0,
+            units=units,
+            coordinate_units="s",
+        )
+    return out
+
+
+def synthesize(
+    source,
+    overrides: dict,
+    series: dict,
+    members: int = 8,
+    first: int = 100,
+    noise: float = 0.0,
+    seed: int = 0,
+    title: str = "",
+) -> MeasuredData:
+    """Synthetic measurements of ``series`` (templates: coordinates only) for the scene
+    ``source`` with ``overrides`` (which set the true parameters).
+
+    Returns MeasuredData with value = packing ``first`` (+ noise), sigma as in the module
+    doc, ``truth`` = every water coefficient and every coefficient set in ``overrides``.
+    """
+    scenes = member_scenes(source, overrides, members, first)
+    space = ParameterSpace(())
+    exp = Experiment("synth", scenes, series, space, width=None)
+    ev = Problem([exp], space).evaluate(np.zeros((1, 0)))
+    if ev.failed[0]:
+        raise RuntimeError(f"the synthetic run failed: {ev.failed[0]}")
+    pred = ev.members[0][0]  # (K, R)
+    rng = np.random.default_rng(seed)
+    out = {}
+    for sid, s in exp.series.items():
+        cut = exp.target.slices[sid]
+        values, spread = pred[0, cut], pred[:, cut].std(axis=0, ddof=1)
+        meas = noise * max(float(np.ptp(pred[:, cut].mean(0))), RESOLUTION[s.observable])
+        sigma = np.sqrt(spread**2 + meas**2 + RESOLUTION[s.observable] ** 2)
+        noisy = values + meas * rng.standard_normal(len(values))
+        if s.observable in ("captured_fraction", "outflow_volume", "deposit_height"):
+            noisy = np.maximum(noisy, 0.0)
+        out[sid] = Series(
+            observable=s.observable,
+            coordinate=s.coordinate,
+            value=noisy,
+            sigma=sigma,
+            units=s.units,
+            coordinate_units=s.coordinate_units,
+            time=s.time,
+            source=f"jdem synth: packing {first} of {members} at the true parameters",
+        )
+    params = scenes[0].params
+    names = [n for n in leaf_paths(params) if n.startswith("water.") and n != "water.rho_w"]
+    names += [k for k in overrides if k in leaf_paths(params) and k not in names]
+    truth = {n: float(get_leaf(params, n)) for n in names}
+    return MeasuredData(
+        title=title or f"synthetic {scenes[0].name}",
+        source=f"jdem synth {scenes[0].name}",
+        series=out,
+        synthetic=True,
+        truth=truth,
+        notes=(
+            f"members={members}, held-out packing={first}, relative noise={noise}, seed={seed}; "
+            f"sigma^2 = packing spread^2 + (noise * range)^2 + resolution^2; "
+            f"overrides={overrides}"
+        ),
+        scene=scenes[0].text,
+    )

@@ -1,0 +1,142 @@
+"""The trust check: may this gradient be used on this scene, over this horizon?
+
+Run it before fitting (``jdem calibrate FIT.toml --trust``, or from Python). At theta it
+compares the estimator's gradient with central finite differences of the same ensemble loss
+at two step sizes (their cosine and magnitude ratio; and the two differences with each other,
+which says whether the loss is smooth at those scales at all), and measures how fast the
+tangents grow along the run: the RMS over particles of |dx_i / d psi_p| per frame (psi = log
+value), its exponential growth rate, and the **trust horizon**, the first time at which a
+``relative_change`` (default 10 %) of any coefficient, extrapolated linearly, would move the
+particles by more than ``displacement`` (default the smallest particle radius) in RMS. Beyond
+it a derivative describes a grain-scale event, not the response of the profiles: a window
+longer than the trust horizon gives no information, and the report says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jdem.integrate import make_rollout
+
+
+@dataclasses.dataclass
+class TrustReport:
+    """Outcome of :func:`trust_check` (all arrays NumPy; psi = log of the coefficient)."""
+
+    estimator: str
+    gradient: np.ndarray
+    fd_steps: tuple
+    fd_gradients: list
+    cosine: list
+    magnitude_ratio: list
+    fd_cosine: float
+    times: list
+    tangent_rms: list
+    growth_rate: list
+    trust_horizon: list
+    cost: dict
+
+    def summary(self, names) -> str:
+        lines = [f"trust check of {self.estimator}:"]
+        for h, c, m in zip(self.fd_steps, self.cosine, self.magnitude_ratio, strict=True):
+            lines.append(
+                f"  against central differences, step {h:g}: cosine {c:+.3f}, |g|/|fd| {m:.3g}"
+            )
+        lines.append(f"  the two differences with each other: cosine {self.fd_cosine:+.3f}")
+        for i, (rate, horizon) in enumerate(zip(self.growth_rate, self.trust_horizon, strict=True)):
+            rates = ", ".join(f"{n} {r:.3g}" for n, r in zip(names, rate, strict=True))
+            lines.append(
+                f"  experiment {i}: tangent growth rate [1/s] {rates}; "
+                f"trust horizon {horizon:.3g} s"
+            )
+        return "\n".join(lines)
+
+
+def cosine(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300))
+
+
+def fd_gradient(problem, theta, step: float):
+    """Central differences of the ensemble loss in theta: (gradient (P,), Evaluation)."""
+    p = len(theta)
+    eye = np.eye(p) * step
+    ev = problem.evaluate(np.concatenate([theta + eye, theta - eye]))
+    return (ev.loss[:p] - ev.loss[p:]) / (2 * step), ev
+
+
+def _tangent_fn(exp):
+    """jitted theta -> (F, P) RMS over particles of |dx/dtheta_p| for member 0 of ``exp``."""
+    rollout = make_rollout(exp.system, exp.n_frames, record=lambda s, _: s.position)
+    state = jax.tree_util.tree_map(lambda a: a[0], exp.states)
+
+    def positions(theta):
+        return rollout(state, exp.space.to_params(theta, exp.base_params))[1]
+
+    def tangents(theta):
+        jac = jax.jacfwd(positions)(theta)  # (F, N, 3, P)
+        return jnp.sqrt(jnp.mean(jnp.sum(jac * jac, axis=2), axis=1))
+
+    return jax.jit(tangents)
+
+
+def tangent_growth(exp, theta, relative_change=0.1, displacement=None):
+    """Per-frame tangent RMS (F, P) in psi, growth rate per coefficient [1/s], trust horizon [s].
+
+    The growth rate is the least-squares slope of log(rms) against time over the frames in
+    which the tangent is non-zero (the response has started); the trust horizon is the first
+    frame time at which relative_change * rms exceeds ``displacement`` (default: the smallest
+    particle radius), or the run's horizon when it never does.
+    """
+    rms = np.asarray(_tangent_fn(exp)(jnp.asarray(theta, exp.base_params.dt.dtype)), float)
+    rms = rms / exp.space.dpsi_dtheta(theta)[None]  # d/dtheta -> d/dpsi
+    times = np.arange(1, exp.n_frames + 1) * exp.frame_dt
+    rates = []
+    for col in rms.T:
+        live = col > 0
+        if live.sum() < 3:
+            rates.append(0.0)
+            continue
+        rates.append(float(np.polyfit(times[live], np.log(col[live]), 1)[0]))
+    limit = (
+        float(np.min(exp.scene.state.particles.radius)) if displacement is None else displacement
+    )
+    over = np.nonzero(np.any(relative_change * rms > limit, axis=1))[0]
+    horizon = float(times[over[0]]) if len(over) else float(times[-1])
+    return times, rms, np.asarray(rates), horizon
+
+
+def trust_check(problem, theta, estimator, steps=(0.05, 0.2), relative_change=0.1):
+    """Compare ``estimator`` with central differences at ``steps`` and measure tangent growth.
+
+    Cost: one estimator call, 2P ensemble evaluations per step, and one forward-mode run of one
+    member per experiment (positions recorded: for short and medium horizons).
+    """
+    theta = np.asarray(theta, float)
+    est = estimator(problem, theta)
+    fds, cost = [], {"estimator": est.cost, "differences": 0.0, "tangents": 0.0}
+    for h in steps:
+        g, ev = fd_gradient(problem, theta, h)
+        fds.append(g)
+        cost["differences"] += problem.cost(ev.seconds)
+    growth = [tangent_growth(exp, theta, relative_change) for exp in problem.experiments]
+    return TrustReport(
+        estimator=estimator.name,
+        gradient=est.gradient,
+        fd_steps=tuple(steps),
+        fd_gradients=fds,
+        cosine=[cosine(est.gradient, g) for g in fds],
+        magnitude_ratio=[
+            float(np.linalg.norm(est.gradient) / (np.linalg.norm(g) + 1e-300)) for g in fds
+        ],
+        fd_cosine=cosine(fds[0], fds[-1]),
+        times=[g[0] for g in growth],
+        tangent_rms=[g[1] for g in growth],
+        growth_rate=[g[2] for g in growth],
+        trust_horizon=[g[3] for g in growth],
+        cost=cost,
+    )

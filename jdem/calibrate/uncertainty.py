@@ -1,0 +1,118 @@
+"""Uncertainty of a fit and what the data identify.
+
+At the fitted theta the residual Jacobian is taken by central differences of the ensemble
+residuals with a step of several percent (``step`` in theta; the same for every optimiser, so
+CMA-ES and gradient fits are judged alike, and smooth over the grain-scale chaos), in
+psi = log(value):
+
+- Gauss-Newton covariance C = (J^T J)^-1 (residuals are already divided by the data sigma);
+  sigma_psi = sqrt(diag C) is the relative uncertainty of each coefficient;
+- identifiability from the eigen-decomposition of the Fisher information J^T J: a coefficient
+  is *identified* when sigma_psi < 0.5 (known within a factor 1.6), *weakly* when
+  sigma_psi < ln 10 (within a decade), else *not identified*; the flattest direction is
+  reported (a flat direction is a result, not a failure);
+- the spread over packings: for each member k a Gauss-Newton step from the fit with that
+  member's own residuals and Jacobian, psi_k = psi* - (J_k^T J_k)^-1 J_k^T r_k; their standard
+  deviation says how much one flume run (one packing) would move the fit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+IDENTIFIED, WEAK = 0.5, float(np.log(10.0))
+"""sigma_psi thresholds: identified (factor 1.6), weakly identified (a decade)."""
+
+
+@dataclasses.dataclass
+class Uncertainty:
+    """All in psi = log(value) ("linear" coefficients: value) unless named otherwise."""
+
+    names: tuple
+    values: np.ndarray
+    sigma_psi: np.ndarray
+    covariance: np.ndarray
+    eigenvalues: np.ndarray
+    eigenvectors: np.ndarray
+    identifiability: list
+    member_values: np.ndarray
+    spread_psi: np.ndarray
+    chi2: float
+    dof: int
+    cost: float
+
+    def as_dict(self) -> dict:
+        out = {}
+        for i, name in enumerate(self.names):
+            out[name] = {
+                "value": float(self.values[i]),
+                "sigma_log": float(self.sigma_psi[i]),
+                "interval_95": [
+                    float(self.values[i] * np.exp(-1.96 * self.sigma_psi[i])),
+                    float(self.values[i] * np.exp(1.96 * self.sigma_psi[i])),
+                ],
+                "packing_spread_log": float(self.spread_psi[i]),
+                "identifiability": self.identifiability[i],
+            }
+        return out
+
+
+def classify(sigma_psi) -> list:
+    return [
+        "identified" if s < IDENTIFIED else "weakly identified" if s < WEAK else "not identified"
+        for s in sigma_psi
+    ]
+
+
+def _member_residual(problem, members, b: int, k: int) -> np.ndarray:
+    """Residuals (R,) of member k alone at candidate b (``members``: per experiment (B, K, R_e))."""
+    return np.concatenate(
+        [
+            exp.residuals(m[b, k : k + 1])
+            for exp, m in zip(problem.experiments, members, strict=True)
+        ]
+    )
+
+
+def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
+    """Uncertainty at ``theta`` from central differences of step ``step`` (2P evaluations)."""
+    theta = np.asarray(theta, float)
+    p = len(theta)
+    eye = np.eye(p) * step
+    ev = problem.evaluate(np.concatenate([theta[None], theta + eye, theta - eye]))
+    if any(ev.failed):
+        raise RuntimeError(f"a run near the fit failed: {[f for f in ev.failed if f][0]}")
+    dpsi = problem.space.dpsi_dtheta(theta)
+    jac = (ev.residuals[1 : 1 + p] - ev.residuals[1 + p :]).T / (2 * step) / dpsi[None]
+    r = ev.residuals[0]
+    fisher = jac.T @ jac
+    cov = np.linalg.pinv(fisher)
+    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    sigma = np.where(np.diag(fisher) > 0, sigma, np.inf)
+    w, v = np.linalg.eigh(fisher)
+    # the same differences, member by member: one Gauss-Newton step per packing
+    psi, member_psi = problem.space.psi(theta), []
+    for k in range(min(e.members for e in problem.experiments)):
+        res = [_member_residual(problem, ev.members, b, k) for b in range(1 + 2 * p)]
+        jk = (np.stack(res[1 : 1 + p]) - np.stack(res[1 + p :])).T / (2 * step) / dpsi[None]
+        delta = -np.linalg.lstsq(jk, res[0], rcond=None)[0]
+        member_psi.append(psi + np.clip(delta, -3.0, 3.0))
+    member_psi = np.asarray(member_psi)
+    log = np.asarray([c.transform == "log" for c in problem.space.coefficients])
+    member_values = np.where(log, np.exp(member_psi), member_psi)
+    return Uncertainty(
+        names=problem.space.names,
+        values=problem.space.values(theta),
+        sigma_psi=sigma,
+        covariance=cov,
+        eigenvalues=w,
+        eigenvectors=v,
+        identifiability=classify(sigma),
+        member_values=member_values,
+        spread_psi=member_psi.std(axis=0, ddof=1) if len(member_psi) > 1 else np.zeros(p),
+        chi2=float(r @ r),
+        dof=max(len(r) - p, 1),
+        cost=problem.cost(ev.seconds),
+    )
