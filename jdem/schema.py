@@ -106,7 +106,7 @@ def check_table(path: str, table: dict, spec: dict) -> dict:
         elif f.default is REQUIRED:
             raise SceneError(f"{prefix}{key}: required key is missing ({f.doc or f.kind})")
         elif f.kind == "table" and isinstance(f.default, dict):
-            out[key] = check_table(prefix + key, f.default, f.spec)
+            out[key] = check_value(prefix + key, f.default, f)
         else:
             out[key] = f.default
     return out

@@ -1,0 +1,145 @@
+"""The calibration estimators on a small water dam break (float64, short and chaos-free):
+forward mode against central differences of the ensemble residuals, reverse mode against
+forward mode, windows, the smoothed estimate, ensembles of packings and the overflow replay."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from jdem import checked
+from jdem.calibrate import estimators, synth
+from jdem.calibrate.experiment import Experiment, member_scenes
+from jdem.calibrate.problem import Problem
+from jdem.calibrate.space import Coefficient, ParameterSpace
+
+COLUMN = {
+    "precision": "float64",
+    "duration": 0.04,
+    "output_interval": 0.004,
+    "domain": {"length": 0.12, "width": 0.0124, "height": 0.06},
+    "particles": [
+        {
+            "kind": "water",
+            "diameter": 0.006,
+            "count": 40,
+            "region": {"min": [0.0, 0.0, 0.0], "max": [0.025, 0.0124, 0.040]},
+            "packing": "fcc",
+            "spacing": 1.0205,
+            "jitter": 0.005,
+            "seed": 1,
+        }
+    ],
+    "water": {"eta_w": 300.0, "eta_g": 1.0, "s_E": 1e-3},
+    "observe": {"front_quantile": 0.9},
+}
+SPACE = ParameterSpace(
+    (Coefficient("water.eta_w", 10.0, 1e4, 300.0), Coefficient("water.s_E", 1e-4, 1e-2, 1e-3))
+)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    base = member_scenes(COLUMN, {}, 1)[0]
+    series = synth.template(base, ["water_front"], 0.004)
+    truth = {"water.eta_w": 100.0, "water.s_E": 3e-3}
+    data = synth.synthesize(COLUMN, truth, series, members=3, noise=0.0)
+    exp = Experiment("column", member_scenes(COLUMN, {}, 2), data.series, SPACE, width=None)
+    prob = Problem([exp], SPACE)
+    prob.measure_unit(SPACE.theta0)
+    return prob, data
+
+
+def test_synthetic_data_record_their_truth_and_spread(problem):
+    _, data = problem
+    assert data.synthetic and data.truth["water.eta_w"] == 100.0
+    front = data.series["water_front"]
+    assert np.all(np.diff(front.value[-5:]) > 0)  # the front advances
+    assert np.all(front.sigma >= synth.RESOLUTION["water_front"])
+
+
+def test_forward_mode_jacobian_equals_central_differences(problem):
+    prob, _ = problem
+    theta = SPACE.theta0
+    est = estimators.ForwardMode()(prob, theta)
+    assert not est.failed and est.jacobian.shape == (prob.size, 2)
+    h = 1e-5
+    ev = prob.evaluate(np.stack([theta + [h, 0], theta - [h, 0], theta + [0, h], theta - [0, h]]))
+    fd = np.stack([ev.residuals[0] - ev.residuals[1], ev.residuals[2] - ev.residuals[3]], 1)
+    fd /= 2 * h
+    scale = np.max(np.abs(fd))
+    assert scale > 1e-3  # the front responds to both coefficients
+    # the response is piecewise smooth (contacts start and end); at h = 1e-5 in theta the
+    # differences straddle no kink here, and agree with AD to the round-off of the quotient
+    np.testing.assert_allclose(est.jacobian, fd, atol=1e-6 * scale, rtol=1e-4)
+    np.testing.assert_allclose(est.gradient, est.jacobian.T @ est.residuals, rtol=1e-12)
+
+
+def test_reverse_mode_equals_forward_mode(problem):
+    prob, _ = problem
+    fwd = estimators.ForwardMode()(prob, SPACE.theta0)
+    rev = estimators.ReverseMode()(prob, SPACE.theta0)
+    np.testing.assert_allclose(rev.gradient, fwd.gradient, rtol=1e-8)
+    assert rev.loss == pytest.approx(fwd.loss, rel=1e-12)
+
+
+def test_a_window_cuts_the_derivative_but_not_the_values(problem):
+    prob, _ = problem
+    exp = prob.experiments[0]
+    full = estimators.ForwardMode()(prob, SPACE.theta0)
+    whole = estimators.ForwardMode(window=exp.horizon)(prob, SPACE.theta0)
+    np.testing.assert_allclose(whole.jacobian, full.jacobian, rtol=1e-10, atol=1e-14)
+    w = 3 * exp.frame_dt
+    cut = estimators.ForwardMode(window=w)(prob, SPACE.theta0)
+    np.testing.assert_allclose(cut.residuals, full.residuals, rtol=1e-12)
+    times = np.asarray(exp.series["water_front"].coordinate)
+    before = times <= w + 1e-12  # data in the first window: nothing cut yet
+    np.testing.assert_allclose(cut.jacobian[before], full.jacobian[before], rtol=1e-8, atol=1e-14)
+    late = times > w + exp.frame_dt
+    # later points only see the coefficients' effect since their window began: smaller
+    assert np.linalg.norm(cut.jacobian[late]) < np.linalg.norm(full.jacobian[late])
+
+
+def test_smoothed_estimate_with_small_steps_is_the_jacobian(problem):
+    prob, _ = problem
+    full = estimators.ForwardMode()(prob, SPACE.theta0)
+    # along two orthogonal directions of norm sqrt(2), sigma 1e-5: a rotated central difference
+    # (the front, a quantile of positions, has kinks 1e-4 apart in theta: see the FD test)
+    sm = estimators.Smoothed(sigma=1e-5, pairs=2, seed=3)(prob, SPACE.theta0)
+    assert sm.runs == 5 * 2  # (2 pairs + centre) x 2 members
+    scale = np.abs(full.jacobian).max()
+    np.testing.assert_allclose(sm.jacobian, full.jacobian, rtol=1e-4, atol=1e-6 * scale)
+    np.testing.assert_allclose(sm.gradient, full.gradient, rtol=1e-3)
+
+
+def test_the_ensemble_residual_is_the_mean_over_packings(problem):
+    prob, _ = problem
+    exp = prob.experiments[0]
+    ev = prob.evaluate(SPACE.theta0[None])
+    members = ev.members[0][0]  # (K, R)
+    assert members.shape[0] == 2 and not np.allclose(members[0], members[1])
+    mean = members.mean(0)
+    np.testing.assert_allclose(ev.residuals[0], (mean - exp.target.value) / exp.target.sigma)
+
+
+def test_an_overflowing_ensemble_is_replayed_on_wider_lists(problem):
+    from jdem import neighbors
+
+    prob, _ = problem
+    exp = prob.experiments[0]
+    ample = exp.states
+    reference = prob.evaluate(SPACE.theta0[None]).residuals
+    # pair rows one slot wide, rebuilt at the first step: that rebuild overflows at once
+    squeezed = {
+        name: dataclasses.replace(cl, idx=cl.idx[..., :1])
+        for name, cl in jax.vmap(neighbors.force_rebuild)(ample.nbrs).items()
+    }
+    exp.states = ample.replace(nbrs=squeezed)
+    replayed = prob.evaluate(SPACE.theta0[None])
+    widths = neighbors.capacities(exp.states.nbrs)
+    assert checked.batch_shape(exp.states) == (2,)
+    assert all(pair > 1 for _, pair in widths.values())  # the members were widened
+    # the same run as with ample rows, up to the summation order of the rebuilt rows
+    np.testing.assert_allclose(replayed.residuals, reference, rtol=1e-8, atol=1e-10)
+    exp.states = ample

@@ -1,0 +1,184 @@
+"""Calibration building blocks on their own: dotted parameter paths, the bounded parameter map,
+fit-specification errors, the smoothed-gradient directions, and the optimisers on a problem
+whose optimum and covariance are known in closed form (no simulation)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import jdem
+from jdem import params as P
+from jdem.calibrate import estimators, optimizers
+from jdem.calibrate.problem import Evaluation
+from jdem.calibrate.space import Coefficient, ParameterSpace, SpaceError
+from jdem.calibrate.spec import FitError, parse_fit
+
+
+@pytest.fixture(scope="module")
+def seed_params():
+    return jdem.load_scene("sabo_dam_seed", duration=0.01).params
+
+
+def test_dotted_paths_address_the_scene_coefficients(seed_params):
+    assert float(P.get_leaf(seed_params, "water.eta_w")) == 2.0e3
+    assert float(P.get_leaf(seed_params, "contact.gravel-wall.mu")) == pytest.approx(0.4)
+    new = P.replace_leaves(
+        seed_params, {"water.s_E": 5e-3, "contact.gravel-gravel.rolling_friction": 0.1}
+    )
+    assert float(new.water.s_E) == 5e-3 and float(new.contact["gravel-gravel"].mu_roll) == 0.1
+    assert float(new.water.eta_w) == 2.0e3  # the rest untouched
+    with pytest.raises(P.ParamPathError, match="did you mean 'water.eta_w'"):
+        P.get_leaf(seed_params, "water.etaw")
+
+
+SPACE = ParameterSpace(
+    (
+        Coefficient("water.eta_w", 2e2, 5e3, 1e3),
+        Coefficient("water.eta_g", 0.03, 3.0, 0.6),
+        Coefficient("contact.gravel-gravel.mu", 0.1, 0.9, 0.5, transform="linear"),
+    )
+)
+
+
+def test_theta_maps_onto_the_box_and_back(seed_params):
+    theta = SPACE.theta0
+    np.testing.assert_allclose(SPACE.values(theta), [1e3, 0.6, 0.5], rtol=1e-12)
+    # theta = 0 is the geometric (log) or arithmetic (linear) centre of the box
+    np.testing.assert_allclose(SPACE.values(np.zeros(3)), [1e3, np.sqrt(0.09), 0.5], rtol=1e-12)
+    # any theta, however large, stays inside the box
+    far = SPACE.values(np.array([40.0, -40.0, 40.0]))
+    assert 2e2 < far[0] <= 5e3 * (1 + 1e-12) and 0.03 * (1 - 1e-12) <= far[1] < 3.0
+    assert far[2] <= 0.9
+    params = SPACE.to_params(theta, seed_params)
+    np.testing.assert_allclose(SPACE.from_params(params), theta, atol=1e-5)
+    # d psi / d theta against a central difference of psi = log(value)
+    h = 1e-6
+    fd = (SPACE.psi(theta + h) - SPACE.psi(theta - h)) / (2 * h)
+    np.testing.assert_allclose(SPACE.dpsi_dtheta(theta), fd, rtol=1e-6)
+    assert len(list(SPACE.corners())) == 8
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        ({"lower": 0.0}, "log coefficient needs lower > 0"),
+        ({"start": 1e4}, "strictly inside"),
+        ({"upper": 1.0}, "must be below upper"),
+        ({"transform": "exp"}, "one of"),
+    ],
+)
+def test_bad_coefficients_are_named(kw, message):
+    base = {"name": "water.eta_w", "lower": 2e2, "upper": 5e3, "start": 1e3}
+    with pytest.raises(SpaceError, match=message) as err:
+        Coefficient(**{**base, **kw})
+    assert "water.eta_w" in str(err.value)
+
+
+FIT = """
+title = "t"
+[parameters]
+"water.eta_w" = { lower = 1.0, upper = 1e4, start = 1e3 }
+[method]
+optimizer = "levenberg-marquardt"
+[[experiments]]
+name = "a"
+scene = "dam_break_ko"
+data = "x.h5"
+"""
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (("optimizer = ", "optimiser = "), "method.optimiser: unknown key"),
+        (('"levenberg-marquardt"', '"lbfgs"'), "method.optimizer = 'lbfgs'"),
+        (("start = 1e3", "start = 1e5"), "strictly inside"),
+        (('scene = "dam_break_ko"', ""), "experiments\\[0\\].scene: required"),
+        (("[method]", '[method]\nestimator = "reverse"'), "needs a residual Jacobian"),
+        (("[method]", '[method]\nestimator = "smoothed"\nwindow = 0.1'), "has no window"),
+        (("title", "title = = "), "not valid TOML"),
+    ],
+)
+def test_fit_specification_errors_name_the_key(edit, message):
+    with pytest.raises((FitError, jdem.SceneError), match=message):
+        parse_fit(FIT.replace(*edit, 1))
+
+
+def test_fit_specification_resolves_and_validates():
+    spec = parse_fit(FIT)
+    assert spec.space.names == ("water.eta_w",)
+    assert spec.method["members"] == 4 and spec.experiments[0].name == "a"
+
+
+def test_orthogonal_directions_are_orthogonal_with_norm_sqrt_p():
+    e = estimators.orthogonal_directions(6, 3, np.random.default_rng(0))
+    np.testing.assert_allclose(e[:3] @ e[:3].T, 3 * np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(e, axis=1), np.sqrt(3), rtol=1e-12)
+
+
+# --- optimisers on a problem known in closed form --------------------------------------------
+
+
+@dataclasses.dataclass
+class LinearProblem:
+    """r(theta) = A theta - b: optimum (A^T A)^-1 A^T b; every call 'costs' one unit per row."""
+
+    a: np.ndarray
+    b: np.ndarray
+    space: ParameterSpace
+
+    def evaluate(self, thetas):
+        thetas = np.atleast_2d(thetas)
+        r = thetas @ self.a.T - self.b
+        return Evaluation(r, [r[:, None]], [""] * len(r), float(len(r)), len(r))
+
+    def linearise(self, theta, window_s=None, mode="forward"):
+        from jdem.calibrate.problem import Linearisation
+
+        r = self.a @ theta - self.b
+        return Linearisation(r, self.a, self.a.T @ r, None, [r[None]], "", 3.0, 1)
+
+    def cost(self, seconds):
+        return seconds
+
+
+@pytest.fixture
+def linear():
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((12, 3))
+    truth = np.array([0.4, -0.7, 1.1])
+    space = ParameterSpace(tuple(Coefficient(f"water.c{i}", 1e-3, 1e3, 1.0) for i in range(3)))
+    return LinearProblem(a, a @ truth + 0.01 * rng.standard_normal(12), space), a
+
+
+def test_levenberg_marquardt_reaches_the_least_squares_optimum(linear):
+    problem, a = linear
+    best = np.linalg.lstsq(a, problem.b, rcond=None)[0]
+    log = []
+    theta = optimizers.LevenbergMarquardt(estimators.ForwardMode()).run(
+        problem, np.zeros(3), 1e9, log.append
+    )
+    np.testing.assert_allclose(theta, best, atol=1e-6)
+    assert len(log) <= 5  # a linear problem: one undamped step, then convergence
+    # resuming from the stored state continues, not restarts
+    again = optimizers.LevenbergMarquardt(estimators.ForwardMode()).run(
+        problem, np.zeros(3), 1e9, log.append, state=log[0]["state"]
+    )
+    np.testing.assert_allclose(again, best, atol=1e-6)
+
+
+def test_cma_es_and_adam_approach_the_optimum(linear):
+    problem, a = linear
+    best = np.linalg.lstsq(a, problem.b, rcond=None)[0]
+    log = []
+    theta = optimizers.CMAES(sigma0=0.5, max_iterations=60).run(
+        problem, np.zeros(3), 1e9, log.append
+    )
+    assert np.max(np.abs(theta - best)) < 1e-2
+    # each generation is one batch of the default population 4 + floor(3 ln 3) = 7 candidates
+    assert log[-1]["cost"] == 7 * len(log) and log[-1]["runs"] == 7 * len(log)
+    theta = optimizers.Adam(estimators.ForwardMode(), 0.1, max_iterations=300).run(
+        problem, np.zeros(3), 1e9, lambda r: None
+    )
+    assert np.max(np.abs(theta - best)) < 2e-2
