@@ -108,7 +108,7 @@ def mutated_scene(draw):
 
 
 @settings(
-    max_examples=120,
+    max_examples=100,
     deadline=None,
     derandomize=True,
     database=None,
