@@ -30,10 +30,11 @@ POINTS = ("loading", "compile", "chunk", "hdf5", "term")
 KEYS = ("time", "step", "position", "velocity", "omega", "wall_force")
 
 
-def _default_signals():
-    """In the child: SIGINT and SIGTERM as a terminal gives them (a CI runner may ignore them)."""
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, signal.SIG_DFL)
+TERMINAL_SIGNALS = (
+    "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "signal.signal(signal.SIGTERM, signal.SIG_DFL); "
+)
+"""Child preamble: SIGINT and SIGTERM as a terminal gives them (a CI runner may ignore them)."""
 
 
 def _env():
@@ -64,7 +65,6 @@ def interrupted(tmp_path_factory, make_pile):
         stderr=subprocess.PIPE,
         text=True,
         env=_env(),
-        preexec_fn=_default_signals,
     )
     outside = _signal_during_first_compile(scene_file, root / "outside.h5")
     out, err = child.communicate(timeout=300)
@@ -77,13 +77,18 @@ def interrupted(tmp_path_factory, make_pile):
 
 def _signal_during_first_compile(scene_file, out):
     """`jdem run` from outside: SIGINT 0.3 s after it announces its frames (it compiles)."""
+    argv = ["jdem", "run", str(scene_file), "-o", str(out), "-q"]
     child = subprocess.Popen(
-        [sys.executable, "-m", "jdem.cli", "run", str(scene_file), "-o", str(out), "-q"],
+        [
+            sys.executable,
+            "-c",
+            TERMINAL_SIGNALS + f"import sys; sys.argv = {argv!r}; "
+            "from jdem.cli import main; sys.exit(main())",
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env=_env(),
-        preexec_fn=_default_signals,
     )
     lines = []
     for line in child.stdout:

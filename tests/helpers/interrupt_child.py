@@ -68,6 +68,8 @@ POINTS = {
 }
 
 if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # as a terminal gives it (a CI
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # runner may start us with signals ignored)
     scene, folder = sys.argv[1], Path(sys.argv[2])
     codes = {}
     for point, arrange in POINTS.items():
