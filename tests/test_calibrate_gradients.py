@@ -143,3 +143,26 @@ def test_an_overflowing_ensemble_is_replayed_on_wider_lists(problem):
     # the same run as with ample rows, up to the summation order of the rebuilt rows
     np.testing.assert_allclose(replayed.residuals, reference, rtol=1e-8, atol=1e-10)
     exp.states = ample
+
+
+def test_twin_recovery_of_eta_w_and_s_e(problem):
+    """A reduced twin experiment: Levenberg-Marquardt on the forward-mode Jacobian, from a start
+    3 x off the truth, fits the synthetic front (of a packing it never ran) at least as well
+    as the truth does, recovers the identified coefficient, and reports an uncertainty that
+    covers the truth. 40 ms of front barely see eta_w: the check says so (weakly identified)."""
+    from jdem.calibrate import optimizers, uncertainty
+
+    prob, data = problem
+    log = []
+    opt = optimizers.LevenbergMarquardt(estimators.ForwardMode(), max_iterations=12)
+    theta = opt.run(prob, SPACE.theta0, budget=1e9, log=log.append)
+    truth = np.array([data.truth["water.eta_w"], data.truth["water.s_E"]])
+    ev = prob.evaluate(np.stack([SPACE.theta0, theta, SPACE.theta(truth)]))
+    start, fitted, at_truth = ev.loss
+    assert fitted < 0.2 * start and fitted <= at_truth
+    assert len(log) <= 8  # converged, not stopped by the iteration limit
+    unc = uncertainty.estimate(prob, theta, step=0.02)
+    error = np.log(unc.values) - np.log(truth)
+    assert np.all(np.abs(error) <= 2.5 * unc.sigma_psi), (error, unc.sigma_psi)
+    assert unc.identifiability[1] == "identified" and abs(error[1]) < 0.3  # s_E
+    assert unc.identifiability[0] != "identified"  # eta_w: a flat direction in 40 ms

@@ -55,12 +55,13 @@ def scene_overrides(values: dict) -> dict:
     return out
 
 
-def fit_dt(exp_spec, space) -> tuple[float, dict]:
-    """The smallest ``dt = "auto"`` of the experiment's scene over the corners of the box."""
+def fit_dt(scene, overrides: dict, space) -> tuple[float, dict]:
+    """The smallest ``dt = "auto"`` of ``scene`` (with ``overrides``) over the box's corners,
+    and that corner."""
     best = (math.inf, {})
     for corner in space.corners():
-        over = {**exp_spec.overrides, **scene_overrides(corner), "dt": "auto"}
-        dt = load_scene(exp_spec.scene, over).dt
+        over = {**overrides, **scene_overrides(corner), "dt": "auto"}
+        dt = load_scene(scene, over).dt
         if dt < best[0]:
             best = (dt, corner)
     return best
@@ -96,7 +97,7 @@ def build_problem(spec, log=print):
     experiments, details = [], {"dt": {}, "dt_corner": {}, "data": {}}
     for e in spec.experiments:
         series, data = _series(e)
-        dt, corner = fit_dt(e, space)
+        dt, corner = fit_dt(e.scene, e.overrides, space)
         details["dt"][e.name], details["dt_corner"][e.name] = dt, corner
         details["data"][e.name] = data
         start = scene_overrides({c.name: c.start for c in space.coefficients})

@@ -60,12 +60,16 @@ class LevenbergMarquardt:
     Solves (J^T J + lam D) delta = -J^T r with D = diag(J^T J) (scale-invariant, floored),
     accepts a step that lowers L, and updates lam by the gain ratio rho (Nielsen 1999:
     lam *= max(1/3, 1 - (2 rho - 1)^3) on success, lam *= nu, nu *= 2 on failure). Stops when
-    the step is below ``xtol`` in theta, or after ``max_iterations`` / the budget.
+    the step is below ``xtol`` in theta, an accepted step lowers L by less than ``ftol``
+    (relative) or a rejected one was predicted to, lam exceeds ``max_lam`` (no descent left),
+    or after ``max_iterations`` / the budget.
     """
 
     estimator: object
     lam: float = 1e-2
     xtol: float = 1e-3
+    ftol: float = 1e-3
+    max_lam: float = 1e4
     max_iterations: int = 30
     max_step: float = 2.0
     name: str = "levenberg-marquardt"
@@ -114,7 +118,12 @@ class LevenbergMarquardt:
                 failed=trial.failed[0],
                 step=float(np.max(np.abs(step))),
             )
-            small = float(np.max(np.abs(step))) < self.xtol
+            gain = (est.loss - new_loss) / max(est.loss, 1e-300)
+            small = float(np.max(np.abs(step))) < self.xtol or (accepted and gain < self.ftol)
+            # a rejected step whose model gain is below ftol: the model sees nothing left
+            small = (
+                small or lam > self.max_lam or (not accepted and predicted < self.ftol * est.loss)
+            )
             if accepted and not small and tally.cost < budget:
                 est = self.estimator(problem, theta, it)
                 tally.add(est.cost, est.runs)
