@@ -39,7 +39,7 @@ from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
 from jdem.calibrate.spec import FitError
 from jdem.measured import DataError, read_measured
-from jdem.params import SCENE_KEYS
+from jdem.params import SCENE_KEYS, ParamPathError, get_leaf
 from jdem.scene import load_scene
 
 FORMAT = "jdem-fit"
@@ -91,12 +91,23 @@ def _series(exp_spec) -> tuple[dict, object]:
     return out, data
 
 
+def check_names(exp_spec, space):
+    """Every fitted name must be a coefficient of the experiment's scene (FitError if not)."""
+    params = load_scene(exp_spec.scene, exp_spec.overrides).params
+    for name in space.names:
+        try:
+            get_leaf(params, name)
+        except ParamPathError as err:
+            raise FitError(f"parameters.{name} (experiment {exp_spec.name!r}): {err}") from err
+
+
 def build_problem(spec, log=print):
     """(Problem, details) for a FitSpec; details: dt per experiment, its corner, the data."""
     method, space = spec.method, spec.space
     experiments, details = [], {"dt": {}, "dt_corner": {}, "data": {}}
     for e in spec.experiments:
         series, data = _series(e)
+        check_names(e, space)
         dt, corner = fit_dt(e.scene, e.overrides, space)
         details["dt"][e.name], details["dt_corner"][e.name] = dt, corner
         details["data"][e.name] = data

@@ -1,0 +1,160 @@
+"""The calibration tools end to end on a tiny water column: ``jdem synth``, ``jdem calibrate``
+with its fit file, JSON and figure, an interrupted fit resumed, bad specifications, and the
+ensemble batch sharded over two (host) devices."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import h5py
+import numpy as np
+import pytest
+
+from jdem import cli
+
+COLUMN = """
+precision = "float64"
+duration = 0.03
+output_interval = 0.003
+[domain]
+length = 0.12
+width = 0.0124
+height = 0.06
+[[particles]]
+kind = "water"
+diameter = 0.006
+count = 40
+region = { min = [0.0, 0.0, 0.0], max = [0.025, 0.0124, 0.040] }
+packing = "fcc"
+spacing = 1.0205
+jitter = 0.005
+seed = 1
+[water]
+eta_w = 300.0
+eta_g = 1.0
+s_E = 1e-3
+[observe]
+front_quantile = 0.9
+"""
+
+FIT = """
+title = "column"
+[parameters]
+"water.s_E" = {{ lower = 1e-4, upper = 1e-2, start = 1e-3 }}
+[method]
+estimator = "forward"
+optimizer = "levenberg-marquardt"
+members = 1
+budget = {budget}
+max_iterations = {iterations}
+uncertainty_step = 0.02
+[[experiments]]
+name = "column"
+scene = "column.toml"
+data = "column.h5"
+"""
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fit")
+    (d / "column.toml").write_text(COLUMN)
+    code = cli.main(
+        [
+            "synth",
+            str(d / "column.toml"),
+            "-o",
+            str(d / "column.h5"),
+            "--set",
+            "water.s_E=3e-3",
+            "--observables",
+            "water_front",
+            "--every",
+            "0.003",
+            "--members",
+            "2",
+            "--noise",
+            "0",
+        ]
+    )
+    assert code == 0
+    return d
+
+
+def test_synth_writes_marked_synthetic_data_with_its_truth(folder):
+    with h5py.File(folder / "column.h5") as f:
+        assert bool(f.attrs["synthetic"])
+        assert json.loads(f.attrs["truth"])["water.s_E"] == 3e-3
+        assert len(f["series/water_front/value"]) == 10
+
+
+def test_calibrate_fits_resumes_and_reports(folder, capsys):
+    (folder / "fit.toml").write_text(FIT.format(budget=1000, iterations=1))
+    out = folder / "fit.h5"
+    assert cli.main(["calibrate", str(folder / "fit.toml"), "-o", str(out)]) == 0
+    with h5py.File(out) as f:
+        assert f.attrs["status"] == "complete" and len(f["history/loss"]) == 1
+        first = f["history/values"][-1]
+    # "interrupted" after one iteration: resume with a larger iteration limit continues
+    (folder / "fit.toml").write_text(FIT.format(budget=1000, iterations=8))
+    assert cli.main(["calibrate", str(folder / "fit.toml"), "-o", str(out), "--resume"]) == 0
+    with h5py.File(out) as f:
+        hist = f["history/iteration"][()]
+        assert hist[0] == 1 and len(hist) > 1 and np.all(np.diff(hist) == 1)
+        np.testing.assert_allclose(f["history/values"][0], first)
+        assert "profiles/column/water_front/fitted" in f
+    result = json.loads(out.with_suffix(".json").read_text())
+    p = result["parameters"]["water.s_E"]
+    assert abs(np.log(p["value"] / 3e-3)) <= 2.5 * p["sigma_log"] + 0.05
+    assert result["truth"] == {"water.s_E": 3e-3} and result["cost_forward_runs"] > 0
+    assert out.with_suffix(".png").stat().st_size > 10_000
+    assert "water.s_E = " in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (("column.h5", "missing.h5"), "missing.h5"),
+        (('"water.s_E"', '"water.sE"'), "did you mean 'water.s_E'"),
+    ],
+)
+def test_bad_fits_end_in_a_message_and_exit_2(folder, capsys, edit, message):
+    (folder / "bad.toml").write_text(FIT.format(budget=10, iterations=1).replace(*edit))
+    assert cli.main(["calibrate", str(folder / "bad.toml"), "-o", str(folder / "bad.h5")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+SHARDED = textwrap.dedent(
+    """
+    import numpy as np, jax, jdem
+    from jdem.calibrate import problem as P, synth
+    from jdem.calibrate.experiment import Experiment, member_scenes
+    from jdem.calibrate.space import Coefficient, ParameterSpace
+    assert jax.device_count() == 2
+    space = ParameterSpace((Coefficient("water.s_E", 1e-4, 1e-2, 1e-3),))
+    scenes = member_scenes(SCENE, {}, 2)
+    series = synth.template(scenes[0], ["water_front"], 0.003)
+    exp = Experiment("c", scenes, series, space)
+    thetas = np.array([[0.0], [0.5]])
+    sharded = P.Problem([exp], space).evaluate(thetas)
+    placed = P.shard(exp.tiled_states(2)).position
+    assert len(placed.sharding.device_set) == 2
+    P.shard = lambda tree: tree
+    plain = P.Problem([exp], space).evaluate(thetas)
+    np.testing.assert_allclose(sharded.residuals, plain.residuals, rtol=1e-12)
+    print("same")
+    """
+)
+
+
+def test_the_batch_axis_sharded_over_two_devices_gives_the_same_result(folder):
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    code = SHARDED.replace("SCENE", repr(str(folder / "column.toml")))
+    proc = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "same" in proc.stdout
