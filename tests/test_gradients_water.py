@@ -2,8 +2,6 @@
 through the whole scanned rollout, forward and reverse mode, against central finite differences
 (float64)."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,6 +10,7 @@ import pytest
 import jdem
 import jdem.neighbors
 from jdem import observe
+from jdem.params import replace_leaves
 
 SCENE = {
     "precision": "float64",
@@ -40,26 +39,29 @@ SCENE = {
     ],
     "contact": {"gravel-gravel": {"kn": 2e3, "zeta_n": 0.2, "mu": 0.4}},
     "water": {"eta_w": 5e3, "eta_g": 2.0, "s_E": 1e-3},
+    "observe": {"dam_x": 0.035},
 }
 N_FRAMES = 15
+
+
+NAMES = ("water.eta_w", "water.eta_g", "water.s_E")
 
 
 @pytest.fixture(scope="module")
 def problem():
     scene = jdem.load_scene(SCENE)
     rollout = jdem.make_rollout(scene.system, N_FRAMES)
-    kind = jnp.asarray(scene.kind)
-    radius = scene.state.particles.radius
+    # the one definition of the profiles (as the runner and the calibration use it), smooth
+    profiles = observe.make_profiles_fn(
+        scene, width=1e-3, names=["water_front", "captured_fraction"]
+    )
 
     def measured(theta):
-        """Mean water x and the smooth captured fraction at x = 0.035 m, end of the run."""
-        eta_w, eta_g, s_e = theta
-        water = dataclasses.replace(scene.params.water, eta_w=eta_w, eta_g=eta_g, s_E=s_e)
-        final, _ = rollout(scene.state, scene.params.replace(water=water))
-        x = final.position
-        mean_water_x = jnp.sum(jnp.where(kind == 1, x[:, 0], 0.0)) / jnp.sum(kind == 1)
-        captured = observe.captured_fraction(x, radius, kind, 0.035, width=1e-3)
-        return jnp.stack([mean_water_x, captured])
+        """The water front and the smooth captured fraction (dam line x = 0.035 m) at the end."""
+        params = replace_leaves(scene.params, dict(zip(NAMES, theta, strict=True)))
+        final, _ = rollout(scene.state, params)
+        p = profiles(final)
+        return jnp.stack([p["water_front"], p["captured_fraction"]])
 
     theta0 = jnp.asarray([5e3, 2.0, 1e-3])
     return scene, jax.jit(measured), theta0
@@ -94,5 +96,5 @@ def test_forward_and_reverse_mode_agree_with_finite_differences(problem):
         # 1e-4 relative to the column scale bounds it with a wide margin
         scale = np.max(np.abs(fd)) + 1e-12
         np.testing.assert_allclose(jac_fwd[:, k], fd, rtol=1e-4, atol=1e-4 * scale)
-    # every coefficient matters for the water position in this scene
+    # every coefficient matters for the water front in this scene
     assert np.all(np.abs(jac_fwd[0]) > 0)

@@ -72,6 +72,7 @@ class Problem:
         self._executables = {}
         self.compile_seconds = 0.0
         self.unit_seconds = None
+        self._sized_at = None  # the theta whose forward run last sized the contact lists
 
     @property
     def size(self) -> int:
@@ -112,6 +113,7 @@ class Problem:
         """Residuals of every theta in ``thetas`` (B, P), all members of all experiments."""
         thetas = np.atleast_2d(np.asarray(thetas, float))
         b = len(thetas)
+        self._sized_at = thetas[0].tobytes() if b == 1 else None
         residuals, members, failed, seconds, runs = [], [], [""] * b, 0.0, 0
         for exp in self.experiments:
             dtype = exp.base_params.dt.dtype
@@ -129,12 +131,20 @@ class Problem:
     def linearise(self, theta, window_s=None, mode="forward") -> Linearisation:
         """r(theta) and its derivative, cut every ``window_s`` seconds (None: never).
 
+        Unless the last evaluation was a forward run at this very theta (Levenberg-Marquardt's
+        accepted trial point), a forward dry run at theta first sizes the contact lists, so
+        that the differentiated program is compiled once at the right widths; an overflow of
+        the differentiated run itself is still detected and redone wider.
+
         ``mode`` "forward": the Jacobian by ``jax.jacfwd`` (P tangents through the scan);
         "reverse": the gradient of L by ``jax.grad`` through the checkpointed scan.
         """
         theta = np.asarray(theta, float)
         res, jacs, grads, member_jacs, members = [], [], [], [], []
         failed, seconds, runs = "", 0.0, 0
+        if theta.tobytes() != self._sized_at:  # a forward dry run sizes the lists first
+            dry = self.evaluate(theta[None])
+            seconds, runs = dry.seconds, dry.runs
         for exp, window in zip(self.experiments, self.windows(window_s), strict=True):
             arg = jnp.asarray(theta, exp.base_params.dt.dtype)
             kind = "jacobian" if mode == "forward" else "value_and_grad"

@@ -1,0 +1,197 @@
+"""Twin experiments on the seed scene: the gradient path against CMA-ES (docs/CALIBRATION.md).
+
+For a truth (a, b, c of common.TRUTHS) and a horizon, synthetic capture profiles (a packing no
+fit uses, noise at the level of the packing-to-packing spread: common.synthetic_data) are fitted
+from a start 2-3 x off, once per method, each as an ordinary ``jdem calibrate`` fit: the fit
+specifications are written to calibration/fits/twin_<truth>_<horizon>s_<method>.toml and their
+fit files to calibration/results/, so every fit is resumable (``--resume``) and the study
+continues where it stopped. Then ``report`` reads the histories: the error of each coefficient
+(|log(value / truth)|) against the forward-run equivalents spent, the final error, and whether
+the reported 95 % interval covers the truth. Run:
+
+    .venv/bin/python calibration/studies/twin.py a 0.4 smoothed-lm cma-es
+    .venv/bin/python calibration/studies/twin.py report
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+from common import (
+    BOUNDS,
+    ROOT,
+    SCENE,
+    STARTS,
+    TRUTHS,
+    data_path,
+    fit_dt,
+    synthetic_data,
+    write_json,
+)
+
+MEMBERS = 2
+METHODS = {
+    "smoothed-lm": {
+        "estimator": "smoothed",
+        "optimizer": "levenberg-marquardt",
+        "sigma": 0.1,
+        "budget": 120.0,
+    },
+    "windowed-lm": {
+        "estimator": "forward",
+        "window": 0.05,
+        "optimizer": "levenberg-marquardt",
+        "budget": 120.0,
+    },
+    "cma-es": {"optimizer": "cma-es", "sigma0": 1.0, "budget": 180.0},
+}
+"""The methods compared; budgets in forward-run equivalents (CMA-ES: 180, the gradient path
+must reach CMA-ES's final accuracy within a third of it)."""
+
+
+def spec_text(truth: str, horizon: float, method: str, data: Path) -> str:
+    m = {"members": MEMBERS, "width": 1e-3, "seed": 1, **METHODS[method]}
+    lines = [f'title = "twin {truth}, {horizon:g} s, {method}"', "", "[parameters]"]
+    for name, (lo, hi) in BOUNDS.items():
+        lines.append(
+            f'"{name}" = {{ lower = {lo!r}, upper = {hi!r}, start = {STARTS[truth][name]!r} }}'
+        )
+    lines += ["", "[method]"]
+    for key, value in m.items():
+        lines.append(f"{key} = {json.dumps(value)}")
+    lines += [
+        "",
+        "[[experiments]]",
+        'name = "seed"',
+        f'scene = "{SCENE}"',
+        f'data = "../data/{data.name}"',
+        f"horizon = {horizon!r}",
+        f"set = {{ duration = {horizon!r} }}",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def paths(truth, horizon, method):
+    stem = f"twin_{truth}_{horizon:g}s_{method}"
+    return ROOT / "fits" / f"{stem}.toml", ROOT / "results" / f"{stem}.h5"
+
+
+def run(truth: str, horizon: float, methods):
+    from jdem.calibrate.fit import run_fit
+    from jdem.calibrate.spec import load_fit
+
+    length = 1.2 if truth == "a" else horizon  # truth a: one 1.2 s data set for every horizon
+    synthetic_data(truth, length, fit_dt())
+    data_file = data_path(truth, length)
+    for method in methods:
+        spec_path, out = paths(truth, horizon, method)
+        spec_path.write_text(spec_text(truth, horizon, method, data_file))
+        resume = out.is_file()
+        if resume:
+            with h5py.File(out) as f:
+                if f.attrs.get("status") == "complete":
+                    print(f"{out.name}: complete", flush=True)
+                    continue
+        print(f"fit {spec_path.name} (resume={resume}) ...", flush=True)
+        run_fit(load_fit(spec_path), out, resume=resume, log=lambda s: print(s, flush=True))
+
+
+def curves(out: Path, truth: dict):
+    """(cost, |log error| per coefficient) after every iteration of a fit file."""
+    with h5py.File(out) as f:
+        names = json.loads(f.attrs["names"])
+        cost = f["history/cost"][()]
+        values = f["history/values"][()]
+    err = np.abs(np.log(values / np.asarray([truth[n] for n in names])[None]))
+    return names, cost, err
+
+
+def report():
+    rows = []
+    for spec_path in sorted((ROOT / "fits").glob("twin_*.toml")):
+        stem = spec_path.stem
+        _, truth, horizon, method = stem.split("_", 3)
+        out = ROOT / "results" / f"{stem}.h5"
+        if not out.is_file():
+            continue
+        names, cost, err = curves(out, TRUTHS[truth])
+        result = out.with_suffix(".json")
+        final = json.loads(result.read_text()) if result.is_file() else None
+        rows.append(
+            {
+                "truth": truth,
+                "horizon": float(horizon[:-1]),
+                "method": method,
+                "names": names,
+                "cost": cost.tolist(),
+                "error_log": err.tolist(),
+                "max_error_final": float(err[-1].max()),
+                "complete": final is not None,
+                "covered_95": final.get("covered_95") if final else None,
+                "identifiability": {n: p["identifiability"] for n, p in final["parameters"].items()}
+                if final
+                else None,
+            }
+        )
+    summary = []
+    for key in sorted({(r["truth"], r["horizon"]) for r in rows}):
+        group = {r["method"]: r for r in rows if (r["truth"], r["horizon"]) == key}
+        cma = group.get("cma-es")
+        for method, r in group.items():
+            entry = {
+                "truth": key[0],
+                "horizon": key[1],
+                "method": method,
+                "final_max_error_log": r["max_error_final"],
+                "cost": r["cost"][-1],
+                "covered_95": r["covered_95"],
+            }
+            if cma and method != "cma-es":
+                target = cma["max_error_final"]
+                reach = [
+                    c for c, e in zip(r["cost"], r["error_log"], strict=True) if max(e) <= target
+                ]
+                entry["cost_to_cma_accuracy"] = reach[0] if reach else None
+                entry["cma_cost"] = cma["cost"][-1]
+                entry["within_a_third"] = bool(reach and reach[0] <= cma["cost"][-1] / 3)
+            summary.append(entry)
+    write_json(ROOT / "results" / "twin_experiments.json", {"fits": rows, "summary": summary})
+    figure(rows)
+    for s in summary:
+        print(s)
+
+
+def figure(rows):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = sorted({(r["truth"], r["horizon"]) for r in rows})
+    if not groups:
+        return
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.5 * len(groups), 3.4), squeeze=False)
+    for ax, key in zip(axes[0], groups, strict=True):
+        for r in rows:
+            if (r["truth"], r["horizon"]) != key:
+                continue
+            err = np.asarray(r["error_log"])
+            ax.semilogy(r["cost"], err.max(1), "o-", ms=3, label=r["method"])
+        ax.set_title(f"twin {key[0]}, {key[1]:g} s", fontsize=9)
+        ax.set_xlabel("forward-run equivalents")
+        ax.set_ylabel("max |log(value / truth)|")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(ROOT.parent / "docs" / "images" / "twin_experiments.png", dpi=110)
+
+
+if __name__ == "__main__":
+    if sys.argv[1] == "report":
+        report()
+    else:
+        run(sys.argv[1], float(sys.argv[2]), sys.argv[3:] or list(METHODS))
