@@ -39,7 +39,7 @@ from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
 from jdem.calibrate.spec import FitError
 from jdem.measured import DataError, read_measured
-from jdem.params import SCENE_KEYS
+from jdem.params import SCENE_KEYS, ParamPathError, get_leaf
 from jdem.scene import load_scene
 
 FORMAT = "jdem-fit"
@@ -55,12 +55,13 @@ def scene_overrides(values: dict) -> dict:
     return out
 
 
-def fit_dt(exp_spec, space) -> tuple[float, dict]:
-    """The smallest ``dt = "auto"`` of the experiment's scene over the corners of the box."""
+def fit_dt(scene, overrides: dict, space) -> tuple[float, dict]:
+    """The smallest ``dt = "auto"`` of ``scene`` (with ``overrides``) over the box's corners,
+    and that corner."""
     best = (math.inf, {})
     for corner in space.corners():
-        over = {**exp_spec.overrides, **scene_overrides(corner), "dt": "auto"}
-        dt = load_scene(exp_spec.scene, over).dt
+        over = {**overrides, **scene_overrides(corner), "dt": "auto"}
+        dt = load_scene(scene, over).dt
         if dt < best[0]:
             best = (dt, corner)
     return best
@@ -90,13 +91,24 @@ def _series(exp_spec) -> tuple[dict, object]:
     return out, data
 
 
+def check_names(exp_spec, space):
+    """Every fitted name must be a coefficient of the experiment's scene (FitError if not)."""
+    params = load_scene(exp_spec.scene, exp_spec.overrides).params
+    for name in space.names:
+        try:
+            get_leaf(params, name)
+        except ParamPathError as err:
+            raise FitError(f"parameters.{name} (experiment {exp_spec.name!r}): {err}") from err
+
+
 def build_problem(spec, log=print):
     """(Problem, details) for a FitSpec; details: dt per experiment, its corner, the data."""
     method, space = spec.method, spec.space
     experiments, details = [], {"dt": {}, "dt_corner": {}, "data": {}}
     for e in spec.experiments:
         series, data = _series(e)
-        dt, corner = fit_dt(e, space)
+        check_names(e, space)
+        dt, corner = fit_dt(e.scene, e.overrides, space)
         details["dt"][e.name], details["dt_corner"][e.name] = dt, corner
         details["data"][e.name] = data
         start = scene_overrides({c.name: c.start for c in space.coefficients})
