@@ -28,7 +28,10 @@ from jdem.calibrate.problem import Problem
 HORIZONS = [0.05, 0.1, 0.2, 0.4, 0.8, 1.2]
 K, K_REF = 4, 8
 FD_STEP = 0.1
-WINDOWS = [0.05, 0.02, 0.1, None]
+WINDOWS = [0.05, 0.1]
+FULL_HORIZON = 0.4
+"""The full (uncut) forward-mode derivative is run over 0.4 s only: it has exploded by 0.2 s
+(docs/PERFORMANCE.md "Gradient cost"); its longer horizons are reported as not computed."""
 SMOOTH = estimators.Smoothed(sigma=0.1, pairs=3, seed=7)
 WIDTH = 1e-3
 
@@ -42,8 +45,12 @@ def main(pieces=None):
     scenes = member_scenes(SCENE, over, K_REF)
     ref = Problem([Experiment("seed", scenes, data.series, sp, WIDTH)], sp)
     prob = Problem([Experiment("seed", scenes[:K], data.series, sp, WIDTH)], sp)
+    short = Problem(
+        [Experiment("seed", scenes[:K], data.series, sp, WIDTH, horizon=FULL_HORIZON)], sp
+    )
     unit = cached("gq_unit", lambda: {"unit_seconds": prob.measure_unit(theta0)})
     prob.unit_seconds = ref.unit_seconds = float(unit["unit_seconds"])
+    short.unit_seconds = prob.unit_seconds  # the unit stays one member's full 1.2 s run
     print(f"dt {dt:.4g} s, one member run {prob.unit_seconds:.1f} s", flush=True)
     p = sp.size
 
@@ -52,9 +59,9 @@ def main(pieces=None):
         ev = ref.evaluate(np.concatenate([theta0[None], theta0 + eye, theta0 - eye]))
         return {"members": ev.members[0], "cost": ref.cost(ev.seconds), "runs": ev.runs}
 
-    def forward(window):
+    def forward(window, problem=prob):
         def compute():
-            lin = prob.linearise(theta0, window)
+            lin = problem.linearise(theta0, window)
             return {
                 "members": lin.members[0],
                 "jacobians": lin.member_jacobians[0],
@@ -74,6 +81,7 @@ def main(pieces=None):
 
     todo = [("gq_reference", reference), ("gq_smoothed", smoothed)]
     todo += [(f"gq_forward_{w}", forward(w)) for w in WINDOWS]
+    todo += [("gq_forward_None", forward(None, short))]
     results = {}
     for name, fn in todo:
         if pieces and name not in pieces:
@@ -85,6 +93,24 @@ def main(pieces=None):
     report(prob.experiments[0], results, sp)
 
 
+def _prefix_rows(exp, size):
+    """Rows of the full experiment held by a piece run over a shorter horizon (size rows):
+    each series keeps its first points. None when they cannot be matched."""
+    if size == exp.size:
+        return np.arange(exp.size)
+    times = {sid: _times(s) for sid, s in exp.series.items()}
+    rows = []
+    for sid, t in times.items():
+        cut = exp.target.slices[sid]
+        n = int(np.sum(t <= FULL_HORIZON + 1e-9))
+        rows.extend(range(cut.start, cut.start + n))
+    return np.asarray(rows) if len(rows) == size else None
+
+
+def _times(s):
+    return np.full(len(s.value), s.time) if s.coordinate_name == "x" else s.coordinate
+
+
 def _losses(exp, members, mask):
     """Loss 0.5 |r|^2 over the residual rows in ``mask`` for each candidate (B, K, R)."""
     r = (members.mean(1) - exp.target.value) / exp.target.sigma
@@ -92,12 +118,7 @@ def _losses(exp, members, mask):
 
 
 def report(exp, results, sp):
-    times = np.concatenate(
-        [
-            np.full(len(s.value), s.time) if s.coordinate_name == "x" else s.coordinate
-            for s in exp.series.values()
-        ]
-    )
+    times = np.concatenate([_times(s) for s in exp.series.values()])
     p = sp.size
     rows = []
     ref = results.get("gq_reference")
@@ -117,9 +138,17 @@ def report(exp, results, sp):
             row["estimators"] = {}
         for name, res in results.items():
             if name.startswith("gq_forward"):
-                _, r = _losses(exp, res["members"][None], mask)
-                jac = res["jacobians"].mean(0) / exp.target.sigma[:, None]
-                g = jac[mask].T @ r[0, mask]
+                rows_of = _prefix_rows(exp, res["members"].shape[-1])
+                if rows_of is None or not np.all(np.isin(np.nonzero(mask)[0], rows_of)):
+                    continue  # a horizon beyond this piece's run
+                keep = np.isin(rows_of, np.nonzero(mask)[0])
+                members = np.zeros((1, K, exp.size))
+                members[..., rows_of] = res["members"][None]
+                _, r = _losses(exp, members, mask)
+                jac = np.zeros((exp.size, p))
+                jac[rows_of] = res["jacobians"].mean(0)
+                jac /= exp.target.sigma[:, None]
+                g = jac[rows_of[keep]].T @ r[0, rows_of[keep]]
                 window = name.split("_")[-1]
                 label = "full-forward" if window == "None" else f"windowed-{window}s"
                 row["estimators"][label] = _compare(g, g_ref, float(res["cost"]))
