@@ -240,6 +240,8 @@ def _calibrate(args):
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     if args.resume and not Path(out).is_file():
         raise SystemExit(f"jdem calibrate: --resume: {out} does not exist")
+    if args.trust:
+        return _trust(spec, out)
     try:
         results = run_fit(spec, out, resume=args.resume)
     except KeyboardInterrupt:
@@ -261,6 +263,29 @@ def _calibrate(args):
         f"{results['cost_forward_runs']:.1f} forward-run equivalents; wrote {out}, "
         f"{Path(out).with_suffix('.json')}, {Path(out).with_suffix('.png')}"
     )
+    return 0
+
+
+def _trust(spec, out):
+    import json
+
+    from jdem.calibrate import trust
+    from jdem.calibrate.fit import build_problem, make_estimator
+
+    problem, _ = build_problem(spec)
+    theta = spec.space.theta0
+    problem.measure_unit(theta)
+    if spec.method["estimator"] == "smoothed" or spec.method["optimizer"] == "cma-es":
+        from jdem.calibrate.estimators import ForwardMode
+
+        estimator = ForwardMode(spec.method["window"])
+    else:
+        estimator = make_estimator(spec.method, spec.space.size)
+    report = trust.trust_check(problem, theta, estimator)
+    print(report.summary(spec.space.names))
+    path = Path(out).with_suffix(".trust.json")
+    path.write_text(json.dumps(report.as_dict(spec.space.names), indent=1) + "\n")
+    print(f"jdem: wrote {path}")
     return 0
 
 
@@ -291,6 +316,12 @@ def _add_calibration_commands(sub):
     p.add_argument("fit", help="fit specification (docs/CALIBRATION.md)")
     p.add_argument("-o", "--output", help="fit file (HDF5; default runs/FIT.h5)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted fit")
+    p.add_argument(
+        "--trust",
+        action="store_true",
+        help="only run the trust check at the start point (forward mode, the fit's "
+        "window) and write FIT.trust.json",
+    )
     p.set_defaults(fn=_calibrate)
 
 

@@ -113,6 +113,17 @@ def test_calibrate_fits_resumes_and_reports(folder, capsys):
     assert "water.s_E = " in capsys.readouterr().out
 
 
+def test_trust_check_from_the_command_line(folder, capsys):
+    (folder / "trust.toml").write_text(FIT.format(budget=10, iterations=1))
+    out = folder / "trust.h5"
+    assert cli.main(["calibrate", str(folder / "trust.toml"), "-o", str(out), "--trust"]) == 0
+    report = json.loads(out.with_suffix(".trust.json").read_text())
+    # short and smooth: forward mode agrees with both central differences
+    assert min(report["cosine"]) > 0.99 and report["fd_cosine"] > 0.99
+    assert 0 < report["trust_horizon"][0] <= 0.031  # at most the run (its last frame)
+    assert "trust horizon" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize(
     "edit, message",
     [

@@ -15,6 +15,7 @@ longer than the trust horizon gives no information, and the report says so.
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import jax
 import jax.numpy as jnp
@@ -39,6 +40,23 @@ class TrustReport:
     growth_rate: list
     trust_horizon: list
     cost: dict
+
+    def as_dict(self, names) -> dict:
+        """A JSON-ready view (per experiment: growth rate per coefficient, trust horizon)."""
+        return {
+            "estimator": self.estimator,
+            "gradient": np.asarray(self.gradient).tolist(),
+            "fd_steps": list(self.fd_steps),
+            "fd_gradients": [np.asarray(g).tolist() for g in self.fd_gradients],
+            "cosine": self.cosine,
+            "magnitude_ratio": self.magnitude_ratio,
+            "fd_cosine": self.fd_cosine,
+            "growth_rate": [
+                dict(zip(names, np.asarray(r).tolist(), strict=True)) for r in self.growth_rate
+            ],
+            "trust_horizon": self.trust_horizon,
+            "cost": self.cost,
+        }
 
     def summary(self, names) -> str:
         lines = [f"trust check of {self.estimator}:"]
@@ -123,7 +141,9 @@ def trust_check(problem, theta, estimator, steps=(0.05, 0.2), relative_change=0.
         g, ev = fd_gradient(problem, theta, h)
         fds.append(g)
         cost["differences"] += problem.cost(ev.seconds)
+    t0 = time.perf_counter()
     growth = [tangent_growth(exp, theta, relative_change) for exp in problem.experiments]
+    cost["tangents"] = problem.cost(time.perf_counter() - t0)  # compile included
     return TrustReport(
         estimator=estimator.name,
         gradient=est.gradient,
