@@ -316,23 +316,24 @@ def _synth(args):
 
 def _calibrate(args):
     from jdem.calibrate.fit import run_fit
-    from jdem.calibrate.spec import load_fit
+    from jdem.calibrate.spec import FitError, load_fit
 
     spec = load_fit(args.fit)
     out = args.output or str(Path("runs") / (Path(args.fit).stem + ".h5"))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     if args.resume and not Path(out).is_file():
-        raise SystemExit(f"jdem calibrate: --resume: {out} does not exist")
+        raise FitError(f"--resume: the fit file {out} does not exist (give it with -o)")
     if args.trust:
         return _trust(spec, out)
     try:
         results = run_fit(spec, out, resume=args.resume)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         print(
-            f"\njdem: interrupted; continue with `jdem calibrate {args.fit} -o {out} --resume`",
+            f"\njdem: interrupted; the iterations so far are in {out}; continue with "
+            f"`jdem calibrate {args.fit} -o {out} --resume`",
             file=sys.stderr,
         )
-        return 130
+        return 128 + getattr(err, "signum", 2)
     for name, p in results["parameters"].items():
         lo, hi = p["interval_95"]
         truth = results.get("truth", {}).get(name)
