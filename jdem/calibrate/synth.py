@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jdem import observe
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
 from jdem.calibrate.space import ParameterSpace
@@ -34,40 +35,37 @@ RESOLUTION = {
 """Instrument floor of each observable, in its SI units (0.1 %, 10 mL, 0.1 mN, 0.1 mm)."""
 
 
+def _blank(name, coordinate, time=None) -> Series:
+    """A series template: where to measure ``name``, no values yet."""
+    coordinate = np.asarray(coordinate, float)
+    return Series(
+        observable=name,
+        coordinate=coordinate,
+        value=np.zeros(len(coordinate)),
+        sigma=1.0,
+        units=OBSERVABLES[name].units,
+        coordinate_units="m" if time is not None else "s",
+        time=time,
+    )
+
+
 def template(scene, observables, every: float, deposit_times=(), deposit_x=None) -> dict:
     """Series to synthesise: time series sampled every ``every`` seconds, deposit profiles at
     ``deposit_times`` on ``deposit_x`` [m] (default: the scene's deposit bins)."""
     duration = scene.n_frames * scene.system.stride * scene.dt
-    times = np.arange(every, duration + 1e-12, every)
+    times = np.arange(every, duration + 1e-3 * every, every)
     out = {}
     for name in observables:
         if name not in OBSERVABLES:
             raise ValueError(f"observable {name!r}: one of {', '.join(OBSERVABLES)}")
-        units = OBSERVABLES[name].units
-        if name == "deposit_height":
-            from jdem.observe import deposit_edges
-
-            edges = deposit_edges(scene)
-            x = 0.5 * (edges[1:] + edges[:-1]) if deposit_x is None else np.asarray(deposit_x)
-            for t in deposit_times:
-                out[f"deposit_height_t{t:.2f}"] = Series(
-                    observable=name,
-                    coordinate=x,
-                    value=np.zeros(len(x)),
-                    sigma=1.0,
-                    units=units,
-                    coordinate_units="m",
-                    time=float(t),
-                )
+        if name != "deposit_height":
+            out[name] = _blank(name, times)
             continue
-        out[name] = Series(
-            observable=name,
-            coordinate=times,
-            value=np.zeros(len(times)),
-            sigma=1.0,
-            units=units,
-            coordinate_units="s",
-        )
+        if deposit_x is None:
+            edges = observe.deposit_edges(scene)
+            deposit_x = 0.5 * (edges[1:] + edges[:-1])
+        for t in deposit_times:
+            out[f"deposit_height_t{t:.2f}"] = _blank(name, deposit_x, float(t))
     return out
 
 
