@@ -52,8 +52,7 @@ def _blank(name, coordinate, time=None) -> Series:
 def template(scene, observables, every: float, deposit_times=(), deposit_x=None) -> dict:
     """Series to synthesise: time series sampled every ``every`` seconds, deposit profiles at
     ``deposit_times`` on ``deposit_x`` [m] (default: the scene's deposit bins)."""
-    duration = scene.n_frames * scene.system.stride * scene.dt
-    times = np.arange(every, duration + 1e-3 * every, every)
+    times = np.arange(every, scene.config["duration"] + 1e-3 * every, every)
     out = {}
     for name in observables:
         if name not in OBSERVABLES:
