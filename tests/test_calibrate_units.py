@@ -142,6 +142,19 @@ class LinearProblem:
     def cost(self, seconds):
         return seconds
 
+    @property
+    def experiments(self):
+        """One 'experiment' of one packing whose prediction is the residual itself."""
+        return [_Identity()]
+
+
+class _Identity:
+    members = 1
+
+    @staticmethod
+    def residuals(member_predictions):
+        return np.mean(member_predictions, axis=0)
+
 
 @pytest.fixture
 def linear():
@@ -182,3 +195,24 @@ def test_cma_es_and_adam_approach_the_optimum(linear):
         problem, np.zeros(3), 1e9, lambda r: None
     )
     assert np.max(np.abs(theta - best)) < 2e-2
+
+
+def test_gauss_newton_covariance_of_a_linear_problem(linear):
+    """For r = A theta - b the central differences are exact: C_psi = D (A^T A)^-1 D with
+    D = d psi / d theta, and a coefficient the data do not see is reported as a flat direction."""
+    from jdem.calibrate import uncertainty
+
+    problem, a = linear
+    theta = np.array([0.3, -0.2, 0.5])
+    unc = uncertainty.estimate(problem, theta, step=0.1)
+    d = np.diag(problem.space.dpsi_dtheta(theta))
+    np.testing.assert_allclose(unc.covariance, d @ np.linalg.inv(a.T @ a) @ d, rtol=1e-8)
+    np.testing.assert_allclose(unc.sigma_psi, np.sqrt(np.diag(unc.covariance)), rtol=1e-12)
+    r = a @ theta - problem.b
+    assert unc.chi2 == pytest.approx(r @ r, rel=1e-12) and unc.dof == 12 - 3
+    blind = dataclasses.replace(problem, a=np.concatenate([a[:, :2], 1e-9 * a[:, 2:]], 1))
+    unc = uncertainty.estimate(blind, theta, step=0.1)
+    assert unc.identifiability[2] == "not identified" and unc.sigma_psi[2] > 1e3
+    assert "not identified" not in unc.identifiability[:2]
+    flattest = unc.eigenvectors[:, 0]  # eigh: ascending eigenvalues
+    assert abs(flattest[2]) > 0.99

@@ -88,10 +88,11 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
     jac = (ev.residuals[1 : 1 + p] - ev.residuals[1 + p :]).T / (2 * step) / dpsi[None]
     r = ev.residuals[0]
     fisher = jac.T @ jac
-    cov = np.linalg.pinv(fisher)
-    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    sigma = np.where(np.diag(fisher) > 0, sigma, np.inf)
     w, v = np.linalg.eigh(fisher)
+    # a direction the data do not see gets a huge variance, never a pseudo-inverse's zero
+    floor = 1e-30 * max(float(w.max()), 1e-300)
+    cov = (v / np.maximum(w, floor)) @ v.T
+    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))
     # the same differences, member by member: one Gauss-Newton step per packing
     psi, member_psi = problem.space.psi(theta), []
     for k in range(min(e.members for e in problem.experiments)):
