@@ -1,10 +1,11 @@
 """``jdem bench gradient``: what a gradient costs against a forward run and finite differences.
 
 On the seed scene (``sabo_dam_seed``, 570 particles) over a fixed simulated time (default 0.05 s:
-the collapsing water column pushes into the gravel block, nothing reaches the dam yet, so the
-capture observables would have zero derivatives), three observables that respond to every
-coefficient, as functions of theta = (eta_w, eta_g, s_E): the water front (98 % quantile of
-water x) and the mean gravel x at the end [m], and the mean water pressure over the frames [Pa]:
+the collapsing water column pushes into the gravel block, nothing reaches the dam yet), three
+capture profiles of the one definition (``jdem.observe.make_profiles_fn``, smooth), recorded per
+frame as a calibration loss records them, as functions of theta = (eta_w, eta_g, s_E): the water
+front [m], the mean deposit height [m] and the captured fraction [-] at the end (the last has
+zero derivatives until gravel reaches the dam line):
 
 - ``forward``: one jitted rollout (the cost unit);
 - ``jacfwd``: the full 3 x 3 Jacobian in forward mode (3 tangents carried through the scan);
@@ -28,7 +29,6 @@ Example (what docs/PERFORMANCE.md reports)::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import time
@@ -39,27 +39,38 @@ from jdem.bench.speed import _memory, _worker, machine, maxrss_mb, run_case
 
 MODES = ("forward", "jacfwd", "jacrev", "grad", "fd")
 PARAMETERS = ("eta_w", "eta_g", "s_E")
-OBSERVABLES = ("water_front", "mean_gravel_x", "mean_water_pressure")
+NAMES = tuple(f"water.{p}" for p in PARAMETERS)
+OBSERVABLES = ("water_front", "mean_deposit_height", "captured_fraction")
 
 
 def observables_fn(scene):
-    """theta (3,) -> the three observables (3,) over the scene's rollout (pure)."""
+    """theta (3,) -> the three observables (3,) over the scene's rollout (pure).
+
+    The observables are capture profiles of the one definition, ``jdem.observe.make_profiles_fn``
+    (smooth, width 1 mm), recorded per frame as the calibration records them: the water front
+    at the end [m], the mean deposit height over the flume at the end [m] (it moves as soon as
+    the water pushes the gravel), and the smooth captured fraction at the end [-].
+    """
     import jax.numpy as jnp
 
     import jdem
     from jdem import observe
+    from jdem.params import replace_leaves
 
-    kind = jnp.asarray(scene.kind)
-    ng = scene.system.n_gravel
-    rollout = jdem.make_rollout(scene.system, scene.n_frames)
+    profiles = observe.make_profiles_fn(
+        scene, width=1e-3, names=["water_front", "deposit_height", "captured_fraction"]
+    )
+    rollout = jdem.make_rollout(scene.system, scene.n_frames, record=lambda s, _: profiles(s))
 
     def observables(theta):
-        eta_w, eta_g, s_e = theta
-        water = dataclasses.replace(scene.params.water, eta_w=eta_w, eta_g=eta_g, s_E=s_e)
-        final, frames = rollout(scene.state, scene.params.replace(water=water))
-        x = final.position
+        params = replace_leaves(scene.params, dict(zip(NAMES, theta, strict=True)))
+        _, rec = rollout(scene.state, params)
         return jnp.stack(
-            [observe.water_front(x, kind), jnp.mean(x[:ng, 0]), jnp.mean(frames.pressure)]
+            [
+                rec["water_front"][-1],
+                jnp.mean(rec["deposit_height"][-1]),
+                rec["captured_fraction"][-1],
+            ]
         )
 
     return observables
