@@ -321,12 +321,12 @@ def _calibrate(args):
     spec = load_fit(args.fit)
     out = args.output or str(Path("runs") / (Path(args.fit).stem + ".h5"))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    if args.resume and not Path(out).is_file():
-        raise FitError(f"--resume: the fit file {out} does not exist (give it with -o)")
+    if (args.resume or args.report) and not Path(out).is_file():
+        raise FitError(f"the fit file {out} does not exist (give it with -o)")
     if args.trust:
         return _trust(spec, out)
     try:
-        results = run_fit(spec, out, resume=args.resume)
+        results = run_fit(spec, out, resume=args.resume, report_only=args.report)
     except KeyboardInterrupt as err:
         print(
             f"\njdem: interrupted; the iterations so far are in {out}; continue with "
@@ -400,6 +400,12 @@ def _add_calibration_commands(sub):
     p.add_argument("fit", help="fit specification (docs/CALIBRATION.md)")
     p.add_argument("-o", "--output", help="fit file (HDF5; default runs/FIT.h5)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted fit")
+    p.add_argument(
+        "--report",
+        action="store_true",
+        help="do not optimise: redo the uncertainty, profiles, JSON and figure at the last "
+        "iteration stored in the fit file",
+    )
     p.add_argument(
         "--trust",
         action="store_true",

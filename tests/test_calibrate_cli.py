@@ -95,15 +95,16 @@ def test_calibrate_fits_resumes_and_reports(folder, capsys):
     out = folder / "fit.h5"
     assert cli.main(["calibrate", str(folder / "fit.toml"), "-o", str(out)]) == 0
     with h5py.File(out) as f:
-        assert f.attrs["status"] == "complete" and len(f["history/loss"]) == 1
+        # iteration 0 (the start) and iteration 1
+        assert f.attrs["status"] == "complete" and len(f["history/loss"]) == 2
         first = f["history/values"][-1]
     # "interrupted" after one iteration: resume with a larger iteration limit continues
     (folder / "fit.toml").write_text(FIT.format(budget=1000, iterations=8))
     assert cli.main(["calibrate", str(folder / "fit.toml"), "-o", str(out), "--resume"]) == 0
     with h5py.File(out) as f:
         hist = f["history/iteration"][()]
-        assert hist[0] == 1 and len(hist) > 1 and np.all(np.diff(hist) == 1)
-        np.testing.assert_allclose(f["history/values"][0], first)
+        assert hist[0] == 0 and len(hist) > 2 and np.all(np.diff(hist) == 1)
+        np.testing.assert_allclose(f["history/values"][1], first)
         assert "profiles/column/water_front/fitted" in f
     result = json.loads(out.with_suffix(".json").read_text())
     p = result["parameters"]["water.s_E"]

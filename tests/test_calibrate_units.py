@@ -173,10 +173,10 @@ def test_levenberg_marquardt_reaches_the_least_squares_optimum(linear):
         problem, np.zeros(3), 1e9, log.append
     )
     np.testing.assert_allclose(theta, best, atol=1e-6)
-    assert len(log) <= 5  # a linear problem: one undamped step, then convergence
+    assert len(log) <= 6  # the start, then for a linear problem one step and convergence
     # resuming from the stored state continues, not restarts
     again = optimizers.LevenbergMarquardt(estimators.ForwardMode()).run(
-        problem, np.zeros(3), 1e9, log.append, state=log[0]["state"]
+        problem, np.zeros(3), 1e9, log.append, state=log[1]["state"]
     )
     np.testing.assert_allclose(again, best, atol=1e-6)
 
@@ -190,7 +190,8 @@ def test_cma_es_and_adam_approach_the_optimum(linear):
     )
     assert np.max(np.abs(theta - best)) < 1e-2
     # each generation is one batch of the default population 4 + floor(3 ln 3) = 7 candidates
-    assert log[-1]["cost"] == 7 * len(log) and log[-1]["runs"] == 7 * len(log)
+    # (generation 0, the start, costs nothing)
+    assert log[0]["cost"] == 0 and log[-1]["cost"] == 7 * (len(log) - 1)
     theta = optimizers.Adam(estimators.ForwardMode(), 0.1, max_iterations=300).run(
         problem, np.zeros(3), 1e9, lambda r: None
     )
@@ -203,13 +204,21 @@ def test_gauss_newton_covariance_of_a_linear_problem(linear):
     from jdem.calibrate import uncertainty
 
     problem, a = linear
-    theta = np.array([0.3, -0.2, 0.5])
+    theta = np.array([0.9, -0.2, 0.5])
     unc = uncertainty.estimate(problem, theta, step=0.1)
     d = np.diag(problem.space.dpsi_dtheta(theta))
-    np.testing.assert_allclose(unc.covariance, d @ np.linalg.inv(a.T @ a) @ d, rtol=1e-8)
-    np.testing.assert_allclose(unc.sigma_psi, np.sqrt(np.diag(unc.covariance)), rtol=1e-12)
+    exact = d @ np.linalg.inv(a.T @ a) @ d
+    np.testing.assert_allclose(unc.sigma_psi_data, np.sqrt(np.diag(exact)), rtol=1e-8)
     r = a @ theta - problem.b
     assert unc.chi2 == pytest.approx(r @ r, rel=1e-12) and unc.dof == 12 - 3
+    # away from the optimum the misfit is far above the data sigma: sigma scaled by the Birge ratio
+    birge = r @ r / 9
+    assert birge > 1
+    np.testing.assert_allclose(unc.covariance, exact * birge, rtol=1e-8)
+    np.testing.assert_allclose(unc.sigma_psi, unc.sigma_psi_data * np.sqrt(birge), rtol=1e-12)
+    at_edge = uncertainty.estimate(problem, np.array([6.0, 0.0, -6.0]), step=0.1)
+    assert at_edge.identifiability[0] == "at the upper bound"
+    assert at_edge.identifiability[2] == "at the lower bound"
     blind = dataclasses.replace(problem, a=np.concatenate([a[:, :2], 1e-9 * a[:, 2:]], 1))
     unc = uncertainty.estimate(blind, theta, step=0.1)
     assert unc.identifiability[2] == "not identified" and unc.sigma_psi[2] > 1e3

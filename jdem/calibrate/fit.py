@@ -33,7 +33,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from jdem import __version__
+from jdem import __version__, interrupts
 from jdem.calibrate import estimators, optimizers, uncertainty
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
@@ -239,14 +239,21 @@ def profiles_at(problem, theta, theta0) -> dict:
     return out
 
 
-def run_fit(spec, out, resume=False, log=print) -> dict:
+def run_fit(spec, out, resume=False, log=print, report_only=False) -> dict:
     """Run the fit ``spec`` to its budget, writing ``out`` (HDF5), ``.json`` and ``.png``.
 
-    Returns the results dict that is written to JSON.
+    Returns the results dict that is written to JSON. Ctrl-C / SIGTERM are deferred to the end
+    of the current iteration (:mod:`jdem.interrupts`): the fit file is then marked interrupted
+    and ``resume=True`` continues from it. ``report_only``: do not optimise; recompute the
+    uncertainty, profiles, JSON and figure at the last stored iteration of ``out``.
     """
+    with interrupts.deferred() as stop:
+        return _run_fit(spec, out, resume or report_only, log, stop, report_only)
+
+
+def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
     problem, details = build_problem(spec, log)
-    size = spec.space.size
-    opt = make_optimizer(spec.method, size)
+    opt = make_optimizer(spec.method, spec.space.size)
     theta0 = spec.space.theta0
     t0 = time.perf_counter()
     unit = problem.measure_unit(theta0)
@@ -254,9 +261,13 @@ def run_fit(spec, out, resume=False, log=print) -> dict:
         f"jdem: one forward run (all experiments, one packing) takes {unit:.3g} s; "
         f"compile {problem.compile_seconds:.1f} s"
     )
+    stop.check()
     fit_file = FitFile(out, spec, details, problem, resume=resume)
     state = fit_file.state() if resume else None
     if resume and state is None:
+        if report_only:
+            fit_file.close()
+            raise FitError(f"--report: {out} holds no iteration yet")
         log("jdem: no iteration stored yet; starting the fit from the beginning")
     names = spec.space.names
 
@@ -268,9 +279,13 @@ def run_fit(spec, out, resume=False, log=print) -> dict:
             f"jdem: {opt.name} iteration {rec['iteration']}: loss {rec['loss']:.5g}, {vals}; "
             f"cost {rec['cost']:.1f} forward runs{note}"
         )
+        stop.check()  # a safe point: this iteration is on disk
 
     try:
-        theta = opt.run(problem, theta0, spec.method["budget"], record, state)
+        if report_only:
+            theta = np.asarray(fit_file.history()["theta"][-1], float)
+        else:
+            theta = opt.run(problem, theta0, spec.method["budget"], record, state)
         unc = uncertainty.estimate(problem, theta, spec.method["uncertainty_step"])
         fit_file.write_group(
             "result",
@@ -278,6 +293,7 @@ def run_fit(spec, out, resume=False, log=print) -> dict:
                 "theta": theta,
                 "values": unc.values,
                 "sigma_log": unc.sigma_psi,
+                "sigma_log_data": unc.sigma_psi_data,
                 "covariance_log": unc.covariance,
                 "eigenvalues": unc.eigenvalues,
                 "eigenvectors": unc.eigenvectors,

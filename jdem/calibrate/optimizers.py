@@ -84,6 +84,29 @@ class LevenbergMarquardt:
         tally.add(est.cost, est.runs)
         if est.failed:
             raise RuntimeError(f"the start point failed: {est.failed}")
+        if state is None:  # iteration 0: the start, so that every curve begins there
+            rec = _record(
+                0,
+                theta,
+                est.loss,
+                tally,
+                problem,
+                accepted=True,
+                lam=lam,
+                rho=np.nan,
+                trial_loss=est.loss,
+                failed="",
+                step=0.0,
+            )
+            rec["state"] = {
+                "theta": theta,
+                "lam": lam,
+                "nu": nu,
+                "it": it,
+                "cost": tally.cost,
+                "runs": tally.runs,
+            }
+            log(rec)
         while it < self.max_iterations and tally.cost < budget:
             it += 1
             j, r = est.jacobian, est.residuals
@@ -222,6 +245,22 @@ class CMAES:
                 opts["popsize"] = self.popsize
             es = cma.CMAEvolutionStrategy(np.asarray(theta0, float), self.sigma0, opts)
             tally = Tally()
+            rec = _record(
+                0,
+                theta0,
+                np.nan,
+                tally,
+                problem,
+                best_theta=np.asarray(theta0, float),
+                sigma=self.sigma0,
+                failed="",
+            )
+            rec["state"] = {
+                "pickle": np.frombuffer(pickle.dumps(es), np.uint8),
+                "cost": 0.0,
+                "runs": 0,
+            }
+            log(rec)  # generation 0: the start, at no cost
         while es.countiter < self.max_iterations and tally.cost < budget and not es.stop():
             xs = np.asarray(es.ask())
             ev = problem.evaluate(xs)

@@ -11,6 +11,11 @@ psi = log(value):
   is *identified* when sigma_psi < 0.5 (known within a factor 1.6), *weakly* when
   sigma_psi < ln 10 (within a decade), else *not identified*; the flattest direction is
   reported (a flat direction is a result, not a failure);
+- a model that cannot fit the data within their sigma (reduced chi^2 > 1) gets its sigma
+  scaled by sqrt(reduced chi^2) (the Birge ratio): ``sigma_psi`` is that scaled value,
+  ``sigma_psi_data`` the one from the data sigma alone;
+- a value at an end of its box (:data:`AT_BOUND`) is reported as "at the lower / upper bound"
+  instead of identified: widen the box, or read it as a one-sided limit;
 - the spread over packings: for each member k a Gauss-Newton step from the fit with that
   member's own residuals and Jacobian, psi_k = psi* - (J_k^T J_k)^-1 J_k^T r_k; their standard
   deviation says how much one flume run (one packing) would move the fit.
@@ -25,6 +30,11 @@ import numpy as np
 IDENTIFIED, WEAK = 0.5, float(np.log(10.0))
 """sigma_psi thresholds: identified (factor 1.6), weakly identified (a decade)."""
 
+AT_BOUND = 0.02
+"""A fitted value within this fraction of its box (in u = sigmoid(theta)) of an end is "at the
+bound": the data want a value outside the box, and a Gauss-Newton sigma, which assumes an
+interior minimum, does not describe it."""
+
 
 @dataclasses.dataclass
 class Uncertainty:
@@ -33,6 +43,7 @@ class Uncertainty:
     names: tuple
     values: np.ndarray
     sigma_psi: np.ndarray
+    sigma_psi_data: np.ndarray
     covariance: np.ndarray
     eigenvalues: np.ndarray
     eigenvectors: np.ndarray
@@ -53,17 +64,30 @@ class Uncertainty:
                     float(self.values[i] * np.exp(-1.96 * self.sigma_psi[i])),
                     float(self.values[i] * np.exp(1.96 * self.sigma_psi[i])),
                 ],
+                "sigma_log_data": float(self.sigma_psi_data[i]),
                 "packing_spread_log": float(self.spread_psi[i]),
                 "identifiability": self.identifiability[i],
             }
         return out
 
 
-def classify(sigma_psi) -> list:
-    return [
-        "identified" if s < IDENTIFIED else "weakly identified" if s < WEAK else "not identified"
-        for s in sigma_psi
-    ]
+def classify(sigma_psi, u=None) -> list:
+    """Identifiability of each coefficient from sigma_psi and its place u in the box."""
+    out = []
+    for i, s in enumerate(sigma_psi):
+        if u is not None and u[i] < AT_BOUND:
+            out.append("at the lower bound")
+        elif u is not None and u[i] > 1 - AT_BOUND:
+            out.append("at the upper bound")
+        else:
+            out.append(
+                "identified"
+                if s < IDENTIFIED
+                else "weakly identified"
+                if s < WEAK
+                else "not identified"
+            )
+    return out
 
 
 def _member_residual(problem, members, b: int, k: int) -> np.ndarray:
@@ -86,13 +110,16 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
         raise RuntimeError(f"a run near the fit failed: {[f for f in ev.failed if f][0]}")
     dpsi = problem.space.dpsi_dtheta(theta)
     jac = (ev.residuals[1 : 1 + p] - ev.residuals[1 + p :]).T / (2 * step) / dpsi[None]
-    r = ev.residuals[0]
     fisher = jac.T @ jac
     w, v = np.linalg.eigh(fisher)
     # a direction the data do not see gets a huge variance, never a pseudo-inverse's zero
     floor = 1e-30 * max(float(w.max()), 1e-300)
     cov = (v / np.maximum(w, floor)) @ v.T
-    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    sigma_data = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    r = ev.residuals[0]
+    dof = max(len(r) - p, 1)
+    birge = max(1.0, float(r @ r) / dof)
+    sigma = sigma_data * np.sqrt(birge)
     # the same differences, member by member: one Gauss-Newton step per packing
     psi, member_psi = problem.space.psi(theta), []
     for k in range(min(e.members for e in problem.experiments)):
@@ -107,13 +134,14 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
         names=problem.space.names,
         values=problem.space.values(theta),
         sigma_psi=sigma,
-        covariance=cov,
+        sigma_psi_data=sigma_data,
+        covariance=cov * birge,
         eigenvalues=w,
         eigenvectors=v,
-        identifiability=classify(sigma),
+        identifiability=classify(sigma, 1.0 / (1.0 + np.exp(-theta))),
         member_values=member_values,
         spread_psi=member_psi.std(axis=0, ddof=1) if len(member_psi) > 1 else np.zeros(p),
         chi2=float(r @ r),
-        dof=max(len(r) - p, 1),
+        dof=dof,
         cost=problem.cost(ev.seconds),
     )
