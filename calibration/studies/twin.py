@@ -107,7 +107,15 @@ def curves(out: Path, truth: dict):
         names = json.loads(f.attrs["names"])
         cost = f["history/cost"][()]
         values = f["history/values"][()]
-    err = np.abs(np.log(values / np.asarray([truth[n] for n in names])[None]))
+        iteration = f["history/iteration"][()]
+        spec = f.attrs["spec"]
+    true = np.asarray([truth[n] for n in names])[None]
+    if int(iteration[0]) != 0:  # a fit file from before iteration 0 was logged: the start
+        from jdem.calibrate.spec import parse_fit
+
+        start = np.asarray([[c.start for c in parse_fit(spec).space.coefficients]])
+        values, cost = np.concatenate([start, values]), np.concatenate([[0.0], cost])
+    err = np.abs(np.log(values / true))
     return names, cost, err
 
 
