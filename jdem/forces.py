@@ -2,10 +2,16 @@
 
 Only the terms in ``system.terms`` are traced, so a gravel-only scene has no
 water code in its jaxpr and a water-only scene no rotation or contact history.
-Pairs come from the half, size-aware rows of :mod:`jdem.neighbors`: each pair is
-evaluated once, its force added to the row particle and subtracted from the partner
-by a segment sum (exact antisymmetry). Pillars are looked up in a candidate grid
+Pairs come from the flat pair lists of :mod:`jdem.neighbors` (each pair once, in row
+order): a pair's force is computed once, added to its row particle and subtracted from
+its partner, and the partner sums of every list go through one segment sum (exact
+antisymmetry, one scatter per step). Pillars are looked up in a candidate grid
 (:func:`jdem.geometry.pillar_grid`), not tested densely.
+
+XLA:CPU fuses a producer into each of its consumers, so a per-pair force consumed by a
+sum and a scatter, three components each, would be computed many times over; the
+assembly therefore *stages* (materialises) the gathered inputs and the per-pair results
+(:func:`stage`) before they are consumed.
 """
 
 from __future__ import annotations
@@ -13,7 +19,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jdem import neighbors
 from jdem.contact import drag, gravel, water
 from jdem.geometry import cross, pillar_distance, pillar_grid, plane_distance, safe_norm
 from jdem.pytree import pytree_dataclass
@@ -53,6 +58,24 @@ class Forces:
     pressure: jax.Array
 
 
+def _times_one(a):
+    return a if a.dtype == jnp.bool_ else a * jnp.ones((), a.dtype)
+
+
+def stage(gate, *arrays):
+    """``arrays`` unchanged, but materialised: the values leave a ``lax.cond``.
+
+    XLA cannot fuse across a conditional, so whatever consumes the staged arrays reads them
+    from memory instead of recomputing them inside its own fusion. ``gate`` is any traced
+    bool that XLA cannot fold (its value does not matter: both branches are the identity);
+    ``None`` stages nothing. Under ``vmap`` with a batched gate the cond becomes a select
+    of two equal values: correct, only without the staging.
+    """
+    if gate is None or not arrays:
+        return arrays
+    return jax.lax.cond(gate, lambda a: a, lambda a: jax.tree_util.tree_map(_times_one, a), arrays)
+
+
 def pair_geometry(x_i, x_j, valid):
     """Centre distance d [m] and unit normal n from j to i for gathered pairs."""
     dx = x_i - x_j
@@ -66,9 +89,17 @@ def _dot(a, b):
     return jnp.sum(a * b, -1)
 
 
-def _gather(rows_idx, pad):
-    valid = rows_idx < pad
-    return jnp.where(valid, rows_idx, 0), valid
+DROPPED = 1 << 30
+"""Segment index of padding pairs: out of range of every sum, so a segment sum drops it."""
+
+
+def _flat(nbrs, name, pad):
+    """Row and partner indices of list ``name``'s pairs for gathers (padding: 0), validity,
+    the same indices for segment sums (padding: :data:`DROPPED`) and the history slots."""
+    i, j, slot = nbrs[name].pairs
+    valid = j < pad
+    i_sum, j_sum = (jnp.where(valid, k, DROPPED) for k in (i, j))
+    return jnp.where(valid, i, 0), jnp.where(valid, j, 0), valid, i_sum, j_sum, slot
 
 
 def gravel_contact(
@@ -76,7 +107,7 @@ def gravel_contact(
 ):
     """Force on i, torques on i and on its partner j, and the new history of a contact set.
 
-    Shapes broadcast over (rows, slots); ``n`` points from the partner to i; ``r_j`` is None
+    Shapes broadcast over leading axes; ``n`` points from the partner to i; ``r_j`` is None
     for a fixed wall (no partner torque). ``history`` is (tangential displacement, rolling
     angle), either None when its term is absent. Everything is zero out of contact.
     """
@@ -125,21 +156,67 @@ def _store_history(new_history, key, xi_theta, system):
         new_history[key + ROLL_SUFFIX] = theta
 
 
-def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
-    """Gravel-gravel forces (ng, 3) and torques (ng, 3) or None, and the new pair history."""
+def _slot_gather(rows, slot):
+    """Per-pair values of a per-slot array (n, C, 3), zero for padding pairs."""
+    if rows is None:
+        return None
+    return rows.reshape(-1, rows.shape[-1]).at[slot].get(mode="fill", fill_value=0.0)
+
+
+def _slot_scatter(values, slot, like):
+    """The per-slot array (n, C, 3) of per-pair ``values``, zero in unlisted slots."""
+    if values is None:
+        return None
+    flat = jnp.zeros((like.shape[0] * like.shape[1], like.shape[2]), values.dtype)
+    return flat.at[slot].set(values, mode="drop").reshape(like.shape)
+
+
+class _Sums:
+    """Per-pair contributions to particle sums, collected for one segment sum.
+
+    ``add(values, idx)``: values (P, k) summed onto particles ``idx`` (P,), global indices
+    (out of range: dropped). ``total(n)`` (n, k).
+    """
+
+    def __init__(self, width):
+        self.width, self.values, self.idx = width, [], []
+
+    def add(self, values, idx):
+        pad = self.width - values.shape[-1]
+        self.values.append(jnp.pad(values, ((0, 0), (0, pad))) if pad else values)
+        self.idx.append(idx)
+
+    def total(self, n, dtype):
+        if not self.values:
+            return jnp.zeros((n, self.width), dtype)
+        return jax.ops.segment_sum(
+            jnp.concatenate(self.values), jnp.concatenate(self.idx), num_segments=n
+        )
+
+
+def _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate=None, sums=None):
+    """Gravel-gravel pair forces. With ``sums`` (a :class:`_Sums` over all particles) the
+    forces and torques on both partners are added to it and (None, None, history) returned;
+    otherwise (force (ng, 3), torque (ng, 3) or None, history)."""
     ng = system.n_gravel
-    idx, valid = _gather(neighbors.rows(nbrs, "gg"), ng)
+    ii, jj, valid, i_raw, j_raw, slot = _flat(nbrs, "gg", ng)
     r, m = p.radius[:ng], p.mass[:ng]
-    d, n, ok = pair_geometry(x[:ng, None], x[idx], valid)
-    r_i, r_j = r[:, None], r[idx]
+    xi_hist = _history_of(history, "gg")
+    hist_in = tuple(_slot_gather(h, slot) for h in xi_hist)
+    gathered = (x[ii], x[jj], v[ii], v[jj], r[ii], r[jj], m[ii], m[jj])
+    if w is not None:
+        gathered += (w[ii], w[jj])
+    x_i, x_j, v_i, v_j, r_i, r_j, m_i, m_j, *ws = stage(gate, *gathered)
+    d, n, ok = pair_geometry(x_i, x_j, valid)
     q = r_i + r_j - d
     touching = ok & (q > 0)
-    v_rel = v[:ng, None] - v[idx]
+    v_rel = v_i - v_j
     omega_rel = None
-    if w is not None:
-        v_rel = v_rel - cross(r_i[..., None] * w[:, None] + r_j[..., None] * w[idx], n)
-        omega_rel = w[:, None] - w[idx]
-    m_eff = m[:, None] * m[idx] / (m[:, None] + m[idx])
+    if ws:
+        w_i, w_j = ws
+        v_rel = v_rel - cross(r_i[..., None] * w_i + r_j[..., None] * w_j, n)
+        omega_rel = w_i - w_j
+    m_eff = m_i * m_j / (m_i + m_j)
     r_eff = r_i * r_j / (r_i + r_j)
     f, t_i, t_j, hist = gravel_contact(
         n,
@@ -151,15 +228,35 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system):
         r_eff,
         r_i,
         r_j,
-        _history_of(history, "gg"),
+        hist_in,
         params.contact[GRAVEL_GRAVEL],
         system,
         params.dt,
     )
+    hist = tuple(
+        None if new is None else _slot_scatter(new, slot, old)
+        for new, old in zip(hist, xi_hist, strict=True)
+    )
     if t_i is None:
-        return f.sum(1) - _scatter(f, idx, ng), None, hist
-    on_partner = _scatter(jnp.concatenate([-f, t_j], -1), idx, ng)  # one pass for both
-    return f.sum(1) + on_partner[:, :3], t_i.sum(1) + on_partner[:, 3:], hist
+        (f,) = stage(gate, f)
+        if sums is not None:
+            sums.add(f, i_raw)
+            sums.add(-f, j_raw)
+            return None, None, hist
+        return _sum_onto(f, i_raw, ng) - _sum_onto(f, j_raw, ng), None, hist
+    f, t_i, t_j = stage(gate, f, t_i, t_j)
+    on_i = jnp.concatenate([f, t_i], -1)
+    on_j = jnp.concatenate([-f, t_j], -1)
+    if sums is not None:
+        sums.add(on_i, i_raw)
+        sums.add(on_j, j_raw)
+        return None, None, hist
+    total = _sum_onto(on_i, i_raw, ng) + _sum_onto(on_j, j_raw, ng)
+    return total[:, :3], total[:, 3:], hist
+
+
+def _sum_onto(values, idx, n):
+    return jax.ops.segment_sum(values, idx, num_segments=n)
 
 
 def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
@@ -181,18 +278,20 @@ def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
     return f, torque, hist
 
 
-def _water_pairs(x, v, p, nbrs, system):
-    """Overlap, sections and kinematics of water-water pairs (rows: water)."""
+def _water_pairs(x, v, p, nbrs, system, gate=None):
+    """Overlap, sections and kinematics of water-water pairs (flat list, water indices)."""
     ng, nw = system.n_gravel, system.n_water
-    idx, valid = _gather(neighbors.rows(nbrs, "ww"), nw)
+    ii, jj, valid, i_raw, j_raw, _ = _flat(nbrs, "ww", nw)
     xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
-    d, n, ok = pair_geometry(xw[:, None], xw[idx], valid)
-    q, a_i, a_j = water.pair_section(d, rw[:, None], rw[idx])
+    x_i, x_j, v_i, v_j, r_i, r_j = stage(gate, xw[ii], xw[jj], vw[ii], vw[jj], rw[ii], rw[jj])
+    d, n, ok = pair_geometry(x_i, x_j, valid)
+    q, a_i, a_j = water.pair_section(d, r_i, r_j)
     touching = ok & (q > 0)
     q, a_i, a_j = (jnp.where(touching, t, 0.0) for t in (q, a_i, a_j))
-    vn = _dot(vw[:, None] - vw[idx], n)
-    r_bar = 0.5 * (rw[:, None] + rw[idx])
-    return idx, n, q, a_i, a_j, touching, vn, r_bar
+    vn = _dot(v_i - v_j, n)
+    r_bar = 0.5 * (r_i + r_j)
+    n, q, a_i, a_j, vn, r_bar, touching = stage(gate, n, q, a_i, a_j, vn, r_bar, touching)
+    return (ii, jj, i_raw, j_raw), n, q, a_i, a_j, touching, vn, r_bar
 
 
 def _water_fixed(gap, n, v, r):
@@ -200,18 +299,19 @@ def _water_fixed(gap, n, v, r):
     return q, a, _dot(v[:, None], n)
 
 
-def _water_gravel_drag(x, v, p, nbrs, params, system):
-    """Drag on water rows from gravel partners, and its reaction on gravel [N]."""
+def _water_gravel_drag(x, v, p, nbrs, params, system, gate=None):
+    """Drag on water from gravel partners per pair (P, 3), with (water, gravel) raw indices."""
     ng = system.n_gravel
-    idx, valid = _gather(neighbors.rows(nbrs, "wg"), ng)
+    ii, jj, valid, i_raw, j_raw, _ = _flat(nbrs, "wg", ng)
     xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
-    d, n, ok = pair_geometry(xw[:, None], x[idx], valid)
-    r_g = p.radius[idx]
-    touching = ok & (rw[:, None] + r_g - d > 0)
-    u_n = _dot(vw[:, None] - v[idx], n)
+    x_i, x_g, v_i, v_g, r_i, r_g = stage(gate, xw[ii], x[jj], vw[ii], v[jj], rw[ii], p.radius[jj])
+    d, n, ok = pair_geometry(x_i, x_g, valid)
+    touching = ok & (r_i + r_g - d > 0)
+    u_n = _dot(v_i - v_g, n)
     wp = params.water
-    f = drag.drag_force(wp.eta_g, wp.rho_w, 0.5 * (rw[:, None] + r_g), u_n, touching)[..., None] * n
-    return f.sum(1), -_scatter(f, idx, ng)
+    f = drag.drag_force(wp.eta_g, wp.rho_w, 0.5 * (r_i + r_g), u_n, touching)[..., None] * n
+    (f,) = stage(gate, f)
+    return f, i_raw, j_raw
 
 
 def pillar_grids(system: System) -> dict:
@@ -241,13 +341,19 @@ def _onto_pillars(f, cand, k):
 
 
 def make_force_fn(system: System):
-    """Return ``force_fn(x, v, omega, history, nbrs, particles, params) -> Forces``."""
+    """Return ``force_fn(x, v, omega, history, nbrs, particles, params, gate=None) -> Forces``.
+
+    ``gate``: a traced bool for :func:`stage` (default: one made from ``x``); the step
+    passes one that is shared by the members of an ensemble.
+    """
     ng, nw = system.n_gravel, system.n_water
     planes, pillars = system.planes, system.pillars
     grids = pillar_grids(system)
 
-    def force_fn(x, v, w, history, nbrs, p, params) -> Forces:
+    def force_fn(x, v, w, history, nbrs, p, params, gate=None) -> Forces:
         dtype = x.dtype
+        if gate is None:
+            gate = x[0, 0] == x[0, 0]
         f_gravel = jnp.zeros((ng, 3), dtype)
         f_water = jnp.zeros((nw, 3), dtype)
         torque = jnp.zeros((ng, 3), dtype) if system.has(ROTATION) else None
@@ -255,13 +361,13 @@ def make_force_fn(system: System):
         pillar_force = jnp.zeros((len(pillars), 3), dtype)
         new_history = {}
         pressure = jnp.zeros((nw,), dtype)
+        sums = _Sums(6 if torque is not None else 3)
 
         def add_torque(t, extra):
             return t if extra is None or t is None else t + extra
 
         if system.has(GRAVEL_GRAVEL):
-            f, t, hist = _gravel_pairs(x, v, w, p, history, nbrs, params, system)
-            f_gravel, torque = f_gravel + f, add_torque(torque, t)
+            _, _, hist = _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate, sums)
             _store_history(new_history, "gg", hist, system)
         fixed = []
         if system.has(GRAVEL_WALL):
@@ -281,45 +387,46 @@ def make_force_fn(system: System):
             _store_history(new_history, key, hist, system)
 
         if nw:
-            f_water, f_reaction, pressure, wall_w, pillar_w = _water_forces(
-                x, v, p, nbrs, params, system, grids
+            f_water, pressure, wall_w, pillar_w = _water_forces(
+                x, v, p, nbrs, params, system, grids, gate, sums
             )
-            f_gravel = f_gravel + f_reaction
             wall_force = wall_force + wall_w
             pillar_force = pillar_force + pillar_w
 
-        return Forces(
-            jnp.concatenate([f_gravel, f_water]),
-            torque,
-            new_history,
-            wall_force,
-            pillar_force,
-            pressure,
-        )
+        force = jnp.concatenate([f_gravel, f_water])
+        if sums.values:
+            on = sums.total(system.n, dtype)
+            force = force + on[:, :3]
+            if torque is not None:
+                torque = torque + on[:ng, 3:]
+        return Forces(force, torque, new_history, wall_force, pillar_force, pressure)
 
     return force_fn
 
 
-def _water_forces(x, v, p, nbrs, params, system, grids):
+def _water_forces(x, v, p, nbrs, params, system, grids, gate=None, sums=None):
     """Water terms: two-pass pressure model, walls, pillars and drag (MODEL.md §3-5).
 
-    Returns force on water (nw, 3), reaction on gravel (ng, 3), pressure (nw,),
-    force on planes (P, 3) and on pillars (K, 3) [N, Pa].
+    Pair forces go into ``sums`` (global particle indices). Returns the fixed-wall force on
+    water (nw, 3), pressure (nw,), force on planes (P, 3) and on pillars (K, 3) [N, Pa].
     """
     ng, nw = system.n_gravel, system.n_water
     wp = params.water
     dtype = x.dtype
     xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
     f_water = jnp.zeros((nw, 3), dtype)
-    f_reaction = jnp.zeros((ng, 3), dtype)
     wall_force = jnp.zeros((len(system.planes), 3), dtype)
     pillar_force = jnp.zeros((len(system.pillars), 3), dtype)
 
     # Pass 1: volume loss over every pressure contact (eq 5), then pressure (eq 4).
     volume_loss = jnp.zeros((nw,), dtype)
     if system.has(WATER_WATER):
-        idx, n_ww, q, a_i, a_j, touching, vn, r_bar = _water_pairs(x, v, p, nbrs, system)
-        volume_loss = volume_loss + jnp.sum(a_i * q, 1) + _scatter(a_j * q, idx, nw)
+        (ii, jj, i_raw, j_raw), n_ww, q, a_i, a_j, touching, vn, r_bar = _water_pairs(
+            x, v, p, nbrs, system, gate
+        )
+        volume_loss = volume_loss + jax.ops.segment_sum(
+            jnp.concatenate([a_i * q, a_j * q]), jnp.concatenate([i_raw, j_raw]), num_segments=nw
+        )
     fixed = []
     if system.has(WATER_WALL):
         fixed.append((None, *plane_distance(xw, system.planes)))
@@ -332,10 +439,12 @@ def _water_forces(x, v, p, nbrs, params, system, grids):
 
     # Pass 2: pair forces (eq 1) and normal damping (second eq 6).
     if system.has(WATER_WATER):
-        mag = water.pair_pressure_force(a_i, a_j, pressure[:, None], pressure[idx])
+        p_i, p_j = stage(gate, pressure[ii], pressure[jj])
+        mag = water.pair_pressure_force(a_i, a_j, p_i, p_j)
         mag = mag + water.damping_force(wp.eta_w, r_bar, vn, touching)
-        f = mag[..., None] * n_ww
-        f_water = f_water + f.sum(1) - _scatter(f, idx, nw)
+        (f,) = stage(gate, mag[..., None] * n_ww)
+        sums.add(f, ng + i_raw)
+        sums.add(-f, ng + j_raw)
     impermeable, _ = _pillar_subset(system, "impermeable")
     for cand, n, q_f, a_f, vn_f in fixed:
         mag = a_f * pressure[:, None] + water.damping_force(wp.eta_w, rw[:, None], vn_f, q_f > 0)
@@ -361,6 +470,7 @@ def _water_forces(x, v, p, nbrs, params, system, grids):
         )
 
     if system.has(WATER_GRAVEL):
-        f, reaction = _water_gravel_drag(x, v, p, nbrs, params, system)
-        f_water, f_reaction = f_water + f, f_reaction + reaction
-    return f_water, f_reaction, pressure, wall_force, pillar_force
+        f, i_raw, j_raw = _water_gravel_drag(x, v, p, nbrs, params, system, gate)
+        sums.add(f, ng + i_raw)
+        sums.add(-f, j_raw)
+    return f_water, pressure, wall_force, pillar_force

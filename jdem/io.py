@@ -164,6 +164,7 @@ class RunWriter:
             nb = cl.candidates
             sub.create_dataset("idx", data=np.asarray(nb.idx))
             sub.create_dataset("pairs", data=np.asarray(cl.idx))
+            sub.create_dataset("flat_pairs", data=np.asarray(cl.pairs))
             sub.create_dataset("reference_position", data=np.asarray(nb.reference_position))
             sub.attrs["cell_list_capacity"] = (
                 -1 if nb.cell_list_capacity is None else int(nb.cell_list_capacity)
@@ -241,7 +242,8 @@ def read_restart(path, scene) -> tuple[State, int]:
                 cell_list_capacity=None if cap < 0 else cap,
             )
             pairs = jnp.asarray(sub["pairs"][()], jnp.int32)
-            nbrs[name] = neighbors.ContactList(candidates, pairs, jnp.asarray(False))
+            flat = jnp.asarray(sub["flat_pairs"][()], jnp.int32)
+            nbrs[name] = neighbors.ContactList(candidates, pairs, jnp.asarray(False), flat)
         state = state.replace(
             position=arr("position"),
             velocity=arr("velocity"),

@@ -10,8 +10,11 @@ partners). Each is a :class:`ContactList`:
 - ``idx``: at each rebuild of the candidates, the pairs that can come into contact before
   the next rebuild are kept, d < r_i + r_j + skin (LAMMPS's size-aware lists), each pair
   once (partner j > i in "gg" and "ww"; "wg" holds each water-gravel pair once anyway),
-  compacted into rows of a fixed width. Forces are evaluated on these rows; the partner's
-  reaction is a segment sum, so each pair is computed once and is exactly antisymmetric.
+  compacted into rows of a fixed width (the contact history lives in these slots);
+- ``pairs``: the same pairs as one flat list (row, partner, slot), in row order, padded to a
+  fixed length. Forces are evaluated on this list, so the work per step follows the number of
+  pairs, not rows x the fullest row; each pair's force goes to its row particle and, negated,
+  to its partner by segment sums, so each pair is computed once and is exactly antisymmetric.
 
 Row entries equal to the list's pad value are empty slots. A row that would need more slots
 than allocated sets ``overflow`` (sticky until the lists are reallocated); the runner then
@@ -38,12 +41,15 @@ class ContactList:
     """A jax-md candidate list and the pair rows derived from it at its last rebuild.
 
     candidates: jax-md NeighborList; idx (n_rows, C) int32 partner indices (pad = empty);
-    overflow: bool, a derivation needed more than C slots in some row.
+    overflow: bool, a derivation needed more than C slots in some row or more than P pairs;
+    pairs (3, P) int32: row index, partner index and slot (row * C + column of ``idx``) of
+    each listed pair, in row order; padding entries hold (n_rows, pad value, n_rows * C).
     """
 
     candidates: partition.NeighborList
     idx: jax.Array
     overflow: jax.Array
+    pairs: jax.Array
 
 
 def _pad(system: System) -> float:
@@ -118,6 +124,30 @@ def derive_pairs(name, cand_idx, position, radius, width: int, system: System):
     return kept.astype(jnp.int32), jnp.any(jnp.sum(keep, 1) > width)
 
 
+def flat_pairs(idx, capacity: int, pad: int):
+    """The pairs of rows ``idx`` (n_rows, C) as one list (3, capacity), and an overflow flag.
+
+    Entries are (row, partner, slot = row * C + column) in row order; unused entries hold
+    (n_rows, pad, n_rows * C), indices that a segment sum drops and a gather fills.
+    """
+    n_rows, width = idx.shape
+    flat = idx.reshape(-1)
+    listed = flat < pad
+    (slot,) = jnp.nonzero(listed, size=capacity, fill_value=n_rows * width)
+    used = slot < n_rows * width
+    partner = jnp.where(used, flat[jnp.minimum(slot, n_rows * width - 1)], pad)
+    pairs = jnp.stack([slot // width, partner, slot]).astype(jnp.int32)
+    return pairs, jnp.sum(listed) > capacity
+
+
+def _flat_capacity(count: int, n_rows: int, width: int, system: System) -> int:
+    """Length of a flat pair list: capacity_multiplier x ``count`` pairs, at least
+    min_capacity / 4 per row (a list that starts empty fills later), at most every slot."""
+    floor = n_rows * max(1, system.min_capacity // 4)
+    want = max(math.ceil(system.capacity_multiplier * count), floor)
+    return max(1, min(want, n_rows * width))
+
+
 def rows(lists, name: str):
     """Pair rows of list ``name``: (n_rows, capacity) partner indices into that species."""
     return lists[name].idx
@@ -164,11 +194,15 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
     Candidate rows get capacity_multiplier x the fullest row, at least ``system.min_capacity``
     slots; pair rows capacity_multiplier x their fullest row, at least half of that: a list
     that starts empty (water above the gravel) must still hold the contacts that come later.
-    ``min_widths`` {name: (candidate slots, pair slots)} raises them (see :func:`grown`).
+    The flat pair list gets capacity_multiplier x the pairs (see :func:`_flat_capacity`).
+    ``min_widths`` {name: (candidate slots, pair slots[, flat pairs])} raises them
+    (see :func:`grown`).
     """
     out = {}
     for name in system.lists:
-        want_c, want_p = (min_widths or {}).get(name, (system.min_capacity, 0))
+        want_c, want_p, want_f = (
+            tuple((min_widths or {}).get(name, (system.min_capacity, 0))) + (0,)
+        )[:3]
         x = species_positions(name, position, system)
         nb = fns[name].allocate(x)
         if nb.idx.shape[1] < want_c:
@@ -178,14 +212,20 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
         _, keep = _pair_mask(name, nb.idx, position, radius, system)
         width = max(_pair_width(int(jnp.max(jnp.sum(keep, 1), initial=0)), system), want_p)
         idx, _ = derive_pairs(name, nb.idx, position, radius, width, system)
-        out[name] = ContactList(nb, idx, jnp.asarray(False))
+        pad = pad_value(name, system)
+        count = int(jnp.sum(idx < pad))
+        flat = max(_flat_capacity(count, idx.shape[0], width, system), want_f)
+        pairs, _ = flat_pairs(idx, min(flat, idx.size), pad)
+        out[name] = ContactList(nb, idx, jnp.asarray(False), pairs)
     return out
 
 
 def grown(lists: dict, factor: int = 2, extra: int = 0) -> dict:
-    """Row widths ``factor`` x the current ones + ``extra``, for :func:`allocate`."""
+    """Widths ``factor`` x the current ones + ``extra`` slots per row, for :func:`allocate`."""
+    rows_of = {name: int(cl.idx.shape[-2]) for name, cl in lists.items()}
     return {
-        name: (factor * c + extra, factor * p + extra) for name, (c, p) in capacities(lists).items()
+        name: (factor * c + extra, factor * p + extra, factor * f + extra * rows_of[name])
+        for name, (c, p, f) in sizes(lists).items()
     }
 
 
@@ -212,7 +252,8 @@ def rebuild(lists: dict, position, radius, system: System) -> dict:
     for name, cl in force_rebuild(lists).items():
         cand = cl.candidates.update(species_positions(name, position, system))
         idx, over = derive_pairs(name, cand.idx, position, radius, cl.idx.shape[1], system)
-        out[name] = ContactList(cand, idx, cl.overflow | over)
+        pairs, too_many = flat_pairs(idx, cl.pairs.shape[1], pad_value(name, system))
+        out[name] = ContactList(cand, idx, cl.overflow | over | too_many, pairs)
     return out
 
 
@@ -253,6 +294,13 @@ def capacities(lists: dict) -> dict:
     return {
         name: (int(cl.candidates.idx.shape[-1]), int(cl.idx.shape[-1]))
         for name, cl in lists.items()
+    }
+
+
+def sizes(lists: dict) -> dict:
+    """Every allocation of each list: (candidate slots, pair slots, flat pairs)."""
+    return {
+        name: (*capacities({name: cl})[name], int(cl.pairs.shape[-1])) for name, cl in lists.items()
     }
 
 
@@ -297,9 +345,11 @@ def widen(lists_old: dict, lists_wide: dict, history: dict, system: System):
             reference_position=old.candidates.reference_position,
             max_occupancy=c_width,
         )
-        out[name] = ContactList(
-            cand, _pad_columns(old.idx, p_width, pad_value(name, system)), jnp.asarray(False)
-        )
+        pad = pad_value(name, system)
+        idx = _pad_columns(old.idx, p_width, pad)
+        flat = min(max(wide.pairs.shape[1], old.pairs.shape[1]), idx.shape[0] * p_width)
+        pairs, _ = flat_pairs(idx, flat, pad)
+        out[name] = ContactList(cand, idx, jnp.asarray(False), pairs)
         if name == "gg":
             for key in [k for k in hist if k.startswith("gg")]:
                 hist[key] = _pad_columns(hist[key], p_width, 0.0)
