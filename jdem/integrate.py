@@ -70,6 +70,15 @@ def _update_lists(nbrs, history, x, radius, system: System, axis_name=None):
     return jax.lax.cond(stale, rebuild, lambda args: args, (nbrs, history))
 
 
+def _gate(state: State, axis_name=None):
+    """A traced bool for :func:`jdem.forces.stage`, shared by the members of an ensemble
+    (reduced over ``axis_name``) so that staging survives ``vmap``."""
+    gate = state.step >= 0
+    if axis_name is not None:
+        gate = jax.lax.psum(gate.astype(jnp.int32), axis_name) > 0
+    return gate
+
+
 def _health(state: State, position, velocity, system: System):
     """Record the first step with a non-finite or escaped particle, or a list overflow.
 
@@ -109,7 +118,7 @@ def make_step(system: System, axis_name=None):
             inv_i = 1.0 / p.inertia[:, None]
             w_half = state.omega + 0.5 * dt * state.torque * inv_i
         nbrs, history = _update_lists(state.nbrs, state.history, x, p.radius, system, axis_name)
-        out = force_fn(x, v_half, w_half, history, nbrs, p, params)
+        out = force_fn(x, v_half, w_half, history, nbrs, p, params, _gate(state, axis_name))
         force = out.force + p.mass[:, None] * params.gravity
         v = v_half + 0.5 * dt * force * inv_m
         w = w_half + 0.5 * dt * out.torque * inv_i if rotation else None

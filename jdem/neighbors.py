@@ -124,6 +124,77 @@ def derive_pairs(name, cand_idx, position, radius, width: int, system: System):
     return kept.astype(jnp.int32), jnp.any(jnp.sum(keep, 1) > width)
 
 
+WORD = 32
+"""Bits per word of the packed row masks of :func:`select_columns`."""
+
+
+def _exclusive_prefix(counts):
+    """Exclusive prefix sums along the last axis, and the totals; unrolled (short axes:
+    cheaper on XLA:CPU than ``jnp.cumsum``, which lowers to a scan of several kernels)."""
+    total = jnp.zeros(counts.shape[:-1], counts.dtype)
+    out = []
+    for k in range(counts.shape[-1]):
+        out.append(total)
+        total = total + counts[..., k]
+    return jnp.stack(out, -1), total
+
+
+def _select_in_word(word, rank):
+    """Bit position of the ``rank``-th (0-based) set bit of uint32 ``word`` (binary search)."""
+    pos = jnp.zeros(word.shape, jnp.int32)
+    for half in (16, 8, 4, 2, 1):
+        low = jax.lax.population_count(word & jnp.uint32((1 << half) - 1)).astype(jnp.int32)
+        up = rank >= low
+        rank = jnp.where(up, rank - low, rank)
+        word = jnp.where(up, word >> half, word)
+        pos = pos + jnp.where(up, half, 0)
+    return pos
+
+
+def select_columns(mask, width: int):
+    """The first ``width`` True columns of each row of ``mask`` (n, m), in column order.
+
+    Returns columns (n, width) int32 (m where a row has fewer) and the count per row. The
+    rows are packed into 32-bit words and each output slot finds its bit by population
+    counts: no sort, scan or scatter (each of which costs XLA:CPU far more here).
+    """
+    n, m = mask.shape
+    words_per_row = -(-m // WORD)
+    bits = jnp.pad(mask, ((0, 0), (0, words_per_row * WORD - m))).reshape(n, words_per_row, WORD)
+    shifts = jnp.arange(WORD, dtype=jnp.uint32)
+    words = jnp.sum(bits.astype(jnp.uint32) << shifts, -1, dtype=jnp.uint32)
+    counts = jax.lax.population_count(words).astype(jnp.int32)
+    before, count = _exclusive_prefix(counts)
+    rank = jnp.arange(width, dtype=jnp.int32)[None, :]
+    # the word holding each slot's bit: the number of words that end at or before the rank
+    ends = before + counts
+    w = jnp.sum(ends[:, None, :] <= rank[..., None], -1).astype(jnp.int32)
+    w = jnp.minimum(w, words_per_row - 1)
+    word = jnp.take_along_axis(words, w, 1)
+    bit = _select_in_word(word, rank - jnp.take_along_axis(before, w, 1))
+    column = jnp.where(rank < count[:, None], w * WORD + bit, m)
+    return column.astype(jnp.int32), count
+
+
+def search_pairs(name, position, radius, width: int, system: System):
+    """Pair rows (n_rows, width) of list ``name`` by testing every row against every partner.
+
+    Each kept pair has d < r_i + r_j + skin, partner index above the row's for "gg" and "ww";
+    rows list partners in index order (as :func:`derive_pairs` does from jax-md's brute-force
+    candidates). Returns the rows and an overflow flag (a row with more than ``width``).
+    """
+    rows, partners = _rows_and_partners(name, system)
+    xr, rr = position[rows], radius[rows]
+    xp, rp = position[partners], radius[partners]
+    d2 = sum((xr[:, None, k] - xp[None, :, k]) ** 2 for k in range(3))
+    reach = rr[:, None] + rp[None, :] + system.skin
+    keep = d2 < reach * reach
+    if name != "wg":
+        keep = keep & (jnp.arange(xp.shape[0])[None, :] > jnp.arange(xr.shape[0])[:, None])
+    column, count = select_columns(keep, width)
+    return column, jnp.any(count > width)
+
+
 def flat_pairs(idx, capacity: int, pad: int):
     """The pairs of rows ``idx`` (n_rows, C) as one list (3, capacity), and an overflow flag.
 
