@@ -11,7 +11,7 @@ antisymmetry, one scatter per step). Pillars are looked up in a candidate grid
 XLA:CPU fuses a producer into each of its consumers, so a per-pair force consumed by a
 sum and a scatter, three components each, would be computed many times over; the
 assembly therefore *stages* (materialises) the gathered inputs and the per-pair results
-(:func:`stage`) before they are consumed.
+(:func:`jdem.staging.stage`) before they are consumed.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from jdem.contact import drag, gravel, water
 from jdem.geometry import cross, pillar_distance, pillar_grid, plane_distance, safe_norm
 from jdem.pytree import pytree_dataclass
+from jdem.staging import stage
 from jdem.system import (
     GRAVEL_GRAVEL,
     GRAVEL_PILLAR,
@@ -56,24 +57,6 @@ class Forces:
     wall_force: jax.Array
     pillar_force: jax.Array
     pressure: jax.Array
-
-
-def _times_one(a):
-    return a if a.dtype == jnp.bool_ else a * jnp.ones((), a.dtype)
-
-
-def stage(gate, *arrays):
-    """``arrays`` unchanged, but materialised: the values leave a ``lax.cond``.
-
-    XLA cannot fuse across a conditional, so whatever consumes the staged arrays reads them
-    from memory instead of recomputing them inside its own fusion. ``gate`` is any traced
-    bool that XLA cannot fold (its value does not matter: both branches are the identity);
-    ``None`` stages nothing. Under ``vmap`` with a batched gate the cond becomes a select
-    of two equal values: correct, only without the staging.
-    """
-    if gate is None or not arrays:
-        return arrays
-    return jax.lax.cond(gate, lambda a: a, lambda a: jax.tree_util.tree_map(_times_one, a), arrays)
 
 
 def pair_geometry(x_i, x_j, valid):

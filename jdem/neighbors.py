@@ -33,6 +33,7 @@ import numpy as np
 from jax_md import partition, space
 
 from jdem.pytree import pytree_dataclass
+from jdem.staging import stage
 from jdem.system import System
 
 
@@ -151,29 +152,56 @@ def _select_in_word(word, rank):
     return pos
 
 
-def select_columns(mask, width: int):
-    """The first ``width`` True columns of each row of ``mask`` (n, m), in column order.
+def select_columns(words, width: int, m: int):
+    """The first ``width`` set columns of each row of a packed mask, in column order.
 
-    Returns columns (n, width) int32 (m where a row has fewer) and the count per row. The
-    rows are packed into 32-bit words and each output slot finds its bit by population
-    counts: no sort, scan or scatter (each of which costs XLA:CPU far more here).
+    ``words`` (n, ceil(m / 32)) uint32 holds row i's columns 32 w .. 32 w + 31 in word w
+    (bit b = column 32 w + b). Returns columns (n, width) int32 (m where a row has fewer)
+    and the count per row. Each output slot finds its bit by population counts: no sort,
+    scan or scatter (each of which costs XLA:CPU far more here).
     """
-    n, m = mask.shape
-    words_per_row = -(-m // WORD)
-    bits = jnp.pad(mask, ((0, 0), (0, words_per_row * WORD - m))).reshape(n, words_per_row, WORD)
-    shifts = jnp.arange(WORD, dtype=jnp.uint32)
-    words = jnp.sum(bits.astype(jnp.uint32) << shifts, -1, dtype=jnp.uint32)
     counts = jax.lax.population_count(words).astype(jnp.int32)
     before, count = _exclusive_prefix(counts)
     rank = jnp.arange(width, dtype=jnp.int32)[None, :]
     # the word holding each slot's bit: the number of words that end at or before the rank
-    ends = before + counts
-    w = jnp.sum(ends[:, None, :] <= rank[..., None], -1).astype(jnp.int32)
-    w = jnp.minimum(w, words_per_row - 1)
+    w = jnp.sum((before + counts)[:, None, :] <= rank[..., None], -1).astype(jnp.int32)
+    w = jnp.minimum(w, words.shape[1] - 1)
     word = jnp.take_along_axis(words, w, 1)
     bit = _select_in_word(word, rank - jnp.take_along_axis(before, w, 1))
     column = jnp.where(rank < count[:, None], w * WORD + bit, m)
     return column.astype(jnp.int32), count
+
+
+def pack_rows(mask):
+    """Row mask (n, m) bool -> words (n, ceil(m / 32)) uint32 for :func:`select_columns`."""
+    n, m = mask.shape
+    per_row = -(-m // WORD)
+    bits = jnp.pad(mask, ((0, 0), (0, per_row * WORD - m))).reshape(n, per_row, WORD)
+    shifts = jnp.arange(WORD, dtype=jnp.uint32)
+    return jnp.sum(bits.astype(jnp.uint32) << shifts, -1, dtype=jnp.uint32)
+
+
+def _near_words(xr, rr, xp, rp, skin, half: bool):
+    """Packed mask (n_rows, ceil(m / 32)) of the pairs with d < r_i + r_j + skin (and partner
+    index above the row's with ``half``). Built bit by bit from strided partner slices, so
+    the whole test is one elementwise kernel (a reduction would run it element by element)."""
+    n, m = xr.shape[0], xp.shape[0]
+    per_row = -(-m // WORD)
+    extra = per_row * WORD - m
+    far = jnp.asarray(np.finfo(np.float32).max / 4, xp.dtype)
+    xp = jnp.pad(xp, ((0, extra), (0, 0)), constant_values=far).reshape(per_row, WORD, 3)
+    rp = jnp.pad(rp, (0, extra)).reshape(per_row, WORD)
+    partner = jnp.arange(per_row * WORD).reshape(per_row, WORD)
+    row = jnp.arange(n)[:, None]
+    words = jnp.zeros((n, per_row), jnp.uint32)
+    for b in range(WORD):
+        d2 = sum((xr[:, None, k] - xp[None, :, b, k]) ** 2 for k in range(3))
+        reach = rr[:, None] + rp[None, :, b] + skin
+        near = d2 < reach * reach
+        if half:
+            near = near & (partner[None, :, b] > row)
+        words = words | (near.astype(jnp.uint32) << b)
+    return words
 
 
 def search_pairs(name, position, radius, width: int, system: System):
@@ -184,14 +212,10 @@ def search_pairs(name, position, radius, width: int, system: System):
     candidates). Returns the rows and an overflow flag (a row with more than ``width``).
     """
     rows, partners = _rows_and_partners(name, system)
-    xr, rr = position[rows], radius[rows]
     xp, rp = position[partners], radius[partners]
-    d2 = sum((xr[:, None, k] - xp[None, :, k]) ** 2 for k in range(3))
-    reach = rr[:, None] + rp[None, :] + system.skin
-    keep = d2 < reach * reach
-    if name != "wg":
-        keep = keep & (jnp.arange(xp.shape[0])[None, :] > jnp.arange(xr.shape[0])[:, None])
-    column, count = select_columns(keep, width)
+    words = _near_words(position[rows], radius[rows], xp, rp, system.skin, name != "wg")
+    (words,) = stage(position[0, 0] == position[0, 0], words)  # else fused into each consumer
+    column, count = select_columns(words, width, xp.shape[0])
     return column, jnp.any(count > width)
 
 
@@ -318,11 +342,24 @@ def stale(lists: dict, position, system: System):
 
 
 def rebuild(lists: dict, position, radius, system: System) -> dict:
-    """Rebuild every list now: jax-md candidates, then the pair rows derived from them."""
+    """Rebuild every list now.
+
+    Without cell lists (``system.cell_list`` off, small scenes) the pair rows come straight
+    from testing every row against every partner (:func:`search_pairs`); the jax-md list keeps
+    only its role as the Verlet reference (``reference_position``; its candidate rows are those
+    of the host allocation). With cell lists, jax-md's candidates are updated and the pair rows
+    derived from them (:func:`derive_pairs`).
+    """
     out = {}
     for name, cl in force_rebuild(lists).items():
-        cand = cl.candidates.update(species_positions(name, position, system))
-        idx, over = derive_pairs(name, cand.idx, position, radius, cl.idx.shape[1], system)
+        x = species_positions(name, position, system)
+        width = cl.idx.shape[1]
+        if system.cell_list:
+            cand = cl.candidates.update(x)
+            idx, over = derive_pairs(name, cand.idx, position, radius, width, system)
+        else:
+            cand = dataclasses.replace(cl.candidates, reference_position=x)
+            idx, over = search_pairs(name, position, radius, width, system)
         pairs, too_many = flat_pairs(idx, cl.pairs.shape[1], pad_value(name, system))
         out[name] = ContactList(cand, idx, cl.overflow | over | too_many, pairs)
     return out
