@@ -181,27 +181,26 @@ def pack_rows(mask):
     return jnp.sum(bits.astype(jnp.uint32) << shifts, -1, dtype=jnp.uint32)
 
 
-def _near_words(xr, rr, xp, rp, skin, half: bool):
+def _near_words(xr, rr, xp, rp, skin, half: bool, gate):
     """Packed mask (n_rows, ceil(m / 32)) of the pairs with d < r_i + r_j + skin (and partner
-    index above the row's with ``half``). Built bit by bit from strided partner slices, so
-    the whole test is one elementwise kernel (a reduction would run it element by element)."""
+    index above the row's with ``half``). The test runs as one elementwise kernel on a
+    (rows, words, 32) layout, staged, then packs (a reduction that would otherwise run the
+    test itself element by element)."""
     n, m = xr.shape[0], xp.shape[0]
     per_row = -(-m // WORD)
     extra = per_row * WORD - m
     far = jnp.asarray(np.finfo(np.float32).max / 4, xp.dtype)
     xp = jnp.pad(xp, ((0, extra), (0, 0)), constant_values=far).reshape(per_row, WORD, 3)
     rp = jnp.pad(rp, (0, extra)).reshape(per_row, WORD)
-    partner = jnp.arange(per_row * WORD).reshape(per_row, WORD)
-    row = jnp.arange(n)[:, None]
-    words = jnp.zeros((n, per_row), jnp.uint32)
-    for b in range(WORD):
-        d2 = sum((xr[:, None, k] - xp[None, :, b, k]) ** 2 for k in range(3))
-        reach = rr[:, None] + rp[None, :, b] + skin
-        near = d2 < reach * reach
-        if half:
-            near = near & (partner[None, :, b] > row)
-        words = words | (near.astype(jnp.uint32) << b)
-    return words
+    d2 = sum((xr[:, None, None, k] - xp[None, :, :, k]) ** 2 for k in range(3))
+    reach = rr[:, None, None] + rp[None] + skin
+    near = d2 < reach * reach
+    if half:
+        partner = jnp.arange(per_row * WORD).reshape(per_row, WORD)
+        near = near & (partner[None] > jnp.arange(n)[:, None, None])
+    shifts = jnp.arange(WORD, dtype=jnp.uint32)
+    (bits,) = stage(gate, near.astype(jnp.uint32) << shifts)
+    return jnp.sum(bits, -1, dtype=jnp.uint32)
 
 
 def search_pairs(name, position, radius, width: int, system: System):
@@ -213,8 +212,9 @@ def search_pairs(name, position, radius, width: int, system: System):
     """
     rows, partners = _rows_and_partners(name, system)
     xp, rp = position[partners], radius[partners]
-    words = _near_words(position[rows], radius[rows], xp, rp, system.skin, name != "wg")
-    (words,) = stage(position[0, 0] == position[0, 0], words)  # else fused into each consumer
+    gate = position[0, 0] == position[0, 0]
+    words = _near_words(position[rows], radius[rows], xp, rp, system.skin, name != "wg", gate)
+    (words,) = stage(gate, words)  # else fused into each of its consumers
     column, count = select_columns(words, width, xp.shape[0])
     return column, jnp.any(count > width)
 
