@@ -215,6 +215,33 @@ def make_rollout(
     return rollout
 
 
+def make_chunk(system: System, n_frames: int, record=None):
+    """Return ``chunk(state, params, count) -> (state, frames)``: :func:`make_rollout` over at
+    most ``n_frames`` frames, of which only the first ``count`` (traced) are stepped.
+
+    The frames from ``count`` on repeat the final state's record. One compiled program
+    serves every chunk length of a run (the host loop's last, shorter chunk included).
+    """
+    step = make_step(system)
+    record = _frame if record is None else record
+
+    def frame_steps(state, params):
+        return jax.lax.scan(
+            lambda s, _: (step(s, params), None), state, None, length=system.stride
+        )[0]
+
+    def chunk(state: State, params, count):
+        state = prime_at_start(state, params, system)
+
+        def body(s, i):
+            s = jax.lax.cond(i < count, frame_steps, lambda s, _: s, s, params)
+            return s, record(s, params)
+
+        return jax.lax.scan(body, state, jnp.arange(n_frames))
+
+    return chunk
+
+
 ENSEMBLE_AXIS = "ensemble"
 
 
@@ -247,6 +274,12 @@ def compiled_step(system: System):
 def compiled_rollout(system: System, n_frames: int, checkpoint: bool = True):
     """The jitted rollout for a scene, cached so loops never recompile."""
     return jax.jit(make_rollout(system, n_frames, checkpoint))
+
+
+@functools.lru_cache(maxsize=64)
+def compiled_chunk(system: System, n_frames: int):
+    """The jitted :func:`make_chunk` (full frames), cached per System."""
+    return jax.jit(make_chunk(system, n_frames))
 
 
 @functools.lru_cache(maxsize=64)

@@ -279,16 +279,20 @@ def neighbor_fns(system: System) -> dict:
 
 
 def _pair_width(occupancy: int, system: System) -> int:
-    """Pair-row width: capacity_multiplier x occupancy, at least min_capacity / 2."""
-    return max(math.ceil(system.capacity_multiplier * occupancy), -(-system.min_capacity // 2))
+    """Pair-row width: capacity_multiplier x occupancy, at least min_capacity.
+
+    Rows are cheap (forces run on the flat list; rows only hold the contact history and are
+    rebuilt with the lists), so they start wide enough for the contacts a dam break brings
+    (an overflow means a replay on a new, recompiled program)."""
+    return max(math.ceil(system.capacity_multiplier * occupancy), system.min_capacity)
 
 
 def allocate(fns: dict, position, radius, system: System, min_widths: dict | None = None):
     """Build every list from scratch on the host (sets capacities; outside jit).
 
     Candidate rows get capacity_multiplier x the fullest row, at least ``system.min_capacity``
-    slots; pair rows capacity_multiplier x their fullest row, at least half of that: a list
-    that starts empty (water above the gravel) must still hold the contacts that come later.
+    slots; pair rows the same (:func:`_pair_width`): a list that starts empty (water above
+    the gravel) must still hold the contacts that come later.
     The flat pair list gets capacity_multiplier x the pairs (see :func:`_flat_capacity`).
     ``min_widths`` {name: (candidate slots, pair slots[, flat pairs])} raises them
     (see :func:`grown`).

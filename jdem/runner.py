@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from jdem import checked, io, neighbors, observe, stability
-from jdem.integrate import compiled_rollout
+from jdem.integrate import compiled_chunk
 from jdem.state import HEALTH_REASONS
 from jdem.system import KIND_NAMES
 
@@ -124,13 +124,16 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
 
             def chunk(start, count=count):
                 nonlocal compile_s
-                key = (count, tuple(sorted(neighbors.capacities(start.nbrs).items())))
+                # one program for every chunk length; a new one only for wider lists
+                key = tuple(sorted(neighbors.sizes(start.nbrs).items()))
                 if key not in executables:
                     t0 = time.perf_counter()
-                    rollout = compiled_rollout(system, count)
-                    executables[key] = rollout.lower(start, params).compile()
+                    rollout = compiled_chunk(system, system.chunk_frames)
+                    executables[key] = rollout.lower(start, params, count).compile()
                     compile_s += time.perf_counter() - t0
-                return jax.block_until_ready(executables[key](start, params))
+                new, frames = executables[key](start, params, count)
+                frames = jax.tree_util.tree_map(lambda a: a[:count], frames)
+                return jax.block_until_ready((new, frames))
 
             (new, frames), state, widened = checked.call(chunk, state, system)
             replays += widened
