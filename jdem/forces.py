@@ -8,10 +8,11 @@ its partner, and the partner sums of every list go through one segment sum (exac
 antisymmetry, one scatter per step). Pillars are looked up in a candidate grid
 (:func:`jdem.geometry.pillar_grid`), not tested densely.
 
-XLA:CPU fuses a producer into each of its consumers, so a per-pair force consumed by a
-sum and a scatter, three components each, would be computed many times over; the
-assembly therefore *stages* (materialises) the gathered inputs and the per-pair results
-(:func:`jdem.staging.stage`) before they are consumed.
+XLA:CPU fuses a producer into each of its consumers, so a per-pair force consumed by
+the segment sum and its operand layout, three components each, would be computed many
+times over; the assembly therefore *stages* (materialises) each list's per-pair forces
+(:func:`jdem.staging.stage`) before they are consumed. Staging the gathered inputs or the
+water pairs' geometry as well was measured slower (docs/PERFORMANCE.md).
 """
 
 from __future__ import annotations
@@ -189,7 +190,7 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate=None, sums=Non
     gathered = (x[ii], x[jj], v[ii], v[jj], r[ii], r[jj], m[ii], m[jj])
     if w is not None:
         gathered += (w[ii], w[jj])
-    x_i, x_j, v_i, v_j, r_i, r_j, m_i, m_j, *ws = stage(gate, *gathered)
+    x_i, x_j, v_i, v_j, r_i, r_j, m_i, m_j, *ws = gathered
     d, n, ok = pair_geometry(x_i, x_j, valid)
     q = r_i + r_j - d
     touching = ok & (q > 0)
@@ -266,14 +267,13 @@ def _water_pairs(x, v, p, nbrs, system, gate=None):
     ng, nw = system.n_gravel, system.n_water
     ii, jj, valid, i_raw, j_raw, _ = _flat(nbrs, "ww", nw)
     xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
-    x_i, x_j, v_i, v_j, r_i, r_j = stage(gate, xw[ii], xw[jj], vw[ii], vw[jj], rw[ii], rw[jj])
+    x_i, x_j, v_i, v_j, r_i, r_j = xw[ii], xw[jj], vw[ii], vw[jj], rw[ii], rw[jj]
     d, n, ok = pair_geometry(x_i, x_j, valid)
     q, a_i, a_j = water.pair_section(d, r_i, r_j)
     touching = ok & (q > 0)
     q, a_i, a_j = (jnp.where(touching, t, 0.0) for t in (q, a_i, a_j))
     vn = _dot(v_i - v_j, n)
     r_bar = 0.5 * (r_i + r_j)
-    n, q, a_i, a_j, vn, r_bar, touching = stage(gate, n, q, a_i, a_j, vn, r_bar, touching)
     return (ii, jj, i_raw, j_raw), n, q, a_i, a_j, touching, vn, r_bar
 
 
@@ -287,7 +287,7 @@ def _water_gravel_drag(x, v, p, nbrs, params, system, gate=None):
     ng = system.n_gravel
     ii, jj, valid, i_raw, j_raw, _ = _flat(nbrs, "wg", ng)
     xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
-    x_i, x_g, v_i, v_g, r_i, r_g = stage(gate, xw[ii], x[jj], vw[ii], v[jj], rw[ii], p.radius[jj])
+    x_i, x_g, v_i, v_g, r_i, r_g = xw[ii], x[jj], vw[ii], v[jj], rw[ii], p.radius[jj]
     d, n, ok = pair_geometry(x_i, x_g, valid)
     touching = ok & (r_i + r_g - d > 0)
     u_n = _dot(v_i - v_g, n)
@@ -422,7 +422,7 @@ def _water_forces(x, v, p, nbrs, params, system, grids, gate=None, sums=None):
 
     # Pass 2: pair forces (eq 1) and normal damping (second eq 6).
     if system.has(WATER_WATER):
-        p_i, p_j = stage(gate, pressure[ii], pressure[jj])
+        p_i, p_j = pressure[ii], pressure[jj]
         mag = water.pair_pressure_force(a_i, a_j, p_i, p_j)
         mag = mag + water.damping_force(wp.eta_w, r_bar, vn, touching)
         (f,) = stage(gate, mag[..., None] * n_ww)
