@@ -156,25 +156,25 @@ def _slot_scatter(values, slot, like):
 
 
 class _Sums:
-    """Per-pair contributions to particle sums, collected for one segment sum.
+    """Per-pair contributions to particle sums, collected for one segment sum per quantity.
 
-    ``add(values, idx)``: values (P, k) summed onto particles ``idx`` (P,), global indices
-    (out of range: dropped). ``total(n)`` (n, k).
+    ``add(key, values, idx)``: values (P, 3) summed onto particles ``idx`` (P,) (out of
+    range: dropped) in sum ``key`` ("force" over all particles, "torque" over gravel).
+    ``total(key, n, dtype)`` (n, 3).
     """
 
-    def __init__(self, width):
-        self.width, self.values, self.idx = width, [], []
+    def __init__(self):
+        self.values, self.idx = {}, {}
 
-    def add(self, values, idx):
-        pad = self.width - values.shape[-1]
-        self.values.append(jnp.pad(values, ((0, 0), (0, pad))) if pad else values)
-        self.idx.append(idx)
+    def add(self, key, values, idx):
+        self.values.setdefault(key, []).append(values)
+        self.idx.setdefault(key, []).append(idx)
 
-    def total(self, n, dtype):
-        if not self.values:
-            return jnp.zeros((n, self.width), dtype)
+    def total(self, key, n, dtype):
+        if key not in self.values:
+            return jnp.zeros((n, 3), dtype)
         return jax.ops.segment_sum(
-            jnp.concatenate(self.values), jnp.concatenate(self.idx), num_segments=n
+            jnp.concatenate(self.values[key]), jnp.concatenate(self.idx[key]), num_segments=n
         )
 
 
@@ -223,24 +223,19 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate=None, sums=Non
     )
     if t_i is None:
         (f,) = stage(gate, f)
-        if sums is not None:
-            sums.add(f, i_raw)
-            sums.add(-f, j_raw)
-            return None, None, hist
-        return _sum_onto(f, i_raw, ng) - _sum_onto(f, j_raw, ng), None, hist
-    f, t_i, t_j = stage(gate, f, t_i, t_j)
-    on_i = jnp.concatenate([f, t_i], -1)
-    on_j = jnp.concatenate([-f, t_j], -1)
+    else:
+        f, t_i, t_j = stage(gate, f, t_i, t_j)
+    own = sums if sums is not None else _Sums()
+    own.add("force", f, i_raw)
+    own.add("force", -f, j_raw)
+    if t_i is not None:
+        own.add("torque", t_i, i_raw)
+        own.add("torque", t_j, j_raw)
     if sums is not None:
-        sums.add(on_i, i_raw)
-        sums.add(on_j, j_raw)
         return None, None, hist
-    total = _sum_onto(on_i, i_raw, ng) + _sum_onto(on_j, j_raw, ng)
-    return total[:, :3], total[:, 3:], hist
-
-
-def _sum_onto(values, idx, n):
-    return jax.ops.segment_sum(values, idx, num_segments=n)
+    dtype = f.dtype
+    torque = None if t_i is None else own.total("torque", ng, dtype)
+    return own.total("force", ng, dtype), torque, hist
 
 
 def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
@@ -344,7 +339,7 @@ def make_force_fn(system: System):
         pillar_force = jnp.zeros((len(pillars), 3), dtype)
         new_history = {}
         pressure = jnp.zeros((nw,), dtype)
-        sums = _Sums(6 if torque is not None else 3)
+        sums = _Sums()
 
         def add_torque(t, extra):
             return t if extra is None or t is None else t + extra
@@ -376,12 +371,9 @@ def make_force_fn(system: System):
             wall_force = wall_force + wall_w
             pillar_force = pillar_force + pillar_w
 
-        force = jnp.concatenate([f_gravel, f_water])
-        if sums.values:
-            on = sums.total(system.n, dtype)
-            force = force + on[:, :3]
-            if torque is not None:
-                torque = torque + on[:ng, 3:]
+        force = jnp.concatenate([f_gravel, f_water]) + sums.total("force", system.n, dtype)
+        if torque is not None:
+            torque = torque + sums.total("torque", ng, dtype)
         return Forces(force, torque, new_history, wall_force, pillar_force, pressure)
 
     return force_fn
@@ -426,8 +418,8 @@ def _water_forces(x, v, p, nbrs, params, system, grids, gate=None, sums=None):
         mag = water.pair_pressure_force(a_i, a_j, p_i, p_j)
         mag = mag + water.damping_force(wp.eta_w, r_bar, vn, touching)
         (f,) = stage(gate, mag[..., None] * n_ww)
-        sums.add(f, ng + i_raw)
-        sums.add(-f, ng + j_raw)
+        sums.add("force", f, ng + i_raw)
+        sums.add("force", -f, ng + j_raw)
     impermeable, _ = _pillar_subset(system, "impermeable")
     for cand, n, q_f, a_f, vn_f in fixed:
         mag = a_f * pressure[:, None] + water.damping_force(wp.eta_w, rw[:, None], vn_f, q_f > 0)
@@ -454,6 +446,6 @@ def _water_forces(x, v, p, nbrs, params, system, grids, gate=None, sums=None):
 
     if system.has(WATER_GRAVEL):
         f, i_raw, j_raw = _water_gravel_drag(x, v, p, nbrs, params, system, gate)
-        sums.add(f, ng + i_raw)
-        sums.add(-f, j_raw)
+        sums.add("force", f, ng + i_raw)
+        sums.add("force", -f, j_raw)
     return f_water, pressure, wall_force, pillar_force

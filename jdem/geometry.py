@@ -49,7 +49,9 @@ def plane_distance(position, planes: tuple[Plane, ...]):
       distance (n, P) [m], normal (n, P, 3) pointing into the domain.
     """
     points, normals = plane_arrays(planes, position.dtype)
-    distance = jnp.einsum("npk,pk->np", position[:, None, :] - points[None], normals)
+    # component by component: an einsum is a dot on XLA:CPU, with a transpose of its operand
+    offset = jnp.sum(points * normals, -1)
+    distance = sum(position[:, k, None] * normals[None, :, k] for k in range(3)) - offset
     normal = jnp.broadcast_to(normals[None], (position.shape[0],) + normals.shape)
     return distance, normal
 
