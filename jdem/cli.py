@@ -80,7 +80,9 @@ def _scenes(_args):
 def _bench(args):
     import importlib
 
-    module = importlib.import_module(f"jdem.bench.{args.which}")
+    from jdem.bench import MODULES
+
+    module = importlib.import_module(f"jdem.bench.{MODULES[args.which]}")
     return module.main(args.rest) or 0
 
 

@@ -35,7 +35,7 @@ import time
 
 import numpy as np
 
-from jdem.bench.speed import _memory, _worker, machine, maxrss_mb, run_case
+from jdem.bench.common import compiled_memory, machine, maxrss_mb, run_case, worker
 
 MODES = ("forward", "jacfwd", "jacrev", "grad", "fd")
 PARAMETERS = ("eta_w", "eta_g", "s_E")
@@ -132,7 +132,7 @@ def measure(case: dict) -> dict:
         "compile_s": compile_s,
         "run_s": times,
         "best_s": min(times),
-        "memory": _memory(compiled),
+        "memory": compiled_memory(compiled),
         "maxrss_mb": maxrss_mb(),
         "rss_start_mb": rss_start,
         "loadavg": os.getloadavg()[0],
@@ -202,7 +202,7 @@ def main(argv=None) -> int:
     p.add_argument("--worker", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
-        return _worker(args.worker, measure)
+        return worker(args.worker, measure)
     results = {}
     for mode in args.modes.split(","):
         case = {

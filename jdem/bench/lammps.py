@@ -339,10 +339,13 @@ def run(
     return out
 
 
-def compare(args, results: list[dict], run_case, case_for) -> dict:
-    """jdem (gravel scene, float64 and float32, all cores and one core) against LAMMPS."""
-    from jdem.bench import speed
+def compare(args, results: list[dict], run_jdem, case_for, scene_for) -> dict:
+    """jdem (gravel scene, float64 and float32, all cores and one core) against LAMMPS.
 
+    ``run_jdem(case, timeout)`` measures a jdem case (reused from ``results`` when there),
+    ``case_for(args, scene, n, precision, cpus)`` makes one, ``scene_for(case)`` builds its
+    (Scene, config); LAMMPS warms up and runs for the case's steps.
+    """
     if not available():
         return {"error": 'LAMMPS not found: pip install "lammps[mpi]"'}
     rows = []
@@ -368,7 +371,7 @@ def compare(args, results: list[dict], run_case, case_for) -> dict:
                     print(
                         f"  jdem gravel N={n} {prec} cpus={cpus or 'all'} ...", end=" ", flush=True
                     )
-                    r = run_case(case_for(args, "gravel", n, prec, cpus), args.timeout)
+                    r = run_jdem(case_for(args, "gravel", n, prec, cpus), args.timeout)
                     results.append(r)
                     print(
                         r.get("error") or f"{r.get('particle_steps_per_s', 0) / 1e6:.3f} M",
@@ -377,7 +380,8 @@ def compare(args, results: list[dict], run_case, case_for) -> dict:
                 row["jdem"][key] = r
                 steps = steps or r.get("steps")
         case = case_for(args, "gravel", n, "float64", 0)
-        scene, _ = speed.build({**case, "steps": steps or case["steps"]})
+        case = {**case, "steps": steps or case["steps"]}
+        scene, _ = scene_for(case)
         for procs in args.lammps_np:
             print(
                 f"  LAMMPS gravel N={n} np={procs} ({args.lammps_style}) ...", end=" ", flush=True
@@ -386,8 +390,8 @@ def compare(args, results: list[dict], run_case, case_for) -> dict:
                 scene,
                 procs,
                 args.lammps_style,
-                warm=scene.system.stride * speed.FRAMES,
-                steps=scene.system.stride * speed.FRAMES,
+                warm=case["steps"],
+                steps=case["steps"],
                 repeat=args.lammps_repeat,
                 timeout=args.timeout,
             )

@@ -31,13 +31,19 @@ import contextlib
 import dataclasses
 import json
 import os
-import platform
-import resource
-import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
+
+from jdem.bench.common import (
+    compiled_memory,
+    csv_list,
+    device_peak_mb,
+    machine,
+    maxrss_mb,
+    run_case,
+    worker,
+)
 
 SCENES = {"gravel": "gravel", "water": "water", "seed": "mixed", "mixed": "mixed"}
 """Scene names on the command line -> compositions of jdem.bench.scaled."""
@@ -47,40 +53,9 @@ WORK_PER_CALL = 1.0e6
 """Default particle-steps per timed call (sets --steps auto) [-]."""
 FRAMES = 10
 """Frames per rollout call; steps per call = FRAMES x stride."""
+MODULE = "jdem.bench.speed"
 MAX_ATTEMPTS = 4
 """Neighbour-list widenings tried before a case is reported as overflowing."""
-
-
-# --------------------------------------------------------------------------- host facts
-
-
-def machine() -> dict:
-    """CPU model, core counts, load and library versions of this machine."""
-    model = ""
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    info = {
-        "cpu_model": model or platform.processor(),
-        "nproc": os.cpu_count(),
-        "affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        "loadavg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-    }
-    with contextlib.suppress(Exception):
-        import jax
-
-        info["jax"] = jax.__version__
-    return info
-
-
-def maxrss_mb() -> float:
-    """Peak resident set size of this process [MiB] (Linux reports KiB)."""
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return rss / 1024.0 if sys.platform != "darwin" else rss / 2**20
 
 
 def auto_steps(n: int) -> int:
@@ -133,30 +108,6 @@ def kinetic_energy(state) -> float:
     m = np.asarray(state.particles.mass, float)
     v = np.asarray(state.velocity, float)
     return float(0.5 * np.sum(m[:, None] * v * v))
-
-
-def _memory(compiled) -> dict:
-    out = {}
-    with contextlib.suppress(Exception):
-        m = compiled.memory_analysis()
-        for key in (
-            "argument_size_in_bytes",
-            "output_size_in_bytes",
-            "temp_size_in_bytes",
-            "generated_code_size_in_bytes",
-        ):
-            out[key.replace("_size_in_bytes", "_mb")] = getattr(m, key) / 2**20
-    return out
-
-
-def _device_peak_mb():
-    import jax
-
-    with contextlib.suppress(Exception):
-        stats = jax.local_devices()[0].memory_stats()
-        if stats and "peak_bytes_in_use" in stats:
-            return stats["peak_bytes_in_use"] / 2**20
-    return None
 
 
 def measure(case: dict) -> dict:
@@ -231,8 +182,8 @@ def measure(case: dict) -> dict:
         out["particle_steps_per_s"] = system.n * steps / best
         out["us_per_step"] = 1e6 * best / steps
         out["particle_steps_per_s_median"] = system.n * steps / sorted(times)[len(times) // 2]
-    out["memory"] = _memory(compiled)
-    out["device_peak_mb"] = _device_peak_mb()
+    out["memory"] = compiled_memory(compiled)
+    out["device_peak_mb"] = device_peak_mb()
     if case.get("profile") and times and ok and not over:
         out["pieces"] = profile_pieces(scene, final, params, case["profile_steps"])
     out["maxrss_mb"] = maxrss_mb()
@@ -397,47 +348,6 @@ def profile_pieces(scene, state, params, k: int) -> dict:
     return out
 
 
-def _worker(spec: str, measure_fn=None) -> int:
-    """Run ``measure_fn`` (default :func:`measure`) on a JSON case; print its JSON result."""
-    case = json.loads(spec)
-    try:
-        result = (measure_fn or measure)(case)
-    except Exception as err:  # reported, not raised: the parent prints and records it
-        import traceback
-
-        result = {
-            **case,
-            "error": f"{type(err).__name__}: {err}",
-            "traceback": traceback.format_exc()[-4000:],
-        }
-    print("JDEM-BENCH-RESULT " + json.dumps(result), flush=True)
-    return 0
-
-
-def run_case(case: dict, timeout: float, module: str = "jdem.bench.speed") -> dict:
-    """Run ``module``'s worker (default :func:`measure`) for ``case`` in a fresh process."""
-    env = dict(os.environ)
-    cmd = [sys.executable, "-m", module, "--worker", json.dumps(case)]
-    if case.get("cpus"):
-        # Pinned before the interpreter starts, so XLA sizes its thread pool to the cores.
-        env.setdefault("OMP_NUM_THREADS", str(case["cpus"]))
-        cores = sorted(os.sched_getaffinity(0))[: case["cpus"]]
-        if not shutil.which("taskset"):
-            raise SystemExit("jdem bench speed: --cpus needs taskset (util-linux)")
-        cmd = ["taskset", "-c", ",".join(map(str, cores))] + cmd
-    t0 = time.perf_counter()
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
-    except subprocess.TimeoutExpired:
-        return {**case, "error": f"timed out after {timeout:.0f} s", "wall_s": timeout}
-    for line in proc.stdout.splitlines()[::-1]:
-        if line.startswith("JDEM-BENCH-RESULT "):
-            result = json.loads(line.split(" ", 1)[1])
-            result["wall_s"] = time.perf_counter() - t0
-            return result
-    return {**case, "error": f"worker exited {proc.returncode}: {proc.stderr[-2000:]}"}
-
-
 # --------------------------------------------------------------------------- reporting
 
 
@@ -501,14 +411,6 @@ def profile_table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _csv(kind):
-    def parse(text):
-        items = [t.strip() for t in text.split(",") if t.strip()]
-        return [kind(t) for t in items]
-
-    return parse
-
-
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="jdem bench speed",
@@ -517,19 +419,19 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--scenes",
-        type=_csv(str),
+        type=csv_list(str),
         default=["gravel", "water", "seed"],
         help="comma list of gravel, water, seed (= mixed) [default: all three]",
     )
     p.add_argument(
         "--sizes",
-        type=_csv(int),
+        type=csv_list(int),
         default=list(DEFAULT_SIZES),
         help="comma list of particle counts N [default: 570,5000,50000]",
     )
     p.add_argument(
         "--precisions",
-        type=_csv(str),
+        type=csv_list(str),
         default=list(PRECISIONS),
         help="comma list of float32, float64 [default: both]",
     )
@@ -568,8 +470,8 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also run the gravel scene in LAMMPS and report jdem/LAMMPS",
     )
-    p.add_argument("--lammps-sizes", type=_csv(int), default=[570, 5000])
-    p.add_argument("--lammps-np", type=_csv(int), default=[1, 2], help="MPI ranks to try")
+    p.add_argument("--lammps-sizes", type=csv_list(int), default=[570, 5000])
+    p.add_argument("--lammps-np", type=csv_list(int), default=[1, 2], help="MPI ranks to try")
     p.add_argument(
         "--lammps-style",
         choices=("granular", "hooke"),
@@ -579,7 +481,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--lammps-repeat", type=int, default=3)
     p.add_argument(
         "--lammps-jdem-cpus",
-        type=_csv(int),
+        type=csv_list(int),
         default=[0],
         help="jdem worker pinnings for the comparison (0 = all cores; e.g. 0,1)",
     )
@@ -625,11 +527,16 @@ def case_for(args, scene, n, precision, cpus=None) -> dict:
     }
 
 
+def run_jdem(case: dict, timeout: float) -> dict:
+    """:func:`measure` of ``case`` in a fresh worker process."""
+    return run_case(case, timeout, MODULE)
+
+
 def main(argv=None) -> int:
     """Entry point of ``jdem bench speed``; returns the exit status."""
     args = parser().parse_args(argv)
     if args.worker:
-        return _worker(args.worker)
+        return worker(args.worker, measure)
     info = machine()
     print(
         f"jdem bench speed on {info['cpu_model']} ({info['nproc']} cores, load "
@@ -639,7 +546,7 @@ def main(argv=None) -> int:
     results = []
     for case in cases_from(args):
         print(f"  {case['scene']} N={case['n']} {case['precision']} ...", end=" ", flush=True)
-        r = run_case(case, args.timeout)
+        r = run_case(case, args.timeout, MODULE)
         results.append(r)
         rate = r.get("particle_steps_per_s")
         print(
@@ -659,7 +566,7 @@ def main(argv=None) -> int:
     if args.lammps:
         from jdem.bench import lammps
 
-        comparison = lammps.compare(args, results, run_case, case_for)
+        comparison = lammps.compare(args, results, run_jdem, case_for, build)
         report["lammps"] = comparison
         text += "\n\n" + lammps.table(comparison)
     report["machine_end"] = {"loadavg": list(os.getloadavg())}

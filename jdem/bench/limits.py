@@ -49,7 +49,6 @@ import copy
 import dataclasses
 import json
 import math
-import platform
 import sys
 import tempfile
 import time
@@ -58,6 +57,8 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from jdem.bench.common import machine
 
 BASE = {"s_E": 1e-2, "kn": 1e4, "eta_w": 2e4, "eta_g": 1.0}
 """Centre of the grid: the seed's values when issue 4 was written (the seed scene now uses
@@ -812,30 +813,6 @@ def measure_health(steps, repeats, log) -> dict:
         f"({100 * out['host_energy_check_vs_frame']:.3f} % of a frame's steps)"
     )
     return out
-
-
-def machine() -> dict:
-    import jax
-
-    try:
-        cpu = next(
-            line.split(":", 1)[1].strip()
-            for line in open("/proc/cpuinfo")
-            if line.startswith("model name")
-        )
-    except (OSError, StopIteration):
-        cpu = platform.processor()
-    import os
-
-    return {
-        "platform": platform.platform(),
-        "cpu": cpu,
-        "cores_visible": os.cpu_count(),
-        "jax": jax.__version__,
-        "backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
-        "python": sys.version.split()[0],
-    }
 
 
 def main(argv=None) -> int:
