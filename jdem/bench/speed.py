@@ -485,6 +485,20 @@ def parser() -> argparse.ArgumentParser:
         default=[0],
         help="jdem worker pinnings for the comparison (0 = all cores; e.g. 0,1)",
     )
+    p.add_argument(
+        "--ensemble",
+        type=int,
+        default=0,
+        metavar="K",
+        help="time K members as one vmapped batch against one member (jdem.bench.ensemble) "
+        "instead of the single-run cases",
+    )
+    p.add_argument(
+        "--ensemble-mode",
+        choices=("packings", "params"),
+        default="packings",
+        help="members differ by packing, or share one and differ by water coefficients",
+    )
     p.add_argument("--worker", help=argparse.SUPPRESS)
     return p
 
@@ -524,6 +538,8 @@ def case_for(args, scene, n, precision, cpus=None) -> dict:
         "cpus": args.cpus if cpus is None else cpus,
         "profile": args.profile,
         "profile_steps": args.profile_steps,
+        "ensemble": args.ensemble,
+        "ensemble_mode": args.ensemble_mode,
     }
 
 
@@ -543,6 +559,8 @@ def main(argv=None) -> int:
         f"{info['loadavg']}), jax {info.get('jax')}",
         flush=True,
     )
+    if args.ensemble:
+        return _ensembles(args, argv, info)
     results = []
     for case in cases_from(args):
         print(f"  {case['scene']} N={case['n']} {case['precision']} ...", end=" ", flush=True)
@@ -578,6 +596,33 @@ def main(argv=None) -> int:
         r for r in results if r.get("error") or r.get("overflowed") or r.get("healthy") is False
     ]
     return 1 if failed else 0
+
+
+def _ensembles(args, argv, info) -> int:
+    """``--ensemble K``: every case as K members against one (:mod:`jdem.bench.ensemble`)."""
+    from jdem.bench import ensemble
+
+    results = []
+    for case in cases_from(args):
+        print(
+            f"  {case['scene']} N={case['n']} {case['precision']} K={args.ensemble} ...",
+            end=" ",
+            flush=True,
+        )
+        r = run_case(case, args.timeout, "jdem.bench.ensemble")
+        results.append(r)
+        print(r.get("error") or f"per-member gain {r['per_member_gain']:.2f}", flush=True)
+    report = {
+        "machine": info,
+        "command": "jdem bench speed " + " ".join(argv or sys.argv[1:]),
+        "ensembles": results,
+        "machine_end": {"loadavg": list(os.getloadavg())},
+    }
+    Path(args.out).write_text(json.dumps(report, indent=1))
+    print()
+    print(ensemble.table(results))
+    print(f"\nwritten {args.out}")
+    return 1 if any(r.get("error") for r in results) else 0
 
 
 if __name__ == "__main__":
