@@ -71,6 +71,15 @@ def _update_lists(nbrs, history, x, radius, system: System, axis_name=None):
     return jax.lax.cond(stale, rebuild, lambda args: args, (nbrs, history))
 
 
+def _gate(state: State, axis_name=None):
+    """A traced bool for :func:`jdem.forces.stage`, shared by the members of an ensemble
+    (reduced over ``axis_name``) so that staging survives ``vmap``."""
+    gate = state.step >= 0
+    if axis_name is not None:
+        gate = jax.lax.psum(gate.astype(jnp.int32), axis_name) > 0
+    return gate
+
+
 def _health(state: State, position, velocity, system: System):
     """Record the first step with a non-finite or escaped particle, or a list overflow.
 
@@ -110,7 +119,7 @@ def make_step(system: System, axis_name=None):
             inv_i = 1.0 / p.inertia[:, None]
             w_half = state.omega + 0.5 * dt * state.torque * inv_i
         nbrs, history = _update_lists(state.nbrs, state.history, x, p.radius, system, axis_name)
-        out = force_fn(x, v_half, w_half, history, nbrs, p, params)
+        out = force_fn(x, v_half, w_half, history, nbrs, p, params, _gate(state, axis_name))
         force = out.force + p.mass[:, None] * params.gravity
         v = v_half + 0.5 * dt * force * inv_m
         w = w_half + 0.5 * dt * out.torque * inv_i if rotation else None
@@ -207,6 +216,33 @@ def make_rollout(
     return rollout
 
 
+def make_chunk(system: System, n_frames: int, record=None):
+    """Return ``chunk(state, params, count) -> (state, frames)``: :func:`make_rollout` over at
+    most ``n_frames`` frames, of which only the first ``count`` (traced) are stepped.
+
+    The frames from ``count`` on repeat the final state's record. One compiled program
+    serves every chunk length of a run (the host loop's last, shorter chunk included).
+    """
+    step = make_step(system)
+    record = _frame if record is None else record
+
+    def frame_steps(state, params):
+        return jax.lax.scan(
+            lambda s, _: (step(s, params), None), state, None, length=system.stride
+        )[0]
+
+    def chunk(state: State, params, count):
+        state = prime_at_start(state, params, system)
+
+        def body(s, i):
+            s = jax.lax.cond(i < count, frame_steps, lambda s, _: s, s, params)
+            return s, record(s, params)
+
+        return jax.lax.scan(body, state, jnp.arange(n_frames))
+
+    return chunk
+
+
 ENSEMBLE_AXIS = "ensemble"
 
 
@@ -245,6 +281,12 @@ def compiled_rollout(system: System, n_frames: int, checkpoint: bool = True):
     dtype, shape, finite, sign); under tracing the call goes straight to the jitted function.
     """
     return Checked(jax.jit(make_rollout(system, n_frames, checkpoint)), system)
+
+
+@functools.lru_cache(maxsize=64)
+def compiled_chunk(system: System, n_frames: int):
+    """The jitted :func:`make_chunk` (full frames), cached per System."""
+    return jax.jit(make_chunk(system, n_frames))
 
 
 @functools.lru_cache(maxsize=64)

@@ -243,6 +243,7 @@ class RunWriter:
             nb = cl.candidates
             write_dataset(sub, "idx", nb.idx, "1")
             write_dataset(sub, "pairs", cl.idx, "1")
+            write_dataset(sub, "flat_pairs", cl.pairs, "1")
             write_dataset(sub, "reference_position", nb.reference_position, "m")
             sub.attrs["cell_list_capacity"] = (
                 -1 if nb.cell_list_capacity is None else int(nb.cell_list_capacity)
@@ -500,7 +501,8 @@ def read_restart(path, scene) -> tuple[State, int]:
                 cell_list_capacity=None if cap < 0 else cap,
             )
             pairs = jnp.asarray(sub["pairs"][()], jnp.int32)
-            nbrs[name] = neighbors.ContactList(candidates, pairs, jnp.asarray(False))
+            flat = jnp.asarray(sub["flat_pairs"][()], jnp.int32)
+            nbrs[name] = neighbors.ContactList(candidates, pairs, jnp.asarray(False), flat)
         state = state.replace(
             position=arr("position"),
             velocity=arr("velocity"),

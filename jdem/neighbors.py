@@ -10,8 +10,11 @@ partners). Each is a :class:`ContactList`:
 - ``idx``: at each rebuild of the candidates, the pairs that can come into contact before
   the next rebuild are kept, d < r_i + r_j + skin (LAMMPS's size-aware lists), each pair
   once (partner j > i in "gg" and "ww"; "wg" holds each water-gravel pair once anyway),
-  compacted into rows of a fixed width. Forces are evaluated on these rows; the partner's
-  reaction is a segment sum, so each pair is computed once and is exactly antisymmetric.
+  compacted into rows of a fixed width (the contact history lives in these slots);
+- ``pairs``: the same pairs as one flat list (row, partner, slot), in row order, padded to a
+  fixed length. Forces are evaluated on this list, so the work per step follows the number of
+  pairs, not rows x the fullest row; each pair's force goes to its row particle and, negated,
+  to its partner by segment sums, so each pair is computed once and is exactly antisymmetric.
 
 Row entries equal to the list's pad value are empty slots. A row that would need more slots
 than allocated sets ``overflow`` (sticky until the lists are reallocated); the runner then
@@ -30,6 +33,7 @@ import numpy as np
 from jax_md import partition, space
 
 from jdem.pytree import pytree_dataclass
+from jdem.staging import stage
 from jdem.system import System
 
 
@@ -38,12 +42,15 @@ class ContactList:
     """A jax-md candidate list and the pair rows derived from it at its last rebuild.
 
     candidates: jax-md NeighborList; idx (n_rows, C) int32 partner indices (pad = empty);
-    overflow: bool, a derivation needed more than C slots in some row.
+    overflow: bool, a derivation needed more than C slots in some row or more than P pairs;
+    pairs (3, P) int32: row index, partner index and slot (row * C + column of ``idx``) of
+    each listed pair, in row order; padding entries hold (n_rows, pad value, n_rows * C).
     """
 
     candidates: partition.NeighborList
     idx: jax.Array
     overflow: jax.Array
+    pairs: jax.Array
 
 
 def _pad(system: System) -> float:
@@ -118,6 +125,124 @@ def derive_pairs(name, cand_idx, position, radius, width: int, system: System):
     return kept.astype(jnp.int32), jnp.any(jnp.sum(keep, 1) > width)
 
 
+WORD = 32
+"""Bits per word of the packed row masks of :func:`select_columns`."""
+
+
+def _exclusive_prefix(counts):
+    """Exclusive prefix sums along the last axis, and the totals; unrolled (short axes:
+    cheaper on XLA:CPU than ``jnp.cumsum``, which lowers to a scan of several kernels)."""
+    total = jnp.zeros(counts.shape[:-1], counts.dtype)
+    out = []
+    for k in range(counts.shape[-1]):
+        out.append(total)
+        total = total + counts[..., k]
+    return jnp.stack(out, -1), total
+
+
+def _select_in_word(word, rank):
+    """Bit position of the ``rank``-th (0-based) set bit of uint32 ``word`` (binary search)."""
+    pos = jnp.zeros(word.shape, jnp.int32)
+    for half in (16, 8, 4, 2, 1):
+        low = jax.lax.population_count(word & jnp.uint32((1 << half) - 1)).astype(jnp.int32)
+        up = rank >= low
+        rank = jnp.where(up, rank - low, rank)
+        word = jnp.where(up, word >> half, word)
+        pos = pos + jnp.where(up, half, 0)
+    return pos
+
+
+def select_columns(words, width: int, m: int):
+    """The first ``width`` set columns of each row of a packed mask, in column order.
+
+    ``words`` (n, ceil(m / 32)) uint32 holds row i's columns 32 w .. 32 w + 31 in word w
+    (bit b = column 32 w + b). Returns columns (n, width) int32 (m where a row has fewer)
+    and the count per row. Each output slot finds its bit by population counts: no sort,
+    scan or scatter (each of which costs XLA:CPU far more here).
+    """
+    counts = jax.lax.population_count(words).astype(jnp.int32)
+    before, count = _exclusive_prefix(counts)
+    rank = jnp.arange(width, dtype=jnp.int32)[None, :]
+    # the word holding each slot's bit: the number of words that end at or before the rank
+    w = jnp.sum((before + counts)[:, None, :] <= rank[..., None], -1).astype(jnp.int32)
+    w = jnp.minimum(w, words.shape[1] - 1)
+    word = jnp.take_along_axis(words, w, 1)
+    bit = _select_in_word(word, rank - jnp.take_along_axis(before, w, 1))
+    column = jnp.where(rank < count[:, None], w * WORD + bit, m)
+    return column.astype(jnp.int32), count
+
+
+def pack_rows(mask):
+    """Row mask (n, m) bool -> words (n, ceil(m / 32)) uint32 for :func:`select_columns`."""
+    n, m = mask.shape
+    per_row = -(-m // WORD)
+    bits = jnp.pad(mask, ((0, 0), (0, per_row * WORD - m))).reshape(n, per_row, WORD)
+    shifts = jnp.arange(WORD, dtype=jnp.uint32)
+    return jnp.sum(bits.astype(jnp.uint32) << shifts, -1, dtype=jnp.uint32)
+
+
+def _near_words(xr, rr, xp, rp, skin, half: bool, gate):
+    """Packed mask (n_rows, ceil(m / 32)) of the pairs with d < r_i + r_j + skin (and partner
+    index above the row's with ``half``). The test runs as one elementwise kernel on a
+    (rows, words, 32) layout, staged, then packs (a reduction that would otherwise run the
+    test itself element by element)."""
+    n, m = xr.shape[0], xp.shape[0]
+    per_row = -(-m // WORD)
+    extra = per_row * WORD - m
+    far = jnp.asarray(np.finfo(np.float32).max / 4, xp.dtype)
+    xp = jnp.pad(xp, ((0, extra), (0, 0)), constant_values=far).reshape(per_row, WORD, 3)
+    rp = jnp.pad(rp, (0, extra)).reshape(per_row, WORD)
+    d2 = sum((xr[:, None, None, k] - xp[None, :, :, k]) ** 2 for k in range(3))
+    reach = rr[:, None, None] + rp[None] + skin
+    near = d2 < reach * reach
+    if half:
+        partner = jnp.arange(per_row * WORD).reshape(per_row, WORD)
+        near = near & (partner[None] > jnp.arange(n)[:, None, None])
+    shifts = jnp.arange(WORD, dtype=jnp.uint32)
+    (bits,) = stage(gate, near.astype(jnp.uint32) << shifts)
+    return jnp.sum(bits, -1, dtype=jnp.uint32)
+
+
+def search_pairs(name, position, radius, width: int, system: System):
+    """Pair rows (n_rows, width) of list ``name`` by testing every row against every partner.
+
+    Each kept pair has d < r_i + r_j + skin, partner index above the row's for "gg" and "ww";
+    rows list partners in index order (as :func:`derive_pairs` does from jax-md's brute-force
+    candidates). Returns the rows and an overflow flag (a row with more than ``width``).
+    """
+    rows, partners = _rows_and_partners(name, system)
+    xp, rp = position[partners], radius[partners]
+    gate = position[0, 0] == position[0, 0]
+    words = _near_words(position[rows], radius[rows], xp, rp, system.skin, name != "wg", gate)
+    (words,) = stage(gate, words)  # else fused into each of its consumers
+    column, count = select_columns(words, width, xp.shape[0])
+    return column, jnp.any(count > width)
+
+
+def flat_pairs(idx, capacity: int, pad: int):
+    """The pairs of rows ``idx`` (n_rows, C) as one list (3, capacity), and an overflow flag.
+
+    Entries are (row, partner, slot = row * C + column) in row order; unused entries hold
+    (n_rows, pad, n_rows * C), indices that a segment sum drops and a gather fills.
+    """
+    n_rows, width = idx.shape
+    flat = idx.reshape(-1)
+    listed = flat < pad
+    (slot,) = jnp.nonzero(listed, size=capacity, fill_value=n_rows * width)
+    used = slot < n_rows * width
+    partner = jnp.where(used, flat[jnp.minimum(slot, n_rows * width - 1)], pad)
+    pairs = jnp.stack([slot // width, partner, slot]).astype(jnp.int32)
+    return pairs, jnp.sum(listed) > capacity
+
+
+def _flat_capacity(count: int, n_rows: int, width: int, system: System) -> int:
+    """Length of a flat pair list: capacity_multiplier x ``count`` pairs, at least
+    min_capacity / 4 per row (a list that starts empty fills later), at most every slot."""
+    floor = n_rows * max(1, system.min_capacity // 4)
+    want = max(math.ceil(system.capacity_multiplier * count), floor)
+    return max(1, min(want, n_rows * width))
+
+
 def rows(lists, name: str):
     """Pair rows of list ``name``: (n_rows, capacity) partner indices into that species."""
     return lists[name].idx
@@ -154,21 +279,29 @@ def neighbor_fns(system: System) -> dict:
 
 
 def _pair_width(occupancy: int, system: System) -> int:
-    """Pair-row width: capacity_multiplier x occupancy, at least min_capacity / 2."""
-    return max(math.ceil(system.capacity_multiplier * occupancy), -(-system.min_capacity // 2))
+    """Pair-row width: capacity_multiplier x occupancy, at least min_capacity.
+
+    Rows are cheap (forces run on the flat list; rows only hold the contact history and are
+    rebuilt with the lists), so they start wide enough for the contacts a dam break brings
+    (an overflow means a replay on a new, recompiled program)."""
+    return max(math.ceil(system.capacity_multiplier * occupancy), system.min_capacity)
 
 
 def allocate(fns: dict, position, radius, system: System, min_widths: dict | None = None):
     """Build every list from scratch on the host (sets capacities; outside jit).
 
     Candidate rows get capacity_multiplier x the fullest row, at least ``system.min_capacity``
-    slots; pair rows capacity_multiplier x their fullest row, at least half of that: a list
-    that starts empty (water above the gravel) must still hold the contacts that come later.
-    ``min_widths`` {name: (candidate slots, pair slots)} raises them (see :func:`grown`).
+    slots; pair rows the same (:func:`_pair_width`): a list that starts empty (water above
+    the gravel) must still hold the contacts that come later.
+    The flat pair list gets capacity_multiplier x the pairs (see :func:`_flat_capacity`).
+    ``min_widths`` {name: (candidate slots, pair slots[, flat pairs])} raises them
+    (see :func:`grown`).
     """
     out = {}
     for name in system.lists:
-        want_c, want_p = (min_widths or {}).get(name, (system.min_capacity, 0))
+        want_c, want_p, want_f = (
+            tuple((min_widths or {}).get(name, (system.min_capacity, 0))) + (0,)
+        )[:3]
         x = species_positions(name, position, system)
         nb = fns[name].allocate(x)
         if nb.idx.shape[1] < want_c:
@@ -178,14 +311,20 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
         _, keep = _pair_mask(name, nb.idx, position, radius, system)
         width = max(_pair_width(int(jnp.max(jnp.sum(keep, 1), initial=0)), system), want_p)
         idx, _ = derive_pairs(name, nb.idx, position, radius, width, system)
-        out[name] = ContactList(nb, idx, jnp.asarray(False))
+        pad = pad_value(name, system)
+        count = int(jnp.sum(idx < pad))
+        flat = max(_flat_capacity(count, idx.shape[0], width, system), want_f)
+        pairs, _ = flat_pairs(idx, min(flat, idx.size), pad)
+        out[name] = ContactList(nb, idx, jnp.asarray(False), pairs)
     return out
 
 
 def grown(lists: dict, factor: int = 2, extra: int = 0) -> dict:
-    """Row widths ``factor`` x the current ones + ``extra``, for :func:`allocate`."""
+    """Widths ``factor`` x the current ones + ``extra`` slots per row, for :func:`allocate`."""
+    rows_of = {name: int(cl.idx.shape[-2]) for name, cl in lists.items()}
     return {
-        name: (factor * c + extra, factor * p + extra) for name, (c, p) in capacities(lists).items()
+        name: (factor * c + extra, factor * p + extra, factor * f + extra * rows_of[name])
+        for name, (c, p, f) in sizes(lists).items()
     }
 
 
@@ -207,12 +346,26 @@ def stale(lists: dict, position, system: System):
 
 
 def rebuild(lists: dict, position, radius, system: System) -> dict:
-    """Rebuild every list now: jax-md candidates, then the pair rows derived from them."""
+    """Rebuild every list now.
+
+    Without cell lists (``system.cell_list`` off, small scenes) the pair rows come straight
+    from testing every row against every partner (:func:`search_pairs`); the jax-md list keeps
+    only its role as the Verlet reference (``reference_position``; its candidate rows are those
+    of the host allocation). With cell lists, jax-md's candidates are updated and the pair rows
+    derived from them (:func:`derive_pairs`).
+    """
     out = {}
     for name, cl in force_rebuild(lists).items():
-        cand = cl.candidates.update(species_positions(name, position, system))
-        idx, over = derive_pairs(name, cand.idx, position, radius, cl.idx.shape[1], system)
-        out[name] = ContactList(cand, idx, cl.overflow | over)
+        x = species_positions(name, position, system)
+        width = cl.idx.shape[1]
+        if system.cell_list:
+            cand = cl.candidates.update(x)
+            idx, over = derive_pairs(name, cand.idx, position, radius, width, system)
+        else:
+            cand = dataclasses.replace(cl.candidates, reference_position=x)
+            idx, over = search_pairs(name, position, radius, width, system)
+        pairs, too_many = flat_pairs(idx, cl.pairs.shape[1], pad_value(name, system))
+        out[name] = ContactList(cand, idx, cl.overflow | over | too_many, pairs)
     return out
 
 
@@ -253,6 +406,13 @@ def capacities(lists: dict) -> dict:
     return {
         name: (int(cl.candidates.idx.shape[-1]), int(cl.idx.shape[-1]))
         for name, cl in lists.items()
+    }
+
+
+def sizes(lists: dict) -> dict:
+    """Every allocation of each list: (candidate slots, pair slots, flat pairs)."""
+    return {
+        name: (*capacities({name: cl})[name], int(cl.pairs.shape[-1])) for name, cl in lists.items()
     }
 
 
@@ -297,9 +457,11 @@ def widen(lists_old: dict, lists_wide: dict, history: dict, system: System):
             reference_position=old.candidates.reference_position,
             max_occupancy=c_width,
         )
-        out[name] = ContactList(
-            cand, _pad_columns(old.idx, p_width, pad_value(name, system)), jnp.asarray(False)
-        )
+        pad = pad_value(name, system)
+        idx = _pad_columns(old.idx, p_width, pad)
+        flat = min(max(wide.pairs.shape[1], old.pairs.shape[1]), idx.shape[0] * p_width)
+        pairs, _ = flat_pairs(idx, flat, pad)
+        out[name] = ContactList(cand, idx, jnp.asarray(False), pairs)
         if name == "gg":
             for key in [k for k in hist if k.startswith("gg")]:
                 hist[key] = _pad_columns(hist[key], p_width, 0.0)
