@@ -27,6 +27,7 @@ from common import (
     SCENE,
     STARTS,
     TRUTHS,
+    cached,
     data_path,
     fit_dt,
     synthetic_data,
@@ -102,10 +103,15 @@ def run(truth: str, horizon: float, methods):
 
 
 def curves(out: Path, truth: dict):
-    """(cost, |log error| per coefficient) after every iteration of a fit file."""
+    """(cost, runs, |log error| per coefficient) after every iteration of a fit file.
+
+    cost: forward-run equivalents by wall time (compiles and machine load included); runs:
+    member rollouts counted, divided by the fit's packings (for the forward-only methods,
+    smoothed-LM and CMA-ES, the load-free count of forward runs of the ensemble)."""
     with h5py.File(out) as f:
         names = json.loads(f.attrs["names"])
         cost = f["history/cost"][()]
+        runs = f["history/runs"][()] / MEMBERS
         values = f["history/values"][()]
         iteration = f["history/iteration"][()]
         spec = f.attrs["spec"]
@@ -114,9 +120,26 @@ def curves(out: Path, truth: dict):
         from jdem.calibrate.spec import parse_fit
 
         start = np.asarray([[c.start for c in parse_fit(spec).space.coefficients]])
-        values, cost = np.concatenate([start, values]), np.concatenate([[0.0], cost])
+        values = np.concatenate([start, values])
+        cost, runs = np.concatenate([[0.0], cost]), np.concatenate([[0.0], runs])
     err = np.abs(np.log(values / true))
-    return names, cost, err
+    return names, cost, runs, err
+
+
+def loss_at_truth(spec_path: Path, truth: dict) -> float:
+    """The fit's own loss (its packings, data and sigma) at the true coefficients: below the
+    fitted loss, the optimiser stopped short; above it, the data prefer a wrong value (the
+    coefficients are not identified by these data at this ensemble size)."""
+    from jdem.calibrate.fit import build_problem
+    from jdem.calibrate.spec import load_fit
+
+    def compute():
+        spec = load_fit(spec_path)
+        problem, _ = build_problem(spec, log=lambda s: None)
+        theta = spec.space.theta([truth[n] for n in spec.space.names])
+        return {"loss": float(problem.evaluate(theta[None]).loss[0])}
+
+    return float(cached(f"truth_loss_{spec_path.stem}", compute)["loss"])
 
 
 def report():
@@ -127,7 +150,7 @@ def report():
         out = ROOT / "results" / f"{stem}.h5"
         if not out.is_file():
             continue
-        names, cost, err = curves(out, TRUTHS[truth])
+        names, cost, runs, err = curves(out, TRUTHS[truth])
         result = out.with_suffix(".json")
         final = json.loads(result.read_text()) if result.is_file() else None
         rows.append(
@@ -137,9 +160,12 @@ def report():
                 "method": method,
                 "names": names,
                 "cost": cost.tolist(),
+                "ensemble_runs": runs.tolist(),
                 "error_log": err.tolist(),
                 "max_error_final": float(err[-1].max()),
                 "complete": final is not None,
+                "loss_final": final["loss"] if final else None,
+                "loss_at_truth": loss_at_truth(spec_path, TRUTHS[truth]) if final else None,
                 "covered_95": final.get("covered_95") if final else None,
                 "identifiability": {n: p["identifiability"] for n, p in final["parameters"].items()}
                 if final
@@ -158,15 +184,19 @@ def report():
                 "final_max_error_log": r["max_error_final"],
                 "cost": r["cost"][-1],
                 "covered_95": r["covered_95"],
+                "loss_final": r["loss_final"],
+                "loss_at_truth": r["loss_at_truth"],
             }
+            entry["ensemble_runs"] = r["ensemble_runs"][-1]
             if cma and method != "cma-es":
                 target = cma["max_error_final"]
-                reach = [
-                    c for c, e in zip(r["cost"], r["error_log"], strict=True) if max(e) <= target
-                ]
-                entry["cost_to_cma_accuracy"] = reach[0] if reach else None
-                entry["cma_cost"] = cma["cost"][-1]
-                entry["within_a_third"] = bool(reach and reach[0] <= cma["cost"][-1] / 3)
+                for key_, total in (("cost", "cost"), ("ensemble_runs", "ensemble_runs")):
+                    reach = [
+                        c for c, e in zip(r[key_], r["error_log"], strict=True) if max(e) <= target
+                    ]
+                    entry[f"{key_}_to_cma_accuracy"] = reach[0] if reach else None
+                    entry[f"cma_{total}"] = cma[total][-1]
+                    entry[f"within_a_third_{key_}"] = bool(reach and reach[0] <= cma[total][-1] / 3)
             summary.append(entry)
     write_json(ROOT / "results" / "twin_experiments.json", {"fits": rows, "summary": summary})
     figure(rows)
@@ -189,9 +219,9 @@ def figure(rows):
             if (r["truth"], r["horizon"]) != key:
                 continue
             err = np.asarray(r["error_log"])
-            ax.semilogy(r["cost"], err.max(1), "o-", ms=3, label=r["method"])
+            ax.semilogy(r["ensemble_runs"], err.max(1), "o-", ms=3, label=r["method"])
         ax.set_title(f"twin {key[0]}, {key[1]:g} s", fontsize=9)
-        ax.set_xlabel("forward-run equivalents")
+        ax.set_xlabel(f"forward runs of the {MEMBERS}-packing ensemble")
         ax.set_ylabel("max |log(value / truth)|")
         ax.legend(fontsize=7)
     fig.tight_layout()
