@@ -108,6 +108,11 @@ def test_smoothed_estimate_with_small_steps_is_the_jacobian(problem):
     # (the front, a quantile of positions, has kinks 1e-4 apart in theta: see the FD test)
     sm = estimators.Smoothed(sigma=1e-5, pairs=2, seed=3)(prob, SPACE.theta0)
     assert sm.runs == 5 * 2  # (2 pairs + centre) x 2 members
+    assert sm.cost == 5 * 2  # counted forward runs: the same on a loaded machine
+    # forward mode after a batch: a dry run (2 member runs) sizes the lists, then 2 tangent
+    # runs, each dearer than a forward run; at the theta of the last run no dry run
+    sized, again = prob.linearise(SPACE.theta0), prob.linearise(SPACE.theta0)
+    assert sized.cost - again.cost == pytest.approx(2.0) and again.cost > 2.0
     scale = np.abs(full.jacobian).max()
     np.testing.assert_allclose(sm.jacobian, full.jacobian, rtol=1e-4, atol=1e-6 * scale)
     np.testing.assert_allclose(sm.gradient, full.gradient, rtol=1e-3)

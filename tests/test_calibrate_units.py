@@ -131,16 +131,13 @@ class LinearProblem:
     def evaluate(self, thetas):
         thetas = np.atleast_2d(thetas)
         r = thetas @ self.a.T - self.b
-        return Evaluation(r, [r[:, None]], [""] * len(r), float(len(r)), len(r))
+        return Evaluation(r, [r[:, None]], [""] * len(r), float(len(r)), len(r), float(len(r)))
 
     def linearise(self, theta, window_s=None, mode="forward"):
         from jdem.calibrate.problem import Linearisation
 
         r = self.a @ theta - self.b
-        return Linearisation(r, self.a, self.a.T @ r, None, [r[None]], "", 3.0, 1)
-
-    def cost(self, seconds):
-        return seconds
+        return Linearisation(r, self.a, self.a.T @ r, None, [r[None]], "", 3.0, 1, 3.0)
 
     @property
     def experiments(self):

@@ -103,15 +103,11 @@ def run(truth: str, horizon: float, methods):
 
 
 def curves(out: Path, truth: dict):
-    """(cost, runs, |log error| per coefficient) after every iteration of a fit file.
-
-    cost: forward-run equivalents by wall time (compiles and machine load included); runs:
-    member rollouts counted, divided by the fit's packings (for the forward-only methods,
-    smoothed-LM and CMA-ES, the load-free count of forward runs of the ensemble)."""
+    """(cost, |log error| per coefficient) after every iteration of a fit file (cost: counted
+    forward-run equivalents, docs/CALIBRATION.md "Estimators")."""
     with h5py.File(out) as f:
         names = json.loads(f.attrs["names"])
         cost = f["history/cost"][()]
-        runs = f["history/runs"][()] / MEMBERS
         values = f["history/values"][()]
         iteration = f["history/iteration"][()]
         spec = f.attrs["spec"]
@@ -120,10 +116,9 @@ def curves(out: Path, truth: dict):
         from jdem.calibrate.spec import parse_fit
 
         start = np.asarray([[c.start for c in parse_fit(spec).space.coefficients]])
-        values = np.concatenate([start, values])
-        cost, runs = np.concatenate([[0.0], cost]), np.concatenate([[0.0], runs])
+        values, cost = np.concatenate([start, values]), np.concatenate([[0.0], cost])
     err = np.abs(np.log(values / true))
-    return names, cost, runs, err
+    return names, cost, err
 
 
 def loss_at_truth(spec_path: Path, truth: dict) -> float:
@@ -150,7 +145,7 @@ def report():
         out = ROOT / "results" / f"{stem}.h5"
         if not out.is_file():
             continue
-        names, cost, runs, err = curves(out, TRUTHS[truth])
+        names, cost, err = curves(out, TRUTHS[truth])
         result = out.with_suffix(".json")
         final = json.loads(result.read_text()) if result.is_file() else None
         rows.append(
@@ -160,7 +155,6 @@ def report():
                 "method": method,
                 "names": names,
                 "cost": cost.tolist(),
-                "ensemble_runs": runs.tolist(),
                 "error_log": err.tolist(),
                 "max_error_final": float(err[-1].max()),
                 "complete": final is not None,
@@ -187,16 +181,14 @@ def report():
                 "loss_final": r["loss_final"],
                 "loss_at_truth": r["loss_at_truth"],
             }
-            entry["ensemble_runs"] = r["ensemble_runs"][-1]
             if cma and method != "cma-es":
                 target = cma["max_error_final"]
-                for key_, total in (("cost", "cost"), ("ensemble_runs", "ensemble_runs")):
-                    reach = [
-                        c for c, e in zip(r[key_], r["error_log"], strict=True) if max(e) <= target
-                    ]
-                    entry[f"{key_}_to_cma_accuracy"] = reach[0] if reach else None
-                    entry[f"cma_{total}"] = cma[total][-1]
-                    entry[f"within_a_third_{key_}"] = bool(reach and reach[0] <= cma[total][-1] / 3)
+                reach = [
+                    c for c, e in zip(r["cost"], r["error_log"], strict=True) if max(e) <= target
+                ]
+                entry["cost_to_cma_accuracy"] = reach[0] if reach else None
+                entry["cma_cost"] = cma["cost"][-1]
+                entry["within_a_third"] = bool(reach and reach[0] <= cma["cost"][-1] / 3)
             summary.append(entry)
     write_json(ROOT / "results" / "twin_experiments.json", {"fits": rows, "summary": summary})
     figure(rows)
@@ -219,9 +211,9 @@ def figure(rows):
             if (r["truth"], r["horizon"]) != key:
                 continue
             err = np.asarray(r["error_log"])
-            ax.semilogy(r["ensemble_runs"], err.max(1), "o-", ms=3, label=r["method"])
+            ax.semilogy(r["cost"], err.max(1), "o-", ms=3, label=r["method"])
         ax.set_title(f"twin {key[0]}, {key[1]:g} s", fontsize=9)
-        ax.set_xlabel(f"forward runs of the {MEMBERS}-packing ensemble")
+        ax.set_xlabel("forward-run equivalents (counted)")
         ax.set_ylabel("max |log(value / truth)|")
         ax.legend(fontsize=7)
     fig.tight_layout()

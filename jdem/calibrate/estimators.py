@@ -57,7 +57,7 @@ def _from_linearisation(problem, theta, lin) -> Estimate:
         jacobian=lin.jacobian,
         members=lin.members,
         member_jacobians=lin.member_jacobians,
-        cost=problem.cost(lin.seconds),
+        cost=lin.cost,
         runs=lin.runs,
         failed=lin.failed,
     )
@@ -145,7 +145,7 @@ class Smoothed:
             jacobian=jac,
             members=[m[0] for m in ev.members],
             member_jacobians=None,
-            cost=problem.cost(ev.seconds),
+            cost=ev.cost,
             runs=ev.runs,
             failed=bad[0] if bad else "",
         )

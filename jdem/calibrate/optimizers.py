@@ -117,7 +117,7 @@ class LevenbergMarquardt:
             if norm > self.max_step:
                 step *= self.max_step / norm
             trial = problem.evaluate((theta + step)[None])
-            tally.add(problem.cost(trial.seconds), trial.runs)
+            tally.add(trial.cost, trial.runs)
             new_loss = float(trial.loss[0])
             predicted = -(g @ step + 0.5 * step @ jtj @ step)
             rho = (est.loss - new_loss) / predicted if predicted > 0 else -1.0
@@ -264,7 +264,7 @@ class CMAES:
         while es.countiter < self.max_iterations and tally.cost < budget and not es.stop():
             xs = np.asarray(es.ask())
             ev = problem.evaluate(xs)
-            tally.add(problem.cost(ev.seconds), ev.runs)
+            tally.add(ev.cost, ev.runs)
             losses = ev.loss
             finite = losses[np.isfinite(losses)]
             worst = float(finite.max()) if len(finite) else 1e30

@@ -33,7 +33,9 @@ class Evaluation:
     """Residuals of a batch of B thetas.
 
     residuals (B, R); members: per experiment (B, K, R_e) member predictions; failed: (B,)
-    reason or "" per candidate; seconds: wall time (no compile); runs: member rollouts.
+    reason or "" per candidate; seconds: wall time (no compile); runs: member rollouts; cost:
+    forward-run equivalents, counted (runs weighted by each experiment's share of the unit),
+    so that it does not depend on the machine's load.
     """
 
     residuals: np.ndarray
@@ -41,6 +43,7 @@ class Evaluation:
     failed: list
     seconds: float
     runs: int
+    cost: float
 
     @property
     def loss(self) -> np.ndarray:
@@ -62,6 +65,7 @@ class Linearisation:
     failed: str
     seconds: float
     runs: int
+    cost: float
 
 
 class Problem:
@@ -72,6 +76,8 @@ class Problem:
         self._executables = {}
         self.compile_seconds = 0.0
         self.unit_seconds = None
+        self._unit_share = {}  # id(experiment): its member run's share of the unit
+        self._tangent_factor = {}  # (id(experiment), kind, window): derivative / forward run
         self._sized_at = None  # the theta whose forward run last sized the contact lists
 
     @property
@@ -114,19 +120,20 @@ class Problem:
         thetas = np.atleast_2d(np.asarray(thetas, float))
         b = len(thetas)
         self._sized_at = thetas[0].tobytes() if b == 1 else None
-        residuals, members, failed, seconds, runs = [], [], [""] * b, 0.0, 0
+        residuals, members, failed, seconds, runs, cost = [], [], [""] * b, 0.0, 0, 0.0
         for exp in self.experiments:
             dtype = exp.base_params.dt.dtype
             arg = jnp.asarray(np.repeat(thetas, exp.members, axis=0), dtype)
             (pred, (health, _)), sec = self._run(exp, "forward", None, exp.tiled_states(b), arg)
             seconds, runs = seconds + sec, runs + b * exp.members
+            cost += b * exp.members * self._unit_share.get(id(exp), np.nan)
             pred = np.asarray(pred, float).reshape(b, exp.members, -1)
             health = np.asarray(health).reshape(b, exp.members, 3)
             for i in range(b):
                 failed[i] = failed[i] or _failure(exp, pred[i], health[i])
             members.append(pred)
             residuals.append(np.stack([exp.residuals(p) for p in pred]))
-        return Evaluation(np.concatenate(residuals, 1), members, failed, seconds, runs)
+        return Evaluation(np.concatenate(residuals, 1), members, failed, seconds, runs, cost)
 
     def linearise(self, theta, window_s=None, mode="forward") -> Linearisation:
         """r(theta) and its derivative, cut every ``window_s`` seconds (None: never).
@@ -141,15 +148,18 @@ class Problem:
         """
         theta = np.asarray(theta, float)
         res, jacs, grads, member_jacs, members = [], [], [], [], []
-        failed, seconds, runs = "", 0.0, 0
+        failed, seconds, runs, cost = "", 0.0, 0, 0.0
         if theta.tobytes() != self._sized_at:  # a forward dry run sizes the lists first
             dry = self.evaluate(theta[None])
-            seconds, runs = dry.seconds, dry.runs
+            seconds, runs, cost = dry.seconds, dry.runs, dry.cost
         for exp, window in zip(self.experiments, self.windows(window_s), strict=True):
             arg = jnp.asarray(theta, exp.base_params.dt.dtype)
             kind = "jacobian" if mode == "forward" else "value_and_grad"
             out, sec = self._run(exp, kind, window, exp.states, arg)
             seconds, runs = seconds + sec, runs + exp.members
+            cost += exp.members * self._unit_share.get(id(exp), np.nan) * self._factor(
+                (id(exp), kind, window), sec / exp.members
+            )
             pred, aux = np.asarray(out[0], float), out[-1]
             failed = failed or _failure(exp, pred, np.asarray(aux[0]))
             r = exp.residuals(pred)
@@ -165,19 +175,29 @@ class Problem:
         r = np.concatenate(res)
         if mode == "forward":
             jac = np.concatenate(jacs)
-            return Linearisation(r, jac, jac.T @ r, member_jacs, members, failed, seconds, runs)
-        grad = np.sum(grads, axis=0)
-        return Linearisation(r, None, grad, None, members, failed, seconds, runs)
+            lin = (r, jac, jac.T @ r, member_jacs)
+        else:
+            lin = (r, None, np.sum(grads, axis=0), None)
+        return Linearisation(*lin, members, failed, seconds, runs, cost)
+
+    def _factor(self, key, member_seconds):
+        """The cost of one member's derivative run in forward runs, measured at its first call
+        (wall time against the unit) and then kept, so that later costs are counted."""
+        if key not in self._tangent_factor and self.unit_seconds:
+            self._tangent_factor[key] = member_seconds / self._unit_of[key[0]]
+        return self._tangent_factor.get(key, np.nan)
 
     def measure_unit(self, theta):
         """Time one forward run of one member of every experiment (after compiling): the unit
         of :meth:`cost`, measured on a forward batch of each experiment's K members."""
         self.evaluate(theta[None])  # compile
-        unit = 0.0
+        self._unit_of = {}
         for exp in self.experiments:
             arg = jnp.asarray(np.repeat(theta[None], exp.members, 0), exp.base_params.dt.dtype)
             _, sec = self._run(exp, "forward", None, exp.states, arg)
-            unit += sec / exp.members
+            self._unit_of[id(exp)] = sec / exp.members
+        unit = sum(self._unit_of.values())
+        self._unit_share = {k: v / unit for k, v in self._unit_of.items()}
         self.unit_seconds = unit
         return unit
 

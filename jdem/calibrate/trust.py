@@ -140,7 +140,7 @@ def trust_check(problem, theta, estimator, steps=(0.05, 0.2), relative_change=0.
     for h in steps:
         g, ev = fd_gradient(problem, theta, h)
         fds.append(g)
-        cost["differences"] += problem.cost(ev.seconds)
+        cost["differences"] += ev.cost
     t0 = time.perf_counter()
     growth = [tangent_growth(exp, theta, relative_change) for exp in problem.experiments]
     cost["tangents"] = problem.cost(time.perf_counter() - t0)  # compile included

@@ -143,5 +143,5 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
         spread_psi=member_psi.std(axis=0, ddof=1) if len(member_psi) > 1 else np.zeros(p),
         chi2=float(r @ r),
         dof=dof,
-        cost=problem.cost(ev.seconds),
+        cost=ev.cost,
     )
