@@ -39,6 +39,10 @@ class Tally:
         self.cost += float(cost)
         self.runs += int(runs)
 
+    def state(self, **extra) -> dict:
+        """A resumable optimiser state: ``extra`` and the cost so far."""
+        return {**extra, "cost": self.cost, "runs": self.runs}
+
 
 def _record(iteration, theta, loss, tally, problem, **extra) -> dict:
     theta = np.asarray(theta, float)
@@ -98,14 +102,7 @@ class LevenbergMarquardt:
                 failed="",
                 step=0.0,
             )
-            rec["state"] = {
-                "theta": theta,
-                "lam": lam,
-                "nu": nu,
-                "it": it,
-                "cost": tally.cost,
-                "runs": tally.runs,
-            }
+            rec["state"] = tally.state(theta=theta, lam=lam, nu=nu, it=it)
             log(rec)
         while it < self.max_iterations and tally.cost < budget:
             it += 1
@@ -151,14 +148,7 @@ class LevenbergMarquardt:
                 est = self.estimator(problem, theta, it)
                 tally.add(est.cost, est.runs)
                 rec.update(cost=tally.cost, runs=tally.runs)
-            rec["state"] = {
-                "theta": theta,
-                "lam": lam,
-                "nu": nu,
-                "it": it,
-                "cost": tally.cost,
-                "runs": tally.runs,
-            }
+            rec["state"] = tally.state(theta=theta, lam=lam, nu=nu, it=it)
             log(rec)
             if small:
                 break
@@ -204,17 +194,15 @@ class Adam:
                 updates, opt_state = opt.update(jnp.asarray(est.gradient), opt_state)
                 theta = np.asarray(optax.apply_updates(jnp.asarray(theta), updates), float)
             adam = opt_state[0]
-            rec["state"] = {
-                "theta": theta,
-                "it": it,
-                "cost": tally.cost,
-                "runs": tally.runs,
-                "count": np.asarray(adam.count),
-                "mu": np.asarray(adam.mu),
-                "nu": np.asarray(adam.nu),
-                "best": best[1],
-                "best_loss": best[0],
-            }
+            rec["state"] = tally.state(
+                theta=theta,
+                it=it,
+                count=np.asarray(adam.count),
+                mu=np.asarray(adam.mu),
+                nu=np.asarray(adam.nu),
+                best=best[1],
+                best_loss=best[0],
+            )
             log(rec)
         return best[1]
 
@@ -280,11 +268,7 @@ class CMAES:
                 sigma=float(es.sigma),
                 failed="; ".join(f for f in ev.failed if f),
             )
-            rec["state"] = {
-                "pickle": np.frombuffer(pickle.dumps(es), np.uint8),
-                "cost": tally.cost,
-                "runs": tally.runs,
-            }
+            rec["state"] = tally.state(pickle=np.frombuffer(pickle.dumps(es), np.uint8))
             log(rec)
         return np.asarray(es.result.xfavorite, float)
 
