@@ -99,3 +99,13 @@ for tag in after2 before2; do
   ( cd /work/perfruns && PYTHONPATH=$T /usr/bin/time -v $J -m jdem.cli run sabo_dam_seed -o /work/perfruns/seed_$tag.h5 ) > seed_$tag.out 2> seed_$tag.err
   echo "== seed_$tag rc=$? end $(date -u +%T) $(uptime)" >> queue.log
 done
+
+# --- queue7.sh (1. third seed pair, before first)
+J=/work/main/.venv/bin/python
+cd /work/perfruns
+for tag in before3 after3; do
+  if [ $tag = before3 ]; then T=/work/wt-baseline; else T=/work/wt-perf; fi
+  echo "== seed_$tag start $(date -u +%T) $(uptime)" >> queue.log
+  ( cd /work/perfruns && PYTHONPATH=$T /usr/bin/time -v $J -m jdem.cli run sabo_dam_seed -o /work/perfruns/seed_$tag.h5 ) > seed_$tag.out 2> seed_$tag.err
+  echo "== seed_$tag rc=$? end $(date -u +%T) $(uptime)" >> queue.log
+done
