@@ -76,6 +76,7 @@ class Problem:
         self._executables = {}
         self.compile_seconds = 0.0
         self.unit_seconds = None
+        self._unit_of = {}  # id(experiment): seconds of one member's forward run
         self._unit_share = {}  # id(experiment): its member run's share of the unit
         self._tangent_factor = {}  # (id(experiment), kind, window): derivative / forward run
         self._sized_at = None  # the theta whose forward run last sized the contact lists
@@ -183,7 +184,7 @@ class Problem:
     def _factor(self, key, member_seconds):
         """The cost of one member's derivative run in forward runs, measured at its first call
         (wall time against the unit) and then kept, so that later costs are counted."""
-        if key not in self._tangent_factor and self.unit_seconds:
+        if key not in self._tangent_factor and key[0] in self._unit_of:
             self._tangent_factor[key] = member_seconds / self._unit_of[key[0]]
         return self._tangent_factor.get(key, np.nan)
 
@@ -191,7 +192,6 @@ class Problem:
         """Time one forward run of one member of every experiment (after compiling): the unit
         of :meth:`cost`, measured on a forward batch of each experiment's K members."""
         self.evaluate(theta[None])  # compile
-        self._unit_of = {}
         for exp in self.experiments:
             arg = jnp.asarray(np.repeat(theta[None], exp.members, 0), exp.base_params.dt.dtype)
             _, sec = self._run(exp, "forward", None, exp.states, arg)
