@@ -145,6 +145,10 @@ def report():
         out = ROOT / "results" / f"{stem}.h5"
         if not out.is_file():
             continue
+        with h5py.File(out) as f:
+            if "history/iteration" not in f:
+                print(f"{out.name}: no iteration yet", flush=True)
+                continue
         names, cost, err = curves(out, TRUTHS[truth])
         result = out.with_suffix(".json")
         final = json.loads(result.read_text()) if result.is_file() else None
