@@ -36,6 +36,8 @@ class Tally:
     runs: int = 0
 
     def add(self, cost, runs):
+        if np.isnan(cost):
+            raise RuntimeError("the cost unit is not measured: call problem.measure_unit(theta)")
         self.cost += float(cost)
         self.runs += int(runs)
 
