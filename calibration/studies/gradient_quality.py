@@ -133,10 +133,6 @@ def report(exp, results, sp):
             row["reference"] = g_ref.tolist()
             cost = float(ref["cost"]) * K / K_REF
             row["estimators"] = {"differences-K4": _compare(g_k, g_ref, cost)}
-        elif "gq_smoothed" in results:  # the stand-in: central differences of the K-packing
-            g_ref = _smoothed_gradient(exp, results["gq_smoothed"], mask)  # loss, rotated axes
-            row["reference"] = g_ref.tolist()
-            row["estimators"] = {}
         else:
             g_ref = None
             row["estimators"] = {}
@@ -156,22 +152,15 @@ def report(exp, results, sp):
                 window = name.split("_")[-1]
                 label = "full-forward" if window == "None" else f"windowed-{window}s"
                 row["estimators"][label] = _compare(g, g_ref, float(res["cost"]))
-            if name == "gq_smoothed" and ref is not None:
+            if name == "gq_smoothed":
                 g = _smoothed_gradient(exp, res, mask)
                 row["estimators"]["smoothed"] = _compare(g, g_ref, float(res["cost"]))
         rows.append(row)
         cosines = {k: v["cosine"] for k, v in row["estimators"].items()}
         print(f"horizon {h:.2f} s: cosines {cosines}", flush=True)
-    reference = (
-        f"central differences (step {FD_STEP} in theta) of the loss of {K_REF} packings"
-        if ref is not None
-        else f"(gq_reference unfinished) the smoothed estimate: with pairs = P = {p} it is a "
-        f"central difference (step {SMOOTH.sigma}) along a random rotation of the axes, of the "
-        f"loss of {K} packings"
-    )
     payload = {
-        "what": "cosine and magnitude ratio of each estimator's gradient to the reference, "
-        f"at theta0 of twin a; reference: {reference}",
+        "what": "cosine and magnitude ratio of each estimator's gradient to central differences "
+        f"(step {FD_STEP} in theta) of the loss of {K_REF} packings, at theta0 of twin a",
         "theta0": sp.as_dict(sp.theta0),
         "members": K,
         "reference_members": K_REF,
