@@ -114,6 +114,34 @@ def test_calibrate_fits_resumes_and_reports(folder, capsys):
     assert "water.s_E = " in capsys.readouterr().out
 
 
+def test_resume_with_another_specification_is_refused(folder, capsys):
+    stored = FIT.format(budget=10, iterations=1)
+    out = folder / "started.h5"
+    with h5py.File(out, "w") as f:
+        f.attrs.update(format="jdem-fit", spec=stored, status="interrupted")
+        f.create_group("history")
+    before = out.read_bytes()
+    changed = (
+        stored.replace("start = 1e-3", "start = 2e-3")
+        .replace("members = 1", "members = 2")
+        .replace("budget = 10", "budget = 50")  # budget and iteration limit may change
+        .replace("max_iterations = 1", "max_iterations = 5")
+    )
+    (folder / "changed.toml").write_text(changed)
+    args = ["calibrate", str(folder / "changed.toml"), "-o", str(out), "--resume"]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert "parameters.water.s_E.start: file 0.001, now 0.002" in err
+    assert "method.members: file 1, now 2" in err
+    assert "budget: file" not in err and "max_iterations: file" not in err
+    assert out.read_bytes() == before  # refused before the file is opened for writing
+    with h5py.File(out, "a") as f:
+        f.attrs["format"] = "something-else"
+    (folder / "same.toml").write_text(stored)
+    assert cli.main(["calibrate", str(folder / "same.toml"), "-o", str(out), "--resume"]) == 2
+    assert "not a jdem fit file (format 'something-else'" in capsys.readouterr().err
+
+
 def test_trust_check_from_the_command_line(folder, capsys):
     (folder / "trust.toml").write_text(FIT.format(budget=10, iterations=1))
     out = folder / "trust.h5"

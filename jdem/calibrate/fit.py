@@ -37,7 +37,7 @@ from jdem import __version__, interrupts
 from jdem.calibrate import estimators, optimizers, uncertainty
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
-from jdem.calibrate.spec import FitError
+from jdem.calibrate.spec import FitError, resume_differences
 from jdem.measured import DataError, read_measured
 from jdem.params import SCENE_KEYS, ParamPathError, get_leaf
 from jdem.scene import load_scene
@@ -251,7 +251,27 @@ def run_fit(spec, out, resume=False, log=print, report_only=False) -> dict:
         return _run_fit(spec, out, resume or report_only, log, stop, report_only)
 
 
+def check_resume(spec, out):
+    """Refuse, before anything is compiled, to resume ``out`` with another specification."""
+    try:
+        with h5py.File(out, "r") as f:
+            fmt, stored = f.attrs.get("format"), f.attrs.get("spec")
+    except OSError as err:
+        raise FitError(f"--resume {out}: not a readable fit file ({err})") from err
+    if fmt != FORMAT or stored is None:
+        raise FitError(f"--resume {out}: not a jdem fit file (format {fmt!r}, expected {FORMAT!r})")
+    changed = resume_differences(stored, spec.text)
+    if changed:
+        raise FitError(
+            f"--resume {out}: the fit specification differs from the one the file was started "
+            f"with ({'; '.join(changed)}); only the title, method.budget and "
+            "method.max_iterations may change on resume: start a new fit file with -o"
+        )
+
+
 def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
+    if resume:
+        check_resume(spec, out)
     problem, details = build_problem(spec, log)
     opt = make_optimizer(spec.method, spec.space.size)
     theta0 = spec.space.theta0

@@ -110,6 +110,48 @@ class FitSpec:
     experiments: tuple
 
 
+RESUMABLE = ("title", "method.budget", "method.max_iterations")
+"""Settings a resumed fit may change: they do not change the iterations already stored."""
+
+
+def _flat(value, prefix=""):
+    """Dotted key -> leaf of nested tables and lists (``experiments[0].set.duration``)."""
+    if isinstance(value, dict):
+        items = [(f"{prefix}.{key}", sub) for key, sub in value.items()]
+    elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        items = [(f"{prefix}[{i}]", sub) for i, sub in enumerate(value)]
+    else:
+        return {prefix.lstrip("."): value}
+    return {k: v for path, sub in items for k, v in _flat(sub, path).items()}
+
+
+def _settings(text: str) -> dict:
+    """The validated settings of fit-specification ``text``, defaults filled, as dotted keys."""
+    cfg = check_table("", tomllib.loads(text), TOP)
+    cfg["parameters"] = {
+        name: check_table(f"parameters.{name}", entry, COEFFICIENT)
+        for name, entry in cfg["parameters"].items()
+    }
+    flat = _flat(cfg)
+    return {k: v for k, v in flat.items() if k not in RESUMABLE}
+
+
+def resume_differences(stored_text: str, text: str) -> list[str]:
+    """What fit specification ``text`` changes against ``stored_text`` (the one a fit file was
+    started with), one ``key: file X, now Y`` line per setting; empty when a resume is safe.
+    Only the title, ``method.budget`` and ``method.max_iterations`` may change."""
+    old, new = _settings(stored_text), _settings(text)
+
+    def show(settings, key):
+        return repr(settings[key]) if key in settings else "(absent)"
+
+    return [
+        f"{key}: file {show(old, key)}, now {show(new, key)}"
+        for key in sorted(old.keys() | new.keys())
+        if old.get(key) != new.get(key) or (key in old) != (key in new)
+    ]
+
+
 def _free_table(path, table, number=False):
     """A table with free keys (overrides, symbols): numbers only when ``number``."""
     if not isinstance(table, dict):
