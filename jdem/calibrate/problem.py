@@ -158,8 +158,10 @@ class Problem:
             kind = "jacobian" if mode == "forward" else "value_and_grad"
             out, sec = self._run(exp, kind, window, exp.states, arg)
             seconds, runs = seconds + sec, runs + exp.members
-            cost += exp.members * self._unit_share.get(id(exp), np.nan) * self._factor(
-                (id(exp), kind, window), sec / exp.members
+            cost += (
+                exp.members
+                * self._unit_share.get(id(exp), np.nan)
+                * self._factor((id(exp), kind, window), sec / exp.members)
             )
             pred, aux = np.asarray(out[0], float), out[-1]
             failed = failed or _failure(exp, pred, np.asarray(aux[0]))
