@@ -20,20 +20,18 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jdem import terms
 from jdem.contact import drag, gravel, water
 from jdem.geometry import cross, pillar_distance, pillar_grid, plane_distance, safe_norm
 from jdem.pytree import pytree_dataclass
 from jdem.staging import stage
 from jdem.system import (
     GRAVEL_GRAVEL,
-    GRAVEL_PILLAR,
-    GRAVEL_WALL,
+    KIND_NAMES,
     ROLLING,
     ROTATION,
     TANGENTIAL,
     WATER_GRAVEL,
-    WATER_PILLAR,
-    WATER_PILLAR_DRAG,
     WATER_WALL,
     WATER_WATER,
     System,
@@ -86,18 +84,38 @@ def _flat(nbrs, name, pad):
     return jnp.where(valid, i, 0), jnp.where(valid, j, 0), valid, i_sum, j_sum, slot
 
 
-def gravel_contact(
-    n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, r_j, history, cp, system, dt
-):
+@pytree_dataclass
+class ContactGeometry:
+    """A set of gravel contacts (shapes broadcast over leading axes).
+
+    n: unit normal from the partner to i; q: overlap [m] (set to 0 out of contact); touching;
+    v_rel: velocity of i's contact point relative to the partner's [m/s]; omega_rel: relative
+    angular velocity [rad/s] or None without rotation; m_eff, r_eff: effective mass [kg] and
+    radius [m]; r_i, r_j: radii [m], r_j None for a fixed wall or pillar (no partner torque).
+    """
+
+    n: jax.Array
+    q: jax.Array
+    touching: jax.Array
+    v_rel: jax.Array
+    omega_rel: jax.Array | None
+    m_eff: jax.Array
+    r_eff: jax.Array
+    r_i: jax.Array
+    r_j: jax.Array | None
+
+
+def gravel_contact(geo: ContactGeometry, history, cp, system, dt):
     """Force on i, torques on i and on its partner j, and the new history of a contact set.
 
-    Shapes broadcast over leading axes; ``n`` points from the partner to i; ``r_j`` is None
-    for a fixed wall (no partner torque). ``history`` is (tangential displacement, rolling
-    angle), either None when its term is absent. Everything is zero out of contact.
+    ``history`` is (tangential displacement, rolling angle), either None when its term is
+    absent; ``cp`` the pair's contact parameters; ``dt`` [s]. Everything is zero out of contact.
     """
+    n, touching, v_rel, omega_rel = geo.n, geo.touching, geo.v_rel, geo.omega_rel
+    m_eff, r_eff, r_i, r_j = geo.m_eff, geo.r_eff, geo.r_i, geo.r_j
     xi, theta = history
     vn = _dot(v_rel, n)
-    q = jnp.where(touching, q, 0.0)
+    q = jnp.where(touching, geo.q, 0.0)
     spring, k_n, k_t = gravel.stiffness(q, r_eff, cp, system.law)
     fn = gravel.normal_force(q, vn, m_eff, spring, k_n, cp.zeta_n, system.clip_tension)
     f = fn[..., None] * n
@@ -202,20 +220,9 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate=None, sums=Non
         omega_rel = w_i - w_j
     m_eff = m_i * m_j / (m_i + m_j)
     r_eff = r_i * r_j / (r_i + r_j)
+    geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, r_j)
     f, t_i, t_j, hist = gravel_contact(
-        n,
-        q,
-        touching,
-        v_rel,
-        omega_rel,
-        m_eff,
-        r_eff,
-        r_i,
-        r_j,
-        hist_in,
-        params.contact[GRAVEL_GRAVEL],
-        system,
-        params.dt,
+        geo, hist_in, params.contact[GRAVEL_GRAVEL], system, params.dt
     )
     hist = tuple(
         None if new is None else _slot_scatter(new, slot, old)
@@ -251,9 +258,8 @@ def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
         omega_rel = jnp.broadcast_to(w[:, None], n.shape)
     m_eff = jnp.broadcast_to(m, q.shape)
     r_eff = jnp.broadcast_to(r, q.shape)
-    f, torque, _, hist = gravel_contact(
-        n, q, touching, v_rel, omega_rel, m_eff, r_eff, r, None, history, cp, system, params.dt
-    )
+    geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r, None)
+    f, torque, _, hist = gravel_contact(geo, history, cp, system, params.dt)
     return f, torque, hist
 
 
@@ -293,23 +299,21 @@ def _water_gravel_drag(x, v, p, nbrs, params, system, gate=None):
 
 
 def pillar_grids(system: System) -> dict:
-    """Candidate grids of the scene's pillar contacts: "gp" gravel, "wp" water on impermeable
-    pillars, "wd" water on drag-only pillars (only those present); indices into the subset."""
+    """Candidate grids of the scene's pillar contacts by their term's key (jdem.terms.TERMS):
+    "gp" gravel, "wp" water on impermeable pillars, "wd" water on drag-only pillars (only
+    those present); indices into the term's pillar subset."""
     grids = {}
-    subsets = {
-        "gp": (GRAVEL_PILLAR, system.pillars, system.radius_max[0]),
-        "wp": (WATER_PILLAR, _pillar_subset(system, "impermeable")[1], system.radius_max[1]),
-        "wd": (WATER_PILLAR_DRAG, _pillar_subset(system, "drag")[1], system.radius_max[1]),
-    }
-    for key, (term, pillars, reach) in subsets.items():
-        if system.has(term) and pillars:
-            grids[key] = pillar_grid(pillars, system.domain_lo, system.domain_hi, reach)
+    for t in terms.present(system, partner="pillar"):
+        pillars = _pillar_subset(system, t.pillar_water)[1]
+        reach = system.radius_max[KIND_NAMES.index(t.kinds[0])]
+        if pillars:
+            grids[t.key] = pillar_grid(pillars, system.domain_lo, system.domain_hi, reach)
     return grids
 
 
-def _pillar_subset(system: System, water: str):
-    """(global indices, pillars) of the pillars with the given water behaviour."""
-    chosen = [(i, pl) for i, pl in enumerate(system.pillars) if pl.water == water]
+def _pillar_subset(system: System, water: str | None):
+    """(global indices, pillars) of the pillars with the given water behaviour (None: all)."""
+    chosen = [(i, pl) for i, pl in enumerate(system.pillars) if water in (None, pl.water)]
     return tuple(i for i, _ in chosen), tuple(pl for _, pl in chosen)
 
 
@@ -327,6 +331,9 @@ def make_force_fn(system: System):
     ng, nw = system.n_gravel, system.n_water
     planes, pillars = system.planes, system.pillars
     grids = pillar_grids(system)
+    fixed_gravel_terms = terms.present(
+        system, law="gravel-contact", partner="plane"
+    ) + terms.present(system, law="gravel-contact", partner="pillar")
 
     def force_fn(x, v, w, history, nbrs, p, params, gate=None) -> Forces:
         dtype = x.dtype
@@ -347,14 +354,16 @@ def make_force_fn(system: System):
         if system.has(GRAVEL_GRAVEL):
             _, _, hist = _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate, sums)
             _store_history(new_history, "gg", hist, system)
-        fixed = []
-        if system.has(GRAVEL_WALL):
-            fixed.append(("gw", None, *plane_distance(x[:ng], planes), GRAVEL_WALL))
-        if "gp" in grids:
-            fixed.append(("gp", *pillar_distance(x[:ng], grids["gp"]), GRAVEL_PILLAR))
-        for key, cand, gap, n, pair in fixed:
+        fixed = [
+            (t, None, *plane_distance(x[:ng], planes))
+            if t.partner == "plane"
+            else (t, *pillar_distance(x[:ng], grids[t.key]))
+            for t in fixed_gravel_terms
+        ]
+        for term, cand, gap, n in fixed:
+            key, cp = term.key, params.contact[term.name]
             f, t, hist = _gravel_fixed(
-                gap, n, x, v, w, p, _history_of(history, key), params.contact[pair], params, system
+                gap, n, x, v, w, p, _history_of(history, key), cp, params, system
             )
             f_gravel = f_gravel + f.sum(1)
             torque = add_torque(torque, None if t is None else t.sum(1))

@@ -2,18 +2,10 @@
 
 from __future__ import annotations
 
-from jdem import neighbors
+from jdem import neighbors, terms
 from jdem.forces import ROLL_SUFFIX, pillar_grids
 from jdem.state import Particles, State, healthy
-from jdem.system import (
-    GRAVEL_GRAVEL,
-    GRAVEL_PILLAR,
-    GRAVEL_WALL,
-    ROLLING,
-    ROTATION,
-    TANGENTIAL,
-    System,
-)
+from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
 
 
 def initial_state(system: System, centre, velocity, radius, mass, dtype) -> State:
@@ -29,16 +21,16 @@ def initial_state(system: System, centre, velocity, radius, mass, dtype) -> Stat
     x = jnp.asarray(centre, dtype)
     fns = neighbors.neighbor_fns(system)
     nbrs = neighbors.allocate(fns, x, jnp.asarray(radius, dtype), system)
-    slots = {
-        "gg": (GRAVEL_GRAVEL, lambda: nbrs["gg"].idx.shape[1]),
-        "gw": (GRAVEL_WALL, lambda: len(system.planes)),
-        "gp": (GRAVEL_PILLAR, lambda: pillar_grids(system)["gp"].width),
+    grids = pillar_grids(system)
+    width = {  # history slots per gravel particle, by the partner of each contact term
+        "particle": lambda key: nbrs[key].idx.shape[1],
+        "plane": lambda key: len(system.planes),
+        "pillar": lambda key: grids[key].width,
     }
     suffixes = [s for s, term in (("", TANGENTIAL), (ROLL_SUFFIX, ROLLING)) if system.has(term)]
     history = {
-        key + suffix: jnp.zeros((ng, width(), 3), dtype)
-        for key, (term, width) in slots.items()
-        if system.has(term)
+        t.key + suffix: jnp.zeros((ng, width[t.partner](t.key), 3), dtype)
+        for t in terms.present(system, law="gravel-contact")
         for suffix in suffixes
     }
     rotation = system.has(ROTATION)

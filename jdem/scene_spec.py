@@ -8,11 +8,11 @@ the code that builds the scene from them.
 from __future__ import annotations
 
 from jdem.schema import REQUIRED, Field
-from jdem.system import GRAVEL_GRAVEL, GRAVEL_PILLAR, GRAVEL_WALL
+from jdem.terms import TERMS
 
 WALL_NAMES = ("bed", "left", "right", "upstream", "downstream", "top")
-PAIRS = (GRAVEL_GRAVEL, GRAVEL_WALL, GRAVEL_PILLAR)
-"""The gravel contact tables of ``[contact]``, one ContactParams each."""
+PAIRS = tuple(t.name for t in TERMS if t.law == "gravel-contact")
+"""The gravel contact tables of ``[contact]``, one ContactParams each (one per contact term)."""
 
 CONTACT = {
     "law": Field("str", "linear", choices=("linear", "hertz")),

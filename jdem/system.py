@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 
-# Interaction terms a scene may select (DESIGN.md principle 2).
+# Interaction terms a scene may select (DESIGN.md principle 2); jdem.terms.TERMS declares each.
 GRAVEL_GRAVEL = "gravel-gravel"
 GRAVEL_WALL = "gravel-wall"
 GRAVEL_PILLAR = "gravel-pillar"
@@ -22,20 +22,6 @@ WATER_GRAVEL = "water-gravel-drag"
 TANGENTIAL = "tangential"  # tangential spring-dashpot-slider with contact history
 ROTATION = "rotation"
 ROLLING = "rolling-resistance"
-
-ALL_TERMS = (
-    GRAVEL_GRAVEL,
-    GRAVEL_WALL,
-    GRAVEL_PILLAR,
-    WATER_WATER,
-    WATER_WALL,
-    WATER_PILLAR,
-    WATER_PILLAR_DRAG,
-    WATER_GRAVEL,
-    TANGENTIAL,
-    ROTATION,
-    ROLLING,
-)
 
 GRAVEL, WATER = 0, 1
 KIND_NAMES = ("gravel", "water")

@@ -9,7 +9,8 @@ import numpy as np
 
 from jdem import stability
 from jdem.schema import SceneError
-from jdem.system import GRAVEL, GRAVEL_GRAVEL, ROTATION
+from jdem.system import GRAVEL, ROTATION
+from jdem.terms import BY_NAME
 
 
 def speed_scale(cfg, centre, velocity) -> float:
@@ -19,6 +20,12 @@ def speed_scale(cfg, centre, velocity) -> float:
     )
     v0 = float(np.max(np.linalg.norm(velocity, axis=1), initial=0))
     return max(math.sqrt(v0**2 + 2 * cfg["gravity"] * drop), 1e-3)
+
+
+def _share(pair: str) -> float:
+    """m_eff / m and r_eff / r of a contact between equal particles: 1/2 for a particle pair,
+    1 against a fixed wall or pillar."""
+    return 0.5 if BY_NAME[pair].partner == "particle" else 1.0
 
 
 def limits(cfg, raw_contact, law, radius, kind, mass, centre, v_scale, terms):
@@ -31,8 +38,7 @@ def limits(cfg, raw_contact, law, radius, kind, mass, centre, v_scale, terms):
         for pair, c in raw_contact.items():
             if pair not in terms:
                 continue
-            m_eff = m_min / 2 if pair == GRAVEL_GRAVEL else m_min
-            r_eff = r_min / 2 if pair == GRAVEL_GRAVEL else r_min
+            m_eff, r_eff = m_min * _share(pair), r_min * _share(pair)
             out += stability.gravel_limits(pair, c, law, m_eff, r_eff, v_scale, ROTATION in terms)
     if (~gravel).any():
         wet = ~gravel
@@ -131,7 +137,7 @@ def warnings(cfg, raw_contact, law, radius, kind, mass, v_scale, dt, terms, prec
         for pair, c in raw_contact.items():
             if pair in terms:
                 heaviest = np.argmax(mass[gravel])
-                m = float(mass[gravel][heaviest]) / (2.0 if pair == GRAVEL_GRAVEL else 1.0)
+                m = float(mass[gravel][heaviest]) * _share(pair)
                 msg = stability.overlap_warning(
                     pair,
                     stability.linear_peak_overlap(m, c["kn"], v_scale),

@@ -59,6 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from jdem.bench.common import machine
+from jdem.scene_spec import PAIRS
 
 BASE = {"s_E": 1e-2, "kn": 1e4, "eta_w": 2e4, "eta_g": 1.0}
 """Centre of the grid: the seed's values when issue 4 was written (the seed scene now uses
@@ -77,7 +78,6 @@ CORNERS = (
 )
 """Combinations added to the one-at-a-time grid: stiff undamped water, stiff water and
 gravel together, soft undamped water (largest overlaps)."""
-PAIRS = ("gravel-gravel", "gravel-wall", "gravel-pillar")
 STRIDE = 20
 """Steps per frame of the bisection runs (static: fixed, dt varies)."""
 CHUNK_FRAMES = 10

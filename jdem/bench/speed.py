@@ -220,21 +220,9 @@ def profile_pieces(scene, state, params, k: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from jdem import neighbors
+    from jdem import neighbors, terms
     from jdem.forces import make_force_fn
     from jdem.integrate import make_step
-    from jdem.system import (
-        GRAVEL_GRAVEL,
-        GRAVEL_PILLAR,
-        GRAVEL_WALL,
-        ROLLING,
-        ROTATION,
-        TANGENTIAL,
-        WATER_GRAVEL,
-        WATER_PILLAR,
-        WATER_WALL,
-        WATER_WATER,
-    )
 
     system = scene.system
     step = make_step(system)
@@ -299,28 +287,12 @@ def profile_pieces(scene, state, params, k: int) -> dict:
         return jax.lax.scan(body, state.history["gg"], None, length=k)[0]
 
     out = {"k": k}
-    extras = {TANGENTIAL, ROTATION, ROLLING} & system.terms
+    extras = terms.MODIFIERS & system.terms  # the gravel contact law's history and rotation
     groups = {
-        name: {term} | extras
-        for name, term in (
-            ("gravel-gravel", GRAVEL_GRAVEL),
-            ("gravel-wall", GRAVEL_WALL),
-            ("gravel-pillar", GRAVEL_PILLAR),
-        )
-        if term in system.terms
+        t.name: {t.name} | (extras if t.law == "gravel-contact" else set())
+        for t in terms.TERMS
+        if t.partner is not None and system.has(t.name)
     }
-    groups.update(
-        {
-            name: {term}
-            for name, term in (
-                ("water-water", WATER_WATER),
-                ("water-wall", WATER_WALL),
-                ("water-pillar", WATER_PILLAR),
-                ("water-gravel", WATER_GRAVEL),
-            )
-            if term in system.terms
-        }
-    )
     if len(groups) > 1:
         out["terms_s"] = {
             name: _time(term_forces(terms), state) / k for name, terms in groups.items()
