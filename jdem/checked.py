@@ -32,21 +32,30 @@ def _member(state, index):
 
 
 def widen_to(state, system, widths: dict):
-    """``state`` on contact lists at least ``widths`` {list: (candidate, pair slots)} wide.
+    """``state`` on contact lists at least ``widths`` wide ({list: (candidate slots, pair
+    slots[, flat pairs[, cell capacity]])}, as :func:`jdem.neighbors.allocate` takes them).
 
     The wider lists are allocated on the host from the (first) member's positions; every
     member's rows, reference positions and histories are padded to those widths
     (:func:`jdem.neighbors.widen`), so its next rebuild and its contacts are those it had.
     """
-    fns = neighbors.neighbor_fns(system)
     shape = batch_shape(state)
     first = _member(state, (0,) * len(shape)) if shape else state
-    wide = neighbors.allocate(fns, first.position, first.particles.radius, system, widths)
+    return _onto(state, _allocate(first, system, widths), system)
+
+
+def _allocate(state, system, widths):
+    fns = neighbors.neighbor_fns(system)
+    return neighbors.allocate(fns, state.position, state.particles.radius, system, widths)
+
+
+def _onto(state, wide: dict, system):
+    """``state`` (any batch shape) padded onto the allocated lists ``wide``."""
 
     def pad(nbrs, history):
         return neighbors.widen(nbrs, wide, history, system)
 
-    for _ in shape:
+    for _ in batch_shape(state):
         pad = jax.vmap(pad)
     nbrs, history = pad(state.nbrs, state.history)
     return state.replace(nbrs=nbrs, history=history)
@@ -60,15 +69,19 @@ def widen(state, system, factor: int = 2, extra: int = 0):
 def stack(states, system):
     """One batched state (leading member axis) from single states of one System.
 
-    Members may have been allocated with different row widths (different packings): each is
-    widened to the widest first, so that they share one compiled program.
+    Members may have been allocated with different row widths or capacities (different
+    packings): all are moved onto one allocation at least as wide as the widest, so that they
+    share one compiled program.
     """
-    caps = [neighbors.capacities(s.nbrs) for s in states]
-    widest = {name: tuple(max(c[name][i] for c in caps) for i in range(2)) for name in caps[0]}
-    same = [
-        s if c == widest else widen_to(s, system, widest) for s, c in zip(states, caps, strict=True)
-    ]
-    return jax.tree_util.tree_map(lambda *a: jax.numpy.stack(a), *same)
+    caps = [neighbors.sizes(s.nbrs) for s in states]
+    widest = {name: tuple(map(max, zip(*(c[name] for c in caps), strict=True))) for name in caps[0]}
+    structures = {jax.tree_util.tree_structure(s) for s in states}
+    if len(structures) > 1 or any(c != widest for c in caps):
+        # one allocation for all: the lists' static fields (jax-md's occupancy and cell
+        # capacities, the cell search's) must be equal for the members to stack
+        wide = _allocate(states[0], system, widest)
+        states = [_onto(s, wide, system) for s in states]
+    return jax.tree_util.tree_map(lambda *a: jax.numpy.stack(a), *states)
 
 
 def overflowed(final) -> bool:

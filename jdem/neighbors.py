@@ -5,8 +5,10 @@ gravel partners), "ww" (water rows, water partners) and "wg" (water rows, gravel
 partners). Each is a :class:`ContactList`:
 
 - ``candidates``: a jax-md Dense neighbour list with cutoff = the pair's largest contact
-  range (``system.cutoff``) + ``system.skin``, rebuilt when a particle moved more than
-  skin/2 (jax-md's Verlet check, cell lists on large scenes);
+  range (``system.cutoff``) + ``system.skin``: allocated on the host, then only the Verlet
+  reference (rebuild when a particle moved more than skin/2); the rows are rebuilt by jdem's
+  own searches, brute force on small scenes and a cell search on large ones
+  (:func:`rebuild`);
 - ``idx``: at each rebuild of the candidates, the pairs that can come into contact before
   the next rebuild are kept, d < r_i + r_j + skin (LAMMPS's size-aware lists), each pair
   once (partner j > i in "gg" and "ww"; "wg" holds each water-gravel pair once anyway),
@@ -32,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
-from jdem.pytree import pytree_dataclass
+from jdem.pytree import pytree_dataclass, static_field
 from jdem.staging import stage
 from jdem.system import System
 
@@ -44,13 +46,15 @@ class ContactList:
     candidates: jax-md NeighborList; idx (n_rows, C) int32 partner indices (pad = empty);
     overflow: bool, a derivation needed more than C slots in some row or more than P pairs;
     pairs (3, P) int32: row index, partner index and slot (row * C + column of ``idx``) of
-    each listed pair, in row order; padding entries hold (n_rows, pad value, n_rows * C).
+    each listed pair, in row order; padding entries hold (n_rows, pad value, n_rows * C);
+    cell_capacity (static): partners per cell of the cell search (0 without cell lists).
     """
 
     candidates: partition.NeighborList
     idx: jax.Array
     overflow: jax.Array
     pairs: jax.Array
+    cell_capacity: int = static_field(default=0)
 
 
 def _pad(system: System) -> float:
@@ -219,6 +223,74 @@ def search_pairs(name, position, radius, width: int, system: System):
     return column, jnp.any(count > width)
 
 
+NEIGHBOUR_CELLS = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+"""The 27 cell offsets of a cell's neighbourhood (itself included)."""
+
+
+def _grid(name: str, system: System):
+    """Cells per axis (3,) and cell edge (3,) [m] of list ``name``'s search grid: cells at
+    least one reach (the pair's largest contact range + skin) wide over the neighbour box."""
+    box = np.subtract(system.domain_hi, system.domain_lo) + 2.0 * _pad(system)
+    reach = system.cutoff(name) + system.skin
+    cells = np.maximum(np.floor(box / reach), 1).astype(int)
+    return tuple(int(c) for c in cells), box / cells
+
+
+def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, system: System):
+    """Pair rows (n_rows, width) of list ``name`` from a cell search (large scenes).
+
+    The partners are sorted by cell; each row tests the partners of the 27 cells around its
+    own, up to ``cell_capacity`` per cell, with the criterion of :func:`search_pairs`. Rows
+    list partners in cell order. Returns the rows and an overflow flag (a row with more than
+    ``width`` pairs, or a cell with more than ``cell_capacity`` partners).
+    """
+    rows, partners = _rows_and_partners(name, system)
+    cells, edge = _grid(name, system)
+    x = _shift(position, system)
+    xr, rr = x[rows], radius[rows]
+    xp, rp = x[partners], radius[partners]
+    n_p = xp.shape[0]
+    shape = jnp.asarray(cells, jnp.int32)
+
+    def cell_of(pos):
+        c = jnp.floor(pos / jnp.asarray(edge, pos.dtype)).astype(jnp.int32)
+        return jnp.clip(c, 0, shape - 1)
+
+    def linear(c):
+        return c[..., 0] + cells[0] * (c[..., 1] + cells[1] * c[..., 2])
+
+    lin = linear(cell_of(xp))
+    order = jnp.argsort(lin).astype(jnp.int32)
+    n_cells = int(np.prod(cells))
+    start = (
+        jnp.full((n_cells,), n_p, jnp.int32).at[lin[order]].min(jnp.arange(n_p, dtype=jnp.int32))
+    )
+    count = jnp.zeros((n_cells,), jnp.int32).at[lin].add(1)
+    around = cell_of(xr)[:, None, :] + jnp.asarray(NEIGHBOUR_CELLS, jnp.int32)[None]
+    inside = jnp.all((around >= 0) & (around < shape), -1)
+    near_cell = jnp.where(inside, linear(jnp.clip(around, 0, shape - 1)), 0)
+    first = start[near_cell]  # (n_rows, 27)
+    held = jnp.where(inside, count[near_cell], 0)
+    k = jnp.arange(cell_capacity, dtype=jnp.int32)
+    listed = k[None, None, :] < held[..., None]  # (n_rows, 27, cap)
+    slot = jnp.minimum(first[..., None] + k, n_p - 1)
+    partner = jnp.where(listed, order[slot], n_p).reshape(xr.shape[0], -1)
+    j = jnp.minimum(partner, n_p - 1)
+    d2 = sum((xr[:, None, c] - xp[j, c]) ** 2 for c in range(3))
+    reach = rr[:, None] + rp[j] + system.skin
+    keep = (partner < n_p) & (d2 < reach * reach)
+    if name != "wg":
+        keep = keep & (partner > jnp.arange(xr.shape[0])[:, None])
+    gate = position[0, 0] == position[0, 0]
+    (words,) = stage(gate, pack_rows(keep))
+    column, found = select_columns(words, width, keep.shape[1])
+    idx = jnp.take_along_axis(
+        jnp.concatenate([partner, jnp.full((xr.shape[0], 1), n_p, jnp.int32)], 1), column, 1
+    )
+    over = jnp.any(found > width) | (jnp.max(count) > cell_capacity)
+    return idx.astype(jnp.int32), over
+
+
 def flat_pairs(idx, capacity: int, pad: int):
     """The pairs of rows ``idx`` (n_rows, C) as one list (3, capacity), and an overflow flag.
 
@@ -294,14 +366,14 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
     slots; pair rows the same (:func:`_pair_width`): a list that starts empty (water above
     the gravel) must still hold the contacts that come later.
     The flat pair list gets capacity_multiplier x the pairs (see :func:`_flat_capacity`).
-    ``min_widths`` {name: (candidate slots, pair slots[, flat pairs])} raises them
-    (see :func:`grown`).
+    ``min_widths`` {name: (candidate slots, pair slots[, flat pairs[, cell capacity]])} raises
+    them (see :func:`grown`).
     """
     out = {}
     for name in system.lists:
-        want_c, want_p, want_f = (
-            tuple((min_widths or {}).get(name, (system.min_capacity, 0))) + (0,)
-        )[:3]
+        want_c, want_p, want_f, want_l = (
+            tuple((min_widths or {}).get(name, (system.min_capacity, 0))) + (0, 0)
+        )[:4]
         x = species_positions(name, position, system)
         nb = fns[name].allocate(x)
         if nb.idx.shape[1] < want_c:
@@ -315,16 +387,33 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
         count = int(jnp.sum(idx < pad))
         flat = max(_flat_capacity(count, idx.shape[0], width, system), want_f)
         pairs, _ = flat_pairs(idx, min(flat, idx.size), pad)
-        out[name] = ContactList(nb, idx, jnp.asarray(False), pairs)
+        cap = max(_cell_capacity(name, position, system), want_l) if system.cell_list else 0
+        out[name] = ContactList(nb, idx, jnp.asarray(False), pairs, cap)
     return out
+
+
+def _cell_capacity(name: str, position, system: System) -> int:
+    """Partners per cell of the cell search: capacity_multiplier x the fullest cell, >= 2."""
+    _, partners = _rows_and_partners(name, system)
+    cells, edge = _grid(name, system)
+    x = np.asarray(_shift(position, system))[partners]
+    c = np.clip(np.floor(x / edge).astype(int), 0, np.asarray(cells) - 1)
+    lin = c[:, 0] + cells[0] * (c[:, 1] + cells[1] * c[:, 2])
+    fullest = int(np.bincount(lin).max(initial=0)) if len(lin) else 0
+    return max(2, math.ceil(system.capacity_multiplier * fullest))
 
 
 def grown(lists: dict, factor: int = 2, extra: int = 0) -> dict:
     """Widths ``factor`` x the current ones + ``extra`` slots per row, for :func:`allocate`."""
     rows_of = {name: int(cl.idx.shape[-2]) for name, cl in lists.items()}
     return {
-        name: (factor * c + extra, factor * p + extra, factor * f + extra * rows_of[name])
-        for name, (c, p, f) in sizes(lists).items()
+        name: (
+            factor * c + extra,
+            factor * p + extra,
+            factor * f + extra * rows_of[name],
+            factor * cap + extra,
+        )
+        for name, (c, p, f, cap) in sizes(lists).items()
     }
 
 
@@ -346,26 +435,27 @@ def stale(lists: dict, position, system: System):
 
 
 def rebuild(lists: dict, position, radius, system: System) -> dict:
-    """Rebuild every list now.
+    """Rebuild every list now: the pair rows straight from a search, then the flat list.
 
-    Without cell lists (``system.cell_list`` off, small scenes) the pair rows come straight
-    from testing every row against every partner (:func:`search_pairs`); the jax-md list keeps
-    only its role as the Verlet reference (``reference_position``; its candidate rows are those
-    of the host allocation). With cell lists, jax-md's candidates are updated and the pair rows
-    derived from them (:func:`derive_pairs`).
+    Without cell lists (``system.cell_list`` off, small scenes) every row is tested against
+    every partner (:func:`search_pairs`), with them a cell search (:func:`cell_search_pairs`,
+    cells of jax-md's size and capacity). The jax-md list keeps only its role as the Verlet
+    reference (``reference_position``) and holds the allocation's candidate rows and cell
+    capacity; jax-md's own update (a cell list over all particles for every species pair,
+    or an N x N scatter) costs several times more than the searches.
     """
     out = {}
     for name, cl in force_rebuild(lists).items():
         x = species_positions(name, position, system)
         width = cl.idx.shape[1]
+        cand = dataclasses.replace(cl.candidates, reference_position=x)
         if system.cell_list:
-            cand = cl.candidates.update(x)
-            idx, over = derive_pairs(name, cand.idx, position, radius, width, system)
+            cap = cl.cell_capacity
+            idx, over = cell_search_pairs(name, position, radius, width, cap, system)
         else:
-            cand = dataclasses.replace(cl.candidates, reference_position=x)
             idx, over = search_pairs(name, position, radius, width, system)
         pairs, too_many = flat_pairs(idx, cl.pairs.shape[1], pad_value(name, system))
-        out[name] = ContactList(cand, idx, cl.overflow | over | too_many, pairs)
+        out[name] = ContactList(cand, idx, cl.overflow | over | too_many, pairs, cl.cell_capacity)
     return out
 
 
@@ -410,9 +500,10 @@ def capacities(lists: dict) -> dict:
 
 
 def sizes(lists: dict) -> dict:
-    """Every allocation of each list: (candidate slots, pair slots, flat pairs)."""
+    """Every allocation of each list: (candidate slots, pair slots, flat pairs, cell capacity)."""
     return {
-        name: (*capacities({name: cl})[name], int(cl.pairs.shape[-1])) for name, cl in lists.items()
+        name: (*capacities({name: cl})[name], int(cl.pairs.shape[-1]), cl.cell_capacity)
+        for name, cl in lists.items()
     }
 
 
@@ -461,7 +552,8 @@ def widen(lists_old: dict, lists_wide: dict, history: dict, system: System):
         idx = _pad_columns(old.idx, p_width, pad)
         flat = min(max(wide.pairs.shape[1], old.pairs.shape[1]), idx.shape[0] * p_width)
         pairs, _ = flat_pairs(idx, flat, pad)
-        out[name] = ContactList(cand, idx, jnp.asarray(False), pairs)
+        cap = max(wide.cell_capacity, old.cell_capacity)
+        out[name] = ContactList(cand, idx, jnp.asarray(False), pairs, cap)
         if name == "gg":
             for key in [k for k in hist if k.startswith("gg")]:
                 hist[key] = _pad_columns(hist[key], p_width, 0.0)

@@ -8,11 +8,15 @@ random displacement, and on a scaled wide flume (19 pillars).
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jdem
-from jdem import neighbors
+from jdem import checked, neighbors
 from jdem.bench.scaled import scaled_scene
 from jdem.geometry import pillar_distance, pillar_grid
 
@@ -27,20 +31,24 @@ def _brute_pairs(x, r, rows, partners, skin, half):
     return {(int(i), int(j)) for i, j in zip(*np.nonzero(near), strict=True)}
 
 
-@pytest.fixture(scope="module")
-def seed_state():
-    scene = jdem.load_scene("sabo_dam_seed", {"precision": "float64"})
+REBUILD = jax.jit(neighbors.rebuild, static_argnums=3)
+"""The step's rebuild (compiled: op by op it takes a minute)."""
+
+
+@pytest.fixture(scope="module", params=["off", "on"])
+def seed_state(request):
+    """The displaced seed scene's lists as the step rebuilds them: brute-force search
+    (cell lists off, the seed's default) or cell search (on, large scenes)."""
+    scene = jdem.load_scene(
+        "sabo_dam_seed", {"precision": "float64", "neighbor.cell_list": request.param}
+    )
     rng = np.random.default_rng(4)
     x = np.asarray(scene.state.position) + rng.normal(0.0, 1.5e-3, scene.state.position.shape)
     x[scene.system.n_gravel :, 0] += 0.04  # water column into the gravel block: wg pairs too
-    lists = neighbors.allocate(
-        neighbors.neighbor_fns(scene.system),
-        x,
-        scene.state.particles.radius,
-        scene.system,
-        neighbors.grown(scene.state.nbrs, 3),
-    )
-    return scene, x, lists
+    r = scene.state.particles.radius
+    fns = neighbors.neighbor_fns(scene.system)
+    lists = neighbors.allocate(fns, x, r, scene.system, neighbors.grown(scene.state.nbrs, 3))
+    return scene, x, REBUILD(lists, jnp.asarray(x), r, scene.system)
 
 
 def test_pair_rows_hold_every_pair_within_reach_once(seed_state):
@@ -59,6 +67,22 @@ def test_pair_rows_hold_every_pair_within_reach_once(seed_state):
         expected = _brute_pairs(x, r, rows, partners, system.skin, half)
         assert set(listed) == expected, name
         assert len(expected) > 20, name  # the displaced seed has contacts of every kind
+
+
+def test_full_cell_is_an_overflow_and_a_wider_allocation_holds_it(seed_state):
+    scene, x, lists = seed_state
+    if not scene.system.cell_list:
+        pytest.skip("cell capacity exists only with cell lists")
+    assert all(cl.cell_capacity >= 2 for cl in lists.values())
+    narrow = {k: dataclasses.replace(cl, cell_capacity=1) for k, cl in lists.items()}
+    r = scene.state.particles.radius
+    assert bool(neighbors.overflowed(REBUILD(narrow, jnp.asarray(x), r, scene.system)))
+    # the runner's widen-and-replay: allocate wider from the overflowed lists, rebuild again
+    fns = neighbors.neighbor_fns(scene.system)
+    wide = neighbors.allocate(fns, x, r, scene.system, neighbors.grown(narrow))
+    assert all(cl.cell_capacity >= 2 for cl in wide.values())
+    again = REBUILD(wide, jnp.asarray(x), r, scene.system)
+    assert not bool(neighbors.overflowed(again))
 
 
 def test_pillar_grid_equals_dense_test():
@@ -96,3 +120,50 @@ def test_pillar_grid_equals_dense_test():
     # every pillar lives in one table column only, so its history slot never moves
     for k in range(len(pillars)):
         assert len(set(np.nonzero(grid.table == k)[1].tolist())) == 1
+
+
+def test_cell_list_members_stack_into_one_batch_that_steps_like_each_member():
+    """Packings of a cell-list scene differ in their lists' static capacities (jax-md's
+    occupancy, the cell search's cell capacity); stacked onto one allocation they step as one
+    vmapped batch, each member as it steps alone."""
+    rng = np.random.default_rng(0)
+    scenes, states = [], []
+    for seed in (1, 2, 3):
+        scene = jdem.load_scene(
+            {
+                "duration": 0.01,
+                "domain": {"length": 0.05, "width": 0.03, "height": 0.05},
+                "particles": [
+                    {
+                        "kind": "gravel",
+                        "diameter": 0.006,
+                        "count": 20,
+                        "region": {"min": [0.0, 0.0, 0.0], "max": [0.05, 0.03, 0.02]},
+                        "spacing": 1.2,
+                        "jitter": 0.08,
+                        "seed": seed,
+                    }
+                ],
+                "contact": {"gravel-gravel": {"kn": 1e4, "mu": 0.5}},
+                "neighbor": {"cell_list": "on"},
+            }
+        )
+        v = rng.normal(0.0, 0.5, scene.state.velocity.shape)  # relative motion: contacts
+        scenes.append(scene)
+        states.append(scene.state.replace(velocity=jnp.asarray(v, scene.state.velocity.dtype)))
+    system, params = scenes[0].system, scenes[0].params
+    step = jdem.make_step(system)
+
+    def run(s):
+        return jax.lax.fori_loop(0, 300, lambda _, s: step(s, params), s)
+
+    batch = checked.stack(states, system)
+    batched = jax.jit(jax.vmap(run))(batch)
+    assert not bool(np.any(np.asarray(neighbors.overflowed(batched.nbrs))))
+    for k, s in enumerate(states):
+        alone = jax.jit(run)(s)
+        np.testing.assert_allclose(batched.position[k], alone.position, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(batched.velocity[k], alone.velocity, rtol=1e-5, atol=1e-7)
+        # contacts acted: velocities are not those of free flight under gravity
+        free = np.asarray(s.velocity) + np.asarray(params.gravity) * 300 * float(params.dt)
+        assert np.abs(np.asarray(alone.velocity) - free).max() > 0.1
