@@ -349,6 +349,8 @@ def _calibrate(args):
         f"{results['cost_forward_runs']:.1f} forward-run equivalents; wrote {out}, "
         f"{Path(out).with_suffix('.json')}, {Path(out).with_suffix('.png')}"
     )
+    if results.get("uncertainty_warning"):
+        print(f"jdem: warning: {results['uncertainty_warning']}", file=sys.stderr)
     return 0
 
 

@@ -213,6 +213,8 @@ def test_gauss_newton_covariance_of_a_linear_problem(linear):
     assert birge > 1
     np.testing.assert_allclose(unc.covariance, exact * birge, rtol=1e-8)
     np.testing.assert_allclose(unc.sigma_psi, unc.sigma_psi_data * np.sqrt(birge), rtol=1e-12)
+    assert unc.warning is None  # above the noise: scaled, not flagged
+
     at_edge = uncertainty.estimate(problem, np.array([6.0, 0.0, -6.0]), step=0.1)
     assert at_edge.identifiability[0] == "at the upper bound"
     assert at_edge.identifiability[2] == "at the lower bound"
@@ -222,3 +224,20 @@ def test_gauss_newton_covariance_of_a_linear_problem(linear):
     assert "not identified" not in unc.identifiability[:2]
     flattest = unc.eigenvectors[:, 0]  # eigh: ascending eigenvalues
     assert abs(flattest[2]) > 0.99
+
+
+def test_a_fit_below_the_data_noise_is_flagged(linear):
+    """At the optimum of the linear problem the residuals are the 0.01 noise of b while the
+    problem's sigma is 1: chi^2 ~ 9e-4 on 9 dof, far in the lower tail (P ~ 1e-17)."""
+    from jdem.calibrate import uncertainty
+
+    problem, a = linear
+    best = np.linalg.lstsq(a, problem.b, rcond=None)[0]
+    unc = uncertainty.estimate(problem, best, step=0.1)
+    assert unc.chi2 < 1e-2 and "below the data noise" in unc.warning
+    # data 3 sigma off along the residual direction (orthogonal to the columns of A): the same
+    # optimum, chi^2 = 9 = dof, no warning
+    r = a @ best - problem.b
+    noisy = dataclasses.replace(problem, b=a @ best - 3.0 * r / np.linalg.norm(r))
+    unc = uncertainty.estimate(noisy, best, step=0.1)
+    assert unc.chi2 == pytest.approx(9.0, rel=1e-6) and unc.warning is None

@@ -357,6 +357,7 @@ def results_dict(spec, details, problem, unc, history, wall) -> dict:
         "cost_forward_runs": float(history["cost"][-1]) if "cost" in history else 0.0,
         "member_runs": int(history["runs"][-1]) if "runs" in history else 0,
         "uncertainty_cost_forward_runs": unc.cost,
+        "uncertainty_warning": unc.warning,
         "unit_seconds": problem.unit_seconds,
         "wall_seconds": wall,
         "method": spec.method,

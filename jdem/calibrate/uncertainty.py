@@ -16,6 +16,11 @@ psi = log(value):
   ``sigma_psi_data`` the one from the data sigma alone;
 - a value at an end of its box (:data:`AT_BOUND`) is reported as "at the lower / upper bound"
   instead of identified: widen the box, or read it as a one-sided limit;
+- a fit whose chi^2 lies far *below* its distribution (P(chi^2_dof <= chi^2) < :data:`BELOW_NOISE`)
+  matches the data better than their sigma allows: the sigma is overestimated, or, on a chaotic
+  scene, the optimiser found a trajectory realisation that happens to match the measured one.
+  Either way the Gauss-Newton sigma is not trustworthy, and :attr:`Uncertainty.warning` says so
+  (docs/CALIBRATION.md, twin experiments: the fits of truths a and c);
 - the spread over packings: for each member k a Gauss-Newton step from the fit with that
   member's own residuals and Jacobian, psi_k = psi* - (J_k^T J_k)^-1 J_k^T r_k; their standard
   deviation says how much one flume run (one packing) would move the fit.
@@ -26,9 +31,13 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import scipy.stats
 
 IDENTIFIED, WEAK = 0.5, float(np.log(10.0))
 """sigma_psi thresholds: identified (factor 1.6), weakly identified (a decade)."""
+
+BELOW_NOISE = 1e-3
+"""Lower-tail probability of chi^2 under which a fit is "below the noise" (see the module doc)."""
 
 AT_BOUND = 0.02
 """A fitted value within this fraction of its box (in u = sigmoid(theta)) of an end is "at the
@@ -53,6 +62,19 @@ class Uncertainty:
     chi2: float
     dof: int
     cost: float
+
+    @property
+    def warning(self) -> str | None:
+        """Why the sigma should not be trusted, or None."""
+        p_low = float(scipy.stats.chi2.cdf(self.chi2, self.dof))
+        if p_low >= BELOW_NOISE:
+            return None
+        return (
+            f"chi2/dof = {self.chi2 / self.dof:.3g} is below the data noise "
+            f"(P(chi2_{self.dof} <= {self.chi2:.4g}) = {p_low:.1e}): the data sigma is "
+            "overestimated, or the fit matches one chaotic realisation; the Gauss-Newton sigma "
+            "understates the uncertainty (use more packings, or check the sigma)"
+        )
 
     def as_dict(self) -> dict:
         out = {}
