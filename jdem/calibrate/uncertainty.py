@@ -66,15 +66,7 @@ class Uncertainty:
     @property
     def warning(self) -> str | None:
         """Why the sigma should not be trusted, or None."""
-        p_low = float(scipy.stats.chi2.cdf(self.chi2, self.dof))
-        if p_low >= BELOW_NOISE:
-            return None
-        return (
-            f"chi2/dof = {self.chi2 / self.dof:.3g} is below the data noise "
-            f"(P(chi2_{self.dof} <= {self.chi2:.4g}) = {p_low:.1e}): the data sigma is "
-            "overestimated, or the fit matches one chaotic realisation; the Gauss-Newton sigma "
-            "understates the uncertainty (use more packings, or check the sigma)"
-        )
+        return below_noise_warning(self.chi2, self.dof)
 
     def as_dict(self) -> dict:
         out = {}
@@ -91,6 +83,19 @@ class Uncertainty:
                 "identifiability": self.identifiability[i],
             }
         return out
+
+
+def below_noise_warning(chi2: float, dof: int) -> str | None:
+    """The warning for a fit whose chi^2 lies in the lower tail of chi^2_dof, else None."""
+    p_low = float(scipy.stats.chi2.cdf(chi2, dof))
+    if p_low >= BELOW_NOISE:
+        return None
+    return (
+        f"chi2/dof = {chi2 / dof:.3g} is below the data noise "
+        f"(P(chi2_{dof} <= {chi2:.4g}) = {p_low:.1e}): the data sigma is "
+        "overestimated, or the fit matches one chaotic realisation; the Gauss-Newton sigma "
+        "understates the uncertainty (use more packings, or check the sigma)"
+    )
 
 
 def classify(sigma_psi, u=None) -> list:
