@@ -331,9 +331,9 @@ def make_force_fn(system: System):
     ng, nw = system.n_gravel, system.n_water
     planes, pillars = system.planes, system.pillars
     grids = pillar_grids(system)
-    fixed_gravel_terms = terms.present(
-        system, law="gravel-contact", partner="plane"
-    ) + terms.present(system, law="gravel-contact", partner="pillar")
+    fixed_gravel_terms = [  # walls, then pillars (the table's order)
+        t for t in terms.present(system, law="gravel-contact") if t.partner != "particle"
+    ]
 
     def force_fn(x, v, w, history, nbrs, p, params, gate=None) -> Forces:
         dtype = x.dtype

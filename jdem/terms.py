@@ -82,11 +82,6 @@ class Term:
     selected: Callable[[SceneFacts], bool]
     pillar_water: str | None = None
 
-    @property
-    def history(self) -> bool:
-        """Per-contact history slots (tangential displacement, rolling angle) [m]."""
-        return self.law == "gravel-contact"
-
 
 TERMS = (
     Term(GRAVEL_GRAVEL, ("gravel", "gravel"), "particle", "gg", "gravel-contact",
