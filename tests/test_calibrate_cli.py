@@ -112,6 +112,22 @@ def test_calibrate_fits_resumes_and_reports(folder, capsys):
     assert result["truth"] == {"water.s_E": 3e-3} and result["cost_forward_runs"] > 0
     assert out.with_suffix(".png").stat().st_size > 10_000
     assert "water.s_E = " in capsys.readouterr().out
+    # the uncertainty settings may change on --report: the ensemble sigma on 3 fresh packings
+    (folder / "ensemble.toml").write_text(
+        FIT.format(budget=1000, iterations=8).replace(
+            "uncertainty_step = 0.02",
+            'uncertainty = "ensemble"\nuncertainty_members = 3\nuncertainty_step = 0.3',
+        )
+    )
+    args = ["calibrate", str(folder / "ensemble.toml"), "-o", str(out), "--report"]
+    assert cli.main(args) == 0
+    again = json.loads(out.with_suffix(".json").read_text())
+    assert again["uncertainty_method"] == "ensemble" and again["iterations"] == result["iterations"]
+    assert again["wall_seconds"] == result["wall_seconds"]  # the fit's, not the report's
+    p = again["parameters"]["water.s_E"]
+    assert p["value"] == result["parameters"]["water.s_E"]["value"]
+    assert abs(np.log(p["value"] / 3e-3)) <= 2.5 * p["sigma_log"] + 0.05
+    assert again["chi2_fresh"] > 0 and "fresh packings" in capsys.readouterr().out
 
 
 def test_resume_with_another_specification_is_refused(folder, capsys):

@@ -3,6 +3,7 @@ fit-specification errors, the smoothed-gradient directions, and the optimisers o
 whose optimum and covariance are known in closed form (no simulation)."""
 
 import dataclasses
+import zlib
 
 import numpy as np
 import pytest
@@ -145,8 +146,9 @@ class LinearProblem:
         return [_Identity()]
 
 
+@dataclasses.dataclass
 class _Identity:
-    members = 1
+    members: int = 1
 
     @staticmethod
     def residuals(member_predictions):
@@ -241,3 +243,80 @@ def test_a_fit_below_the_data_noise_is_flagged(linear):
     noisy = dataclasses.replace(problem, b=a @ best - 3.0 * r / np.linalg.norm(r))
     unc = uncertainty.estimate(noisy, best, step=0.1)
     assert unc.chi2 == pytest.approx(9.0, rel=1e-6) and unc.warning is None
+
+
+@dataclasses.dataclass
+class ChaoticLinear:
+    """Member k at theta predicts A theta - b + L xi(theta, k): a realisation noise along the
+    columns of L, correlated over the residuals (one packing lies above the mean all run long)
+    and drawn afresh at every theta (chaos: common packings do not make nearby thetas agree)."""
+
+    a: np.ndarray
+    modes: np.ndarray
+    b: np.ndarray
+    space: ParameterSpace
+    members: int
+
+    def evaluate(self, thetas):
+        thetas = np.atleast_2d(thetas)
+        pred = []
+        for th in thetas:
+            rng = np.random.default_rng(zlib.crc32(th.tobytes()))
+            xi = rng.standard_normal((self.members, self.modes.shape[1]))
+            pred.append(self.a @ th - self.b + xi @ self.modes.T)
+        pred = np.asarray(pred)
+        n = len(thetas)
+        return Evaluation(pred.mean(1), [pred], [""] * n, 1.0, n * self.members, 1.0)
+
+    @property
+    def experiments(self):
+        return [_Identity(self.members)]
+
+
+def _chaotic(members, amplitude):
+    rng = np.random.default_rng(5)
+    a = rng.standard_normal((30, 3))
+    modes = amplitude * np.stack([a[:, 0] / np.linalg.norm(a[:, 0]), np.ones(30) / 30**0.5], 1)
+    space = ParameterSpace(tuple(Coefficient(f"water.c{i}", 1e-3, 1e3, 1.0) for i in range(3)))
+    return ChaoticLinear(a, modes, rng.standard_normal(30), space, members)
+
+
+def test_ensemble_uncertainty_without_chaos_is_gauss_newton():
+    """Members that agree (L = 0): S = 0, Sigma = I, and the differences of a linear model are
+    exact, so the ensemble sigma is the Gauss-Newton one, D (A^T A)^-1 D."""
+    from jdem.calibrate import uncertainty
+
+    fresh = _chaotic(members=4, amplitude=0.0)
+    theta = np.array([0.9, -0.2, 0.5])
+    unc = uncertainty.ensemble(fresh, theta, fit_members=2, fit_chi2=1e-6, step=0.3)
+    d = np.diag(fresh.space.dpsi_dtheta(theta))
+    exact = d @ np.linalg.inv(fresh.a.T @ fresh.a) @ d
+    np.testing.assert_allclose(unc.sigma_psi_data, np.sqrt(np.diag(exact)), rtol=1e-8)
+    r = fresh.a @ theta - fresh.b
+    assert unc.chi2_fresh == pytest.approx(r @ r, rel=1e-10) and unc.chi2 == 1e-6
+    assert unc.method == "ensemble" and unc.warning is None  # not judged on the fit's own chi^2
+    with pytest.raises(ValueError, match="needs >= 3"):
+        uncertainty.ensemble(_chaotic(2, 0.0), theta, 2, 1.0)
+
+
+def test_ensemble_uncertainty_counts_correlated_chaos_and_gauss_newton_does_not():
+    """With a realisation noise L xi of amplitude 3 along A's first column, the information on
+    that coefficient is J^T (I + (1 + 1/K) L L^T)^-1 J. On M = 2000 fresh members the estimate
+    has a sampling error ~ sqrt(2 / M) = 3 % in S and the difference noise of J, 3 / (2 * 0.3 *
+    sqrt(M)) = 0.11 per residual, is taken out of the information: within 10 % of the exact
+    sigma. Gauss-Newton, whose differences see two fresh realisations per coefficient, reads
+    that noise as slope and claims a far smaller sigma."""
+    from jdem.calibrate import uncertainty
+
+    k, theta = 2, np.array([0.9, -0.2, 0.5])
+    fresh = _chaotic(members=2000, amplitude=3.0)
+    unc = uncertainty.ensemble(fresh, theta, fit_members=k, fit_chi2=1.0, step=0.3)
+    dpsi = fresh.space.dpsi_dtheta(theta)
+    jac = fresh.a / dpsi
+    cov_res = np.eye(30) + (1 + 1 / k) * fresh.modes @ fresh.modes.T
+    exact = np.sqrt(np.diag(np.linalg.inv(jac.T @ np.linalg.solve(cov_res, jac))))
+    np.testing.assert_allclose(unc.sigma_psi_data, exact, rtol=0.1)
+    naive = np.sqrt(np.diag(np.linalg.inv(jac.T @ jac)))
+    assert unc.sigma_psi_data[0] > 3 * naive[0]  # the chaos hides coefficient 0's signal
+    gauss_newton = uncertainty.estimate(_chaotic(k, 3.0), theta, step=0.1)
+    assert gauss_newton.sigma_psi_data[0] < 0.5 * unc.sigma_psi_data[0]

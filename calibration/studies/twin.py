@@ -54,8 +54,13 @@ METHODS = {
 must reach CMA-ES's final accuracy within a third of it)."""
 
 
+UNCERTAINTY = {"uncertainty": "ensemble", "uncertainty_members": 8, "uncertainty_step": 0.3}
+"""The uncertainty of every fit: synthetic likelihood on 8 fresh packings (the Gauss-Newton sigma
+of the fit's own 2 packings covered the truth in 1 of 18 cases)."""
+
+
 def spec_text(truth: str, horizon: float, method: str, data: Path) -> str:
-    m = {"members": MEMBERS, "width": 1e-3, "seed": 1, **METHODS[method]}
+    m = {"members": MEMBERS, "width": 1e-3, "seed": 1, **METHODS[method], **UNCERTAINTY}
     lines = [f'title = "twin {truth}, {horizon:g} s, {method}"', "", "[parameters]"]
     for name, (lo, hi) in BOUNDS.items():
         lines.append(
@@ -95,11 +100,23 @@ def run(truth: str, horizon: float, methods):
         resume = out.is_file()
         if resume:
             with h5py.File(out) as f:
-                if f.attrs.get("status") == "complete":
-                    print(f"{out.name}: complete", flush=True)
-                    continue
+                complete = f.attrs.get("status") == "complete"
+            result = out.with_suffix(".json")
+            done = json.loads(result.read_text()) if result.is_file() else {}
+            method_now = done.get("uncertainty_method")
+            if complete and method_now == UNCERTAINTY["uncertainty"]:
+                print(f"{out.name}: complete", flush=True)
+                continue
+            if complete:  # a fit from before the ensemble uncertainty: re-estimate it only
+                print(f"{out.name}: complete; re-estimating its uncertainty", flush=True)
+                run_fit(load_fit(spec_path), out, report_only=True, log=_log)
+                continue
         print(f"fit {spec_path.name} (resume={resume}) ...", flush=True)
-        run_fit(load_fit(spec_path), out, resume=resume, log=lambda s: print(s, flush=True))
+        run_fit(load_fit(spec_path), out, resume=resume, log=_log)
+
+
+def _log(line):
+    print(line, flush=True)
 
 
 def curves(out: Path, truth: dict):

@@ -101,8 +101,12 @@ def check_names(exp_spec, space):
             raise FitError(f"parameters.{name} (experiment {exp_spec.name!r}): {err}") from err
 
 
-def build_problem(spec, log=print):
-    """(Problem, details) for a FitSpec; details: dt per experiment, its corner, the data."""
+def build_problem(spec, log=print, members=None, first=0):
+    """(Problem, details) for a FitSpec; details: dt per experiment, its corner, the data.
+
+    ``members`` packings per experiment (default the method's), starting at packing ``first``
+    (the ensemble uncertainty uses packings the fit did not)."""
+    members = members or spec.method["members"]
     method, space = spec.method, spec.space
     experiments, details = [], {"dt": {}, "dt_corner": {}, "data": {}}
     for e in spec.experiments:
@@ -113,10 +117,11 @@ def build_problem(spec, log=print):
         details["data"][e.name] = data
         start = scene_overrides({c.name: c.start for c in space.coefficients})
         over = {**e.overrides, **start, "dt": dt}
-        scenes = member_scenes(e.scene, over, method["members"])
+        scenes = member_scenes(e.scene, over, members, first)
+        where = f" from packing {first}" if first else ""
         log(
             f"jdem: experiment {e.name!r}: {scenes[0].system.n} particles x "
-            f"{method['members']} packings, dt = {dt:.4g} s (stiffest corner: "
+            f"{members} packings{where}, dt = {dt:.4g} s (stiffest corner: "
             f"{', '.join(f'{k}={v:g}' for k, v in corner.items())})"
         )
         experiments.append(
@@ -264,8 +269,9 @@ def check_resume(spec, out):
     if changed:
         raise FitError(
             f"--resume {out}: the fit specification differs from the one the file was started "
-            f"with ({'; '.join(changed)}); only the title, method.budget and "
-            "method.max_iterations may change on resume: start a new fit file with -o"
+            f"with ({'; '.join(changed)}); only the title, method.budget, "
+            "method.max_iterations and the method.uncertainty settings may change on resume: "
+            "start a new fit file with -o"
         )
 
 
@@ -306,7 +312,7 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
             theta = np.asarray(fit_file.history()["theta"][-1], float)
         else:
             theta = opt.run(problem, theta0, spec.method["budget"], record, state)
-        unc = uncertainty.estimate(problem, theta, spec.method["uncertainty_step"])
+        unc = estimate_uncertainty(spec, problem, theta, log)
         fit_file.write_group(
             "result",
             {
@@ -319,6 +325,7 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
                 "eigenvectors": unc.eigenvectors,
                 "member_values": unc.member_values,
                 "chi2": unc.chi2,
+                **({} if unc.chi2_fresh is None else {"chi2_fresh": unc.chi2_fresh}),
             },
         )
         prof = profiles_at(problem, theta, theta0)
@@ -335,11 +342,31 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
     finally:
         fit_file.close()
     json_path = Path(out).with_suffix(".json")
+    if report_only and json_path.is_file():  # the fit's own wall time, not the report's
+        results["report_wall_seconds"] = results["wall_seconds"]
+        results["wall_seconds"] = json.loads(json_path.read_text()).get("wall_seconds")
     json_path.write_text(json.dumps(results, indent=1) + "\n")
     from jdem.calibrate.figures import fit_figure
 
     fit_figure(prof, hist, names, Path(out).with_suffix(".png"), truth=results.get("truth"))
     return results
+
+
+def estimate_uncertainty(spec, problem, theta, log=print):
+    """The uncertainty at the fit ``theta`` by the method's ``uncertainty`` choice."""
+    method = spec.method
+    if method["uncertainty"] == "gauss-newton":
+        return uncertainty.estimate(problem, theta, method["uncertainty_step"])
+    log(
+        f"jdem: ensemble uncertainty on {method['uncertainty_members']} fresh packings "
+        f"(step {method['uncertainty_step']:g} in theta)"
+    )
+    fresh, _ = build_problem(spec, log, method["uncertainty_members"], first=method["members"])
+    fresh.count_in_unit_of(problem)
+    fit_chi2 = float(np.sum(problem.evaluate(theta[None]).residuals[0] ** 2))
+    return uncertainty.ensemble(
+        fresh, theta, method["members"], fit_chi2, method["uncertainty_step"], log
+    )
 
 
 def results_dict(spec, details, problem, unc, history, wall) -> dict:
@@ -358,12 +385,16 @@ def results_dict(spec, details, problem, unc, history, wall) -> dict:
         "member_runs": int(history["runs"][-1]) if "runs" in history else 0,
         "uncertainty_cost_forward_runs": unc.cost,
         "uncertainty_warning": unc.warning,
+        "uncertainty_method": unc.method,
         "unit_seconds": problem.unit_seconds,
         "wall_seconds": wall,
         "method": spec.method,
         "dt": details["dt"],
         "dt_corner": details["dt_corner"],
     }
+    if unc.chi2_fresh is not None:
+        out["chi2_fresh"] = unc.chi2_fresh
+        out["reduced_chi2_fresh"] = unc.chi2_fresh / unc.dof
     if truth:
         out["truth"] = truth
         out["error_log"] = {

@@ -203,6 +203,13 @@ class Problem:
         self.unit_seconds = unit
         return unit
 
+    def count_in_unit_of(self, other):
+        """Count costs in ``other``'s unit (the same experiments, on other packings)."""
+        for mine, theirs in zip(self.experiments, other.experiments, strict=True):
+            self._unit_of[id(mine)] = other._unit_of[id(theirs)]
+            self._unit_share[id(mine)] = other._unit_share[id(theirs)]
+        self.unit_seconds = other.unit_seconds
+
     def cost(self, seconds: float) -> float:
         """Forward-run equivalents of ``seconds`` of wall time."""
         if self.unit_seconds is None:

@@ -65,7 +65,13 @@ METHOD = {
     "popsize": Field("int", None, positive=True, doc="cma-es population"),
     "sigma0": Field("float", 1.0, positive=True, doc="cma-es initial step in theta"),
     "seed": Field("int", 1, doc="smoothed directions / cma-es sampling"),
-    "uncertainty_step": Field("float", 0.1, positive=True, doc="central-difference step in theta"),
+    "uncertainty": Field(
+        "str", "gauss-newton", choices=("gauss-newton", "ensemble"), doc="uncertainty estimate"
+    ),
+    "uncertainty_step": Field(
+        "float", None, positive=True, doc="central-difference step in theta (0.1; ensemble 0.3)"
+    ),
+    "uncertainty_members": Field("int", 8, positive=True, doc="ensemble: fresh packings"),
 }
 EXPERIMENT = {
     "name": Field("str", REQUIRED),
@@ -110,8 +116,16 @@ class FitSpec:
     experiments: tuple
 
 
-RESUMABLE = ("title", "method.budget", "method.max_iterations")
-"""Settings a resumed fit may change: they do not change the iterations already stored."""
+RESUMABLE = (
+    "title",
+    "method.budget",
+    "method.max_iterations",
+    "method.uncertainty",
+    "method.uncertainty_step",
+    "method.uncertainty_members",
+)
+"""Settings a resumed fit may change: they do not change the iterations already stored (the
+uncertainty is estimated after the last one: ``--report`` recomputes it)."""
 
 
 def _flat(value, prefix=""):
@@ -139,7 +153,7 @@ def _settings(text: str) -> dict:
 def resume_differences(stored_text: str, text: str) -> list[str]:
     """What fit specification ``text`` changes against ``stored_text`` (the one a fit file was
     started with), one ``key: file X, now Y`` line per setting; empty when a resume is safe.
-    Only the title, ``method.budget`` and ``method.max_iterations`` may change."""
+    Only the :data:`RESUMABLE` settings may change."""
     old, new = _settings(stored_text), _settings(text)
 
     def show(settings, key):
@@ -227,6 +241,13 @@ def parse_fit(text: str, folder=".") -> FitSpec:
             )
         )
     method = dict(cfg["method"])
+    if method["uncertainty_step"] is None:
+        method["uncertainty_step"] = 0.3 if method["uncertainty"] == "ensemble" else 0.1
+    if method["uncertainty"] == "ensemble" and method["uncertainty_members"] < 3:
+        raise FitError(
+            f"method.uncertainty_members = {method['uncertainty_members']}: the ensemble "
+            "uncertainty needs at least 3 fresh packings"
+        )
     if method["estimator"] == "smoothed" and method["window"] is not None:
         raise FitError("method.window: the smoothed estimator has no window (it runs no tangents)")
     if method["optimizer"] == "levenberg-marquardt" and method["estimator"] == "reverse":

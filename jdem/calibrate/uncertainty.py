@@ -24,6 +24,24 @@ psi = log(value):
 - the spread over packings: for each member k a Gauss-Newton step from the fit with that
   member's own residuals and Jacobian, psi_k = psi* - (J_k^T J_k)^-1 J_k^T r_k; their standard
   deviation says how much one flume run (one packing) would move the fit.
+
+:func:`estimate` treats the residuals as independent with the data sigma. On a chaotic scene
+they are not: one packing's profiles lie above or below the ensemble mean over the whole run,
+and the measured run is itself one realisation of that chaos. :func:`ensemble` (``uncertainty =
+"ensemble"``) is the synthetic-likelihood version (Wood 2010): on M *fresh* packings (none of
+the fit's), at the fit and a step either side in every coefficient,
+
+- the realisation covariance S (R, R) of one member's residuals, from the M members at the fit;
+- the residual covariance Sigma = I + (1 + 1/K) S: the data sigma, plus one realisation in the
+  measured run and the mean of K in the fit's prediction (K = the fit's members). A data sigma
+  that already holds a realisation spread (the twin experiments') is counted twice: on the
+  safe side;
+- J from the central differences of the M-member mean (a step of several percent in theta
+  averages over the chaos), and the Fisher information F = J^T Sigma^-1 J less the part the
+  difference noise adds, (1/M) * the members' spread of J_k^T Sigma^-1 J_k (so that noise is
+  not read as information; a direction whose corrected information is not positive is flat);
+- the Birge ratio from chi^2 of the fresh mean against Sigma_fresh = I + (1 + 1/M) S: the fit's
+  own chi^2 is biased low by the optimiser's choice of a lucky realisation, the fresh one is not.
 """
 
 from __future__ import annotations
@@ -62,11 +80,14 @@ class Uncertainty:
     chi2: float
     dof: int
     cost: float
+    method: str = "gauss-newton"
+    chi2_fresh: float | None = None
 
     @property
     def warning(self) -> str | None:
-        """Why the sigma should not be trusted, or None."""
-        return below_noise_warning(self.chi2, self.dof)
+        """Why the sigma should not be trusted, or None (the ensemble sigma does not rest on
+        the fit's own chi^2)."""
+        return below_noise_warning(self.chi2, self.dof) if self.method == "gauss-newton" else None
 
     def as_dict(self) -> dict:
         out = {}
@@ -94,7 +115,7 @@ def below_noise_warning(chi2: float, dof: int) -> str | None:
         f"chi2/dof = {chi2 / dof:.3g} is below the data noise "
         f"(P(chi2_{dof} <= {chi2:.4g}) = {p_low:.1e}): the data sigma is "
         "overestimated, or the fit matches one chaotic realisation; the Gauss-Newton sigma "
-        "understates the uncertainty (use more packings, or check the sigma)"
+        'understates the uncertainty (use uncertainty = "ensemble", or check the sigma)'
     )
 
 
@@ -117,6 +138,14 @@ def classify(sigma_psi, u=None) -> list:
     return out
 
 
+def _inverse(fisher):
+    """(eigenvalues, eigenvectors, covariance) of a Fisher information (P, P): a direction the
+    data do not see (eigenvalue <= 0) gets a huge variance, never a pseudo-inverse's zero."""
+    w, v = np.linalg.eigh(0.5 * (fisher + fisher.T))
+    floor = 1e-30 * max(float(w.max()), 1e-300)
+    return w, v, (v / np.maximum(w, floor)) @ v.T
+
+
 def _member_residual(problem, members, b: int, k: int) -> np.ndarray:
     """Residuals (R,) of member k alone at candidate b (``members``: per experiment (B, K, R_e))."""
     return np.concatenate(
@@ -137,12 +166,8 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
         raise RuntimeError(f"a run near the fit failed: {[f for f in ev.failed if f][0]}")
     dpsi = problem.space.dpsi_dtheta(theta)
     jac = (ev.residuals[1 : 1 + p] - ev.residuals[1 + p :]).T / (2 * step) / dpsi[None]
-    fisher = jac.T @ jac
-    w, v = np.linalg.eigh(fisher)
-    # a direction the data do not see gets a huge variance, never a pseudo-inverse's zero
-    floor = 1e-30 * max(float(w.max()), 1e-300)
-    cov = (v / np.maximum(w, floor)) @ v.T
-    sigma_data = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    w, v, cov = _inverse(jac.T @ jac)
+    sigma_data = np.sqrt(np.diag(cov))
     r = ev.residuals[0]
     dof = max(len(r) - p, 1)
     birge = max(1.0, float(r @ r) / dof)
@@ -171,4 +196,75 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
         chi2=float(r @ r),
         dof=dof,
         cost=ev.cost,
+    )
+
+
+def ensemble(
+    fresh, theta, fit_members: int, fit_chi2: float, step: float = 0.3, log=None
+) -> Uncertainty:
+    """The synthetic-likelihood uncertainty at ``theta`` (see the module doc).
+
+    ``fresh``: the fit's Problem rebuilt on M packings the fit did not use (M >= 3);
+    ``fit_members``: K, the fit's packings per experiment; ``fit_chi2``: the fit's own chi^2 at
+    ``theta`` (reported, not used); ``step``: the central-difference step in theta.
+    Costs (2P + 1) M member runs; ``log(line)`` after each candidate, if given.
+    """
+    theta = np.asarray(theta, float)
+    p = len(theta)
+    m = min(e.members for e in fresh.experiments)
+    if m < 3:
+        raise ValueError(f"uncertainty_members = {m}: the ensemble uncertainty needs >= 3")
+    eye = np.eye(p) * step
+    # one candidate (M members) per batch: a batch of all (2P + 1) M members would rebuild
+    # every member's lists whenever any one of them needs it
+    evs = []
+    for t in np.concatenate([theta[None], theta + eye, theta - eye]):
+        evs.append(fresh.evaluate(t[None]))
+        if log:
+            log(f"jdem: uncertainty candidate {len(evs)}/{1 + 2 * p}: {evs[-1].seconds:.3g} s")
+    failed = [f for ev in evs for f in ev.failed if f]
+    if failed:
+        raise RuntimeError(f"a run near the fit failed: {failed[0]}")
+    members = [np.concatenate(per) for per in zip(*(ev.members for ev in evs), strict=True)]
+    z = np.asarray(
+        [[_member_residual(fresh, members, b, k) for k in range(m)] for b in range(1 + 2 * p)]
+    )  # (1 + 2P, M, R): each member's residuals alone
+    n_res = z.shape[-1]
+    mean = z[0].mean(0)
+    dev = z[0] - mean
+    s = dev.T @ dev / (m - 1)  # one realisation's covariance (R, R)
+    weight = np.linalg.inv(np.eye(n_res) + (1.0 + 1.0 / fit_members) * s)  # Sigma^-1
+    dpsi = fresh.space.dpsi_dtheta(theta)
+    jk = (z[1 : 1 + p] - z[1 + p :]).transpose(1, 2, 0) / (2 * step) / dpsi  # (M, R, P)
+    jac = jk.mean(0)
+    fisher = jac.T @ weight @ jac
+    djk = jk - jac
+    spread = np.einsum("krp,rs,ksq->pq", djk, weight, djk)
+    w, v, cov = _inverse(fisher - spread / (m * (m - 1)))
+    sigma_data = np.sqrt(np.diag(cov))
+    dof = max(n_res - p, 1)
+    chi2_fresh = float(mean @ np.linalg.solve(np.eye(n_res) + (1.0 + 1.0 / m) * s, mean))
+    birge = max(1.0, chi2_fresh / dof)
+    sigma = sigma_data * np.sqrt(birge)
+    # one Gauss-Newton step per fresh member from its own residuals: how far one packing moves it
+    gain = cov @ jac.T @ weight
+    psi = fresh.space.psi(theta)
+    member_psi = psi - np.clip(z[0] @ gain.T, -3.0, 3.0)
+    log = np.asarray([c.transform == "log" for c in fresh.space.coefficients])
+    return Uncertainty(
+        names=fresh.space.names,
+        values=fresh.space.values(theta),
+        sigma_psi=sigma,
+        sigma_psi_data=sigma_data,
+        covariance=cov * birge,
+        eigenvalues=w,
+        eigenvectors=v,
+        identifiability=classify(sigma, 1.0 / (1.0 + np.exp(-theta))),
+        member_values=np.where(log, np.exp(member_psi), member_psi),
+        spread_psi=member_psi.std(axis=0, ddof=1),
+        chi2=float(fit_chi2),
+        dof=dof,
+        cost=sum(ev.cost for ev in evs),
+        method="ensemble",
+        chi2_fresh=chi2_fresh,
     )
