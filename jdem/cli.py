@@ -344,6 +344,10 @@ def _calibrate(args):
             f"jdem: {name} = {p['value']:.4g}, 95 % [{lo:.4g}, {hi:.4g}], "
             f"{p['identifiability']}{extra}"
         )
+    for d in results["directions"]:
+        combo = " ".join(f"{c:+.2f} {n}" for n, c in d["combination"].items())
+        sigma = "flat" if d["sigma_log"] is None else f"sigma {d['sigma_log']:.3g}"
+        print(f"jdem: direction (log values) {combo}: {sigma}")
     print(
         f"jdem: loss {results['loss']:.5g} (reduced chi^2 {results['reduced_chi2']:.3g}) after "
         f"{results['cost_forward_runs']:.1f} forward-run equivalents; wrote {out}, "

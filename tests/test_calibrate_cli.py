@@ -127,7 +127,12 @@ def test_calibrate_fits_resumes_and_reports(folder, capsys):
     p = again["parameters"]["water.s_E"]
     assert p["value"] == result["parameters"]["water.s_E"]["value"]
     assert abs(np.log(p["value"] / 3e-3)) <= 2.5 * p["sigma_log"] + 0.05
-    assert again["chi2_fresh"] > 0 and "fresh packings" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert again["chi2_fresh"] > 0 and "fresh packings" in printed
+    # one coefficient: its one direction, +1 water.s_E, with the coefficient's own sigma
+    assert "direction (log values) +1.00 water.s_E: sigma" in printed
+    (direction,) = again["directions"]
+    assert direction["sigma_log"] == pytest.approx(p["sigma_log"], rel=1e-9)
 
 
 def test_resume_with_another_specification_is_refused(folder, capsys):

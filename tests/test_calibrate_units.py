@@ -3,6 +3,7 @@ fit-specification errors, the smoothed-gradient directions, and the optimisers o
 whose optimum and covariance are known in closed form (no simulation)."""
 
 import dataclasses
+import types
 import zlib
 
 import numpy as np
@@ -295,6 +296,12 @@ def test_ensemble_uncertainty_without_chaos_is_gauss_newton():
     r = fresh.a @ theta - fresh.b
     assert unc.chi2_fresh == pytest.approx(r @ r, rel=1e-10) and unc.chi2 == 1e-6
     assert unc.method == "ensemble" and unc.warning is None  # not judged on the fit's own chi^2
+    # the most informative direction first, sigma = sqrt(Birge ratio / information)
+    assert unc.birge == pytest.approx(max(1.0, (r @ r) / 27), rel=1e-10)
+    dirs = unc.directions()
+    info = [d["information"] for d in dirs]
+    assert info == sorted(info, reverse=True)
+    assert dirs[0]["sigma_log"] == pytest.approx((unc.birge / info[0]) ** 0.5, rel=1e-12)
     with pytest.raises(ValueError, match="needs >= 3"):
         uncertainty.ensemble(_chaotic(2, 0.0), theta, 2, 1.0)
 
@@ -320,3 +327,37 @@ def test_ensemble_uncertainty_counts_correlated_chaos_and_gauss_newton_does_not(
     assert unc.sigma_psi_data[0] > 3 * naive[0]  # the chaos hides coefficient 0's signal
     gauss_newton = uncertainty.estimate(_chaotic(k, 3.0), theta, step=0.1)
     assert gauss_newton.sigma_psi_data[0] < 0.5 * unc.sigma_psi_data[0]
+    # on 4 fresh members the difference noise swamps coefficient 0: its direction is flat
+    few = uncertainty.ensemble(_chaotic(4, 30.0), theta, fit_members=k, fit_chi2=1.0, step=0.3)
+    assert few.directions()[-1]["sigma_log"] is None
+    assert few.identifiability[0] == "not identified"
+
+
+def test_block_means_of_a_block_constant_signal_keep_its_information():
+    """A model whose columns are constant over 5 blocks of 6 points: the block means carry all of
+    its information (the mean of 6 unit-sigma residuals has variance 1/6), so the summarised
+    sigma equals the full one; it is larger where a column varies within the blocks."""
+    from jdem.calibrate import uncertainty
+
+    fresh = _chaotic(members=4, amplitude=0.0)
+    rng = np.random.default_rng(2)
+    fresh.a = np.repeat(rng.standard_normal((5, 3)), 6, axis=0)
+    target = types.SimpleNamespace(slices={"s": slice(0, 30)})
+    series = types.SimpleNamespace(size=30, target=target)
+    summary = uncertainty.block_summary([series], 5)
+    assert summary.shape == (5, 30) and np.allclose(summary.sum(1), 1.0)
+    theta = np.array([0.9, -0.2, 0.5])
+    z = np.stack([ev.members[0][0] for ev in map(fresh.evaluate, _candidates(theta, 0.3))])
+    full = uncertainty.from_member_residuals(z, fresh.space, theta, 2, 1.0, 0.3)
+    blocks = uncertainty.from_member_residuals(z, fresh.space, theta, 2, 1.0, 0.3, summary)
+    np.testing.assert_allclose(blocks.sigma_psi_data, full.sigma_psi_data, rtol=1e-8)
+    fresh.a = fresh.a + 0.3 * rng.standard_normal((30, 3))  # now variation within the blocks
+    z = np.stack([ev.members[0][0] for ev in map(fresh.evaluate, _candidates(theta, 0.3))])
+    full = uncertainty.from_member_residuals(z, fresh.space, theta, 2, 1.0, 0.3)
+    blocks = uncertainty.from_member_residuals(z, fresh.space, theta, 2, 1.0, 0.3, summary)
+    assert np.all(blocks.sigma_psi_data > full.sigma_psi_data)
+
+
+def _candidates(theta, step):
+    eye = np.eye(len(theta)) * step
+    return [t[None] for t in np.concatenate([theta[None], theta + eye, theta - eye])]

@@ -18,7 +18,9 @@ Fit file layout (HDF5)::
   history/     iteration, theta (I,P), values (I,P), loss, cost, runs, failed (one row per
                iteration); optimiser-specific columns (accepted, lam, sigma, ...)
   state/       the optimiser's resumable state after the last iteration
-  result/      theta, values, sigma_log, covariance_log, eigenvalues, chi2, member_values
+  result/      theta, values, sigma_log, covariance_log, eigenvalues, chi2, member_values;
+               ensemble uncertainty: chi2_fresh, member_residuals (1 + 2P, M, R): each fresh
+               member's residuals at the fit, then at +step and -step in each coefficient
   profiles/<experiment>/<series>/  coordinate, measured, sigma, start, fitted, band_low,
                band_high (member min / max at the fit), start_band_low/high
 """
@@ -325,7 +327,11 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
                 "eigenvectors": unc.eigenvectors,
                 "member_values": unc.member_values,
                 "chi2": unc.chi2,
-                **({} if unc.chi2_fresh is None else {"chi2_fresh": unc.chi2_fresh}),
+                **(
+                    {}
+                    if unc.chi2_fresh is None
+                    else {"chi2_fresh": unc.chi2_fresh, "member_residuals": unc.member_residuals}
+                ),
             },
         )
         prof = profiles_at(problem, theta, theta0)
@@ -365,7 +371,13 @@ def estimate_uncertainty(spec, problem, theta, log=print):
     fresh.count_in_unit_of(problem)
     fit_chi2 = float(np.sum(problem.evaluate(theta[None]).residuals[0] ** 2))
     return uncertainty.ensemble(
-        fresh, theta, method["members"], fit_chi2, method["uncertainty_step"], log
+        fresh,
+        theta,
+        method["members"],
+        fit_chi2,
+        method["uncertainty_step"],
+        log,
+        method["uncertainty_blocks"],
     )
 
 
@@ -377,6 +389,7 @@ def results_dict(spec, details, problem, unc, history, wall) -> dict:
     out = {
         "title": spec.title,
         "parameters": unc.as_dict(),
+        "directions": unc.directions(),
         "loss": 0.5 * unc.chi2,
         "chi2": unc.chi2,
         "reduced_chi2": unc.chi2 / unc.dof,

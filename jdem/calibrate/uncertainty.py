@@ -42,6 +42,11 @@ the fit's), at the fit and a step either side in every coefficient,
   not read as information; a direction whose corrected information is not positive is flat);
 - the Birge ratio from chi^2 of the fresh mean against Sigma_fresh = I + (1 + 1/M) S: the fit's
   own chi^2 is biased low by the optimiser's choice of a lucky realisation, the fresh one is not.
+
+The difference noise grows with the number of residuals R, the signal does not: ``blocks``
+summarises each series by block means first (:func:`block_summary`). The member residuals are
+kept (:attr:`Uncertainty.member_residuals`), and :func:`from_member_residuals` re-analyses them
+without running anything.
 """
 
 from __future__ import annotations
@@ -82,6 +87,8 @@ class Uncertainty:
     cost: float
     method: str = "gauss-newton"
     chi2_fresh: float | None = None
+    member_residuals: np.ndarray | None = None  # ensemble: (1 + 2P, M, R), kept for re-analysis
+    birge: float = 1.0  # the factor on the covariance (reduced chi^2 when above 1)
 
     @property
     def warning(self) -> str | None:
@@ -89,21 +96,43 @@ class Uncertainty:
         the fit's own chi^2)."""
         return below_noise_warning(self.chi2, self.dof) if self.method == "gauss-newton" else None
 
+    def directions(self) -> list[dict]:
+        """:func:`directions` of this estimate."""
+        return directions(self.names, self.eigenvalues, self.eigenvectors, self.birge)
+
     def as_dict(self) -> dict:
         out = {}
         for i, name in enumerate(self.names):
+            with np.errstate(over="ignore"):  # a flat direction: an unbounded interval
+                interval = self.values[i] * np.exp(np.array([-1.96, 1.96]) * self.sigma_psi[i])
             out[name] = {
                 "value": float(self.values[i]),
                 "sigma_log": float(self.sigma_psi[i]),
-                "interval_95": [
-                    float(self.values[i] * np.exp(-1.96 * self.sigma_psi[i])),
-                    float(self.values[i] * np.exp(1.96 * self.sigma_psi[i])),
-                ],
+                "interval_95": [float(interval[0]), float(interval[1])],
                 "sigma_log_data": float(self.sigma_psi_data[i]),
                 "packing_spread_log": float(self.spread_psi[i]),
                 "identifiability": self.identifiability[i],
             }
         return out
+
+
+def directions(names, eigenvalues, eigenvectors, birge: float = 1.0) -> list[dict]:
+    """The eigen-directions of the information, most informative first: the combination of the
+    psi (log value; value for a linear coefficient) as a unit vector, its information and
+    sigma_log (Birge-scaled; None where the information is not positive: a flat direction,
+    which the data do not pin)."""
+    out = []
+    for j in np.argsort(eigenvalues)[::-1]:
+        w, vec = float(eigenvalues[j]), np.asarray(eigenvectors[:, j], float)
+        vec = vec * np.sign(vec[np.argmax(np.abs(vec))])
+        out.append(
+            {
+                "combination": {n: float(c) for n, c in zip(names, vec, strict=True)},
+                "information": w,
+                "sigma_log": float(np.sqrt(birge / w)) if w > 0 else None,
+            }
+        )
+    return out
 
 
 def below_noise_warning(chi2: float, dof: int) -> str | None:
@@ -196,17 +225,19 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
         chi2=float(r @ r),
         dof=dof,
         cost=ev.cost,
+        birge=birge,
     )
 
 
 def ensemble(
-    fresh, theta, fit_members: int, fit_chi2: float, step: float = 0.3, log=None
+    fresh, theta, fit_members: int, fit_chi2: float, step: float = 0.3, log=None, blocks=None
 ) -> Uncertainty:
     """The synthetic-likelihood uncertainty at ``theta`` (see the module doc).
 
     ``fresh``: the fit's Problem rebuilt on M packings the fit did not use (M >= 3);
     ``fit_members``: K, the fit's packings per experiment; ``fit_chi2``: the fit's own chi^2 at
-    ``theta`` (reported, not used); ``step``: the central-difference step in theta.
+    ``theta`` (reported, not used); ``step``: the central-difference step in theta; ``blocks``:
+    summarise each series by that many block means (:func:`block_summary`; None: every point).
     Costs (2P + 1) M member runs; ``log(line)`` after each candidate, if given.
     """
     theta = np.asarray(theta, float)
@@ -229,12 +260,45 @@ def ensemble(
     z = np.asarray(
         [[_member_residual(fresh, members, b, k) for k in range(m)] for b in range(1 + 2 * p)]
     )  # (1 + 2P, M, R): each member's residuals alone
+    summary = None if blocks is None else block_summary(fresh.experiments, blocks)
+    unc = from_member_residuals(z, fresh.space, theta, fit_members, fit_chi2, step, summary)
+    unc.cost = sum(ev.cost for ev in evs)
+    return unc
+
+
+def block_summary(experiments, blocks: int) -> np.ndarray:
+    """(S, R): the mean of each series' residuals over ``blocks`` runs of consecutive points (in
+    time or position), for every series of every experiment. Fewer numbers carry the smooth
+    part of a profile, where the coefficients act, and less of the difference noise."""
+    rows, offset = [], 0
+    size = sum(e.size for e in experiments)
+    for exp in experiments:
+        for sl in exp.target.slices.values():
+            index = np.arange(sl.start, sl.stop) + offset
+            for part in np.array_split(index, min(blocks, len(index))):
+                row = np.zeros(size)
+                row[part] = 1.0 / len(part)
+                rows.append(row)
+        offset += exp.size
+    return np.asarray(rows)
+
+
+def from_member_residuals(
+    z, space, theta, fit_members: int, fit_chi2: float, step: float, summary=None
+) -> Uncertainty:
+    """:func:`ensemble` from its member residuals ``z`` (1 + 2P, M, R) (the fit file keeps them:
+    ``result/member_residuals``), optionally reduced by ``summary`` (S, R) first."""
+    theta, raw = np.asarray(theta, float), z
+    p, m = len(theta), z.shape[1]
+    data_cov = np.eye(z.shape[-1])  # the residuals are divided by the data sigma
+    if summary is not None:
+        z, data_cov = z @ summary.T, summary @ summary.T
     n_res = z.shape[-1]
     mean = z[0].mean(0)
     dev = z[0] - mean
     s = dev.T @ dev / (m - 1)  # one realisation's covariance (R, R)
-    weight = np.linalg.inv(np.eye(n_res) + (1.0 + 1.0 / fit_members) * s)  # Sigma^-1
-    dpsi = fresh.space.dpsi_dtheta(theta)
+    weight = np.linalg.inv(data_cov + (1.0 + 1.0 / fit_members) * s)  # Sigma^-1
+    dpsi = space.dpsi_dtheta(theta)
     jk = (z[1 : 1 + p] - z[1 + p :]).transpose(1, 2, 0) / (2 * step) / dpsi  # (M, R, P)
     jac = jk.mean(0)
     fisher = jac.T @ weight @ jac
@@ -243,17 +307,17 @@ def ensemble(
     w, v, cov = _inverse(fisher - spread / (m * (m - 1)))
     sigma_data = np.sqrt(np.diag(cov))
     dof = max(n_res - p, 1)
-    chi2_fresh = float(mean @ np.linalg.solve(np.eye(n_res) + (1.0 + 1.0 / m) * s, mean))
+    chi2_fresh = float(mean @ np.linalg.solve(data_cov + (1.0 + 1.0 / m) * s, mean))
     birge = max(1.0, chi2_fresh / dof)
     sigma = sigma_data * np.sqrt(birge)
     # one Gauss-Newton step per fresh member from its own residuals: how far one packing moves it
     gain = cov @ jac.T @ weight
-    psi = fresh.space.psi(theta)
+    psi = space.psi(theta)
     member_psi = psi - np.clip(z[0] @ gain.T, -3.0, 3.0)
-    log = np.asarray([c.transform == "log" for c in fresh.space.coefficients])
+    log = np.asarray([c.transform == "log" for c in space.coefficients])
     return Uncertainty(
-        names=fresh.space.names,
-        values=fresh.space.values(theta),
+        names=space.names,
+        values=space.values(theta),
         sigma_psi=sigma,
         sigma_psi_data=sigma_data,
         covariance=cov * birge,
@@ -264,7 +328,9 @@ def ensemble(
         spread_psi=member_psi.std(axis=0, ddof=1),
         chi2=float(fit_chi2),
         dof=dof,
-        cost=sum(ev.cost for ev in evs),
+        cost=0.0,
         method="ensemble",
         chi2_fresh=chi2_fresh,
+        member_residuals=raw,
+        birge=birge,
     )
