@@ -11,6 +11,7 @@ the reported 95 % interval covers the truth. Run:
 
     .venv/bin/python calibration/studies/twin.py a 0.4 smoothed-lm cma-es
     .venv/bin/python calibration/studies/twin.py report
+    .venv/bin/python calibration/studies/twin.py blocks twin_b_0.4s_smoothed-lm   # no run
 """
 
 from __future__ import annotations
@@ -154,6 +155,47 @@ def loss_at_truth(spec_path: Path, truth: dict) -> float:
     return float(cached(f"truth_loss_{spec_path.stem}", compute)["loss"])
 
 
+def direction_coverage(result: dict) -> list[dict]:
+    """Each identified direction of a fit's JSON (``directions``, psi = log value): its sigma, the
+    error of the fit along it, and whether that lies within 1.96 sigma (flat ones are left out)."""
+    out = []
+    for d in result.get("directions", []):
+        if d["sigma_log"] is None:
+            continue
+        along = sum(c * result["error_log"][n] for n, c in d["combination"].items())
+        out.append(
+            {
+                "combination": d["combination"],
+                "sigma_log": d["sigma_log"],
+                "error_along": along,
+                "covered_95": bool(abs(along) <= 1.96 * d["sigma_log"]),
+            }
+        )
+    return out
+
+
+def blocks(stem: str, counts=(20, 10, 5, 3)):
+    """Re-analyse fit ``stem``'s stored fresh-member residuals with block means per series
+    (``uncertainty.from_member_residuals``; no run): sigma per direction for each block count."""
+    from jdem.calibrate import uncertainty
+    from jdem.calibrate.fit import build_problem
+    from jdem.calibrate.spec import load_fit
+
+    spec = load_fit(ROOT / "fits" / f"{stem}.toml")
+    with h5py.File(ROOT / "results" / f"{stem}.h5") as f:
+        z, theta = f["result/member_residuals"][()], f["result/theta"][()]
+        chi2 = float(f["result/chi2"][()])
+    problem, _ = build_problem(spec, log=lambda s: None)
+    m = spec.method
+    for n in (None, *counts):
+        summary = None if n is None else uncertainty.block_summary(problem.experiments, n)
+        unc = uncertainty.from_member_residuals(
+            z, spec.space, theta, m["members"], chi2, m["uncertainty_step"], summary
+        )
+        sigmas = [d["sigma_log"] for d in unc.directions()]
+        print(f"{stem}: blocks {n or 'none'}: direction sigma_log {sigmas}", flush=True)
+
+
 def report():
     rows = []
     for spec_path in sorted((ROOT / "fits").glob("twin_*.toml")):
@@ -182,6 +224,7 @@ def report():
                 "loss_final": final["loss"] if final else None,
                 "loss_at_truth": loss_at_truth(spec_path, TRUTHS[truth]) if final else None,
                 "covered_95": final.get("covered_95") if final else None,
+                "directions": direction_coverage(final) if final else None,
                 "identifiability": {n: p["identifiability"] for n, p in final["parameters"].items()}
                 if final
                 else None,
@@ -215,6 +258,8 @@ def report():
     figure(rows)
     for s in summary:
         print(s)
+    covered = [d["covered_95"] for r in rows for d in r["directions"] or []]
+    print(f"identified directions within 1.96 sigma of the truth: {sum(covered)} of {len(covered)}")
 
 
 def figure(rows):
@@ -244,5 +289,7 @@ def figure(rows):
 if __name__ == "__main__":
     if sys.argv[1] == "report":
         report()
+    elif sys.argv[1] == "blocks":
+        blocks(sys.argv[2])
     else:
         run(sys.argv[1], float(sys.argv[2]), sys.argv[3:] or list(METHODS))

@@ -171,8 +171,30 @@ def _inverse(fisher):
     """(eigenvalues, eigenvectors, covariance) of a Fisher information (P, P): a direction the
     data do not see (eigenvalue <= 0) gets a huge variance, never a pseudo-inverse's zero."""
     w, v = np.linalg.eigh(0.5 * (fisher + fisher.T))
-    floor = 1e-30 * max(float(w.max()), 1e-300)
+    floor = max(1e-30 * float(w.max()), 1e-300)
     return w, v, (v / np.maximum(w, floor)) @ v.T
+
+
+def _result(space, theta, w, v, cov, birge, member_psi, **rest) -> Uncertainty:
+    """The parts both estimates share: sigma from the covariance ``cov`` (Birge-scaled by
+    ``birge``), the classification, and the per-member values of the psi ``member_psi``."""
+    sigma_data = np.sqrt(np.diag(cov))
+    sigma = sigma_data * np.sqrt(birge)
+    log = np.asarray([c.transform == "log" for c in space.coefficients])
+    return Uncertainty(
+        names=space.names,
+        values=space.values(theta),
+        sigma_psi=sigma,
+        sigma_psi_data=sigma_data,
+        covariance=cov * birge,
+        eigenvalues=w,
+        eigenvectors=v,
+        identifiability=classify(sigma, 1.0 / (1.0 + np.exp(-theta))),
+        member_values=np.where(log, np.exp(member_psi), member_psi),
+        spread_psi=member_psi.std(axis=0, ddof=1) if len(member_psi) > 1 else np.zeros(len(theta)),
+        birge=birge,
+        **rest,
+    )
 
 
 def _member_residual(problem, members, b: int, k: int) -> np.ndarray:
@@ -196,11 +218,9 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
     dpsi = problem.space.dpsi_dtheta(theta)
     jac = (ev.residuals[1 : 1 + p] - ev.residuals[1 + p :]).T / (2 * step) / dpsi[None]
     w, v, cov = _inverse(jac.T @ jac)
-    sigma_data = np.sqrt(np.diag(cov))
     r = ev.residuals[0]
     dof = max(len(r) - p, 1)
     birge = max(1.0, float(r @ r) / dof)
-    sigma = sigma_data * np.sqrt(birge)
     # the same differences, member by member: one Gauss-Newton step per packing
     psi, member_psi = problem.space.psi(theta), []
     for k in range(min(e.members for e in problem.experiments)):
@@ -208,24 +228,17 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
         jk = (np.stack(res[1 : 1 + p]) - np.stack(res[1 + p :])).T / (2 * step) / dpsi[None]
         delta = -np.linalg.lstsq(jk, res[0], rcond=None)[0]
         member_psi.append(psi + np.clip(delta, -3.0, 3.0))
-    member_psi = np.asarray(member_psi)
-    log = np.asarray([c.transform == "log" for c in problem.space.coefficients])
-    member_values = np.where(log, np.exp(member_psi), member_psi)
-    return Uncertainty(
-        names=problem.space.names,
-        values=problem.space.values(theta),
-        sigma_psi=sigma,
-        sigma_psi_data=sigma_data,
-        covariance=cov * birge,
-        eigenvalues=w,
-        eigenvectors=v,
-        identifiability=classify(sigma, 1.0 / (1.0 + np.exp(-theta))),
-        member_values=member_values,
-        spread_psi=member_psi.std(axis=0, ddof=1) if len(member_psi) > 1 else np.zeros(p),
+    return _result(
+        problem.space,
+        theta,
+        w,
+        v,
+        cov,
+        birge,
+        np.asarray(member_psi),
         chi2=float(r @ r),
         dof=dof,
         cost=ev.cost,
-        birge=birge,
     )
 
 
@@ -305,32 +318,23 @@ def from_member_residuals(
     djk = jk - jac
     spread = np.einsum("krp,rs,ksq->pq", djk, weight, djk)
     w, v, cov = _inverse(fisher - spread / (m * (m - 1)))
-    sigma_data = np.sqrt(np.diag(cov))
     dof = max(n_res - p, 1)
     chi2_fresh = float(mean @ np.linalg.solve(data_cov + (1.0 + 1.0 / m) * s, mean))
     birge = max(1.0, chi2_fresh / dof)
-    sigma = sigma_data * np.sqrt(birge)
     # one Gauss-Newton step per fresh member from its own residuals: how far one packing moves it
-    gain = cov @ jac.T @ weight
-    psi = space.psi(theta)
-    member_psi = psi - np.clip(z[0] @ gain.T, -3.0, 3.0)
-    log = np.asarray([c.transform == "log" for c in space.coefficients])
-    return Uncertainty(
-        names=space.names,
-        values=space.values(theta),
-        sigma_psi=sigma,
-        sigma_psi_data=sigma_data,
-        covariance=cov * birge,
-        eigenvalues=w,
-        eigenvectors=v,
-        identifiability=classify(sigma, 1.0 / (1.0 + np.exp(-theta))),
-        member_values=np.where(log, np.exp(member_psi), member_psi),
-        spread_psi=member_psi.std(axis=0, ddof=1),
+    member_psi = space.psi(theta) - np.clip(z[0] @ (cov @ jac.T @ weight).T, -3.0, 3.0)
+    return _result(
+        space,
+        theta,
+        w,
+        v,
+        cov,
+        birge,
+        member_psi,
         chi2=float(fit_chi2),
         dof=dof,
         cost=0.0,
         method="ensemble",
         chi2_fresh=chi2_fresh,
         member_residuals=raw,
-        birge=birge,
     )
