@@ -19,7 +19,8 @@ run: setup
 	$(BIN)/jdem run $(SCENE) -o runs/$(SCENE).h5
 	$(BIN)/jdem plot runs/$(SCENE).h5 --out runs/$(SCENE) --animate
 
-# The test suite (what CI runs).
+# The test suite (what CI runs), on two worker processes (CI has two cores; most of the suite is
+# single-threaded XLA compilation), whole files per worker so module fixtures are built once.
 test: setup
 	$(BIN)/ruff check jdem tests calibration
-	$(BIN)/python -m pytest -q --durations=15
+	$(BIN)/python -m pytest -q --durations=15 -n 2 --dist loadfile

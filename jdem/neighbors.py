@@ -32,8 +32,8 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax_md import partition, space
 
+from jdem.jaxmd import partition, space
 from jdem.pytree import pytree_dataclass, static_field
 from jdem.staging import stage
 from jdem.system import System
@@ -350,6 +350,19 @@ def neighbor_fns(system: System) -> dict:
     return fns
 
 
+@functools.partial(jax.jit, static_argnums=(0, 4))
+def _fullest_row(name, cand_idx, position, radius, system: System):
+    """The most pairs any row of list ``name`` keeps from its candidates."""
+    _, keep = _pair_mask(name, cand_idx, position, radius, system)
+    return jnp.max(jnp.sum(keep, 1), initial=0)
+
+
+# The host-side allocation as compiled programs: run op by op, its few dozen operations would
+# each compile on their own (seconds per scene load on this CPU).
+_derive_pairs = jax.jit(derive_pairs, static_argnums=(0, 4, 5))
+_flat_pairs = jax.jit(flat_pairs, static_argnums=(1, 2))
+
+
 def _pair_width(occupancy: int, system: System) -> int:
     """Pair-row width: capacity_multiplier x occupancy, at least min_capacity.
 
@@ -380,13 +393,13 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
             nb = fns[name].allocate(x, want_c - nb.idx.shape[1])
         if nb.cell_list_fn is not None:  # jax-md makes a new closure per allocation
             nb = dataclasses.replace(nb, cell_list_fn=_cell_list_fns(system, name))
-        _, keep = _pair_mask(name, nb.idx, position, radius, system)
-        width = max(_pair_width(int(jnp.max(jnp.sum(keep, 1), initial=0)), system), want_p)
-        idx, _ = derive_pairs(name, nb.idx, position, radius, width, system)
+        fullest = int(_fullest_row(name, nb.idx, position, radius, system))
+        width = max(_pair_width(fullest, system), want_p)
+        idx, _ = _derive_pairs(name, nb.idx, position, radius, width, system)
         pad = pad_value(name, system)
-        count = int(jnp.sum(idx < pad))
+        count = int(np.sum(np.asarray(idx) < pad))
         flat = max(_flat_capacity(count, idx.shape[0], width, system), want_f)
-        pairs, _ = flat_pairs(idx, min(flat, idx.size), pad)
+        pairs, _ = _flat_pairs(idx, min(flat, idx.size), pad)
         cap = max(_cell_capacity(name, position, system), want_l) if system.cell_list else 0
         out[name] = ContactList(nb, idx, jnp.asarray(False), pairs, cap)
     return out
@@ -551,7 +564,7 @@ def widen(lists_old: dict, lists_wide: dict, history: dict, system: System):
         pad = pad_value(name, system)
         idx = _pad_columns(old.idx, p_width, pad)
         flat = min(max(wide.pairs.shape[1], old.pairs.shape[1]), idx.shape[0] * p_width)
-        pairs, _ = flat_pairs(idx, flat, pad)
+        pairs, _ = _flat_pairs(idx, flat, pad)
         cap = max(wide.cell_capacity, old.cell_capacity)
         out[name] = ContactList(cand, idx, jnp.asarray(False), pairs, cap)
         if name == "gg":
