@@ -113,12 +113,11 @@ def test_calibrate_fits_resumes_and_reports(folder, capsys):
     assert out.with_suffix(".png").stat().st_size > 10_000
     assert "water.s_E = " in capsys.readouterr().out
     # the uncertainty settings may change on --report: the ensemble sigma on 3 fresh packings
-    (folder / "ensemble.toml").write_text(
-        FIT.format(budget=1000, iterations=8).replace(
-            "uncertainty_step = 0.02",
-            'uncertainty = "ensemble"\nuncertainty_members = 3\nuncertainty_step = 0.3',
-        )
+    ensemble = FIT.format(budget=1000, iterations=8).replace(
+        "uncertainty_step = 0.02",
+        'uncertainty = "ensemble"\nuncertainty_members = 3\nuncertainty_step = 0.3',
     )
+    (folder / "ensemble.toml").write_text(ensemble)
     args = ["calibrate", str(folder / "ensemble.toml"), "-o", str(out), "--report"]
     assert cli.main(args) == 0
     again = json.loads(out.with_suffix(".json").read_text())
@@ -133,6 +132,22 @@ def test_calibrate_fits_resumes_and_reports(folder, capsys):
     assert "direction (log values) +1.00 water.s_E: sigma" in printed
     (direction,) = again["directions"]
     assert direction["sigma_log"] == pytest.approx(p["sigma_log"], rel=1e-9)
+    # a 4th packing on --report: the 3 stored members are reused, only the new one runs
+    with h5py.File(out) as f:
+        three = f["result/member_residuals"][()]
+    more = ensemble.replace("uncertainty_members = 3", "uncertainty_members = 4")
+    (folder / "ensemble.toml").write_text(more)
+    assert cli.main(args) == 0
+    assert "the residuals of 3 are stored at this fit and reused" in capsys.readouterr().out
+    with h5py.File(out) as f:
+        four = f["result/member_residuals"][()]
+    assert four.shape[1] == 4 and np.array_equal(four[:, :3], three)
+    # back to 3: no member run, and exactly the first 3-member analysis
+    (folder / "ensemble.toml").write_text(ensemble)
+    assert cli.main(args) == 0
+    last = json.loads(out.with_suffix(".json").read_text())
+    assert last["uncertainty_cost_forward_runs"] == 0
+    assert last["parameters"]["water.s_E"]["sigma_log"] == p["sigma_log"]
 
 
 def test_resume_with_another_specification_is_refused(folder, capsys):

@@ -3,7 +3,6 @@ fit-specification errors, the smoothed-gradient directions, and the optimisers o
 whose optimum and covariance are known in closed form (no simulation)."""
 
 import dataclasses
-import types
 import zlib
 
 import numpy as np
@@ -307,23 +306,23 @@ def test_ensemble_uncertainty_without_chaos_is_gauss_newton():
 
 
 def test_ensemble_uncertainty_counts_correlated_chaos_and_gauss_newton_does_not():
-    """With a realisation noise L xi of amplitude 3 along A's first column, the information on
-    that coefficient is J^T (I + (1 + 1/K) L L^T)^-1 J. On M = 2000 fresh members the estimate
-    has a sampling error ~ sqrt(2 / M) = 3 % in S and the difference noise of J, 3 / (2 * 0.3 *
-    sqrt(M)) = 0.11 per residual, is taken out of the information: within 10 % of the exact
-    sigma. Gauss-Newton, whose differences see two fresh realisations per coefficient, reads
-    that noise as slope and claims a far smaller sigma."""
+    """With a realisation noise L xi of amplitude 3 along A's first column, the fit (least squares
+    on K members) errs by A+ (data noise + the measured realisation - the mean of K), covariance
+    A+ (I + (1 + 1/K) L L^T) A+^T. On M = 2000 fresh members the sampling error of that is ~3 %
+    and the difference noise of J, 3 / (2 * 0.3 * sqrt(M)) = 0.11 per residual, is taken out:
+    within 10 % of the exact sigma. Gauss-Newton, whose differences see two fresh realisations
+    per coefficient, reads that noise as slope and claims a far smaller sigma."""
     from jdem.calibrate import uncertainty
 
     k, theta = 2, np.array([0.9, -0.2, 0.5])
     fresh = _chaotic(members=2000, amplitude=3.0)
     unc = uncertainty.ensemble(fresh, theta, fit_members=k, fit_chi2=1.0, step=0.3)
-    dpsi = fresh.space.dpsi_dtheta(theta)
-    jac = fresh.a / dpsi
+    d = np.diag(fresh.space.dpsi_dtheta(theta))
+    pinv = np.linalg.pinv(fresh.a)
     cov_res = np.eye(30) + (1 + 1 / k) * fresh.modes @ fresh.modes.T
-    exact = np.sqrt(np.diag(np.linalg.inv(jac.T @ np.linalg.solve(cov_res, jac))))
+    exact = np.sqrt(np.diag(d @ pinv @ cov_res @ pinv.T @ d))
     np.testing.assert_allclose(unc.sigma_psi_data, exact, rtol=0.1)
-    naive = np.sqrt(np.diag(np.linalg.inv(jac.T @ jac)))
+    naive = np.sqrt(np.diag(d @ pinv @ pinv.T @ d))
     assert unc.sigma_psi_data[0] > 3 * naive[0]  # the chaos hides coefficient 0's signal
     gauss_newton = uncertainty.estimate(_chaotic(k, 3.0), theta, step=0.1)
     assert gauss_newton.sigma_psi_data[0] < 0.5 * unc.sigma_psi_data[0]
@@ -333,31 +332,29 @@ def test_ensemble_uncertainty_counts_correlated_chaos_and_gauss_newton_does_not(
     assert few.identifiability[0] == "not identified"
 
 
-def test_block_means_of_a_block_constant_signal_keep_its_information():
-    """A model whose columns are constant over 5 blocks of 6 points: the block means carry all of
-    its information (the mean of 6 unit-sigma residuals has variance 1/6), so the summarised
-    sigma equals the full one; it is larger where a column varies within the blocks."""
+def test_ensemble_intervals_cover_the_truth_at_the_nominal_rate():
+    """Twin experiments of the linear model with a chaos correlated along the whole series (30
+    residuals, covariance exp(-|i - j| / 5): full rank, so 8 members cannot estimate it as a
+    matrix): measured run = truth + data noise + one realisation, fit = least squares on the
+    mean of K = 2 members, uncertainty from 8 fresh ones. The 95 % intervals (in theta, where the
+    model is linear) must hold each coefficient's truth in 95 % of 300 cases: at least 90 %
+    (4 binomial standard errors of 1.3 % below), and at most 99 % over all three (not merely
+    wide). The synthetic likelihood this replaced (weights from the inverse of the 30 x 30
+    sample covariance) covered 86, 96 and 92 % here: coefficient 0 fails."""
     from jdem.calibrate import uncertainty
 
-    fresh = _chaotic(members=4, amplitude=0.0)
-    rng = np.random.default_rng(2)
-    fresh.a = np.repeat(rng.standard_normal((5, 3)), 6, axis=0)
-    target = types.SimpleNamespace(slices={"s": slice(0, 30)})
-    series = types.SimpleNamespace(size=30, target=target)
-    summary = uncertainty.block_summary([series], 5)
-    assert summary.shape == (5, 30) and np.allclose(summary.sum(1), 1.0)
-    theta = np.array([0.9, -0.2, 0.5])
-    z = np.stack([ev.members[0][0] for ev in map(fresh.evaluate, _candidates(theta, 0.3))])
-    full = uncertainty.from_member_residuals(z, fresh.space, theta, 2, 1.0, 0.3)
-    blocks = uncertainty.from_member_residuals(z, fresh.space, theta, 2, 1.0, 0.3, summary)
-    np.testing.assert_allclose(blocks.sigma_psi_data, full.sigma_psi_data, rtol=1e-8)
-    fresh.a = fresh.a + 0.3 * rng.standard_normal((30, 3))  # now variation within the blocks
-    z = np.stack([ev.members[0][0] for ev in map(fresh.evaluate, _candidates(theta, 0.3))])
-    full = uncertainty.from_member_residuals(z, fresh.space, theta, 2, 1.0, 0.3)
-    blocks = uncertainty.from_member_residuals(z, fresh.space, theta, 2, 1.0, 0.3, summary)
-    assert np.all(blocks.sigma_psi_data > full.sigma_psi_data)
-
-
-def _candidates(theta, step):
-    eye = np.eye(len(theta)) * step
-    return [t[None] for t in np.concatenate([theta[None], theta + eye, theta - eye])]
+    truth, k = np.array([0.9, -0.2, 0.5]), 2
+    i = np.arange(30)
+    chol = np.linalg.cholesky(np.exp(-np.abs(i[:, None] - i[None]) / 5.0))
+    rng = np.random.default_rng(0)
+    base = _chaotic(members=8, amplitude=0.0)
+    hits = []
+    for _ in range(300):
+        measured = base.a @ truth + rng.standard_normal(30) + chol @ rng.standard_normal(30)
+        fresh = ChaoticLinear(base.a, chol, measured, base.space, 8)  # residual A theta - data
+        fit_mean = chol @ rng.standard_normal((k, 30)).mean(0)
+        theta = np.linalg.lstsq(base.a, measured - fit_mean, rcond=None)[0]
+        unc = uncertainty.ensemble(fresh, theta, fit_members=k, fit_chi2=1.0, step=0.3)
+        sigma = unc.sigma_psi / base.space.dpsi_dtheta(theta)
+        hits.append(np.abs(theta - truth) <= 1.96 * sigma)
+    assert np.all(np.mean(hits, 0) >= 0.90) and np.mean(hits) <= 0.99

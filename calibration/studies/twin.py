@@ -11,7 +11,7 @@ the reported 95 % interval covers the truth. Run:
 
     .venv/bin/python calibration/studies/twin.py a 0.4 smoothed-lm cma-es
     .venv/bin/python calibration/studies/twin.py report
-    .venv/bin/python calibration/studies/twin.py blocks twin_b_0.4s_smoothed-lm   # no run
+    .venv/bin/python calibration/studies/twin.py reanalyse twin_b_0.4s_smoothed-lm   # no run
 """
 
 from __future__ import annotations
@@ -55,9 +55,10 @@ METHODS = {
 must reach CMA-ES's final accuracy within a third of it)."""
 
 
-UNCERTAINTY = {"uncertainty": "ensemble", "uncertainty_members": 8, "uncertainty_step": 0.3}
-"""The uncertainty of every fit: synthetic likelihood on 8 fresh packings (the Gauss-Newton sigma
-of the fit's own 2 packings covered the truth in 1 of 18 cases)."""
+UNCERTAINTY = {"uncertainty": "ensemble", "uncertainty_members": 16, "uncertainty_step": 0.3}
+"""The uncertainty of every fit: synthetic likelihood on 16 fresh packings (the Gauss-Newton sigma
+of the fit's own 2 packings covered the truth in 1 of 18 cases; on 8, five of the six fits had a
+flat direction). A fit assessed on fewer is re-assessed, reusing the members its file holds."""
 
 
 def spec_text(truth: str, horizon: float, method: str, data: Path) -> str:
@@ -104,11 +105,11 @@ def run(truth: str, horizon: float, methods):
                 complete = f.attrs.get("status") == "complete"
             result = out.with_suffix(".json")
             done = json.loads(result.read_text()) if result.is_file() else {}
-            method_now = done.get("uncertainty_method")
-            if complete and method_now == UNCERTAINTY["uncertainty"]:
+            assessed = {k: done.get("method", {}).get(k) for k in UNCERTAINTY}
+            if complete and assessed == UNCERTAINTY:
                 print(f"{out.name}: complete", flush=True)
                 continue
-            if complete:  # a fit from before the ensemble uncertainty: re-estimate it only
+            if complete:  # assessed otherwise (or not yet): re-estimate the uncertainty only
                 print(f"{out.name}: complete; re-estimating its uncertainty", flush=True)
                 run_fit(load_fit(spec_path), out, report_only=True, log=_log)
                 continue
@@ -174,26 +175,32 @@ def direction_coverage(result: dict) -> list[dict]:
     return out
 
 
-def blocks(stem: str, counts=(20, 10, 5, 3)):
-    """Re-analyse fit ``stem``'s stored fresh-member residuals with block means per series
-    (``uncertainty.from_member_residuals``; no run): sigma per direction for each block count."""
+def reanalyse(stem: str):
+    """Re-analyse fit ``stem``'s stored fresh-member residuals (no run:
+    ``uncertainty.from_member_residuals``) on its first 4, 8, ... members: information and sigma
+    per direction, and the error along it where the truth is known. How the answer moves with
+    the members says whether their number suffices."""
     from jdem.calibrate import uncertainty
-    from jdem.calibrate.fit import build_problem
     from jdem.calibrate.spec import load_fit
 
     spec = load_fit(ROOT / "fits" / f"{stem}.toml")
     with h5py.File(ROOT / "results" / f"{stem}.h5") as f:
         z, theta = f["result/member_residuals"][()], f["result/theta"][()]
         chi2 = float(f["result/chi2"][()])
-    problem, _ = build_problem(spec, log=lambda s: None)
+    error = json.loads((ROOT / "results" / f"{stem}.json").read_text()).get("error_log")
     m = spec.method
-    for n in (None, *counts):
-        summary = None if n is None else uncertainty.block_summary(problem.experiments, n)
+    for members in range(4, z.shape[1] + 1, 4):
         unc = uncertainty.from_member_residuals(
-            z, spec.space, theta, m["members"], chi2, m["uncertainty_step"], summary
+            z[:, :members], spec.space, theta, m["members"], chi2, m["uncertainty_step"]
         )
-        sigmas = [d["sigma_log"] for d in unc.directions()]
-        print(f"{stem}: blocks {n or 'none'}: direction sigma_log {sigmas}", flush=True)
+        parts = []
+        for d in unc.directions():
+            text = f"info {d['information']:.3g} sigma {d['sigma_log'] or float('nan'):.3g}"
+            if error and d["sigma_log"]:
+                along = sum(c * error[k] for k, c in d["combination"].items())
+                text += f" off {along / d['sigma_log']:+.1f} sigma"
+            parts.append(text)
+        print(f"{stem}: {members} members: {'; '.join(parts)}", flush=True)
 
 
 def report():
@@ -289,7 +296,7 @@ def figure(rows):
 if __name__ == "__main__":
     if sys.argv[1] == "report":
         report()
-    elif sys.argv[1] == "blocks":
-        blocks(sys.argv[2])
+    elif sys.argv[1] == "reanalyse":
+        reanalyse(sys.argv[2])
     else:
         run(sys.argv[1], float(sys.argv[2]), sys.argv[3:] or list(METHODS))

@@ -19,8 +19,9 @@ Fit file layout (HDF5)::
                iteration); optimiser-specific columns (accepted, lam, sigma, ...)
   state/       the optimiser's resumable state after the last iteration
   result/      theta, values, sigma_log, covariance_log, eigenvalues, chi2, member_values;
-               ensemble uncertainty: chi2_fresh, member_residuals (1 + 2P, M, R): each fresh
-               member's residuals at the fit, then at +step and -step in each coefficient
+               ensemble uncertainty: chi2_fresh, uncertainty_step, member_residuals
+               (1 + 2P, M, R): each fresh member's residuals at the fit, then at +step and
+               -step in each coefficient (``--report`` reuses them at the same theta and step)
   profiles/<experiment>/<series>/  coordinate, measured, sigma, start, fitted, band_low,
                band_high (member min / max at the fit), start_band_low/high
 """
@@ -216,6 +217,14 @@ class FitFile:
                 g.create_dataset(key, data=np.asarray(value))
         self.file.flush()
 
+    def member_residuals(self, theta, step):
+        """The ensemble member residuals stored at exactly this ``theta`` and ``step``, or None."""
+        if "result/member_residuals" not in self.file or "result/uncertainty_step" not in self.file:
+            return None
+        g = self.file["result"]
+        same = np.array_equal(g["theta"][()], theta) and float(g["uncertainty_step"][()]) == step
+        return g["member_residuals"][()] if same else None
+
     def set_status(self, status):
         self.file.attrs["status"] = status
         self.file.flush()
@@ -314,7 +323,8 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
             theta = np.asarray(fit_file.history()["theta"][-1], float)
         else:
             theta = opt.run(problem, theta0, spec.method["budget"], record, state)
-        unc = estimate_uncertainty(spec, problem, theta, log)
+        stored = fit_file.member_residuals(theta, spec.method["uncertainty_step"])
+        unc = estimate_uncertainty(spec, problem, theta, log, stored)
         fit_file.write_group(
             "result",
             {
@@ -330,7 +340,11 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
                 **(
                     {}
                     if unc.chi2_fresh is None
-                    else {"chi2_fresh": unc.chi2_fresh, "member_residuals": unc.member_residuals}
+                    else {
+                        "chi2_fresh": unc.chi2_fresh,
+                        "member_residuals": unc.member_residuals,
+                        "uncertainty_step": spec.method["uncertainty_step"],
+                    }
                 ),
             },
         )
@@ -358,27 +372,29 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
     return results
 
 
-def estimate_uncertainty(spec, problem, theta, log=print):
-    """The uncertainty at the fit ``theta`` by the method's ``uncertainty`` choice."""
+def estimate_uncertainty(spec, problem, theta, log=print, stored=None):
+    """The uncertainty at the fit ``theta`` by the method's ``uncertainty`` choice.
+
+    Ensemble: ``stored`` member residuals (1 + 2P, M0, R) at this theta and step (a fit file's,
+    on ``--report``) are reused: the first ``uncertainty_members`` of them, and runs only for
+    the packings beyond M0."""
     method = spec.method
+    step, k = method["uncertainty_step"], method["members"]
     if method["uncertainty"] == "gauss-newton":
-        return uncertainty.estimate(problem, theta, method["uncertainty_step"])
+        return uncertainty.estimate(problem, theta, step)
+    m = method["uncertainty_members"]
+    kept = 0 if stored is None else min(stored.shape[1], m)
     log(
-        f"jdem: ensemble uncertainty on {method['uncertainty_members']} fresh packings "
-        f"(step {method['uncertainty_step']:g} in theta)"
+        f"jdem: ensemble uncertainty on {m} fresh packings (step {step:g} in theta)"
+        + (f"; the residuals of {kept} are stored at this fit and reused" if kept else "")
     )
-    fresh, _ = build_problem(spec, log, method["uncertainty_members"], first=method["members"])
-    fresh.count_in_unit_of(problem)
     fit_chi2 = float(np.sum(problem.evaluate(theta[None]).residuals[0] ** 2))
-    return uncertainty.ensemble(
-        fresh,
-        theta,
-        method["members"],
-        fit_chi2,
-        method["uncertainty_step"],
-        log,
-        method["uncertainty_blocks"],
-    )
+    previous = stored[:, :kept] if kept else None
+    if kept == m:
+        return uncertainty.from_member_residuals(previous, spec.space, theta, k, fit_chi2, step)
+    fresh, _ = build_problem(spec, log, m - kept, first=k + kept)
+    fresh.count_in_unit_of(problem)
+    return uncertainty.ensemble(fresh, theta, k, fit_chi2, step, log, previous)
 
 
 def results_dict(spec, details, problem, unc, history, wall) -> dict:

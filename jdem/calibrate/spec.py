@@ -72,9 +72,6 @@ METHOD = {
         "float", None, positive=True, doc="central-difference step in theta (0.1; ensemble 0.3)"
     ),
     "uncertainty_members": Field("int", 8, positive=True, doc="ensemble: fresh packings"),
-    "uncertainty_blocks": Field(
-        "int", None, positive=True, doc="ensemble: block means per series (default every point)"
-    ),
 }
 EXPERIMENT = {
     "name": Field("str", REQUIRED),
@@ -126,7 +123,6 @@ RESUMABLE = (
     "method.uncertainty",
     "method.uncertainty_step",
     "method.uncertainty_members",
-    "method.uncertainty_blocks",
 )
 """Settings a resumed fit may change: they do not change the iterations already stored (the
 uncertainty is estimated after the last one: ``--report`` recomputes it)."""

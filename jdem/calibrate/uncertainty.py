@@ -28,25 +28,31 @@ psi = log(value):
 :func:`estimate` treats the residuals as independent with the data sigma. On a chaotic scene
 they are not: one packing's profiles lie above or below the ensemble mean over the whole run,
 and the measured run is itself one realisation of that chaos. :func:`ensemble` (``uncertainty =
-"ensemble"``) is the synthetic-likelihood version (Wood 2010): on M *fresh* packings (none of
-the fit's), at the fit and a step either side in every coefficient,
+"ensemble"``) measures that chaos on M *fresh* packings (none of the fit's), at the fit and a
+step either side in every coefficient, and propagates it through the estimator the fit used:
 
-- the realisation covariance S (R, R) of one member's residuals, from the M members at the fit;
-- the residual covariance Sigma = I + (1 + 1/K) S: the data sigma, plus one realisation in the
-  measured run and the mean of K in the fit's prediction (K = the fit's members). A data sigma
-  that already holds a realisation spread (the twin experiments') is counted twice: on the
-  safe side;
 - J from the central differences of the M-member mean (a step of several percent in theta
-  averages over the chaos), and the Fisher information F = J^T Sigma^-1 J less the part the
-  difference noise adds, (1/M) * the members' spread of J_k^T Sigma^-1 J_k (so that noise is
-  not read as information; a direction whose corrected information is not positive is flat);
-- the Birge ratio from chi^2 of the fresh mean against Sigma_fresh = I + (1 + 1/M) S: the fit's
-  own chi^2 is biased low by the optimiser's choice of a lucky realisation, the fresh one is not.
+  averages over the chaos), and H = J^T J less the part the noise of those differences adds,
+  (1/M) * the members' spread of J_k^T J_k (noise is not read as slope: a direction where H is
+  not positive is *flat*);
+- the fit minimised the plain chi^2 of its K-member mean, so its error is
+  H^-1 J^T (data noise + the measured run's realisation - the mean realisation of K packings).
+  Its covariance is the sandwich C = H^-1 + (1 + 1/K) Cov(q), where q_k = H^-1 J^T d_k is the
+  Gauss-Newton step that member k's deviation d_k from the fresh mean alone would cause. Only
+  P x P matrices are estimated or inverted, so M need only exceed P; a synthetic likelihood
+  (Wood 2010) would weight by the inverse of an R x R sample covariance, which with M < R
+  overstates the information many times over, and is the information of a weighted fit that
+  jdem does not run;
+- the Birge ratio from chi^2 of the fresh mean against the data sigma inflated by the mean
+  realisation variance per residual (``chi2_fresh``): the fit's own chi^2 is biased low by the
+  optimiser's choice of a lucky realisation, the fresh one is not.
 
-The difference noise grows with the number of residuals R, the signal does not: ``blocks``
-summarises each series by block means first (:func:`block_summary`). The member residuals are
-kept (:attr:`Uncertainty.member_residuals`), and :func:`from_member_residuals` re-analyses them
-without running anything.
+With no chaos and a linear model this is exactly the Gauss-Newton covariance; with a known
+correlated realisation noise the 95 % intervals cover the truth at the nominal rate
+(tests/test_calibrate_units.py). The member residuals are kept
+(:attr:`Uncertainty.member_residuals`): :func:`from_member_residuals` re-analyses them without
+running anything, on fewer members, and ``previous`` extends them with more packings at the
+cost of the new ones only.
 """
 
 from __future__ import annotations
@@ -243,21 +249,29 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
 
 
 def ensemble(
-    fresh, theta, fit_members: int, fit_chi2: float, step: float = 0.3, log=None, blocks=None
+    fresh,
+    theta,
+    fit_members: int,
+    fit_chi2: float,
+    step: float = 0.3,
+    log=None,
+    previous=None,
 ) -> Uncertainty:
-    """The synthetic-likelihood uncertainty at ``theta`` (see the module doc).
+    """The ensemble (sandwich) uncertainty at ``theta`` (see the module doc).
 
-    ``fresh``: the fit's Problem rebuilt on M packings the fit did not use (M >= 3);
-    ``fit_members``: K, the fit's packings per experiment; ``fit_chi2``: the fit's own chi^2 at
-    ``theta`` (reported, not used); ``step``: the central-difference step in theta; ``blocks``:
-    summarise each series by that many block means (:func:`block_summary`; None: every point).
+    ``fresh``: the fit's Problem rebuilt on packings the fit did not use; ``fit_members``: K,
+    the fit's packings per experiment; ``fit_chi2``: the fit's own chi^2 at ``theta``
+    (reported, not used); ``step``: the central-difference step in theta; ``previous``: member
+    residuals (1 + 2P, M0, R) already computed at this ``theta`` and ``step`` on the M0
+    packings before ``fresh``'s, joined in front (M0 + M >= 3).
     Costs (2P + 1) M member runs; ``log(line)`` after each candidate, if given.
     """
     theta = np.asarray(theta, float)
     p = len(theta)
     m = min(e.members for e in fresh.experiments)
-    if m < 3:
-        raise ValueError(f"uncertainty_members = {m}: the ensemble uncertainty needs >= 3")
+    m0 = 0 if previous is None else previous.shape[1]
+    if m0 + m < 3:
+        raise ValueError(f"uncertainty_members = {m0 + m}: the ensemble uncertainty needs >= 3")
     eye = np.eye(p) * step
     # one candidate (M members) per batch: a batch of all (2P + 1) M members would rebuild
     # every member's lists whenever any one of them needs it
@@ -273,56 +287,55 @@ def ensemble(
     z = np.asarray(
         [[_member_residual(fresh, members, b, k) for k in range(m)] for b in range(1 + 2 * p)]
     )  # (1 + 2P, M, R): each member's residuals alone
-    summary = None if blocks is None else block_summary(fresh.experiments, blocks)
-    unc = from_member_residuals(z, fresh.space, theta, fit_members, fit_chi2, step, summary)
+    if previous is not None:
+        z = np.concatenate([previous, z], 1)
+    unc = from_member_residuals(z, fresh.space, theta, fit_members, fit_chi2, step)
     unc.cost = sum(ev.cost for ev in evs)
     return unc
 
 
-def block_summary(experiments, blocks: int) -> np.ndarray:
-    """(S, R): the mean of each series' residuals over ``blocks`` runs of consecutive points (in
-    time or position), for every series of every experiment. Fewer numbers carry the smooth
-    part of a profile, where the coefficients act, and less of the difference noise."""
-    rows, offset = [], 0
-    size = sum(e.size for e in experiments)
-    for exp in experiments:
-        for sl in exp.target.slices.values():
-            index = np.arange(sl.start, sl.stop) + offset
-            for part in np.array_split(index, min(blocks, len(index))):
-                row = np.zeros(size)
-                row[part] = 1.0 / len(part)
-                rows.append(row)
-        offset += exp.size
-    return np.asarray(rows)
-
-
-def from_member_residuals(
-    z, space, theta, fit_members: int, fit_chi2: float, step: float, summary=None
-) -> Uncertainty:
+def from_member_residuals(z, space, theta, fit_members: int, fit_chi2: float, step: float):
     """:func:`ensemble` from its member residuals ``z`` (1 + 2P, M, R) (the fit file keeps them:
-    ``result/member_residuals``), optionally reduced by ``summary`` (S, R) first."""
-    theta, raw = np.asarray(theta, float), z
-    p, m = len(theta), z.shape[1]
-    data_cov = np.eye(z.shape[-1])  # the residuals are divided by the data sigma
-    if summary is not None:
-        z, data_cov = z @ summary.T, summary @ summary.T
-    n_res = z.shape[-1]
+    ``result/member_residuals``); any M >= 3 of them (the first M: fewer members, no run)."""
+    theta = np.asarray(theta, float)
+    p, m, n_res = len(theta), z.shape[1], z.shape[2]
     mean = z[0].mean(0)
-    dev = z[0] - mean
-    s = dev.T @ dev / (m - 1)  # one realisation's covariance (R, R)
-    weight = np.linalg.inv(data_cov + (1.0 + 1.0 / fit_members) * s)  # Sigma^-1
+    dev = z[0] - mean  # (M, R): each member's realisation at the fit
     dpsi = space.dpsi_dtheta(theta)
     jk = (z[1 : 1 + p] - z[1 + p :]).transpose(1, 2, 0) / (2 * step) / dpsi  # (M, R, P)
     jac = jk.mean(0)
-    fisher = jac.T @ weight @ jac
     djk = jk - jac
-    spread = np.einsum("krp,rs,ksq->pq", djk, weight, djk)
-    w, v, cov = _inverse(fisher - spread / (m * (m - 1)))
+    # J^T J of the M-member mean, less what the noise of its differences adds
+    hessian = jac.T @ jac - np.einsum("krp,krq->pq", djk, djk) / (m * (m - 1))
+    w_h, v_h = np.linalg.eigh(0.5 * (hessian + hessian.T))
+    seen = w_h > 0
+    inverse = (v_h[:, seen] / w_h[seen]) @ v_h[:, seen].T  # (J^T J)^-1 where the data see
+    # J^T S J, S the covariance of one realisation, less what the difference noise of J adds
+    projected = dev @ jac  # (M, P)
+    s_djk = np.einsum("mr,krp->kmp", dev, djk)  # (M_J, M, P): dev_m . djk
+    jsj = projected.T @ projected / (m - 1)
+    jsj = jsj - np.einsum("kmp,kmq->pq", s_djk, s_djk) / ((m - 1) * m * (m - 1))
+    w_s, v_s = np.linalg.eigh(0.5 * (jsj + jsj.T))
+    jsj = (v_s * np.maximum(w_s, 0.0)) @ v_s.T
+    steps = dev @ (inverse @ jac.T).T  # (M, P): the Gauss-Newton step of each realisation
+    cov = inverse + (1.0 + 1.0 / fit_members) * inverse @ jsj @ inverse
+    # information on the directions the data see; the others keep their (non-positive) J^T J
+    basis = v_h[:, seen]
+    w_f, v_f = np.linalg.eigh(np.linalg.inv(basis.T @ cov @ basis)) if seen.any() else ((), ())
+    w = np.concatenate([np.asarray(w_f, float), w_h[~seen]])
+    v = np.concatenate([basis @ np.asarray(v_f).reshape(seen.sum(), -1), v_h[:, ~seen]], 1)
+    floor = max(1e-30 * float(np.abs(w_h).max()), 1e-300)
+    cov = cov + (v_h[:, ~seen] / floor) @ v_h[:, ~seen].T
     dof = max(n_res - p, 1)
-    chi2_fresh = float(mean @ np.linalg.solve(data_cov + (1.0 + 1.0 / m) * s, mean))
+    # chi^2 of the fresh mean, scaled to its expectation under the model, dof: the data noise
+    # and the measured realisation off the fitted directions, the fit's K and the fresh M ones
+    tr_s = float(np.sum(dev * dev)) / (m - 1)
+    tr_ps = float(np.sum((dev @ jac) * steps)) / (m - 1)  # the part along J's columns
+    expected = dof + (1.0 + 1.0 / m) * tr_s - (1.0 - 1.0 / fit_members) * tr_ps
+    chi2_fresh = float(mean @ mean) * dof / expected
     birge = max(1.0, chi2_fresh / dof)
     # one Gauss-Newton step per fresh member from its own residuals: how far one packing moves it
-    member_psi = space.psi(theta) - np.clip(z[0] @ (cov @ jac.T @ weight).T, -3.0, 3.0)
+    member_psi = space.psi(theta) - np.clip(z[0] @ (inverse @ jac.T).T, -3.0, 3.0)
     return _result(
         space,
         theta,
@@ -336,5 +349,5 @@ def from_member_residuals(
         cost=0.0,
         method="ensemble",
         chi2_fresh=chi2_fresh,
-        member_residuals=raw,
+        member_residuals=z,
     )
