@@ -422,6 +422,7 @@ def results_dict(spec, details, problem, unc, history, wall) -> dict:
         "dt_corner": details["dt_corner"],
     }
     if unc.chi2_fresh is not None:
+        out["ensemble_covariance"] = "sandwich"  # (results before it: a synthetic likelihood)
         out["chi2_fresh"] = unc.chi2_fresh
         out["reduced_chi2_fresh"] = unc.chi2_fresh / unc.dof
     if truth:
