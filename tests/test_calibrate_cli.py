@@ -148,6 +148,8 @@ def test_calibrate_fits_resumes_and_reports(folder, capsys):
     last = json.loads(out.with_suffix(".json").read_text())
     assert last["uncertainty_cost_forward_runs"] == 0
     assert last["parameters"]["water.s_E"]["sigma_log"] == p["sigma_log"]
+    with h5py.File(out) as f:  # the 4th packing's runs stay in the file
+        np.testing.assert_array_equal(f["result/member_residuals"][()], four)
 
 
 def test_resume_with_another_specification_is_refused(folder, capsys):

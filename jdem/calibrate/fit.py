@@ -342,7 +342,10 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
                     if unc.chi2_fresh is None
                     else {
                         "chi2_fresh": unc.chi2_fresh,
-                        "member_residuals": unc.member_residuals,
+                        # a report on fewer members keeps the runs of the others
+                        "member_residuals": unc.member_residuals
+                        if stored is None or stored.shape[1] <= unc.member_residuals.shape[1]
+                        else stored,
                         "uncertainty_step": spec.method["uncertainty_step"],
                     }
                 ),
