@@ -20,7 +20,8 @@ run: setup
 	$(BIN)/jdem plot runs/$(SCENE).h5 --out runs/$(SCENE) --animate
 
 # The test suite (what CI runs), on two worker processes (CI has two cores; most of the suite is
-# single-threaded XLA compilation), whole files per worker so module fixtures are built once.
+# single-threaded XLA compilation), whole files per worker so module fixtures are built once
+# (each notebook is a unit of its own: tests/conftest.py).
 test: setup
 	$(BIN)/ruff check jdem tests calibration
-	$(BIN)/python -m pytest -q --durations=15 -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q --durations=15 -n 2 --dist loadgroup

@@ -262,6 +262,9 @@ def main(argv=None) -> int:
     _add_data_commands(sub)
     _add_calibration_commands(sub)
     args = parser.parse_args(argv)
+    from jdem import compile_cache
+
+    compile_cache.enable()
     return _guarded(args)
 
 

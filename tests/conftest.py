@@ -2,14 +2,18 @@
 
 The helpers are exposed as fixtures (``make_gravel``, ``restart_at``, ``with_contact``) so that
 test modules never import each other. They only build scene dicts and states through the
-public API; nothing here changes global JAX settings (precision is chosen per scene, MODEL.md
-and DESIGN.md: one documented switch).
+public API; nothing here changes the physics' JAX settings (precision is chosen per scene,
+MODEL.md and DESIGN.md: one documented switch). The session shares one fresh XLA compilation
+cache between its processes, and schedules whole files (or single notebooks) on the workers.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import os
+import shutil
+import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -17,6 +21,57 @@ import pytest
 
 import jdem
 from jdem import neighbors
+
+CACHE = "JAX_COMPILATION_CACHE_DIR"
+
+
+def pytest_configure(config):
+    """One persistent compilation cache for the session, fresh as on CI: the xdist workers, the
+    CLI subprocesses and the notebook kernels inherit it, so a program that several of them
+    compile (a scene's step, the seed's rollout) is compiled once. Cached executables are
+    XLA's own serialisation of the same program, so results are unchanged."""
+    if not hasattr(config, "workerinput"):  # the controlling process (or a run without -n)
+        os.environ[CACHE] = tempfile.mkdtemp(prefix="jdem-test-xla-")
+        os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+        config.jdem_cache = os.environ[CACHE]
+    jax.config.update("jax_compilation_cache_dir", os.environ[CACHE])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+def pytest_unconfigure(config):
+    if hasattr(config, "jdem_cache"):
+        shutil.rmtree(config.jdem_cache, ignore_errors=True)
+
+
+LONGEST_FIRST = (
+    "02_sensitivity",
+    "tests/test_contact_lists.py",
+    "tests/test_calibrate_cli.py",
+    "tests/test_calibrate_gradients.py",
+    "tests/test_gradients_water.py",
+    "01_forward",
+    "03_calibration",
+)
+"""The longest work units (``--durations``: 100-160 s each on the 2-core machine), handed out
+first so that no worker is left running one of them alone at the end. A stale entry only costs
+balance."""
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(items):
+    """With ``--dist loadgroup`` (make test), a file is one work unit (its module fixtures are
+    built once) unless its tests name their own ``xdist_group``; the longest units go first."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+
+    def rank(item):
+        mark = item.get_closest_marker("xdist_group")
+        unit = mark.args[0] if mark.args else mark.kwargs.get("name")
+        return LONGEST_FIRST.index(unit) if unit in LONGEST_FIRST else len(LONGEST_FIRST)
+
+    items.sort(key=rank)  # stable: collection order within a unit and among the rest
+
 
 GRAVEL_DIAMETER = 0.01
 """Gravel sphere diameter used throughout the gravel tests [m] (the paper's 10 mm class)."""

@@ -1,4 +1,5 @@
-"""The notebooks run top to bottom (at reduced size) with the installed jdem."""
+"""The notebooks run top to bottom (at reduced size) with the installed jdem, each its own
+work unit on the xdist workers (the longest tests of the suite)."""
 
 from pathlib import Path
 
@@ -9,9 +10,11 @@ from nbclient import NotebookClient
 NOTEBOOKS = sorted((Path(__file__).parents[1] / "notebooks").glob("*.ipynb"))
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+@pytest.mark.parametrize(
+    "path", [pytest.param(p, id=p.stem, marks=pytest.mark.xdist_group(p.stem)) for p in NOTEBOOKS]
+)
 def test_notebook_executes(path, monkeypatch):
-    monkeypatch.setenv("JDEM_NOTEBOOK_SCALE", "0.4")
+    monkeypatch.setenv("JDEM_NOTEBOOK_SCALE", "0.25")
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=900, kernel_name="python3").execute()

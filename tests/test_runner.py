@@ -1,6 +1,9 @@
 """The host loop: overflow replay, resume, failure with flushed output, HDF5 layout, CLI."""
 
 import dataclasses
+import os
+import subprocess
+import sys
 
 import h5py
 import jax.numpy as jnp
@@ -153,6 +156,51 @@ def test_cli_run_with_overrides_and_plot(tmp_path, capsys):
     assert (tmp_path / "pics" / "profiles.png").stat().st_size > 10_000
     assert cli.main(["run", "sabo_dam_gravel", "--set", "dt=1.0", "-o", str(out)]) == 2
     assert "above the stable limit" in capsys.readouterr().err
+
+
+COUNTED_CLI = """
+import sys
+from jax import monitoring
+from jdem import cli
+events = []
+monitoring.register_event_listener(lambda event, **_: events.append(event))
+assert cli.main(sys.argv[1:]) == 0
+print("hits", events.count("/jax/compilation_cache/cache_hits"),
+      "misses", events.count("/jax/compilation_cache/cache_misses"))
+"""
+
+
+def test_a_second_cli_run_loads_every_program_from_the_compilation_cache(tmp_path):
+    """jdem.compile_cache: the first process compiles and stores, the second compiles nothing
+    and writes the same frames bit for bit; JDEM_COMPILATION_CACHE=off leaves it off."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["JDEM_COMPILATION_CACHE"] = str(tmp_path / "xla")
+    counts = []
+    for name in ("first.h5", "second.h5"):
+        args = ["run", "sabo_dam_gravel", "-q", "-o", str(tmp_path / name)]
+        args += ["--set", "duration=0.004", "--set", "output_interval=0.002"]
+        args += ["--set", "particles.0.counts=[4, 4, 4]"]
+        proc = subprocess.run(
+            [sys.executable, "-c", COUNTED_CLI, *args],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert proc.returncode == 0, proc.stderr
+        words = proc.stdout.split()
+        counts.append((int(words[words.index("hits") + 1]), int(words[words.index("misses") + 1])))
+    (hits0, misses0), (hits1, misses1) = counts
+    assert misses0 > 5  # the step, the rollout, the allocation's programs (a program compiled
+    # twice within the first process is a hit the second time)
+    assert (hits1, misses1) == (hits0 + misses0, 0)
+    first, second = frames(tmp_path / "first.h5"), frames(tmp_path / "second.h5")
+    for key in first:
+        np.testing.assert_array_equal(first[key], second[key], err_msg=key)
+    env["JDEM_COMPILATION_CACHE"] = "off"
+    code = "from jdem import compile_cache; print(compile_cache.enable())"
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert proc.stdout.split() == ["None"], proc.stderr
 
 
 def test_escaping_particle_is_named_with_its_step(tmp_path, pile):

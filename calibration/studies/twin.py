@@ -56,9 +56,10 @@ must reach CMA-ES's final accuracy within a third of it)."""
 
 
 UNCERTAINTY = {"uncertainty": "ensemble", "uncertainty_members": 16, "uncertainty_step": 0.3}
-"""The uncertainty of every fit: synthetic likelihood on 16 fresh packings (the Gauss-Newton sigma
-of the fit's own 2 packings covered the truth in 1 of 18 cases; on 8, five of the six fits had a
-flat direction). A fit assessed on fewer is re-assessed, reusing the members its file holds."""
+"""The uncertainty of every fit: the sandwich covariance on 16 fresh packings (the Gauss-Newton
+sigma of the fit's own 2 packings covered the truth in 1 of 18 cases; on 8, the information of the
+best direction had not settled). A fit assessed otherwise is re-assessed, reusing the members its
+file holds."""
 
 
 def spec_text(truth: str, horizon: float, method: str, data: Path) -> str:
