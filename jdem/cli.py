@@ -350,6 +350,8 @@ def _calibrate(args):
     for d in results["directions"]:
         combo = " ".join(f"{c:+.2f} {n}" for n, c in d["combination"].items())
         sigma = "flat" if d["sigma_log"] is None else f"sigma {d['sigma_log']:.3g}"
+        if d["sigma_log"] is not None and d.get("information_se") is not None:
+            sigma += f" (information {d['information']:.3g} ± {d['information_se']:.2g})"
         print(f"jdem: direction (log values) {combo}: {sigma}")
     print(
         f"jdem: loss {results['loss']:.5g} (reduced chi^2 {results['reduced_chi2']:.3g}) after "

@@ -358,3 +358,32 @@ def test_ensemble_intervals_cover_the_truth_at_the_nominal_rate():
         sigma = unc.sigma_psi / base.space.dpsi_dtheta(theta)
         hits.append(np.abs(theta - truth) <= 1.96 * sigma)
     assert np.all(np.mean(hits, 0) >= 0.90) and np.mean(hits) <= 0.99
+
+
+def test_the_information_standard_error_matches_its_spread_over_ensembles():
+    """The jackknife SE of each direction's information (8 blocks of 2 of M = 16 fresh members)
+    against the actual spread of that information over 300 independent ensembles of the
+    correlated-chaos twin above. The best direction's mean SE is within 0.8-1.5 x its spread (a
+    jackknife is conservative for smooth statistics, Efron & Stein 1981; sampling error ~5 % at
+    300 cases); no direction's SE is below 0.8 x (at 1/G instead of (G-1)/G the SE would be
+    ~0.4 x). Measured: 0.97, 1.8, 2.2 x for the three: wide, not optimistic, for the weaker ones,
+    whose sorted eigenvalues are not smooth functions of the members."""
+    from jdem.calibrate import uncertainty
+
+    truth, i = np.array([0.9, -0.2, 0.5]), np.arange(30)
+    chol = np.linalg.cholesky(np.exp(-np.abs(i[:, None] - i[None]) / 5.0))
+    rng = np.random.default_rng(0)
+    base = _chaotic(members=16, amplitude=0.0)
+    info, se = [], []
+    for _ in range(300):
+        measured = base.a @ truth + rng.standard_normal(30) + chol @ rng.standard_normal(30)
+        fresh = ChaoticLinear(base.a, chol, measured, base.space, 16)
+        theta = np.linalg.lstsq(base.a, measured, rcond=None)[0]
+        unc = uncertainty.ensemble(fresh, theta, fit_members=2, fit_chi2=1.0, step=0.3)
+        dirs = unc.directions()
+        info.append([d["information"] for d in dirs])
+        se.append([d["information_se"] for d in dirs])
+    info, se = np.asarray(info), np.asarray(se, float)
+    assert np.all(info > 0)  # every direction seen in every case: the comparison is defined
+    ratio = se.mean(0) / info.std(0)
+    assert 0.8 <= ratio[0] <= 1.5 and np.all(ratio >= 0.8), ratio

@@ -158,8 +158,9 @@ def loss_at_truth(spec_path: Path, truth: dict) -> float:
 
 
 def direction_coverage(result: dict) -> list[dict]:
-    """Each identified direction of a fit's JSON (``directions``, psi = log value): its sigma, the
-    error of the fit along it, and whether that lies within 1.96 sigma (flat ones are left out)."""
+    """Each identified direction of a fit's JSON (``directions``, psi = log value): its sigma and
+    information (± SE), the error of the fit along it, and whether that lies within 1.96 sigma
+    (flat ones are left out)."""
     out = []
     for d in result.get("directions", []):
         if d["sigma_log"] is None:
@@ -169,6 +170,8 @@ def direction_coverage(result: dict) -> list[dict]:
             {
                 "combination": d["combination"],
                 "sigma_log": d["sigma_log"],
+                "information": d["information"],
+                "information_se": d.get("information_se"),
                 "error_along": along,
                 "covered_95": bool(abs(along) <= 1.96 * d["sigma_log"]),
             }
@@ -179,7 +182,8 @@ def direction_coverage(result: dict) -> list[dict]:
 def reanalyse(stem: str):
     """Re-analyse fit ``stem``'s stored fresh-member residuals (no run:
     ``uncertainty.from_member_residuals``) on its first 4, 8, ... members: information and sigma
-    per direction, and the error along it where the truth is known. How the answer moves with
+    per direction (± its jackknife SE over the packings), and the error along it where the truth is
+known. How the answer moves with
     the members says whether their number suffices."""
     from jdem.calibrate import uncertainty
     from jdem.calibrate.spec import load_fit
@@ -196,7 +200,8 @@ def reanalyse(stem: str):
         )
         parts = []
         for d in unc.directions():
-            text = f"info {d['information']:.3g} sigma {d['sigma_log'] or float('nan'):.3g}"
+            se, sigma = d.get("information_se") or np.nan, d["sigma_log"] or np.nan
+            text = f"info {d['information']:.3g} ± {se:.2g} sigma {sigma:.3g}"
             if error and d["sigma_log"]:
                 along = sum(c * error[k] for k, c in d["combination"].items())
                 text += f" off {along / d['sigma_log']:+.1f} sigma"
@@ -300,4 +305,7 @@ if __name__ == "__main__":
     elif sys.argv[1] == "reanalyse":
         reanalyse(sys.argv[2])
     else:
+        from jdem import compile_cache
+
+        compile_cache.enable()  # a rerun or the next method loads the compiled rollouts
         run(sys.argv[1], float(sys.argv[2]), sys.argv[3:] or list(METHODS))

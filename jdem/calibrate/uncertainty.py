@@ -45,7 +45,9 @@ step either side in every coefficient, and propagates it through the estimator t
   jdem does not run;
 - the Birge ratio from chi^2 of the fresh mean against the data sigma inflated by the mean
   realisation variance per residual (``chi2_fresh``): the fit's own chi^2 is biased low by the
-  optimiser's choice of a lucky realisation, the fresh one is not.
+  optimiser's choice of a lucky realisation, the fresh one is not;
+- each direction's information with its standard error over the packings (a jackknife that
+  leaves out blocks of packings, :func:`information_se`): whether M packings suffice.
 
 With no chaos and a linear model this is exactly the Gauss-Newton covariance; with a known
 correlated realisation noise the 95 % intervals cover the truth at the nominal rate
@@ -95,6 +97,7 @@ class Uncertainty:
     chi2_fresh: float | None = None
     member_residuals: np.ndarray | None = None  # ensemble: (1 + 2P, M, R), kept for re-analysis
     birge: float = 1.0  # the factor on the covariance (reduced chi^2 when above 1)
+    information_se: np.ndarray | None = None  # ensemble: jackknife SE of each eigenvalue
 
     @property
     def warning(self) -> str | None:
@@ -104,7 +107,15 @@ class Uncertainty:
 
     def directions(self) -> list[dict]:
         """:func:`directions` of this estimate."""
-        return directions(self.names, self.eigenvalues, self.eigenvectors, self.birge)
+        return directions(
+            self.names, self.eigenvalues, self.eigenvectors, self.birge, self.information_se
+        )
+
+    @property
+    def information(self) -> np.ndarray:
+        """The information matrix (P, P) in psi: the positive eigen-directions only (a flat
+        direction holds none)."""
+        return (self.eigenvectors * np.maximum(self.eigenvalues, 0.0)) @ self.eigenvectors.T
 
     def as_dict(self) -> dict:
         out = {}
@@ -122,22 +133,24 @@ class Uncertainty:
         return out
 
 
-def directions(names, eigenvalues, eigenvectors, birge: float = 1.0) -> list[dict]:
+def directions(names, eigenvalues, eigenvectors, birge: float = 1.0, information_se=None):
     """The eigen-directions of the information, most informative first: the combination of the
     psi (log value; value for a linear coefficient) as a unit vector, its information and
     sigma_log (Birge-scaled; None where the information is not positive: a flat direction,
-    which the data do not pin)."""
+    which the data do not pin), and, given ``information_se``, the information's standard
+    error over the packings (:func:`information_se`; None for a flat direction)."""
     out = []
     for j in np.argsort(eigenvalues)[::-1]:
         w, vec = float(eigenvalues[j]), np.asarray(eigenvectors[:, j], float)
         vec = vec * np.sign(vec[np.argmax(np.abs(vec))])
-        out.append(
-            {
-                "combination": {n: float(c) for n, c in zip(names, vec, strict=True)},
-                "information": w,
-                "sigma_log": float(np.sqrt(birge / w)) if w > 0 else None,
-            }
-        )
+        d = {
+            "combination": {n: float(c) for n, c in zip(names, vec, strict=True)},
+            "information": w,
+            "sigma_log": float(np.sqrt(birge / w)) if w > 0 else None,
+        }
+        if information_se is not None:
+            d["information_se"] = float(information_se[j]) if w > 0 else None
+        out.append(d)
     return out
 
 
@@ -294,9 +307,36 @@ def ensemble(
     return unc
 
 
-def from_member_residuals(z, space, theta, fit_members: int, fit_chi2: float, step: float):
+JACKKNIFE_GROUPS = 8
+"""Blocks of packings left out in turn for the information's standard error."""
+
+
+def information_se(z, space, theta, fit_members, step, vectors, groups=JACKKNIFE_GROUPS):
+    """Standard error of the information v^T F v along each column v of ``vectors`` (P, D),
+    over the packings: a delete-a-group jackknife, the M members of ``z`` in ``groups`` blocks,
+    each left out once (variance (G - 1) / G * sum of the squared deviations of the G
+    replicates). It says whether M packings suffice: a direction whose information is not
+    several SE above 0 is not established. None when a replicate would keep fewer than 3."""
+    m = z.shape[1]
+    blocks = np.array_split(np.arange(m), min(groups, m))
+    if m - max(len(b) for b in blocks) < 3:
+        return None
+    reps = []
+    for block in blocks:
+        keep = np.setdiff1d(np.arange(m), block)
+        f = from_member_residuals(z[:, keep], space, theta, fit_members, 0.0, step, groups=0)
+        reps.append(np.einsum("pd,pq,qd->d", vectors, f.information, vectors))
+    reps = np.asarray(reps)
+    g = len(blocks)
+    return np.sqrt((g - 1) / g * np.sum((reps - reps.mean(0)) ** 2, 0))
+
+
+def from_member_residuals(
+    z, space, theta, fit_members: int, fit_chi2: float, step: float, groups=JACKKNIFE_GROUPS
+):
     """:func:`ensemble` from its member residuals ``z`` (1 + 2P, M, R) (the fit file keeps them:
-    ``result/member_residuals``); any M >= 3 of them (the first M: fewer members, no run)."""
+    ``result/member_residuals``); any M >= 3 of them (the first M: fewer members, no run).
+    ``groups``: the jackknife blocks of :func:`information_se` (0: no standard error)."""
     theta = np.asarray(theta, float)
     p, m, n_res = len(theta), z.shape[1], z.shape[2]
     mean = z[0].mean(0)
@@ -321,9 +361,12 @@ def from_member_residuals(z, space, theta, fit_members: int, fit_chi2: float, st
     cov = inverse + (1.0 + 1.0 / fit_members) * inverse @ jsj @ inverse
     # information on the directions the data see; the others keep their (non-positive) J^T J
     basis = v_h[:, seen]
-    w_f, v_f = np.linalg.eigh(np.linalg.inv(basis.T @ cov @ basis)) if seen.any() else ((), ())
-    w = np.concatenate([np.asarray(w_f, float), w_h[~seen]])
-    v = np.concatenate([basis @ np.asarray(v_f).reshape(seen.sum(), -1), v_h[:, ~seen]], 1)
+    if seen.any():
+        w_f, v_f = np.linalg.eigh(np.linalg.inv(basis.T @ cov @ basis))
+    else:  # every direction flat
+        w_f, v_f = np.zeros(0), np.zeros((0, 0))
+    w = np.concatenate([w_f, w_h[~seen]])
+    v = np.concatenate([basis @ v_f, v_h[:, ~seen]], 1)
     floor = max(1e-30 * float(np.abs(w_h).max()), 1e-300)
     cov = cov + (v_h[:, ~seen] / floor) @ v_h[:, ~seen].T
     dof = max(n_res - p, 1)
@@ -350,4 +393,7 @@ def from_member_residuals(z, space, theta, fit_members: int, fit_chi2: float, st
         method="ensemble",
         chi2_fresh=chi2_fresh,
         member_residuals=z,
+        information_se=information_se(z, space, theta, fit_members, step, v, groups)
+        if groups
+        else None,
     )
