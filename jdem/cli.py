@@ -333,9 +333,10 @@ def _calibrate(args):
     try:
         results = run_fit(spec, out, resume=args.resume, report_only=args.report)
     except KeyboardInterrupt as err:
+        again = "--report" if args.report else "--resume"
         print(
-            f"\njdem: interrupted; the iterations so far are in {out}; continue with "
-            f"`jdem calibrate {args.fit} -o {out} --resume`",
+            f"\njdem: interrupted; the iterations (and packings of the uncertainty) so far are "
+            f"in {out}; continue with `jdem calibrate {args.fit} -o {out} {again}`",
             file=sys.stderr,
         )
         return 128 + getattr(err, "signum", 2)

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 
 from jdem import cli
+from jdem.calibrate import fit
+from jdem.calibrate.spec import load_fit
 
 COLUMN = """
 precision = "float64"
@@ -90,7 +92,7 @@ def test_synth_writes_marked_synthetic_data_with_its_truth(folder):
         assert len(f["series/water_front/value"]) == 10
 
 
-def test_calibrate_fits_resumes_and_reports(folder, capsys):
+def test_calibrate_fits_resumes_and_reports(folder, capsys, monkeypatch):
     (folder / "fit.toml").write_text(FIT.format(budget=1000, iterations=1))
     out = folder / "fit.h5"
     assert cli.main(["calibrate", str(folder / "fit.toml"), "-o", str(out)]) == 0
@@ -150,6 +152,35 @@ def test_calibrate_fits_resumes_and_reports(folder, capsys):
     assert last["parameters"]["water.s_E"]["sigma_log"] == p["sigma_log"]
     with h5py.File(out) as f:  # the 4th packing's runs stay in the file
         np.testing.assert_array_equal(f["result/member_residuals"][()], four)
+    # an uncertainty interrupted between two chunks of packings continues from the stored ones
+    monkeypatch.setattr(fit, "UNCERTAINTY_CHUNK", 2)
+    (folder / "ensemble.toml").write_text(
+        ensemble.replace("uncertainty_members = 3", "uncertainty_members = 8")
+    )
+    spec = load_fit(folder / "ensemble.toml")
+    lines = []
+
+    def interrupted(line):  # Ctrl-C as the second chunk (packings 7-8) starts
+        lines.append(line)
+        if len(lines) > 1 and "6 of 8 fresh packings are stored" in lines[-2]:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        fit.run_fit(spec, out, report_only=True, log=interrupted)
+    with h5py.File(out) as f:
+        assert f.attrs["status"] == "interrupted; continue with --report"
+        six = f["uncertainty_progress/member_residuals"][()]
+        np.testing.assert_array_equal(f["result/member_residuals"][()], four)
+    assert six.shape[1] == 6 and np.array_equal(six[:, :4], four)
+    lines.clear()
+    result = fit.run_fit(spec, out, report_only=True, log=lines.append)
+    assert any("the residuals of 6 are stored at this fit and reused" in s for s in lines)
+    with h5py.File(out) as f:
+        eight = f["result/member_residuals"][()]
+        assert "uncertainty_progress" not in f and f.attrs["status"] == "complete"
+    assert eight.shape[1] == 8 and np.array_equal(eight[:, :6], six)
+    # the 2 packings run after the resume cost 2 x (1 + 2P) member runs, P = 1
+    assert result["uncertainty_cost_forward_runs"] == pytest.approx(6)
 
 
 def test_resume_with_another_specification_is_refused(folder, capsys):

@@ -103,7 +103,11 @@ def run(truth: str, horizon: float, methods):
         resume = out.is_file()
         if resume:
             with h5py.File(out) as f:
-                complete = f.attrs.get("status") == "complete"
+                # an interrupted re-estimate of the uncertainty continues as one
+                complete = f.attrs.get("status") in (
+                    "complete",
+                    "interrupted; continue with --report",
+                )
             result = out.with_suffix(".json")
             done = json.loads(result.read_text()) if result.is_file() else {}
             assessed = {k: done.get("method", {}).get(k) for k in UNCERTAINTY}
@@ -182,9 +186,8 @@ def direction_coverage(result: dict) -> list[dict]:
 def reanalyse(stem: str):
     """Re-analyse fit ``stem``'s stored fresh-member residuals (no run:
     ``uncertainty.from_member_residuals``) on its first 4, 8, ... members: information and sigma
-    per direction (± its jackknife SE over the packings), and the error along it where the truth is
-known. How the answer moves with
-    the members says whether their number suffices."""
+    per direction (± its jackknife SE over the packings), and the error along it where the
+    truth is known. How the answer moves with the members says whether their number suffices."""
     from jdem.calibrate import uncertainty
     from jdem.calibrate.spec import load_fit
 

@@ -22,6 +22,9 @@ Fit file layout (HDF5)::
                ensemble uncertainty: chi2_fresh, uncertainty_step, member_residuals
                (1 + 2P, M, R): each fresh member's residuals at the fit, then at +step and
                -step in each coefficient (``--report`` reuses them at the same theta and step)
+  uncertainty_progress/  theta, uncertainty_step, member_residuals: the packings run so far,
+               written after every :data:`UNCERTAINTY_CHUNK` of them (an interrupted
+               uncertainty continues from them)
   profiles/<experiment>/<series>/  coordinate, measured, sigma, start, fitted, band_low,
                band_high (member min / max at the fit), start_band_low/high
 """
@@ -46,6 +49,12 @@ from jdem.params import SCENE_KEYS, ParamPathError, get_leaf
 from jdem.scene import load_scene
 
 FORMAT = "jdem-fit"
+
+
+PROGRESS = "uncertainty_progress"
+UNCERTAINTY_CHUNK = 4
+"""Fresh packings run per batch by the ensemble uncertainty: smaller batches rebuild less often
+(every member's lists are rebuilt when any one needs it) and an interrupt loses at most one."""
 
 
 def scene_overrides(values: dict) -> dict:
@@ -218,12 +227,25 @@ class FitFile:
         self.file.flush()
 
     def member_residuals(self, theta, step):
-        """The ensemble member residuals stored at exactly this ``theta`` and ``step``, or None."""
-        if "result/member_residuals" not in self.file or "result/uncertainty_step" not in self.file:
-            return None
-        g = self.file["result"]
-        same = np.array_equal(g["theta"][()], theta) and float(g["uncertainty_step"][()]) == step
-        return g["member_residuals"][()] if same else None
+        """The most ensemble member residuals stored at exactly this ``theta`` and ``step``
+        (the result's, or an interrupted uncertainty's progress), or None."""
+        found = None
+        for name in ("result", PROGRESS):
+            g = self.file.get(name)
+            if g is None or "member_residuals" not in g or "uncertainty_step" not in g:
+                continue
+            same = (
+                np.array_equal(g["theta"][()], theta) and float(g["uncertainty_step"][()]) == step
+            )
+            if same and (found is None or g["member_residuals"].shape[1] > found.shape[1]):
+                found = g["member_residuals"][()]
+        return found
+
+    def save_member_residuals(self, theta, step, z):
+        """Flush the member residuals ``z`` run so far at ``theta`` and ``step``."""
+        self.write_group(
+            PROGRESS, {"theta": theta, "uncertainty_step": step, "member_residuals": z}
+        )
 
     def set_status(self, status):
         self.file.attrs["status"] = status
@@ -323,8 +345,14 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
             theta = np.asarray(fit_file.history()["theta"][-1], float)
         else:
             theta = opt.run(problem, theta0, spec.method["budget"], record, state)
-        stored = fit_file.member_residuals(theta, spec.method["uncertainty_step"])
-        unc = estimate_uncertainty(spec, problem, theta, log, stored)
+        step = spec.method["uncertainty_step"]
+        stored = fit_file.member_residuals(theta, step)
+
+        def save(z):
+            fit_file.save_member_residuals(theta, step, z)
+            stop.check()  # a safe point: these packings are on disk
+
+        unc = estimate_uncertainty(spec, problem, theta, log, stored, save)
         fit_file.write_group(
             "result",
             {
@@ -351,13 +379,17 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
                 ),
             },
         )
+        if PROGRESS in fit_file.file:  # the result holds every packing run
+            del fit_file.file[PROGRESS]
         prof = profiles_at(problem, theta, theta0)
         fit_file.write_group("profiles", prof)
         hist = fit_file.history()
         results = results_dict(spec, details, problem, unc, hist, time.perf_counter() - t0)
         fit_file.set_status("complete")
     except KeyboardInterrupt:
-        fit_file.set_status("interrupted; continue with --resume")
+        fit_file.set_status(
+            f"interrupted; continue with {'--report' if report_only else '--resume'}"
+        )
         raise
     except Exception as err:
         fit_file.set_status(f"failed: {err}")
@@ -375,12 +407,13 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
     return results
 
 
-def estimate_uncertainty(spec, problem, theta, log=print, stored=None):
+def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None):
     """The uncertainty at the fit ``theta`` by the method's ``uncertainty`` choice.
 
     Ensemble: ``stored`` member residuals (1 + 2P, M0, R) at this theta and step (a fit file's,
     on ``--report``) are reused: the first ``uncertainty_members`` of them, and runs only for
-    the packings beyond M0."""
+    the packings beyond M0, :data:`UNCERTAINTY_CHUNK` at a time, each chunk's residuals joined
+    to the stored ones and passed to ``save`` (if given) before the next chunk runs."""
     method = spec.method
     step, k = method["uncertainty_step"], method["members"]
     if method["uncertainty"] == "gauss-newton":
@@ -392,12 +425,21 @@ def estimate_uncertainty(spec, problem, theta, log=print, stored=None):
         + (f"; the residuals of {kept} are stored at this fit and reused" if kept else "")
     )
     fit_chi2 = float(np.sum(problem.evaluate(theta[None]).residuals[0] ** 2))
-    previous = stored[:, :kept] if kept else None
-    if kept == m:
-        return uncertainty.from_member_residuals(previous, spec.space, theta, k, fit_chi2, step)
-    fresh, _ = build_problem(spec, log, m - kept, first=k + kept)
-    fresh.count_in_unit_of(problem)
-    return uncertainty.ensemble(fresh, theta, k, fit_chi2, step, log, previous)
+    z = stored[:, :kept] if kept else None
+    cost = 0.0
+    while (0 if z is None else z.shape[1]) < m:
+        done = 0 if z is None else z.shape[1]
+        fresh, _ = build_problem(spec, log, min(UNCERTAINTY_CHUNK, m - done), first=k + done)
+        fresh.count_in_unit_of(problem)
+        chunk, chunk_cost = uncertainty.member_residuals(fresh, theta, step, log)
+        z = chunk if z is None else np.concatenate([z, chunk], 1)
+        cost += chunk_cost
+        if save is not None:
+            save(z)
+        log(f"jdem: the residuals of {z.shape[1]} of {m} fresh packings are stored")
+    unc = uncertainty.from_member_residuals(z, spec.space, theta, k, fit_chi2, step)
+    unc.cost = cost
+    return unc
 
 
 def results_dict(spec, details, problem, unc, history, wall) -> dict:

@@ -279,12 +279,24 @@ def ensemble(
     packings before ``fresh``'s, joined in front (M0 + M >= 3).
     Costs (2P + 1) M member runs; ``log(line)`` after each candidate, if given.
     """
+    m0 = 0 if previous is None else previous.shape[1]
+    m = min(e.members for e in fresh.experiments)
+    if m0 + m < 3:
+        raise ValueError(f"uncertainty_members = {m0 + m}: the ensemble uncertainty needs >= 3")
+    z, cost = member_residuals(fresh, theta, step, log)
+    if previous is not None:
+        z = np.concatenate([previous, z], 1)
+    unc = from_member_residuals(z, fresh.space, theta, fit_members, fit_chi2, step)
+    unc.cost = cost
+    return unc
+
+
+def member_residuals(fresh, theta, step: float, log=None) -> tuple[np.ndarray, float]:
+    """Each of ``fresh``'s members' residuals alone, (1 + 2P, M, R), at ``theta`` and at
+    ``theta`` +- ``step`` along each axis, and their cost in forward-run equivalents."""
     theta = np.asarray(theta, float)
     p = len(theta)
     m = min(e.members for e in fresh.experiments)
-    m0 = 0 if previous is None else previous.shape[1]
-    if m0 + m < 3:
-        raise ValueError(f"uncertainty_members = {m0 + m}: the ensemble uncertainty needs >= 3")
     eye = np.eye(p) * step
     # one candidate (M members) per batch: a batch of all (2P + 1) M members would rebuild
     # every member's lists whenever any one of them needs it
@@ -299,12 +311,8 @@ def ensemble(
     members = [np.concatenate(per) for per in zip(*(ev.members for ev in evs), strict=True)]
     z = np.asarray(
         [[_member_residual(fresh, members, b, k) for k in range(m)] for b in range(1 + 2 * p)]
-    )  # (1 + 2P, M, R): each member's residuals alone
-    if previous is not None:
-        z = np.concatenate([previous, z], 1)
-    unc = from_member_residuals(z, fresh.space, theta, fit_members, fit_chi2, step)
-    unc.cost = sum(ev.cost for ev in evs)
-    return unc
+    )
+    return z, sum(ev.cost for ev in evs)
 
 
 JACKKNIFE_GROUPS = 8
