@@ -212,8 +212,10 @@ def _first_index(nbrs, dtype):
 def profile_pieces(scene, state, params, k: int) -> dict:
     """Per-step cost of the pieces of a step, each scanned k times in one jit [s].
 
-    force: the force function on fixed lists (positions nudged each pass so that XLA
-    cannot hoist it); rebuild: a forced neighbour-list rebuild; check: the Verlet
+    force: the force function on fixed lists, its positions, angular velocities and contact
+    history carried from pass to pass (nudged by the forces, torques and new history, so
+    that XLA can neither hoist the evaluation nor drop the torque and history work as dead
+    code); rebuild: a forced neighbour-list rebuild; check: the Verlet
     displacement check without a rebuild; step: the whole step (velocity Verlet,
     lists, history remap, forces, health); rebuilds: how many of the k steps rebuilt.
     """
@@ -234,11 +236,15 @@ def profile_pieces(scene, state, params, k: int) -> dict:
 
         @jax.jit
         def run(state):
-            def body(x, _):
-                out = fn(x, state.velocity, state.omega, state.history, state.nbrs, p, params)
-                return x + 1e-30 * out.force, None
+            def body(carry, _):
+                x, w, h = carry
+                out = fn(x, state.velocity, w, h, state.nbrs, p, params)
+                if out.torque is not None:
+                    w = w + 1e-30 * out.torque
+                return (x + 1e-30 * out.force, w, {**h, **out.history}), None
 
-            return jax.lax.scan(body, state.position, None, length=k)[0]
+            start = (state.position, state.omega, state.history)
+            return jax.lax.scan(body, start, None, length=k)[0]
 
         return run
 
