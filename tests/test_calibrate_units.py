@@ -98,6 +98,7 @@ data = "x.h5"
         (('scene = "dam_break_ko"', ""), "experiments\\[0\\].scene: required"),
         (("[method]", '[method]\nestimator = "reverse"'), "needs a residual Jacobian"),
         (("[method]", '[method]\nestimator = "smoothed"\nwindow = 0.1'), "has no window"),
+        (("[method]", "[method]\nsmoothed_trials = true"), "smoothed_trials = true: needs"),
         (("title", "title = = "), "not valid TOML"),
     ],
 )
@@ -279,6 +280,36 @@ def _chaotic(members, amplitude):
     modes = amplitude * np.stack([a[:, 0] / np.linalg.norm(a[:, 0]), np.ones(30) / 30**0.5], 1)
     space = ParameterSpace(tuple(Coefficient(f"water.c{i}", 1e-3, 1e3, 1.0) for i in range(3)))
     return ChaoticLinear(a, modes, rng.standard_normal(30), space, members)
+
+
+def test_smoothed_trials_take_levenberg_marquardt_closer_through_chaos():
+    """On a chaotic problem (a fresh realisation at every theta), a trial judged by one run
+    against the centre run of the current point is mostly rejected by noise, and lam then
+    runs away. Judged by the smoothed estimator's mean over its 2M + 1 runs, at the same
+    counted budget (member runs), the fits end closer to the least-squares optimum of the
+    mean prediction: over 16 starts, in at least 11 (12 here) and with a median error below
+    0.8 x the plain one's (0.70 here)."""
+
+    def counted(problem):  # cost = member runs, as jdem counts them
+        evaluate = problem.evaluate
+        problem.evaluate = lambda t: dataclasses.replace(ev := evaluate(t), cost=float(ev.runs))
+        return problem
+
+    errors = {False: [], True: []}
+    for seed in range(16):
+        problem = _chaotic(2, 1.0)
+        best = np.linalg.lstsq(problem.a, problem.b, rcond=None)[0]
+        start = best + np.random.default_rng(seed).normal(0.0, 1.0, 3)
+        for trials in errors:
+            est = estimators.Smoothed(0.1, 3, seed, average=trials)
+            opt = optimizers.LevenbergMarquardt(est, trials_by_estimator=trials, max_iterations=100)
+            log = []
+            theta = opt.run(counted(_chaotic(2, 1.0)), start, 200.0, log.append)
+            assert log[-1]["runs"] <= 200 + 14  # the budget, overrun by at most one estimate
+            errors[trials].append(np.max(np.abs(theta - best)))
+    plain, smoothed = np.asarray(errors[False]), np.asarray(errors[True])
+    assert np.sum(smoothed < plain) >= 11
+    assert np.median(smoothed) < 0.8 * np.median(plain)
 
 
 def test_ensemble_uncertainty_without_chaos_is_gauss_newton():

@@ -43,6 +43,13 @@ METHODS = {
         "sigma": 0.1,
         "budget": 120.0,
     },
+    "smoothed-lm-trials": {
+        "estimator": "smoothed",
+        "optimizer": "levenberg-marquardt",
+        "sigma": 0.1,
+        "smoothed_trials": True,
+        "budget": 120.0,
+    },
     "windowed-lm": {
         "estimator": "forward",
         "window": 0.05,
@@ -161,6 +168,77 @@ def loss_at_truth(spec_path: Path, truth: dict) -> float:
     return float(cached(f"truth_loss_{spec_path.stem}", compute)["loss"])
 
 
+FRESH_CHUNK = 4
+"""Fresh packings per batch (and per cached file) of :func:`truth_on_fresh`."""
+
+
+def truth_on_fresh(spec_path: Path, truth: dict, members: int) -> np.ndarray:
+    """Each fresh packing's residuals (M, R) at the true coefficients, on the packings the fit's
+    ensemble uncertainty ran at the fit (those after the fit's own K), 4 at a time, each chunk
+    cached (the same for every method of a truth and horizon: same data, same packings)."""
+    from jdem.calibrate.fit import build_problem
+    from jdem.calibrate.spec import load_fit
+
+    spec = load_fit(spec_path)
+    k = spec.method["members"]
+    theta = spec.space.theta([truth[n] for n in spec.space.names])
+    key = spec_path.stem.rsplit("_", 1)[0]  # twin_<truth>_<horizon>s
+    chunks = []
+    for first in range(k, k + members, FRESH_CHUNK):
+        size = min(FRESH_CHUNK, k + members - first)
+
+        def compute(first=first, size=size):
+            problem, _ = build_problem(spec, log=lambda s: None, members=size, first=first)
+            ev = problem.evaluate(theta[None])
+            if ev.failed[0]:
+                raise RuntimeError(f"{key}: the truth failed on packings {first}+: {ev.failed[0]}")
+            pairs = list(zip(problem.experiments, ev.members, strict=True))
+            alone = [
+                np.concatenate([exp.residuals(m[0, j : j + 1]) for exp, m in pairs])
+                for j in range(size)
+            ]
+            return {"residuals": np.asarray(alone)}
+
+        chunks.append(cached(f"truth_fresh_{key}_{first}_{size}", compute)["residuals"])
+        print(f"{key}: the truth on fresh packings {first}-{first + size - 1}", flush=True)
+    return np.concatenate(chunks)
+
+
+def fresh_comparison(out: Path, spec_path: Path, truth: dict) -> dict | None:
+    """The fit against the truth on the fresh packings of its ensemble uncertainty: the loss of
+    K-member ensembles (the fit's K, over the M // K disjoint groups of the M packings, paired:
+    the same packings for both), and of all M together. A fit whose own loss beat the truth's
+    but whose fresh loss does not has matched its own packings' realisation, not the data; a
+    fit that beats the truth on fresh packings too is preferred by the data themselves."""
+    from jdem.calibrate.spec import parse_fit
+
+    with h5py.File(out) as f:
+        if "result/member_residuals" not in f:
+            return None
+        fit = f["result/member_residuals"][0]  # (M, R) at the fit
+        k = parse_fit(f.attrs["spec"]).method["members"]
+    m = fit.shape[0]
+    true = truth_on_fresh(spec_path, truth, m)
+    groups = m // k
+
+    def losses(r):
+        mean = r[: groups * k].reshape(groups, k, -1).mean(1)
+        return 0.5 * np.sum(mean**2, 1)
+
+    lf, lt = losses(fit), losses(true)
+    diff = lf - lt
+    return {
+        "members": m,
+        "group": k,
+        "loss_fit": float(lf.mean()),
+        "loss_truth": float(lt.mean()),
+        "difference": float(diff.mean()),
+        "difference_se": float(diff.std(ddof=1) / np.sqrt(groups)),
+        "loss_fit_all": float(0.5 * np.sum(fit.mean(0) ** 2)),
+        "loss_truth_all": float(0.5 * np.sum(true.mean(0) ** 2)),
+    }
+
+
 def direction_coverage(result: dict) -> list[dict]:
     """Each identified direction of a fit's JSON (``directions``, psi = log value): its sigma and
     information (± SE), the error of the fit along it, and whether that lies within 1.96 sigma
@@ -239,6 +317,7 @@ def report():
                 "complete": final is not None,
                 "loss_final": final["loss"] if final else None,
                 "loss_at_truth": loss_at_truth(spec_path, TRUTHS[truth]) if final else None,
+                "fresh": fresh_comparison(out, spec_path, TRUTHS[truth]) if final else None,
                 "covered_95": final.get("covered_95") if final else None,
                 "directions": direction_coverage(final) if final else None,
                 "identifiability": {n: p["identifiability"] for n, p in final["parameters"].items()}
@@ -307,6 +386,10 @@ if __name__ == "__main__":
         report()
     elif sys.argv[1] == "reanalyse":
         reanalyse(sys.argv[2])
+    elif sys.argv[1] == "fresh":  # the truth on each fit's fresh packings (runs, cached)
+        for stem in sys.argv[2:]:
+            spec_path, out = ROOT / "fits" / f"{stem}.toml", ROOT / "results" / f"{stem}.h5"
+            print(stem, fresh_comparison(out, spec_path, TRUTHS[stem.split("_")[1]]), flush=True)
     else:
         from jdem import compile_cache
 

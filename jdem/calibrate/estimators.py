@@ -114,12 +114,15 @@ class Smoothed:
     sigma: smoothing scale in theta units; pairs: antithetic pairs per call; seed: of the
     directions (a new set each iteration, drawn from (seed, iteration)). The Jacobian of the
     smoothed residuals comes with it: J ~ sum_m (r(theta + s e_m) - r(theta - s e_m)) e_m^T
-    / (2 s M), so Levenberg-Marquardt can use it as well.
+    / (2 s M), so Levenberg-Marquardt can use it as well. ``average``: the residuals (and the
+    loss) are the mean over all 2M + 1 runs, an estimate of the smoothed residuals whose
+    chaotic noise is ~sqrt(2M + 1) smaller than one run's; else those of the centre run.
     """
 
     sigma: float = 0.1
     pairs: int = 3
     seed: int = 0
+    average: bool = False
     gives_jacobian = True
 
     @property
@@ -137,11 +140,12 @@ class Smoothed:
         loss_up, loss_down = ev.loss[1 : 1 + m], ev.loss[1 + m :]
         jac = scale * np.einsum("mr,mp->rp", up - down, eps)
         bad = [f for f in ev.failed if f]
+        r = ev.residuals.mean(0) if self.average else r0
         return Estimate(
             theta=theta,
-            loss=np.inf if ev.failed[0] else 0.5 * float(r0 @ r0),
+            loss=np.inf if (bad if self.average else ev.failed[0]) else 0.5 * float(r @ r),
             gradient=scale * (loss_up - loss_down) @ eps,
-            residuals=r0,
+            residuals=r,
             jacobian=jac,
             members=[m[0] for m in ev.members],
             member_jacobians=None,

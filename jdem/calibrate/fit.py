@@ -147,7 +147,9 @@ def build_problem(spec, log=print, members=None, first=0):
 def make_estimator(method, size: int):
     kind = method["estimator"]
     if kind == "smoothed":
-        return estimators.Smoothed(method["sigma"], method["pairs"] or size, method["seed"])
+        return estimators.Smoothed(
+            method["sigma"], method["pairs"] or size, method["seed"], method["smoothed_trials"]
+        )
     return estimators.ESTIMATORS[kind](method["window"])
 
 
@@ -160,7 +162,9 @@ def make_optimizer(method, size: int):
     est = make_estimator(method, size)
     if name == "adam":
         return optimizers.Adam(est, method["learning_rate"], **extra)
-    return optimizers.LevenbergMarquardt(est, **extra)
+    return optimizers.LevenbergMarquardt(
+        est, trials_by_estimator=method["smoothed_trials"], **extra
+    )
 
 
 class FitFile:

@@ -68,7 +68,10 @@ class LevenbergMarquardt:
     lam *= max(1/3, 1 - (2 rho - 1)^3) on success, lam *= nu, nu *= 2 on failure). Stops when
     the step is below ``xtol`` in theta, an accepted step lowers L by less than ``ftol``
     (relative) or a rejected one was predicted to, lam exceeds ``max_lam`` (no descent left),
-    or after ``max_iterations`` / the budget.
+    or after ``max_iterations`` / the budget. ``trials_by_estimator``: a trial point is judged
+    by the estimator itself (for the averaged smoothed estimator: its mean loss over 2M + 1
+    runs, against the current point's, instead of one run against the centre run of the
+    current point), and an accepted trial's estimate is the next Jacobian.
     """
 
     estimator: object
@@ -78,6 +81,7 @@ class LevenbergMarquardt:
     max_lam: float = 1e4
     max_iterations: int = 30
     max_step: float = 2.0
+    trials_by_estimator: bool = False
     name: str = "levenberg-marquardt"
 
     def run(self, problem, theta0, budget, log, state=None):
@@ -115,9 +119,14 @@ class LevenbergMarquardt:
             norm = float(np.max(np.abs(step)))
             if norm > self.max_step:
                 step *= self.max_step / norm
-            trial = problem.evaluate((theta + step)[None])
-            tally.add(trial.cost, trial.runs)
-            new_loss = float(trial.loss[0])
+            if self.trials_by_estimator:
+                trial_est = self.estimator(problem, theta + step, it)
+                tally.add(trial_est.cost, trial_est.runs)
+                new_loss, failed = trial_est.loss, trial_est.failed
+            else:
+                trial = problem.evaluate((theta + step)[None])
+                tally.add(trial.cost, trial.runs)
+                new_loss, failed = float(trial.loss[0]), trial.failed[0]
             predicted = -(g @ step + 0.5 * step @ jtj @ step)
             rho = (est.loss - new_loss) / predicted if predicted > 0 else -1.0
             accepted = bool(np.isfinite(new_loss) and new_loss < est.loss)
@@ -137,7 +146,7 @@ class LevenbergMarquardt:
                 lam=lam,
                 rho=rho,
                 trial_loss=new_loss,
-                failed=trial.failed[0],
+                failed=failed,
                 step=float(np.max(np.abs(step))),
             )
             gain = (est.loss - new_loss) / max(est.loss, 1e-300)
@@ -146,7 +155,9 @@ class LevenbergMarquardt:
             small = (
                 small or lam > self.max_lam or (not accepted and predicted < self.ftol * est.loss)
             )
-            if accepted and not small and tally.cost < budget:
+            if accepted and self.trials_by_estimator:
+                est = trial_est
+            elif accepted and not small and tally.cost < budget:
                 est = self.estimator(problem, theta, it)
                 tally.add(est.cost, est.runs)
                 rec.update(cost=tally.cost, runs=tally.runs)

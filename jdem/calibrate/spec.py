@@ -61,6 +61,12 @@ METHOD = {
     "max_iterations": Field("int", None, positive=True),
     "sigma": Field("float", 0.1, positive=True, doc="smoothed: scale in theta"),
     "pairs": Field("int", None, positive=True, doc="smoothed: antithetic pairs (default P)"),
+    "smoothed_trials": Field(
+        "bool",
+        False,
+        doc="smoothed + levenberg-marquardt: judge each trial by the smoothed estimator's "
+        "mean loss over its 2 pairs + 1 runs, not by one run",
+    ),
     "learning_rate": Field("float", 0.2, positive=True, doc="adam"),
     "popsize": Field("int", None, positive=True, doc="cma-es population"),
     "sigma0": Field("float", 1.0, positive=True, doc="cma-es initial step in theta"),
@@ -250,6 +256,13 @@ def parse_fit(text: str, folder=".") -> FitSpec:
         )
     if method["estimator"] == "smoothed" and method["window"] is not None:
         raise FitError("method.window: the smoothed estimator has no window (it runs no tangents)")
+    if method["smoothed_trials"] and (
+        method["estimator"] != "smoothed" or method["optimizer"] != "levenberg-marquardt"
+    ):
+        raise FitError(
+            'method.smoothed_trials = true: needs estimator = "smoothed" and optimizer = '
+            f'"levenberg-marquardt" (got {method["estimator"]!r}, {method["optimizer"]!r})'
+        )
     if method["optimizer"] == "levenberg-marquardt" and method["estimator"] == "reverse":
         raise FitError(
             "method: levenberg-marquardt needs a residual Jacobian; use estimator = "
