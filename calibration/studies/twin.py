@@ -12,6 +12,10 @@ the reported 95 % interval covers the truth. Run:
     .venv/bin/python calibration/studies/twin.py a 0.4 smoothed-lm cma-es
     .venv/bin/python calibration/studies/twin.py report
     .venv/bin/python calibration/studies/twin.py reanalyse twin_b_0.4s_smoothed-lm   # no run
+    .venv/bin/python calibration/studies/twin.py fresh twin_b_0.4s_smoothed-lm   # the truth's runs
+
+``report`` also compares every assessed fit with the truth on the fresh packings of its
+uncertainty (:func:`fresh_comparison`; the truth's runs are cached in studies/cache).
 """
 
 from __future__ import annotations
@@ -353,6 +357,16 @@ def report():
     figure(rows)
     for s in summary:
         print(s)
+    for r in rows:
+        if r["fresh"]:
+            f = r["fresh"]
+            print(
+                f"twin {r['truth']} {r['horizon']:g} s {r['method']}: on {f['members']} fresh "
+                f"packings, {f['group']}-member loss at the fit {f['loss_fit']:.1f}, at the truth "
+                f"{f['loss_truth']:.1f} (fit - truth {f['difference']:+.1f} ± "
+                f"{f['difference_se']:.1f}); all {f['members']}: {f['loss_fit_all']:.1f} against "
+                f"{f['loss_truth_all']:.1f}"
+            )
     covered = [d["covered_95"] for r in rows for d in r["directions"] or []]
     print(f"identified directions within 1.96 sigma of the truth: {sum(covered)} of {len(covered)}")
 
