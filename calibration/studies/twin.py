@@ -180,6 +180,7 @@ def truth_on_fresh(spec_path: Path, truth: dict, members: int) -> np.ndarray:
     """Each fresh packing's residuals (M, R) at the true coefficients, on the packings the fit's
     ensemble uncertainty ran at the fit (those after the fit's own K), 4 at a time, each chunk
     cached (the same for every method of a truth and horizon: same data, same packings)."""
+    from jdem.calibrate import uncertainty
     from jdem.calibrate.fit import build_problem
     from jdem.calibrate.spec import load_fit
 
@@ -196,11 +197,7 @@ def truth_on_fresh(spec_path: Path, truth: dict, members: int) -> np.ndarray:
             ev = problem.evaluate(theta[None])
             if ev.failed[0]:
                 raise RuntimeError(f"{key}: the truth failed on packings {first}+: {ev.failed[0]}")
-            pairs = list(zip(problem.experiments, ev.members, strict=True))
-            alone = [
-                np.concatenate([exp.residuals(m[0, j : j + 1]) for exp, m in pairs])
-                for j in range(size)
-            ]
+            alone = [uncertainty.member_alone(problem, ev.members, 0, j) for j in range(size)]
             return {"residuals": np.asarray(alone)}
 
         chunks.append(cached(f"truth_fresh_{key}_{first}_{size}", compute)["residuals"])

@@ -20,6 +20,7 @@ import time
 import jax
 
 from jdem.bench import speed
+from jdem.bench.speed import carried_forces
 from jdem.forces import make_force_fn
 from jdem.integrate import compiled_rollout, make_step
 
@@ -43,17 +44,6 @@ def force_only(s):
     return jax.lax.scan(body, s.position, None, length=PASSES)[0]
 
 
-def force_carried(s):
-    def body(carry, _):
-        x, w, h = carry
-        out = fn(x, s.velocity, w, h, s.nbrs, p, params)
-        if out.torque is not None:
-            w = w + 1e-30 * out.torque
-        return (x + 1e-30 * out.force, w, {**h, **out.history}), None
-
-    return jax.lax.scan(body, (s.position, s.omega, s.history), None, length=PASSES)[0]
-
-
 step = make_step(system)
 
 
@@ -62,7 +52,12 @@ def steps(s):
 
 
 programs = {
-    f.__name__: jax.jit(f).lower(state).compile() for f in (force_only, force_carried, steps)
+    name: jax.jit(f).lower(state).compile()
+    for name, f in {
+        "force_only": force_only,
+        "force_carried": carried_forces(fn, params, PASSES),
+        "steps": steps,
+    }.items()
 }
 
 

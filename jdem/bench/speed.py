@@ -209,13 +209,34 @@ def _first_index(nbrs, dtype):
     return nbrs[next(iter(nbrs))].idx[0, 0].astype(dtype)
 
 
+def carried_forces(force_fn, params, k: int):
+    """``run(state)``: k passes of ``force_fn`` on ``state``'s fixed lists, each pass's
+    positions, angular velocities and contact history nudged by the last pass's forces,
+    torques and new history, so that XLA can neither hoist the evaluation nor drop the torque
+    and history work as dead code."""
+    import jax
+
+    def run(state):
+        p = state.particles
+
+        def body(carry, _):
+            x, w, h = carry
+            out = force_fn(x, state.velocity, w, h, state.nbrs, p, params)
+            if out.torque is not None:
+                w = w + 1e-30 * out.torque
+            return (x + 1e-30 * out.force, w, {**h, **out.history}), None
+
+        start = (state.position, state.omega, state.history)
+        return jax.lax.scan(body, start, None, length=k)[0]
+
+    return run
+
+
 def profile_pieces(scene, state, params, k: int) -> dict:
     """Per-step cost of the pieces of a step, each scanned k times in one jit [s].
 
-    force: the force function on fixed lists, its positions, angular velocities and contact
-    history carried from pass to pass (nudged by the forces, torques and new history, so
-    that XLA can neither hoist the evaluation nor drop the torque and history work as dead
-    code); rebuild: a forced neighbour-list rebuild; check: the Verlet
+    force: the force function on fixed lists, its torques and history carried
+    (:func:`carried_forces`); rebuild: a forced neighbour-list rebuild; check: the Verlet
     displacement check without a rebuild; step: the whole step (velocity Verlet,
     lists, history remap, forces, health); rebuilds: how many of the k steps rebuilt.
     """
@@ -233,20 +254,7 @@ def profile_pieces(scene, state, params, k: int) -> dict:
     def term_forces(terms):
         """k force evaluations of the scene restricted to ``terms``, in one jit."""
         fn = make_force_fn(dataclasses.replace(system, terms=frozenset(terms)))
-
-        @jax.jit
-        def run(state):
-            def body(carry, _):
-                x, w, h = carry
-                out = fn(x, state.velocity, w, h, state.nbrs, p, params)
-                if out.torque is not None:
-                    w = w + 1e-30 * out.torque
-                return (x + 1e-30 * out.force, w, {**h, **out.history}), None
-
-            start = (state.position, state.omega, state.history)
-            return jax.lax.scan(body, start, None, length=k)[0]
-
-        return run
+        return jax.jit(carried_forces(fn, params, k))
 
     forces = term_forces(system.terms)
 

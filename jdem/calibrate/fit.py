@@ -430,17 +430,16 @@ def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None
     )
     fit_chi2 = float(np.sum(problem.evaluate(theta[None]).residuals[0] ** 2))
     z = stored[:, :kept] if kept else None
-    cost = 0.0
-    while (0 if z is None else z.shape[1]) < m:
-        done = 0 if z is None else z.shape[1]
+    cost, done = 0.0, kept
+    while done < m:
         fresh, _ = build_problem(spec, log, min(UNCERTAINTY_CHUNK, m - done), first=k + done)
         fresh.count_in_unit_of(problem)
         chunk, chunk_cost = uncertainty.member_residuals(fresh, theta, step, log)
         z = chunk if z is None else np.concatenate([z, chunk], 1)
-        cost += chunk_cost
+        cost, done = cost + chunk_cost, z.shape[1]
         if save is not None:
             save(z)
-        log(f"jdem: the residuals of {z.shape[1]} of {m} fresh packings are stored")
+        log(f"jdem: the residuals of {done} of {m} fresh packings are stored")
     unc = uncertainty.from_member_residuals(z, spec.space, theta, k, fit_chi2, step)
     unc.cost = cost
     return unc

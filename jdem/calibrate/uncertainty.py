@@ -216,7 +216,7 @@ def _result(space, theta, w, v, cov, birge, member_psi, **rest) -> Uncertainty:
     )
 
 
-def _member_residual(problem, members, b: int, k: int) -> np.ndarray:
+def member_alone(problem, members, b: int, k: int) -> np.ndarray:
     """Residuals (R,) of member k alone at candidate b (``members``: per experiment (B, K, R_e))."""
     return np.concatenate(
         [
@@ -243,7 +243,7 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
     # the same differences, member by member: one Gauss-Newton step per packing
     psi, member_psi = problem.space.psi(theta), []
     for k in range(min(e.members for e in problem.experiments)):
-        res = [_member_residual(problem, ev.members, b, k) for b in range(1 + 2 * p)]
+        res = [member_alone(problem, ev.members, b, k) for b in range(1 + 2 * p)]
         jk = (np.stack(res[1 : 1 + p]) - np.stack(res[1 + p :])).T / (2 * step) / dpsi[None]
         delta = -np.linalg.lstsq(jk, res[0], rcond=None)[0]
         member_psi.append(psi + np.clip(delta, -3.0, 3.0))
@@ -310,7 +310,7 @@ def member_residuals(fresh, theta, step: float, log=None) -> tuple[np.ndarray, f
         raise RuntimeError(f"a run near the fit failed: {failed[0]}")
     members = [np.concatenate(per) for per in zip(*(ev.members for ev in evs), strict=True)]
     z = np.asarray(
-        [[_member_residual(fresh, members, b, k) for k in range(m)] for b in range(1 + 2 * p)]
+        [[member_alone(fresh, members, b, k) for k in range(m)] for b in range(1 + 2 * p)]
     )
     return z, sum(ev.cost for ev in evs)
 
