@@ -72,7 +72,8 @@ def build(case: dict):
     import jdem
     from jdem.bench.scaled import scaled_scene
 
-    neighbor = {k: case[k] for k in ("skin", "capacity_multiplier", "cell_list") if case.get(k)}
+    keys = ("skin", "capacity_multiplier", "min_capacity", "cell_list")
+    neighbor = {k: case[k] for k in keys if case.get(k)}
     cfg = scaled_scene(
         case["n"],
         SCENES[case["scene"]],
@@ -430,6 +431,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--repeat", type=int, default=2, help="timed calls per case (best is kept)")
     p.add_argument("--skin", type=float, help="neighbour skin [m] (default: the scene's)")
     p.add_argument("--capacity-multiplier", type=float, help="neighbour capacity factor")
+    p.add_argument(
+        "--min-capacity",
+        type=int,
+        help="smallest neighbour-row width; the flat pair lists get a quarter of it per row "
+        "(default: the scene's, 12)",
+    )
     p.add_argument("--cell-list", choices=("auto", "on", "off"), help="neighbour cell lists")
     p.add_argument(
         "--extra-capacity",
@@ -518,6 +525,7 @@ def case_for(args, scene, n, precision, cpus=None) -> dict:
         "repeat": args.repeat,
         "skin": args.skin,
         "capacity_multiplier": args.capacity_multiplier,
+        "min_capacity": args.min_capacity,
         "cell_list": args.cell_list,
         "extra_capacity": args.extra_capacity,
         "no_pillars": args.no_pillars,
