@@ -89,52 +89,63 @@ def _health(state: State, position, velocity, system: System):
     hi = jnp.asarray(system.domain_hi, position.dtype)
     finite = jnp.all(jnp.isfinite(position) & jnp.isfinite(velocity), axis=1)
     inside = jnp.all((position >= lo) & (position <= hi), axis=1)
-    bad = ~(finite & inside)
-    first = jnp.argmax(bad)
-    reason = jnp.where(finite[first], ESCAPED, NOT_FINITE)
+    n = position.shape[0]
+    # the first bad particle by one integer min (one kernel; argmax and any would be two)
+    first = jnp.min(jnp.where(finite & inside, n, jnp.arange(n, dtype=jnp.int32)), initial=n)
+    any_bad = first < n
+    reason = jnp.where(finite[jnp.minimum(first, n - 1)], ESCAPED, NOT_FINITE)
     overflow = neighbors.overflowed(state.nbrs)
-    particle = jnp.where(jnp.any(bad), first.astype(jnp.int32), -1)
-    reason = jnp.where(jnp.any(bad), reason, OVERFLOW).astype(jnp.int32)
+    particle = jnp.where(any_bad, first, -1)
+    reason = jnp.where(any_bad, reason, OVERFLOW).astype(jnp.int32)
     new = jnp.stack([state.step, particle, reason])
-    record = (jnp.any(bad) | overflow) & (state.health[0] < 0)
+    record = (any_bad | overflow) & (state.health[0] < 0)
     return jnp.where(record, new, state.health)
 
 
 def make_step(system: System, axis_name=None):
-    """Return the pure velocity-Verlet ``step(state, params) -> state``.
+    """Return the pure velocity-Verlet ``step(state, params, prime=None) -> state``.
 
     ``axis_name``: the vmap axis of an ensemble (see :func:`make_ensemble_rollout`), else None.
+    ``prime`` (traced bool, optional): where true the pass is of zero length: positions,
+    velocities, history and step count stay, and only the forces of the current state are
+    evaluated, as :func:`make_prime` does. A chunk primes this way (:func:`make_chunk`), so
+    its program holds the force evaluation once.
     """
     force_fn = make_force_fn(system)
     rotation = system.has(ROTATION)
     has_history = system.has(TANGENTIAL) or system.has(ROLLING)
 
-    def step(state: State, params) -> State:
+    def step(state: State, params, prime=None) -> State:
+        def moved(old, new):
+            return new if prime is None else jnp.where(prime, old, new)
+
         p, dt = state.particles, params.dt
         inv_m = 1.0 / p.mass[:, None]
-        v_half = state.velocity + 0.5 * dt * state.force * inv_m
-        x = state.position + dt * v_half
+        v_half = moved(state.velocity, state.velocity + 0.5 * dt * state.force * inv_m)
+        x = moved(state.position, state.position + dt * v_half)
         w_half = None
         if rotation:
             inv_i = 1.0 / p.inertia[:, None]
-            w_half = state.omega + 0.5 * dt * state.torque * inv_i
+            w_half = moved(state.omega, state.omega + 0.5 * dt * state.torque * inv_i)
         nbrs, history = _update_lists(state.nbrs, state.history, x, p.radius, system, axis_name)
         out = force_fn(x, v_half, w_half, history, nbrs, p, params, _gate(state, axis_name))
         force = out.force + p.mass[:, None] * params.gravity
-        v = v_half + 0.5 * dt * force * inv_m
-        w = w_half + 0.5 * dt * out.torque * inv_i if rotation else None
+        v = moved(v_half, v_half + 0.5 * dt * force * inv_m)
+        w = moved(w_half, w_half + 0.5 * dt * out.torque * inv_i) if rotation else None
+        if has_history:
+            history = jax.tree_util.tree_map(moved, history, out.history)
         state = state.replace(
             position=x,
             velocity=v,
             force=force,
             omega=w,
             torque=out.torque,
-            history=out.history if has_history else state.history,
+            history=history,
             nbrs=nbrs,
             wall_force=out.wall_force,
             pillar_force=out.pillar_force,
             pressure=out.pressure,
-            step=state.step + 1,
+            step=state.step + (1 if prime is None else 1 - prime.astype(state.step.dtype)),
         )
         return state.replace(health=_health(state, x, v, system))
 
@@ -222,18 +233,24 @@ def make_chunk(system: System, n_frames: int, record=None):
 
     The frames from ``count`` on repeat the final state's record. One compiled program
     serves every chunk length of a run (the host loop's last, shorter chunk included).
+    A state at step 0 is primed by a zero-length pass of the step (``prime``), not by
+    :func:`make_prime`: the program then holds the force evaluation once (1.2 s less
+    compile for the seed scene; docs/PERFORMANCE.md T11), with the same frames.
     """
     step = make_step(system)
     record = _frame if record is None else record
 
     def frame_steps(state, params):
-        return jax.lax.scan(
-            lambda s, _: (step(s, params), None), state, None, length=system.stride
-        )[0]
+        """``system.stride`` steps, after one priming pass if the state is at step 0."""
+
+        def body(carry):
+            i, primed, s = carry
+            return i + primed.astype(i.dtype), jnp.asarray(True), step(s, params, ~primed)
+
+        start = (jnp.asarray(0, jnp.int32), state.step != 0, state)
+        return jax.lax.while_loop(lambda c: c[0] < system.stride, body, start)[2]
 
     def chunk(state: State, params, count):
-        state = prime_at_start(state, params, system)
-
         def body(s, i):
             s = jax.lax.cond(i < count, frame_steps, lambda s, _: s, s, params)
             return s, record(s, params)

@@ -439,9 +439,13 @@ def _cell_list_fns(system: System, name: str):
 
 
 def stale(lists: dict, position, system: System):
-    """True when a particle moved more than skin/2 since the last rebuild (Verlet check)."""
+    """True when a particle moved more than skin/2 since the last rebuild (Verlet check).
+
+    Every list is rebuilt at once, from the same positions (:func:`rebuild`), so one test
+    per particle suffices: the "wg" reference holds every particle, else the lists' own.
+    """
     flags = []
-    for name, cl in lists.items():
+    for name, cl in ({"wg": lists["wg"]} if "wg" in lists else lists).items():
         dx = species_positions(name, position, system) - cl.candidates.reference_position
         flags.append(jnp.max(jnp.sum(dx * dx, -1), initial=0.0) > (0.5 * system.skin) ** 2)
     return jnp.any(jnp.stack(flags)) if flags else jnp.asarray(False)

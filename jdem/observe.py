@@ -175,21 +175,28 @@ def profiles(scene, frames) -> tuple[dict, dict]:
     )
     names = available_profiles(scene)
     series = jax.vmap(make_profiles_fn(scene, names=[n for n in names if n != "deposit_height"]))
-    data = {"time": time, **series(frame)}
-    units = {name: PROFILE_UNITS[name] for name in data}
+    units = {name: PROFILE_UNITS[name] for name in ("time", *names)}
+    extra = {}
     dam_x = dam_line(scene)
     if dam_x is not None:
-        data["dam_x"], units["dam_x"] = dam_x, "m"
+        extra["dam_x"], units["dam_x"] = dam_x, "m"
+    at = np.zeros(0, int)
     if "deposit_height" in names:
         edges = deposit_edges(scene)
         at = np.clip(np.searchsorted(time, deposit_times(scene)), 0, len(time) - 1)
         deposit = jax.vmap(make_profiles_fn(scene, names=["deposit_height"], edges=edges))
-        data["deposit_x"] = 0.5 * (edges[:-1] + edges[1:])
-        data["deposit_time"] = time[at]
-        data["deposit_height"] = deposit(jax.tree_util.tree_map(lambda a: a[at], frame))[
-            "deposit_height"
-        ]
+        extra["deposit_x"] = 0.5 * (edges[:-1] + edges[1:])
+        extra["deposit_time"] = time[at]
         units.update(deposit_x="m", deposit_time="s", deposit_height="m")
+
+    @jax.jit  # one program: op by op, each of its operations would compile on its own
+    def compute(frame, at):
+        out = series(frame)
+        if "deposit_height" in names:
+            out.update(deposit(jax.tree_util.tree_map(lambda a: a[at], frame)))
+        return out
+
+    data = {"time": time, **compute(frame, at), **extra}
     return {k: np.asarray(v) for k, v in data.items()}, units
 
 

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import h5py
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -31,12 +32,12 @@ def pile(make_pile):
 def ample(tmp_path_factory, pile):
     path = tmp_path_factory.mktemp("runs") / "ample.h5"
     scene = jdem.load_scene(pile, {"neighbor.capacity_multiplier": 4.0})
-    result, _ = runner.run(scene, str(path), progress=False)
-    return path, result
+    result, final = runner.run(scene, str(path), progress=False)
+    return path, result, scene, final
 
 
 def test_overflow_replay_gives_the_trajectory_of_ample_capacity(ample, tmp_path, pile):
-    path, result = ample
+    path, result, _, _ = ample
     assert result.replays == 0
     small = jdem.load_scene(pile, {"neighbor.capacity_multiplier": 1.0, "neighbor.min_capacity": 1})
     res_small, _ = runner.run(small, str(tmp_path / "small.h5"), progress=False)
@@ -51,10 +52,52 @@ def test_overflow_replay_gives_the_trajectory_of_ample_capacity(ample, tmp_path,
         np.testing.assert_allclose(b[key], a[key], rtol=0, atol=1e-12 * scale)
 
 
+def test_a_run_gives_the_frames_of_the_rollout(ample):
+    """The runner's chunks prime the step-0 forces by a zero-length pass of the step (one
+    force evaluation per program); :func:`jdem.compiled_rollout` primes them beforehand with
+    ``make_prime``. Same trajectory: a missing prime leaves gravity out of the first
+    half-kick, 0.5 g dt = 1e-4 m/s in every velocity, a double one a second step."""
+    path, _, scene, _ = ample
+    _, rolled = jdem.compiled_rollout(scene.system, scene.n_frames)(scene.state, scene.params)
+    run = frames(path)
+    np.testing.assert_array_equal(run["step"], np.asarray(rolled.step))
+    for key in ("position", "velocity", "omega", "wall_force"):
+        # two programs (a while loop of steps against a checkpointed scan): bit for bit was
+        # measured here; the bound allows XLA's reassociation of the resting-contact sums
+        scale = np.max(np.abs(run[key]))
+        np.testing.assert_allclose(
+            run[key], np.asarray(getattr(rolled, key)), rtol=0, atol=1e-12 * scale, err_msg=key
+        )
+
+
+def test_a_priming_pass_changes_no_state_and_gives_the_current_forces(ample):
+    """``step(state, params, prime=True)`` at a state with sliding contacts: positions,
+    velocities, spins, contact history and step count stay as they are, and the forces are
+    those of ``make_prime`` (the forces of the state as it is)."""
+    from jdem import integrate
+
+    _, _, scene, state = ample
+    assert max(float(jnp.max(jnp.abs(h))) for h in state.history.values()) > 0
+    primed = jax.jit(integrate.make_step(scene.system))(state, scene.params, jnp.asarray(True))
+    want = jax.jit(integrate.make_prime(scene.system))(state, scene.params)
+    for key in ("position", "velocity", "omega", "step"):
+        np.testing.assert_array_equal(getattr(primed, key), getattr(state, key), err_msg=key)
+    for key, h in state.history.items():
+        np.testing.assert_array_equal(primed.history[key], h, err_msg=key)
+    for key in ("force", "torque", "wall_force"):
+        scale = float(jnp.max(jnp.abs(getattr(want, key))))
+        np.testing.assert_allclose(
+            getattr(primed, key), getattr(want, key), rtol=0, atol=1e-12 * scale, err_msg=key
+        )
+    stepped = jax.jit(integrate.make_step(scene.system))(state, scene.params, jnp.asarray(False))
+    assert int(stepped.step) == int(state.step) + 1
+    assert not np.array_equal(stepped.position, state.position)
+
+
 def test_interrupted_run_keeps_its_frames_and_resumes_to_the_same_result(
     ample, tmp_path, monkeypatch, pile
 ):
-    path, _ = ample
+    path, *_ = ample
     out = tmp_path / "killed.h5"
     scene = jdem.load_scene(pile, {"neighbor.capacity_multiplier": 4.0})
     calls = {"n": 0}
@@ -99,7 +142,7 @@ def test_blow_up_stops_with_step_and_particle_after_flushing_frames(tmp_path, pi
 
 
 def test_hdf5_layout_units_and_provenance(ample):
-    path, _ = ample
+    path, *_ = ample
     with h5py.File(path, "r") as f:
         n = f["particles/radius"].shape[0]
         nf = f.attrs["frames_written"]
@@ -120,7 +163,7 @@ def test_hdf5_layout_units_and_provenance(ample):
 
 def test_wall_forces_carry_the_weight_of_a_resting_pile(ample):
     """Force balance (bed + walls) once the pile has come to rest: within 2 % of the weight."""
-    path, _ = ample
+    path, *_ = ample
     run = io.read_frames(path)
     weight = 9.81 * run["mass"].sum()
     total_z = run["wall_force"][-1, :, 2].sum()
