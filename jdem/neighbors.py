@@ -295,16 +295,21 @@ def flat_pairs(idx, capacity: int, pad: int):
     """The pairs of rows ``idx`` (n_rows, C) as one list (3, capacity), and an overflow flag.
 
     Entries are (row, partner, slot = row * C + column) in row order; unused entries hold
-    (n_rows, pad, n_rows * C), indices that a segment sum drops and a gather fills.
+    (n_rows, pad, n_rows * C), indices that a segment sum drops and a gather fills. Each
+    listed slot goes to its rank among the listed slots, from per-row counts (a scatter:
+    cheaper on XLA:CPU than ``jnp.nonzero`` over every slot, which lowers to a long scan).
     """
     n_rows, width = idx.shape
-    flat = idx.reshape(-1)
-    listed = flat < pad
-    (slot,) = jnp.nonzero(listed, size=capacity, fill_value=n_rows * width)
+    listed = idx < pad
+    within, count = _exclusive_prefix(listed.astype(jnp.int32))
+    rank = (jnp.cumsum(count) - count)[:, None] + within
+    target = jnp.where(listed, rank, capacity).reshape(-1)
+    every = jnp.arange(n_rows * width, dtype=jnp.int32)
+    slot = jnp.full((capacity,), n_rows * width, jnp.int32).at[target].set(every, mode="drop")
     used = slot < n_rows * width
-    partner = jnp.where(used, flat[jnp.minimum(slot, n_rows * width - 1)], pad)
+    partner = jnp.where(used, idx.reshape(-1)[jnp.minimum(slot, n_rows * width - 1)], pad)
     pairs = jnp.stack([slot // width, partner, slot]).astype(jnp.int32)
-    return pairs, jnp.sum(listed) > capacity
+    return pairs, jnp.sum(count) > capacity
 
 
 def _flat_capacity(count: int, n_rows: int, width: int, system: System) -> int:

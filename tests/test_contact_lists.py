@@ -190,3 +190,38 @@ def test_bench_min_capacity_sets_the_list_allocation():
     assert gg.pairs.shape[1] == max(int(np.ceil(1.5 * listed)), ng)
     default = speed.build({**case, "min_capacity": None})[0].state.nbrs["gg"]
     assert default.pairs.shape[1] == max(int(np.ceil(1.5 * listed)), 3 * ng)
+
+
+def _flat_pairs_by_definition(idx, capacity, pad):
+    """Every listed slot (partner < pad) in row-major order, the first ``capacity`` of them,
+    padded with (n_rows, pad, n_rows * C); overflow when more are listed."""
+    n_rows, width = idx.shape
+    slots = [r * width + c for r in range(n_rows) for c in range(width) if idx[r, c] < pad]
+    out = np.array([[n_rows, pad, n_rows * width]] * capacity).T
+    for k, slot in enumerate(slots[:capacity]):
+        out[:, k] = slot // width, idx.flat[slot], slot
+    return out, len(slots) > capacity
+
+
+def test_flat_list_holds_the_listed_slots_in_row_order():
+    """The count-and-scatter construction against its definition: rows compacted (as every
+    search gives them) or with holes, lists short of, at and over their capacity."""
+    rng = np.random.default_rng(7)
+    assert neighbors.flat_pairs(jnp.asarray([[1, 9], [9, 0]]), 3, 9)[0].tolist() == [
+        [0, 1, 2], [1, 0, 9], [0, 3, 4]
+    ]  # fmt: skip
+    flat = jax.jit(neighbors.flat_pairs, static_argnums=(1, 2))
+    seen = set()
+    for n_rows, width, pad, capacities in ((7, 5, 11, (4, 17)), (40, 12, 30, (90, 240))):
+        for case in range(16):
+            idx = rng.integers(0, pad, (n_rows, width))
+            idx[rng.random((n_rows, width)) < rng.random()] = pad
+            if case % 2:
+                idx = np.sort(idx, axis=1)  # compacted: partners first, then empty slots
+            for capacity in capacities:
+                pairs, over = flat(jnp.asarray(idx, jnp.int32), capacity, pad)
+                want, want_over = _flat_pairs_by_definition(idx, capacity, pad)
+                np.testing.assert_array_equal(pairs, want)
+                assert bool(over) == want_over
+                seen.add(want_over)
+    assert seen == {True, False}  # lists over and within their capacity were both met
