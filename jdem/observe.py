@@ -180,23 +180,23 @@ def profiles(scene, frames) -> tuple[dict, dict]:
     dam_x = dam_line(scene)
     if dam_x is not None:
         extra["dam_x"], units["dam_x"] = dam_x, "m"
-    at = np.zeros(0, int)
+    deposit = None
     if "deposit_height" in names:
         edges = deposit_edges(scene)
         at = np.clip(np.searchsorted(time, deposit_times(scene)), 0, len(time) - 1)
         deposit = jax.vmap(make_profiles_fn(scene, names=["deposit_height"], edges=edges))
         extra["deposit_x"] = 0.5 * (edges[:-1] + edges[1:])
         extra["deposit_time"] = time[at]
-        units.update(deposit_x="m", deposit_time="s", deposit_height="m")
+        units.update(deposit_x="m", deposit_time="s")
 
     @jax.jit  # one program: op by op, each of its operations would compile on its own
-    def compute(frame, at):
+    def compute(frame):
         out = series(frame)
-        if "deposit_height" in names:
+        if deposit is not None:
             out.update(deposit(jax.tree_util.tree_map(lambda a: a[at], frame)))
         return out
 
-    data = {"time": time, **compute(frame, at), **extra}
+    data = {"time": time, **compute(frame), **extra}
     return {k: np.asarray(v) for k, v in data.items()}, units
 
 
