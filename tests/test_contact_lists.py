@@ -19,6 +19,7 @@ import jdem
 from jdem import checked, neighbors
 from jdem.bench.scaled import scaled_scene
 from jdem.geometry import pillar_distance, pillar_grid
+from jdem.integrate import compiled_rollout
 
 
 def _brute_pairs(x, r, rows, partners, skin, half):
@@ -39,9 +40,10 @@ REBUILD = jax.jit(neighbors.rebuild, static_argnums=3)
 def seed_state(request):
     """The displaced seed scene's lists as the step rebuilds them: brute-force search
     (cell lists off, the seed's default) or cell search (on, large scenes)."""
-    scene = jdem.load_scene(
-        "sabo_dam_seed", {"precision": "float64", "neighbor.cell_list": request.param}
-    )
+    # a 1.5 mm skin (the seed's own is 0.75 mm): more pairs in reach, fuller rows to check
+    overrides = {"precision": "float64", "neighbor.cell_list": request.param}
+    overrides["neighbor.skin"] = 1.5e-3
+    scene = jdem.load_scene("sabo_dam_seed", overrides)
     rng = np.random.default_rng(4)
     x = np.asarray(scene.state.position) + rng.normal(0.0, 1.5e-3, scene.state.position.shape)
     x[scene.system.n_gravel :, 0] += 0.04  # water column into the gravel block: wg pairs too
@@ -225,3 +227,28 @@ def test_flat_list_holds_the_listed_slots_in_row_order():
                 assert bool(over) == want_over
                 seen.add(want_over)
     assert seen == {True, False}  # lists over and within their capacity were both met
+
+
+def test_the_skin_changes_no_contact_of_the_seed_run():
+    """The Verlet skin is numerical: with the seed's 0.75 mm and with 1.5 mm the lists differ
+    in length and in when they rebuild, but every touching pair is evaluated at every step, in
+    row order (a listed pair out of contact adds an exact zero), so the runs agree bit for bit
+    (docs/PERFORMANCE.md T12). 0.02 s of the dam break: 1,880 steps, both skins rebuild."""
+    runs = []
+    for skin in (0.75e-3, 1.5e-3):
+        scene = jdem.load_scene("sabo_dam_seed", {"duration": 0.02, "neighbor.skin": skin})
+        rollout = compiled_rollout(scene.system, scene.n_frames)
+        final, frames = rollout(scene.state, scene.params)
+        start = scene.state.nbrs["ww"].candidates.reference_position
+        moved = final.nbrs["ww"].candidates.reference_position
+        assert not np.array_equal(np.asarray(start), np.asarray(moved)), "no rebuild"
+        runs.append((neighbors.sizes(final.nbrs), final, frames))
+    (sizes_small, small, frames_small), (sizes_large, large, frames_large) = runs
+    assert sizes_small["ww"][2] < sizes_large["ww"][2]  # the smaller skin lists fewer pairs
+    for a, b in (
+        (small.position, large.position),
+        (small.velocity, large.velocity),
+        (small.omega, large.omega),
+        (frames_small.position, frames_large.position),
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

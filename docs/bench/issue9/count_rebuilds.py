@@ -1,6 +1,7 @@
 """Count neighbour-list rebuilds over the full seed run (works on the before and after trees).
 
-Usage: PYTHONPATH=<tree> python count_rebuilds.py OUT.json [duration]
+Usage: PYTHONPATH=<tree> python count_rebuilds.py OUT.json [duration] [key=value ...]
+(scene overrides, e.g. neighbor.skin=0.0015).
 Steps the scene's own step (jdem.integrate.make_step) in a lax.scan of one frame (system.stride
 steps), counting the steps at which any list's Verlet reference position changed; the host
 loops over the frames; overflow is handled by jdem.checked.call (widen and replay the frame).
@@ -16,11 +17,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import jdem
+import jdem.scene
 from jdem import checked
 from jdem.integrate import make_step
 
 out_path = sys.argv[1]
 over = {"duration": float(sys.argv[2])} if len(sys.argv) > 2 else {}
+over.update(jdem.scene.parse_override(a) for a in sys.argv[3:])
 scene = jdem.load_scene("sabo_dam_seed", over)
 system, params = scene.system, scene.params
 step = make_step(system)
