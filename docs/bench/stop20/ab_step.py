@@ -14,7 +14,6 @@ import importlib
 import os
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -22,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from jdem.bench import speed  # noqa: E402
+from jdem.bench.common import best_of  # noqa: E402
 from jdem.forces import make_force_fn  # noqa: E402
 from jdem.integrate import compiled_rollout, make_step  # noqa: E402
 
@@ -49,16 +49,12 @@ a, b = outs["tree"], outs["variant"]
 for k in ("force", "torque", "wall_force", "pressure"):
     x, y = np.asarray(getattr(a, k)), np.asarray(getattr(b, k))
     if x.size:
-        print(k, "max |diff| / max |value|", float(np.abs(x - y).max() / max(np.abs(x).max(), 1e-30)))
+        scale = max(float(np.abs(x).max()), 1e-30)
+        print(k, "max |diff| / max |value|", float(np.abs(x - y).max()) / scale)
 
 
 def best(f):
-    t = float("inf")
-    for _ in range(5):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(state))
-        t = min(t, time.perf_counter() - t0)
-    return t / PASSES * 1e6
+    return best_of(lambda: jax.block_until_ready(f(state)), 5)[0] / PASSES * 1e6
 
 
 res = {n: [] for n in progs}

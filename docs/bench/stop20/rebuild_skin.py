@@ -14,12 +14,12 @@ calls of each program. Prints the min and median over the rounds, and rebuild / 
 import os
 import statistics
 import sys
-import time
 
 import jax
 
 import jdem
 from jdem import neighbors
+from jdem.bench.common import best_of
 from jdem.bench.scaled import scaled_scene
 from jdem.integrate import compiled_rollout, make_step
 
@@ -60,12 +60,7 @@ def programs(scene):
 
 
 def best(f, per):
-    t = float("inf")
-    for _ in range(3):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f())
-        t = min(t, time.perf_counter() - t0)
-    return t / per * 1e6
+    return best_of(lambda: jax.block_until_ready(f()), 3)[0] / per * 1e6
 
 
 progs = {mm: programs(scene_with(mm)) for mm in SKINS}
