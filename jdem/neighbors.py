@@ -11,7 +11,9 @@ partners). Each is a :class:`ContactList`:
   (:func:`rebuild`);
 - ``idx``: at each rebuild of the candidates, the pairs that can come into contact before
   the next rebuild are kept, d < r_i + r_j + skin (LAMMPS's size-aware lists), each pair
-  once (partner j > i in "gg" and "ww"; "wg" holds each water-gravel pair once anyway),
+  once (partner j > i in "gg" and "ww", except that the cell search puts a "ww" pair in
+  either row, by its cells, :func:`cell_search_pairs`; "wg" holds each water-gravel pair
+  once anyway),
   compacted into rows of a fixed width (the contact history lives in these slots);
 - ``pairs``: the same pairs as one flat list (row, partner, slot), in row order, padded to a
   fixed length. Forces are evaluated on this list, so the work per step follows the number of
@@ -224,7 +226,11 @@ def search_pairs(name, position, radius, width: int, system: System):
 
 
 NEIGHBOUR_CELLS = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
-"""The 27 cell offsets of a cell's neighbourhood (itself included)."""
+"""The 27 cell offsets of a cell's neighbourhood (itself included), in lexicographic order."""
+
+HALF_CELLS = NEIGHBOUR_CELLS[13:]
+"""Offset 0 and the 13 offsets after it: of every other offset o, exactly one of o and -o
+(the half stencil; entry k of NEIGHBOUR_CELLS is minus entry 26 - k)."""
 
 
 def _grid(name: str, system: System):
@@ -236,12 +242,32 @@ def _grid(name: str, system: System):
     return tuple(int(c) for c in cells), box / cells
 
 
+def cell_order(cell, n_cells: int):
+    """Indices sorting ``cell`` (n,) int32 in [0, n_cells) stably, and the sorted cells.
+
+    One int32 key, cell x n + index, sorts about 6 x faster on XLA:CPU than ``argsort``'s
+    sort of two operands (3,947 water cells: 155 against 1,010 us, docs/PERFORMANCE.md T13);
+    where the key would not fit in int32 it falls back to ``argsort``.
+    """
+    n = cell.shape[0]
+    if n_cells * n < 2**31:
+        key = jnp.sort(cell * n + jnp.arange(n, dtype=jnp.int32))
+        return key % n, key // n
+    order = jnp.argsort(cell).astype(jnp.int32)
+    return order, cell[order]
+
+
 def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, system: System):
     """Pair rows (n_rows, width) of list ``name`` from a cell search (large scenes).
 
     The partners are sorted by cell; each row tests the partners of the 27 cells around its
     own, up to ``cell_capacity`` per cell, with the criterion of :func:`search_pairs`. Rows
-    list partners in cell order. Returns the rows and an overflow flag (a row with more than
+    list partners in cell order. "ww" searches the half stencil (:data:`HALF_CELLS`): a pair
+    lies in the row of the particle whose cell has the other's at a stencil offset (partner
+    j > i within one cell), each pair once, in half the cell tests (a water-water rebuild at
+    N = 5,000: 6.4 against 4.7 ms, docs/PERFORMANCE.md T13). "gg" keeps the full stencil and
+    j > i: its contact history is matched by (row, partner) at each rebuild, and a pair that
+    changed rows would lose it. Returns the rows and an overflow flag (a row with more than
     ``width`` pairs, or a cell with more than ``cell_capacity`` partners).
     """
     rows, partners = _rows_and_partners(name, system)
@@ -259,17 +285,18 @@ def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, sy
     def linear(c):
         return c[..., 0] + cells[0] * (c[..., 1] + cells[1] * c[..., 2])
 
-    lin = linear(cell_of(xp))
-    order = jnp.argsort(lin).astype(jnp.int32)
     n_cells = int(np.prod(cells))
+    order, lin_sorted = cell_order(linear(cell_of(xp)), n_cells)
     start = (
-        jnp.full((n_cells,), n_p, jnp.int32).at[lin[order]].min(jnp.arange(n_p, dtype=jnp.int32))
+        jnp.full((n_cells,), n_p, jnp.int32).at[lin_sorted].min(jnp.arange(n_p, dtype=jnp.int32))
     )
-    count = jnp.zeros((n_cells,), jnp.int32).at[lin].add(1)
-    around = cell_of(xr)[:, None, :] + jnp.asarray(NEIGHBOUR_CELLS, jnp.int32)[None]
+    count = jnp.zeros((n_cells,), jnp.int32).at[lin_sorted].add(1)
+    half = name == "ww"
+    stencil = HALF_CELLS if half else NEIGHBOUR_CELLS
+    around = cell_of(xr)[:, None, :] + jnp.asarray(stencil, jnp.int32)[None]
     inside = jnp.all((around >= 0) & (around < shape), -1)
     near_cell = jnp.where(inside, linear(jnp.clip(around, 0, shape - 1)), 0)
-    first = start[near_cell]  # (n_rows, 27)
+    first = start[near_cell]  # (n_rows, stencil cells)
     held = jnp.where(inside, count[near_cell], 0)
     k = jnp.arange(cell_capacity, dtype=jnp.int32)
     listed = k[None, None, :] < held[..., None]  # (n_rows, 27, cap)
@@ -280,7 +307,9 @@ def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, sy
     reach = rr[:, None] + rp[j] + system.skin
     keep = (partner < n_p) & (d2 < reach * reach)
     if name != "wg":
-        keep = keep & (partner > jnp.arange(xr.shape[0])[:, None])
+        above = partner > jnp.arange(xr.shape[0])[:, None]
+        own_cell = jnp.arange(partner.shape[1]) < cell_capacity  # stencil entry 0: offset 0
+        keep = keep & (above | ~own_cell[None] if half else above)
     gate = position[0, 0] == position[0, 0]
     (words,) = stage(gate, pack_rows(keep))
     column, found = select_columns(words, width, keep.shape[1])
@@ -294,21 +323,23 @@ def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, sy
 def flat_pairs(idx, capacity: int, pad: int):
     """The pairs of rows ``idx`` (n_rows, C) as one list (3, capacity), and an overflow flag.
 
-    Entries are (row, partner, slot = row * C + column) in row order; unused entries hold
-    (n_rows, pad, n_rows * C), indices that a segment sum drops and a gather fills. Each
-    listed slot goes to its rank among the listed slots, from per-row counts (a scatter:
-    cheaper on XLA:CPU than ``jnp.nonzero`` over every slot, which lowers to a long scan).
+    Rows must be compacted: a row's listed entries (partner < pad) come first, as every
+    search, the allocation and :func:`widen` give them. Entries are (row, partner, slot = row
+    * C + column) in row order; unused entries hold (n_rows, pad, n_rows * C), indices that a
+    segment sum drops and a gather fills. Entry e lies in the last row that starts at or
+    before e (a scatter of one mark per row and a running sum: cheaper on XLA:CPU than one
+    scatter per slot, 259 against 464 us for 3,947 rows of 12, docs/PERFORMANCE.md T13).
     """
     n_rows, width = idx.shape
-    listed = idx < pad
-    within, count = _exclusive_prefix(listed.astype(jnp.int32))
-    rank = (jnp.cumsum(count) - count)[:, None] + within
-    target = jnp.where(listed, rank, capacity).reshape(-1)
-    every = jnp.arange(n_rows * width, dtype=jnp.int32)
-    slot = jnp.full((capacity,), n_rows * width, jnp.int32).at[target].set(every, mode="drop")
-    used = slot < n_rows * width
+    count = jnp.sum(idx < pad, 1, dtype=jnp.int32)
+    start = jnp.cumsum(count) - count
+    marks = jnp.zeros((capacity,), jnp.int32).at[start].add(1, mode="drop")
+    row = jnp.cumsum(marks) - 1  # start[0] = 0: every entry has a row
+    entry = jnp.arange(capacity, dtype=jnp.int32)
+    used = entry < jnp.sum(count)
+    slot = jnp.where(used, row * width + entry - start[row], n_rows * width)
     partner = jnp.where(used, idx.reshape(-1)[jnp.minimum(slot, n_rows * width - 1)], pad)
-    pairs = jnp.stack([slot // width, partner, slot]).astype(jnp.int32)
+    pairs = jnp.stack([jnp.where(used, row, n_rows), partner, slot]).astype(jnp.int32)
     return pairs, jnp.sum(count) > capacity
 
 

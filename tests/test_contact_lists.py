@@ -64,11 +64,20 @@ def test_pair_rows_hold_every_pair_within_reach_once(seed_state):
     for name, (rows, partners, half) in species.items():
         idx = np.asarray(lists[name].idx)
         pad = neighbors.pad_value(name, system)
+        filled = idx < pad
+        assert np.all(filled[:, :-1] >= filled[:, 1:]), f"{name}: rows not compacted"
         listed = [(i, int(j)) for i, row in enumerate(idx) for j in row if j < pad]
+        if name == "ww" and system.cell_list:
+            # the half-stencil search: a pair in either row (water has no contact history)
+            assert all(i != j for i, j in listed), "ww: a particle paired with itself"
+            listed = [(min(p), max(p)) for p in listed]
         assert len(listed) == len(set(listed)), f"{name}: a pair listed twice"
         expected = _brute_pairs(x, r, rows, partners, system.skin, half)
         assert set(listed) == expected, name
         assert len(expected) > 20, name  # the displaced seed has contacts of every kind
+        if system.cell_list and name == "ww":  # both orientations occur: the stencil is half
+            oriented = [(i, int(j)) for i, row in enumerate(idx) for j in row if j < pad]
+            assert any(i > j for i, j in oriented) and any(i < j for i, j in oriented)
 
 
 def test_full_cell_is_an_overflow_and_a_wider_allocation_holds_it(seed_state):
@@ -206,11 +215,12 @@ def _flat_pairs_by_definition(idx, capacity, pad):
 
 
 def test_flat_list_holds_the_listed_slots_in_row_order():
-    """The count-and-scatter construction against its definition: rows compacted (as every
-    search gives them) or with holes, lists short of, at and over their capacity."""
+    """The row-mark construction against its definition: compacted rows (as every search
+    gives them), empty rows first, last and between, lists short of, at and over their
+    capacity."""
     rng = np.random.default_rng(7)
-    assert neighbors.flat_pairs(jnp.asarray([[1, 9], [9, 0]]), 3, 9)[0].tolist() == [
-        [0, 1, 2], [1, 0, 9], [0, 3, 4]
+    assert neighbors.flat_pairs(jnp.asarray([[9, 9], [1, 9], [0, 2]]), 4, 9)[0].tolist() == [
+        [1, 2, 2, 3], [1, 0, 2, 9], [2, 4, 5, 6]
     ]  # fmt: skip
     flat = jax.jit(neighbors.flat_pairs, static_argnums=(1, 2))
     seen = set()
@@ -218,8 +228,8 @@ def test_flat_list_holds_the_listed_slots_in_row_order():
         for case in range(16):
             idx = rng.integers(0, pad, (n_rows, width))
             idx[rng.random((n_rows, width)) < rng.random()] = pad
-            if case % 2:
-                idx = np.sort(idx, axis=1)  # compacted: partners first, then empty slots
+            idx[rng.random(n_rows) < 0.2 * (case % 3)] = pad  # some empty rows
+            idx = np.sort(idx, axis=1)  # compacted: partners first, then empty slots
             for capacity in capacities:
                 pairs, over = flat(jnp.asarray(idx, jnp.int32), capacity, pad)
                 want, want_over = _flat_pairs_by_definition(idx, capacity, pad)
@@ -252,3 +262,11 @@ def test_the_skin_changes_no_contact_of_the_seed_run():
         (frames_small.position, frames_large.position),
     ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("n_cells", [50, 2**31 // 64 + 1])  # the int32 key, argsort's fallback
+def test_cell_order_sorts_stably(n_cells):
+    cells = np.random.default_rng(3).integers(0, min(n_cells, 50), 64).astype(np.int32)
+    order, sorted_cells = neighbors.cell_order(jnp.asarray(cells), n_cells)
+    np.testing.assert_array_equal(order, np.argsort(cells, kind="stable"))
+    np.testing.assert_array_equal(sorted_cells, np.sort(cells))

@@ -193,16 +193,20 @@ def measure(case: dict) -> dict:
     return out
 
 
-def _time(fn, *args, repeat=2):
+def _time(fn, *args, calls=5, budget_s=0.5):
+    """Best wall time of one call of ``fn(*args)`` [s]: after a first (compiling) call, at
+    least ``calls`` calls and as many more as fit in ``budget_s``. The first few calls after a
+    compile run slow (a forced seed rebuild: 1.0-1.2 ms in the best of 2 calls, 0.69-0.80 ms
+    in the best of 15, docs/PERFORMANCE.md T13)."""
     import jax
 
     jax.block_until_ready(fn(*args))  # compile + warm
-    best = float("inf")
-    for _ in range(repeat):
+    times = []
+    while len(times) < calls or (sum(times) < budget_s and len(times) < 50):
         t0 = time.perf_counter()
         jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t0)
-    return best
+        times.append(time.perf_counter() - t0)
+    return min(times)
 
 
 def _first_index(nbrs, dtype):
@@ -239,7 +243,10 @@ def profile_pieces(scene, state, params, k: int) -> dict:
     force: the force function on fixed lists, its torques and history carried
     (:func:`carried_forces`); rebuild: a forced neighbour-list rebuild; check: the Verlet
     displacement check without a rebuild; step: the whole step (velocity Verlet,
-    lists, history remap, forces, health); rebuilds: how many of the k steps rebuilt.
+    lists, history remap, forces, health); rebuilds: how many of the k steps rebuilt;
+    rebuild_step: the whole step with its lists marked stale first, so that every step
+    rebuilds (its excess over step is what a rebuild costs a run: the list search, the
+    history remap and the branch).
     """
     import jax
     import jax.numpy as jnp
@@ -276,22 +283,31 @@ def profile_pieces(scene, state, params, k: int) -> dict:
 
     rebuild, check = list_updates(True), list_updates(False)
 
-    @jax.jit
-    def steps(state):
-        def body(carry, _):
-            s, count = carry
-            new = step(s, params)
-            moved = [
-                jnp.any(
-                    new.nbrs[name].candidates.reference_position
-                    != s.nbrs[name].candidates.reference_position
-                )
-                for name in new.nbrs
-            ]
-            rebuilt = jnp.any(jnp.stack(moved)) if moved else jnp.asarray(False)
-            return (new, count + rebuilt.astype(jnp.int32)), None
+    def scanned_steps(forced):
+        """k whole steps in one jit, and how many rebuilt; ``forced``: every one rebuilds."""
 
-        return jax.lax.scan(body, (state, jnp.asarray(0, jnp.int32)), None, length=k)[0]
+        @jax.jit
+        def run(state):
+            def body(carry, _):
+                s, count = carry
+                if forced:
+                    s = s.replace(nbrs=neighbors.force_rebuild(s.nbrs))
+                new = step(s, params)
+                moved = [
+                    jnp.any(
+                        new.nbrs[name].candidates.reference_position
+                        != s.nbrs[name].candidates.reference_position
+                    )
+                    for name in new.nbrs
+                ]
+                rebuilt = jnp.any(jnp.stack(moved)) if moved else jnp.asarray(False)
+                return (new, count + rebuilt.astype(jnp.int32)), None
+
+            return jax.lax.scan(body, (state, jnp.asarray(0, jnp.int32)), None, length=k)[0]
+
+        return run
+
+    steps = scanned_steps(False)
 
     @jax.jit
     def remap(state):
@@ -320,6 +336,7 @@ def profile_pieces(scene, state, params, k: int) -> dict:
     if state.nbrs:
         out["rebuild_s"] = _time(rebuild, state) / k
         out["check_s"] = _time(check, state) / k
+        out["rebuild_step_s"] = _time(scanned_steps(True), state) / k
         with contextlib.suppress(Exception):
             cost = rebuild.lower(state).compile().cost_analysis()
             cost = cost[0] if isinstance(cost, list) else cost
@@ -380,9 +397,14 @@ def profile_table(results: list[dict]) -> str:
         return ""
     head = (
         f"{'scene':7} {'N':>6} {'prec':7} {'step':>7} {'forces':>7} {'rebuild':>8} "
-        f"{'check':>6} {'remap':>7} {'rebuilds':>8}  forces by term [us]"
+        f"{'check':>6} {'remap':>7} {'rebuilds':>8} {'rebuilding step':>15} "
+        f"{'rebuild/step':>12}  forces by term [us]"
     )
-    lines = ["per-step cost of the pieces [us]", head, "-" * len(head)]
+    lines = [
+        "per-step cost of the pieces [us]; rebuild/step: (rebuilding step - step) / step",
+        head,
+        "-" * len(head),
+    ]
 
     def us(p, key):
         return _fmt(1e6 * p[key] if key in p else None, "7.0f")
@@ -390,10 +412,14 @@ def profile_table(results: list[dict]) -> str:
     for r in rows:
         p = r["pieces"]
         terms = " ".join(f"{k}={1e6 * v:.0f}" for k, v in p.get("terms_s", {}).items())
+        ratio = None
+        if "rebuild_step_s" in p:
+            ratio = (p["rebuild_step_s"] - p["step_s"]) / p["step_s"]
         lines.append(
             f"{r['scene']:7} {r['n']:>6} {r['precision']:7} {us(p, 'step_s')} "
             f"{us(p, 'force_s')} {us(p, 'rebuild_s'):>8} {us(p, 'check_s'):>6} "
-            f"{us(p, 'remap_s')} {p['rebuilds']:>4}/{p['k']:<3}  {terms}"
+            f"{us(p, 'remap_s')} {p['rebuilds']:>4}/{p['k']:<3} "
+            f"{us(p, 'rebuild_step_s'):>15} {_fmt(ratio, '12.1f')}  {terms}"
         )
     return "\n".join(lines)
 
