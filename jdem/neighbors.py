@@ -296,8 +296,11 @@ def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, sy
     around = cell_of(xr)[:, None, :] + jnp.asarray(stencil, jnp.int32)[None]
     inside = jnp.all((around >= 0) & (around < shape), -1)
     near_cell = jnp.where(inside, linear(jnp.clip(around, 0, shape - 1)), 0)
-    first = start[near_cell]  # (n_rows, stencil cells)
-    held = jnp.where(inside, count[near_cell], 0)
+    # one gather of (start, count) pairs: 1.4-1.5 ms less than two gathers over the three
+    # lists at N = 5,000 (docs/PERFORMANCE.md T13)
+    cell = jnp.stack([start, count], -1)[near_cell]  # (n_rows, stencil cells, 2)
+    first = cell[..., 0]
+    held = jnp.where(inside, cell[..., 1], 0)
     k = jnp.arange(cell_capacity, dtype=jnp.int32)
     listed = k[None, None, :] < held[..., None]  # (n_rows, 27, cap)
     slot = jnp.minimum(first[..., None] + k, n_p - 1)
