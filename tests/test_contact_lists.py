@@ -18,6 +18,7 @@ import pytest
 import jdem
 from jdem import checked, neighbors
 from jdem.bench.scaled import scaled_scene
+from jdem.forces import make_force_fn
 from jdem.geometry import pillar_distance, pillar_grid
 from jdem.integrate import compiled_rollout
 
@@ -78,6 +79,34 @@ def test_pair_rows_hold_every_pair_within_reach_once(seed_state):
         if system.cell_list and name == "ww":  # both orientations occur: the stencil is half
             oriented = [(i, int(j)) for i, row in enumerate(idx) for j in row if j < pad]
             assert any(i > j for i, j in oriented) and any(i < j for i, j in oriented)
+
+
+def test_cell_search_rows_give_the_brute_force_forces(seed_state):
+    """The half-stencil rows hold "ww" pairs in either orientation and in cell order: the
+    pressure model must not care. Forces, torques and pressures on the displaced seed
+    (float64, random velocities and spins) from the cell search's rows and from brute-force
+    rows agree to summation order: 1e-10 of the largest value (a float64 sum of a few
+    hundred terms reordered moves by ~1e-14)."""
+    scene, x, lists = seed_state
+    system = scene.system
+    if not system.cell_list:
+        pytest.skip("the cell search exists only with cell lists")
+    r = scene.state.particles.radius
+    brute = REBUILD(lists, jnp.asarray(x), r, dataclasses.replace(system, cell_list=False))
+    assert not bool(neighbors.overflowed(brute))
+    rng = np.random.default_rng(5)
+    v = jnp.asarray(rng.normal(0.0, 0.3, x.shape))
+    w = jnp.asarray(rng.normal(0.0, 30.0, (system.n_gravel, 3)))
+    force_fn = jax.jit(make_force_fn(system))
+    s = scene.state
+    got, want = (
+        force_fn(jnp.asarray(x), v, w, s.history, nb, s.particles, scene.params)
+        for nb in (lists, brute)
+    )
+    assert float(jnp.max(jnp.abs(want.pressure))) > 0.0  # water is compressed: ww acts
+    for key in ("force", "torque", "pressure", "wall_force"):
+        a, b = np.asarray(getattr(got, key)), np.asarray(getattr(want, key))
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * np.abs(b).max(), err_msg=key)
 
 
 def test_full_cell_is_an_overflow_and_a_wider_allocation_holds_it(seed_state):
