@@ -13,8 +13,9 @@ Reported per case: particle-steps per second (N x steps / wall time of the best 
 call), compile time (trace + lower + XLA compile), the first call's time, peak
 resident memory of the process (``getrusage`` maxrss), XLA's buffer sizes for the
 compiled rollout and, on GPUs, the device's peak bytes in use. ``--profile`` also times
-the pieces of a step (force evaluation, neighbour-list rebuild and no-rebuild check)
-and counts rebuilds. ``--lammps`` adds the side-by-side run of the same gravel-only
+the pieces of a step (force evaluation, neighbour-list rebuild, no-rebuild check, and
+the whole step made to rebuild, whose excess over the plain step is a rebuild's cost in a
+run) and counts rebuilds. ``--lammps`` adds the side-by-side run of the same gravel-only
 scene in LAMMPS (:mod:`jdem.bench.lammps`).
 
 Examples::
@@ -479,7 +480,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--profile",
         action="store_true",
-        help="also time force evaluation, list rebuild and check per step",
+        help="also time force evaluation, list rebuild, check and a step that rebuilds, per step",
     )
     p.add_argument("--profile-steps", type=int, default=50, help="steps per profiled piece")
     p.add_argument("--timeout", type=float, default=290.0, help="seconds per case")
