@@ -302,7 +302,7 @@ def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, sy
     first = cell[..., 0]
     held = jnp.where(inside, cell[..., 1], 0)
     k = jnp.arange(cell_capacity, dtype=jnp.int32)
-    listed = k[None, None, :] < held[..., None]  # (n_rows, 27, cap)
+    listed = k[None, None, :] < held[..., None]  # (n_rows, stencil cells, cap)
     slot = jnp.minimum(first[..., None] + k, n_p - 1)
     partner = jnp.where(listed, order[slot], n_p).reshape(xr.shape[0], -1)
     j = jnp.minimum(partner, n_p - 1)

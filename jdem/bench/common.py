@@ -138,6 +138,36 @@ def csv_list(kind):
     return parse
 
 
+def counted_steps(step, k: int, forced: bool = False):
+    """``run(state, params) -> (state, rebuilds)``: ``k`` scanned calls of ``step`` and how
+    many of them rebuilt the lists (a list's reference positions moved). ``forced``: every
+    list is marked stale before each step, so every step rebuilds."""
+    import jax
+    import jax.numpy as jnp
+
+    from jdem import neighbors
+
+    def run(state, params):
+        def body(carry, _):
+            s, count = carry
+            if forced:
+                s = s.replace(nbrs=neighbors.force_rebuild(s.nbrs))
+            new = step(s, params)
+            moved = [
+                jnp.any(
+                    new.nbrs[name].candidates.reference_position
+                    != s.nbrs[name].candidates.reference_position
+                )
+                for name in new.nbrs
+            ]
+            rebuilt = jnp.any(jnp.stack(moved)) if moved else jnp.asarray(False)
+            return (new, count + rebuilt.astype(jnp.int32)), None
+
+        return jax.lax.scan(body, (state, jnp.asarray(0, jnp.int32)), None, length=k)[0]
+
+    return run
+
+
 def best_of(fn, repeat: int) -> tuple[float, list[float]]:
     """Best wall time of ``repeat`` calls of ``fn()`` (which must block until done) [s]."""
     times = []

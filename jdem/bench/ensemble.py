@@ -22,7 +22,14 @@ import statistics
 import sys
 import time
 
-from jdem.bench.common import compiled_memory, loadavg, machine, maxrss_mb, worker
+from jdem.bench.common import (
+    compiled_memory,
+    counted_steps,
+    loadavg,
+    machine,
+    maxrss_mb,
+    worker,
+)
 
 PARAM_SCALES = (1.0, 0.8, 1.25, 0.9, 1.1, 0.85, 1.18, 0.95)
 """Multipliers of the water coefficients of the members in ``params`` mode (cycled)."""
@@ -58,32 +65,12 @@ def member_params(params, k: int):
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *sets)
 
 
-def _rebuild_counter(system, params, k_steps: int, axis_name=None):
-    """Jitted ``state -> rebuilds`` over ``k_steps`` steps (reference positions that moved)."""
-    import jax
-    import jax.numpy as jnp
-
+def _rebuild_counter(system, k_steps: int, axis_name=None):
+    """``(state, params) -> rebuilds`` over ``k_steps`` steps (reference positions that moved)."""
     from jdem.integrate import make_step
 
-    step = make_step(system, axis_name)
-
-    def run(state, params):
-        def body(carry, _):
-            s, count = carry
-            new = step(s, params)
-            moved = [
-                jnp.any(
-                    new.nbrs[n].candidates.reference_position
-                    != s.nbrs[n].candidates.reference_position
-                )
-                for n in new.nbrs
-            ]
-            rebuilt = jnp.any(jnp.stack(moved)) if moved else jnp.asarray(False)
-            return (new, count + rebuilt.astype(jnp.int32)), None
-
-        return jax.lax.scan(body, (state, jnp.asarray(0, jnp.int32)), None, length=k_steps)[0][1]
-
-    return run
+    counted = counted_steps(make_step(system, axis_name), k_steps)
+    return lambda state, params: counted(state, params)[1]
 
 
 def measure(case: dict) -> dict:
@@ -171,10 +158,10 @@ def measure(case: dict) -> dict:
     ]
     out["per_member_gain_paired"] = paired
     counter_steps = case.get("rebuild_steps") or steps
-    count_one = jax.jit(_rebuild_counter(system, first_params, counter_steps))
+    count_one = jax.jit(_rebuild_counter(system, counter_steps))
     count_ens = jax.jit(
         jax.vmap(
-            _rebuild_counter(system, None, counter_steps, ENSEMBLE_AXIS),
+            _rebuild_counter(system, counter_steps, ENSEMBLE_AXIS),
             in_axes=(0, 0 if batch_params else None),
             axis_name=ENSEMBLE_AXIS,
         )

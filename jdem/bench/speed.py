@@ -38,6 +38,7 @@ from pathlib import Path
 
 from jdem.bench.common import (
     compiled_memory,
+    counted_steps,
     csv_list,
     device_peak_mb,
     machine,
@@ -250,7 +251,6 @@ def profile_pieces(scene, state, params, k: int) -> dict:
     history remap and the branch).
     """
     import jax
-    import jax.numpy as jnp
 
     from jdem import neighbors, terms
     from jdem.forces import make_force_fn
@@ -286,27 +286,8 @@ def profile_pieces(scene, state, params, k: int) -> dict:
 
     def scanned_steps(forced):
         """k whole steps in one jit, and how many rebuilt; ``forced``: every one rebuilds."""
-
-        @jax.jit
-        def run(state):
-            def body(carry, _):
-                s, count = carry
-                if forced:
-                    s = s.replace(nbrs=neighbors.force_rebuild(s.nbrs))
-                new = step(s, params)
-                moved = [
-                    jnp.any(
-                        new.nbrs[name].candidates.reference_position
-                        != s.nbrs[name].candidates.reference_position
-                    )
-                    for name in new.nbrs
-                ]
-                rebuilt = jnp.any(jnp.stack(moved)) if moved else jnp.asarray(False)
-                return (new, count + rebuilt.astype(jnp.int32)), None
-
-            return jax.lax.scan(body, (state, jnp.asarray(0, jnp.int32)), None, length=k)[0]
-
-        return run
+        run = counted_steps(step, k, forced)
+        return jax.jit(lambda state: run(state, params))
 
     steps = scanned_steps(False)
 
