@@ -22,7 +22,15 @@ import jax.numpy as jnp
 
 from jdem import terms
 from jdem.contact import drag, gravel, water
-from jdem.geometry import cross, pillar_distance, pillar_grid, plane_distance, safe_norm
+from jdem.geometry import (
+    cross,
+    pillar_distance,
+    pillar_grid,
+    plane_arrays,
+    plane_distance,
+    safe_norm,
+)
+from jdem.neighbors import WALLS
 from jdem.pytree import pytree_dataclass
 from jdem.staging import stage
 from jdem.system import (
@@ -245,8 +253,43 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate=None, sums=Non
     return own.total("force", ng, dtype), torque, hist
 
 
+def _gravel_walls(x, v, w, p, history, nbrs, cp, params, system, sums):
+    """Gravel on planes, on the (particle, plane) entries of the "gw" list (those that can
+    touch before the next rebuild, :func:`jdem.neighbors.wall_search`).
+
+    Forces and torques on the particles go into ``sums``; the history stays dense,
+    (n_gravel, planes, 3), read and written at entry particle x planes + plane (no remap at a
+    rebuild; an entry that left the list is out of contact, so its history is zero). Returns
+    the particles' force on each plane (planes, 3) [N] and the new history.
+    """
+    ng, k_n = system.n_gravel, len(system.planes)
+    i, k, valid, i_sum, k_sum, _ = _flat(nbrs, WALLS, k_n)
+    points, normals = plane_arrays(system.planes, x.dtype)
+    n = normals[k]
+    r, m = p.radius[i], p.mass[i]
+    q = r - _dot(x[i] - points[k], n)
+    touching = valid & (q > 0)
+    v_rel = v[i]
+    omega_rel = None
+    if w is not None:
+        v_rel = v_rel - cross(r[..., None] * w[i], n)
+        omega_rel = w[i]
+    entry = jnp.where(valid, i * k_n + k, ng * k_n)
+    hist_in = tuple(_slot_gather(h, entry) for h in history)
+    geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m, r, r, None)
+    f, torque, _, hist = gravel_contact(geo, hist_in, cp, system, params.dt)
+    hist = tuple(
+        None if new is None else _slot_scatter(new, entry, old)
+        for new, old in zip(hist, history, strict=True)
+    )
+    sums.add("force", f, i_sum)
+    if torque is not None:
+        sums.add("torque", torque, i_sum)
+    return -jax.ops.segment_sum(f, k_sum, num_segments=k_n), hist
+
+
 def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
-    """Gravel against fixed walls or pillars: gap (ng, K) from the surface, n (ng, K, 3)."""
+    """Gravel against pillars: gap (ng, K) from the surface, n (ng, K, 3)."""
     ng = system.n_gravel
     r, m = p.radius[:ng, None], p.mass[:ng, None]
     q = r - gap
@@ -354,22 +397,20 @@ def make_force_fn(system: System):
         if system.has(GRAVEL_GRAVEL):
             _, _, hist = _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate, sums)
             _store_history(new_history, "gg", hist, system)
-        fixed = [
-            (t, None, *plane_distance(x[:ng], planes))
-            if t.partner == "plane"
-            else (t, *pillar_distance(x[:ng], grids[t.key]))
-            for t in fixed_gravel_terms
-        ]
-        for term, cand, gap, n in fixed:
+        for term in fixed_gravel_terms:
             key, cp = term.key, params.contact[term.name]
-            f, t, hist = _gravel_fixed(
-                gap, n, x, v, w, p, _history_of(history, key), cp, params, system
-            )
-            f_gravel = f_gravel + f.sum(1)
-            torque = add_torque(torque, None if t is None else t.sum(1))
-            if cand is None:
-                wall_force = wall_force - f.sum(0)
+            if term.partner == "plane":
+                wall_g, hist = _gravel_walls(
+                    x, v, w, p, _history_of(history, key), nbrs, cp, params, system, sums
+                )
+                wall_force = wall_force + wall_g
             else:
+                cand, gap, n = pillar_distance(x[:ng], grids[key])
+                f, t, hist = _gravel_fixed(
+                    gap, n, x, v, w, p, _history_of(history, key), cp, params, system
+                )
+                f_gravel = f_gravel + f.sum(1)
+                torque = add_torque(torque, None if t is None else t.sum(1))
                 pillar_force = pillar_force + _onto_pillars(f, cand, len(pillars))
             _store_history(new_history, key, hist, system)
 

@@ -248,6 +248,7 @@ class RunWriter:
             sub.attrs["cell_list_capacity"] = (
                 -1 if nb.cell_list_capacity is None else int(nb.cell_list_capacity)
             )
+            sub.attrs["cell_capacity"] = cl.cell_capacity
         if "restart" in self.file:
             del self.file["restart"]
         self.file.move("restart_new", "restart")
@@ -485,12 +486,12 @@ def read_restart(path, scene) -> tuple[State, int]:
 
         nbrs = {}
         for name, cl in state.nbrs.items():
-            sub = g[f"nbrs/{name}"]
-            if "pairs" not in sub:
+            if f"nbrs/{name}" not in g or "pairs" not in g[f"nbrs/{name}"]:
                 raise RunFileError(
-                    f"run file {str(path)!r}: its restart point predates the pair rows; "
-                    f"it cannot be resumed: start a new run"
+                    f"run file {str(path)!r}: its restart point predates the {name!r} pair "
+                    f"rows; it cannot be resumed: start a new run"
                 )
+            sub = g[f"nbrs/{name}"]
             idx = jnp.asarray(sub["idx"][()], jnp.int32)
             cap = int(sub.attrs["cell_list_capacity"])
             candidates = dataclasses.replace(
@@ -502,7 +503,10 @@ def read_restart(path, scene) -> tuple[State, int]:
             )
             pairs = jnp.asarray(sub["pairs"][()], jnp.int32)
             flat = jnp.asarray(sub["flat_pairs"][()], jnp.int32)
-            nbrs[name] = neighbors.ContactList(candidates, pairs, jnp.asarray(False), flat)
+            cell_capacity = int(sub.attrs.get("cell_capacity", cl.cell_capacity))
+            nbrs[name] = neighbors.ContactList(
+                candidates, pairs, jnp.asarray(False), flat, cell_capacity
+            )
         state = state.replace(
             position=arr("position"),
             velocity=arr("velocity"),

@@ -2,18 +2,21 @@
 
 One list per species pair keeps rows narrow (DESIGN.md; issue 4): "gg" (gravel rows,
 gravel partners), "ww" (water rows, water partners) and "wg" (water rows, gravel
-partners). Each is a :class:`ContactList`:
+partners); and "gw" (gravel rows, the scene's planes as partners, :func:`wall_search`), so
+that the gravel-wall law runs on the (particle, plane) entries that can touch, not on every
+particle x every plane. Each is a :class:`ContactList`:
 
 - ``candidates``: a jax-md Dense neighbour list with cutoff = the pair's largest contact
   range (``system.cutoff``) + ``system.skin``: allocated on the host, then only the Verlet
   reference (rebuild when a particle moved more than skin/2); the rows are rebuilt by jdem's
   own searches, brute force on small scenes and a cell search on large ones
-  (:func:`rebuild`);
+  (:func:`rebuild`); "gw" has every plane as a candidate of every gravel particle
+  (:func:`wall_candidates`) and the same Verlet reference;
 - ``idx``: at each rebuild of the candidates, the pairs that can come into contact before
   the next rebuild are kept, d < r_i + r_j + skin (LAMMPS's size-aware lists), each pair
   once (partner j > i in "gg" and "ww", except that the cell search puts a "ww" pair in
   either row, by its cells, :func:`cell_search_pairs`; "wg" holds each water-gravel pair
-  once anyway),
+  once anyway; "gw" lists the planes with gap < r + skin, in plane order),
   compacted into rows of a fixed width (the contact history lives in these slots);
 - ``pairs``: the same pairs as one flat list (row, partner, slot), in row order, padded to a
   fixed length. Forces are evaluated on this list, so the work per step follows the number of
@@ -35,10 +38,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jdem.geometry import plane_distance
 from jdem.jaxmd import partition, space
 from jdem.pytree import pytree_dataclass, static_field
 from jdem.staging import stage
-from jdem.system import System
+from jdem.system import GRAVEL_WALL, System
 
 
 @pytree_dataclass
@@ -77,10 +81,14 @@ def _shift(position, system: System):
     return position + jnp.asarray(_pad(system) - np.asarray(system.domain_lo), position.dtype)
 
 
+WALLS = "gw"
+"""The gravel-plane list: gravel rows, plane partners (the GRAVEL_WALL term's key)."""
+
+
 def species_positions(name: str, position, system: System):
     """Positions a candidate list is built on: gravel, water or all (shifted into the box)."""
     x = _shift(position, system)
-    if name == "gg":
+    if name in ("gg", WALLS):
         return x[: system.n_gravel]
     if name == "ww":
         return x[system.n_gravel :]
@@ -89,7 +97,8 @@ def species_positions(name: str, position, system: System):
 
 def pad_value(name: str, system: System) -> int:
     """Index that marks an empty slot in the pair rows of list ``name``."""
-    return {"gg": system.n_gravel, "ww": system.n_water, "wg": system.n_gravel}[name]
+    pads = {"gg": system.n_gravel, "ww": system.n_water, "wg": system.n_gravel}
+    return len(system.planes) if name == WALLS else pads[name]
 
 
 def _rows_and_partners(name: str, system: System):
@@ -323,6 +332,36 @@ def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, sy
     return idx.astype(jnp.int32), over
 
 
+def wall_search(position, radius, width: int, system: System):
+    """Rows (n_gravel, width) of the planes each gravel particle can touch before the next
+    rebuild, gap < r + skin (a particle moves less than skin / 2 between rebuilds and a plane
+    not at all), in plane order; and an overflow flag (a row with more than ``width``)."""
+    ng = system.n_gravel
+    gap, _ = plane_distance(position[:ng], system.planes)
+    near = gap < radius[:ng, None] + system.skin
+    column, count = select_columns(pack_rows(near), width, len(system.planes))
+    return column, jnp.any(count > width)
+
+
+def wall_candidates(position, system: System):
+    """The "gw" candidate list: every plane for every gravel particle, referenced at
+    ``position`` (a jax-md Dense NeighborList built directly: it is never updated, only
+    read for its Verlet reference)."""
+    k = len(system.planes)
+    idx = jnp.broadcast_to(jnp.arange(k, dtype=jnp.int32), (system.n_gravel, k))
+    return partition.NeighborList(
+        idx=idx,
+        reference_position=species_positions(WALLS, position, system),
+        error=partition.PartitionError(jnp.zeros((), jnp.uint8)),
+        cell_list_capacity=None,
+        max_occupancy=k,
+        format=partition.Dense,
+        cell_size=None,
+        cell_list_fn=None,
+        update_fn=None,
+    )
+
+
 def flat_pairs(idx, capacity: int, pad: int):
     """The pairs of rows ``idx`` (n_rows, C) as one list (3, capacity), and an overflow flag.
 
@@ -352,6 +391,15 @@ def _flat_capacity(count: int, n_rows: int, width: int, system: System) -> int:
     floor = n_rows * max(1, system.min_capacity // 4)
     want = max(math.ceil(system.capacity_multiplier * count), floor)
     return max(1, min(want, n_rows * width))
+
+
+def _wall_capacity(count: int, system: System) -> int:
+    """Length of the "gw" flat list: capacity_multiplier x ``count`` entries, at least
+    capacity_multiplier x n_gravel (a scene that starts off the walls lands on the bed: the
+    seed goes from 14 entries to 113 of its 120 particles), at most every entry."""
+    ng, k = system.n_gravel, len(system.planes)
+    want = math.ceil(system.capacity_multiplier * max(count, ng))
+    return max(1, min(want, ng * k))
 
 
 def rows(lists, name: str):
@@ -400,6 +448,7 @@ def _fullest_row(name, cand_idx, position, radius, system: System):
 # each compile on their own (seconds per scene load on this CPU).
 _derive_pairs = jax.jit(derive_pairs, static_argnums=(0, 4, 5))
 _flat_pairs = jax.jit(flat_pairs, static_argnums=(1, 2))
+_wall_search = jax.jit(wall_search, static_argnums=(2, 3))
 
 
 def _pair_width(occupancy: int, system: System) -> int:
@@ -419,7 +468,8 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
     the gravel) must still hold the contacts that come later.
     The flat pair list gets capacity_multiplier x the pairs (see :func:`_flat_capacity`).
     ``min_widths`` {name: (candidate slots, pair slots[, flat pairs[, cell capacity]])} raises
-    them (see :func:`grown`).
+    them (see :func:`grown`). "gw" rows are one slot per plane; its flat list gets
+    capacity_multiplier x the entries, at least one per gravel particle (:func:`_wall_capacity`).
     """
     out = {}
     for name in system.lists:
@@ -441,6 +491,13 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
         pairs, _ = _flat_pairs(idx, min(flat, idx.size), pad)
         cap = max(_cell_capacity(name, position, system), want_l) if system.cell_list else 0
         out[name] = ContactList(nb, idx, jnp.asarray(False), pairs, cap)
+    if system.has(GRAVEL_WALL):
+        want_f = (tuple((min_widths or {}).get(WALLS, ())) + (0, 0, 0))[2]
+        k = len(system.planes)
+        idx, _ = _wall_search(position, radius, k, system)
+        count = int(np.sum(np.asarray(idx) < k))
+        pairs, _ = _flat_pairs(idx, min(max(_wall_capacity(count, system), want_f), idx.size), k)
+        out[WALLS] = ContactList(wall_candidates(position, system), idx, jnp.asarray(False), pairs)
     return out
 
 
@@ -477,14 +534,23 @@ def _cell_list_fns(system: System, name: str):
     )
 
 
+def _reference_lists(lists: dict) -> list:
+    """Lists whose Verlet references hold every particle once: "wg" (all particles), else
+    one gravel list ("gg", else "gw") and "ww"."""
+    if "wg" in lists:
+        return ["wg"]
+    return [n for n in ("gg", WALLS) if n in lists][:1] + [n for n in ("ww",) if n in lists]
+
+
 def stale(lists: dict, position, system: System):
     """True when a particle moved more than skin/2 since the last rebuild (Verlet check).
 
     Every list is rebuilt at once, from the same positions (:func:`rebuild`), so one test
-    per particle suffices: the "wg" reference holds every particle, else the lists' own.
+    per particle suffices (:func:`_reference_lists`).
     """
     flags = []
-    for name, cl in ({"wg": lists["wg"]} if "wg" in lists else lists).items():
+    for name in _reference_lists(lists):
+        cl = lists[name]
         dx = species_positions(name, position, system) - cl.candidates.reference_position
         flags.append(jnp.max(jnp.sum(dx * dx, -1), initial=0.0) > (0.5 * system.skin) ** 2)
     return jnp.any(jnp.stack(flags)) if flags else jnp.asarray(False)
@@ -498,14 +564,17 @@ def rebuild(lists: dict, position, radius, system: System) -> dict:
     cells of jax-md's size and capacity). The jax-md list keeps only its role as the Verlet
     reference (``reference_position``) and holds the allocation's candidate rows and cell
     capacity; jax-md's own update (a cell list over all particles for every species pair,
-    or an N x N scatter) costs several times more than the searches.
+    or an N x N scatter) costs several times more than the searches. "gw" comes from
+    :func:`wall_search`.
     """
     out = {}
     for name, cl in force_rebuild(lists).items():
         x = species_positions(name, position, system)
         width = cl.idx.shape[1]
         cand = dataclasses.replace(cl.candidates, reference_position=x)
-        if system.cell_list:
+        if name == WALLS:
+            idx, over = wall_search(position, radius, width, system)
+        elif system.cell_list:
             cap = cl.cell_capacity
             idx, over = cell_search_pairs(name, position, radius, width, cap, system)
         else:

@@ -42,10 +42,10 @@ class State:
       force: (N, 3) total force of the last evaluation, gravity included [N].
       omega, torque: (n_gravel, 3) [rad/s], [N m], or None without rotation.
       history: dict of tangential displacements [m]: "gg" (n_gravel, C, 3) per pair slot,
-        "gw" (n_gravel, planes, 3), "gp" (n_gravel, M, 3) per candidate-pillar slot
-        (:class:`jdem.geometry.PillarGrid`); "_roll" keys hold rolling angles [rad];
-        empty without friction.
-      nbrs: dict of :class:`jdem.neighbors.ContactList` ("gg", "ww", "wg").
+        "gw" (n_gravel, planes, 3) per (particle, plane), "gp" (n_gravel, M, 3) per
+        candidate-pillar slot (:class:`jdem.geometry.PillarGrid`); "_roll" keys hold
+        rolling angles [rad]; empty without friction.
+      nbrs: dict of :class:`jdem.neighbors.ContactList` ("gg", "ww", "wg", "gw").
       wall_force: (planes, 3) force of the particles on each plane [N].
       pillar_force: (pillars, 3) force of the particles on each pillar [N].
       pressure: (n_water,) water-particle internal pressure [Pa].

@@ -66,7 +66,8 @@ class Term:
     partner: "particle" (a neighbour list), "plane", "pillar", or None (a modifier of the
       gravel contact law: tangential history, rotation, rolling resistance).
     key: the neighbour list ("gg", "ww", "wg"), pillar candidate grid ("gp", "wp", "wd") or
-      wall contact set ("gw") it reads; also the key of its history slots.
+      gravel-plane list ("gw", :func:`jdem.neighbors.wall_search`) it reads; also the key of
+      its history slots.
     law: "gravel-contact" (MODEL.md §2, contact history, stability.gravel_limits),
       "water-pressure" (§3-4, one two-pass stage: a particle's pressure sums its volume loss
       over all of them), "drag" (§5), or "modifier".

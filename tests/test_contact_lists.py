@@ -16,11 +16,12 @@ import numpy as np
 import pytest
 
 import jdem
-from jdem import checked, neighbors
+from jdem import checked, neighbors, terms
 from jdem.bench.scaled import scaled_scene
-from jdem.forces import make_force_fn
-from jdem.geometry import pillar_distance, pillar_grid
+from jdem.forces import ROLL_SUFFIX, _gravel_fixed, _history_of, make_force_fn
+from jdem.geometry import pillar_distance, pillar_grid, plane_distance
 from jdem.integrate import compiled_rollout
+from jdem.system import GRAVEL_WALL
 
 
 def _brute_pairs(x, r, rows, partners, skin, half):
@@ -81,6 +82,27 @@ def test_pair_rows_hold_every_pair_within_reach_once(seed_state):
             assert any(i > j for i, j in oriented) and any(i < j for i, j in oriented)
 
 
+def test_wall_rows_hold_every_plane_within_reach_once(seed_state):
+    """Each gravel particle's "gw" row lists, in plane order, each plane with gap < r + skin."""
+    scene, x, lists = seed_state
+    system = scene.system
+    ng, k = system.n_gravel, len(system.planes)
+    r = np.asarray(scene.state.particles.radius)[:ng]
+    normal = np.asarray([p.normal for p in system.planes])
+    point = np.asarray([p.point for p in system.planes])
+    gap = np.einsum("ikc,kc->ik", x[:ng, None] - point[None], normal)
+    want = [np.flatnonzero(g < ri + system.skin) for g, ri in zip(gap, r, strict=True)]
+    idx = np.asarray(lists["gw"].idx)
+    assert idx.shape == (ng, k)
+    got = [row[row < k] for row in idx]
+    assert all(np.array_equal(a, b) for a, b in zip(got, want, strict=True))
+    assert np.all((idx < k)[:, :-1] >= (idx < k)[:, 1:]), "gw: rows not compacted"
+    i, j, _ = np.asarray(lists["gw"].pairs)
+    listed = sorted(zip(i[j < k].tolist(), j[j < k].tolist(), strict=True))
+    assert listed == sorted((a, int(b)) for a, row in enumerate(want) for b in row)
+    assert sum(map(len, want)) > 10  # the displaced gravel block near the bed and walls
+
+
 def test_cell_search_rows_give_the_brute_force_forces(seed_state):
     """The half-stencil rows hold "ww" pairs in either orientation and in cell order: the
     pressure model must not care. Forces, torques and pressures on the displaced seed
@@ -109,18 +131,77 @@ def test_cell_search_rows_give_the_brute_force_forces(seed_state):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * np.abs(b).max(), err_msg=key)
 
 
+def test_listed_wall_law_equals_the_dense_law(seed_state):
+    """The gravel-wall law on the "gw" entries against the same law on every (particle,
+    plane) entry (the dense law the pillars use, on every plane): forces, torques, the force
+    on each plane and the new history on the displaced seed, float64, with random
+    velocities, spins and tangential history. Equal to summation order: 1e-12 of the
+    largest value (the listed law sums a particle's planes in another order)."""
+    scene, x, lists = seed_state
+    system = scene.system
+    if system.cell_list:
+        pytest.skip("the wall rows do not depend on the cell search")
+    ng, k = system.n_gravel, len(system.planes)
+    s, params = scene.state, scene.params
+    walls = dataclasses.replace(
+        system, terms=frozenset({GRAVEL_WALL}) | (terms.MODIFIERS & system.terms)
+    )
+    rng = np.random.default_rng(6)
+    x = jnp.asarray(x)
+    v = jnp.asarray(rng.normal(0.0, 0.3, x.shape))
+    w = jnp.asarray(rng.normal(0.0, 30.0, (ng, 3)))
+    history = {key: jnp.asarray(rng.normal(0.0, 1e-5, (ng, k, 3))) for key in s.history}
+    history = {key: h for key, h in history.items() if key.startswith("gw")}
+    assert history  # the seed's gravel has friction: the wall contacts carry history
+    got = jax.jit(make_force_fn(walls))(x, v, w, history, lists, s.particles, params)
+    gap, n = plane_distance(x[:ng], system.planes)
+    touching = int(np.sum(np.asarray(gap) < np.asarray(s.particles.radius[:ng, None])))
+    assert touching > 5
+    f, t, hist = _gravel_fixed(
+        gap, n, x, v, w, s.particles, _history_of(history, "gw"),
+        params.contact[GRAVEL_WALL], params, walls,
+    )  # fmt: skip
+    want = {"force": f.sum(1), "torque": t.sum(1), "wall_force": -f.sum(0)}
+    keys = ("gw", "gw" + ROLL_SUFFIX)
+    want.update({key: h for key, h in zip(keys, hist, strict=True) if h is not None})
+    gotten = {"force": got.force[:ng], "torque": got.torque, "wall_force": got.wall_force}
+    gotten.update(got.history)
+    assert set(gotten) == set(want)
+    for key, b in want.items():
+        a, b = np.asarray(gotten[key]), np.asarray(b)
+        assert np.abs(b).max() > 0, key
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max(), err_msg=key)
+
+
+def test_full_wall_list_is_an_overflow_and_a_wider_allocation_holds_it(seed_state):
+    """A "gw" flat list with room for one entry overflows at the rebuild (the displaced seed
+    has more than 10); the runner's wider allocation holds them all again."""
+    scene, x, lists = seed_state
+    if scene.system.cell_list:
+        pytest.skip("the wall rows do not depend on the cell search")
+    narrow = dict(lists, gw=dataclasses.replace(lists["gw"], pairs=lists["gw"].pairs[:, :1]))
+    r = scene.state.particles.radius
+    assert bool(neighbors.overflowed(REBUILD(narrow, jnp.asarray(x), r, scene.system)))
+    fns = neighbors.neighbor_fns(scene.system)
+    wide = neighbors.allocate(fns, x, r, scene.system, neighbors.grown(narrow))
+    again = REBUILD(wide, jnp.asarray(x), r, scene.system)
+    assert not bool(neighbors.overflowed(again))
+    np.testing.assert_array_equal(np.asarray(again["gw"].idx), np.asarray(lists["gw"].idx))
+
+
 def test_full_cell_is_an_overflow_and_a_wider_allocation_holds_it(seed_state):
     scene, x, lists = seed_state
     if not scene.system.cell_list:
         pytest.skip("cell capacity exists only with cell lists")
-    assert all(cl.cell_capacity >= 2 for cl in lists.values())
+    particle_lists = scene.system.lists
+    assert all(lists[name].cell_capacity >= 2 for name in particle_lists)
     narrow = {k: dataclasses.replace(cl, cell_capacity=1) for k, cl in lists.items()}
     r = scene.state.particles.radius
     assert bool(neighbors.overflowed(REBUILD(narrow, jnp.asarray(x), r, scene.system)))
     # the runner's widen-and-replay: allocate wider from the overflowed lists, rebuild again
     fns = neighbors.neighbor_fns(scene.system)
     wide = neighbors.allocate(fns, x, r, scene.system, neighbors.grown(narrow))
-    assert all(cl.cell_capacity >= 2 for cl in wide.values())
+    assert all(wide[name].cell_capacity >= 2 for name in particle_lists)
     again = REBUILD(wide, jnp.asarray(x), r, scene.system)
     assert not bool(neighbors.overflowed(again))
 
