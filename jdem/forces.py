@@ -258,12 +258,12 @@ def _gravel_walls(x, v, w, p, history, nbrs, cp, params, system, sums):
     touch before the next rebuild, :func:`jdem.neighbors.wall_search`).
 
     Forces and torques on the particles go into ``sums``; the history stays dense,
-    (n_gravel, planes, 3), read and written at entry particle x planes + plane (no remap at a
+    (n_gravel, planes, 3), read and written at slot particle x planes + plane (no remap at a
     rebuild; an entry that left the list is out of contact, so its history is zero). Returns
     the particles' force on each plane (planes, 3) [N] and the new history.
     """
-    ng, k_n = system.n_gravel, len(system.planes)
-    i, k, valid, i_sum, k_sum, _ = _flat(nbrs, WALLS, k_n)
+    k_n = len(system.planes)
+    i, k, valid, i_sum, k_sum, slot = _flat(nbrs, WALLS, k_n)
     points, normals = plane_arrays(system.planes, x.dtype)
     n = normals[k]
     r, m = p.radius[i], p.mass[i]
@@ -274,12 +274,11 @@ def _gravel_walls(x, v, w, p, history, nbrs, cp, params, system, sums):
     if w is not None:
         v_rel = v_rel - cross(r[..., None] * w[i], n)
         omega_rel = w[i]
-    entry = jnp.where(valid, i * k_n + k, ng * k_n)
-    hist_in = tuple(_slot_gather(h, entry) for h in history)
+    hist_in = tuple(_slot_gather(h, slot) for h in history)
     geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m, r, r, None)
     f, torque, _, hist = gravel_contact(geo, hist_in, cp, system, params.dt)
     hist = tuple(
-        None if new is None else _slot_scatter(new, entry, old)
+        None if new is None else _slot_scatter(new, slot, old)
         for new, old in zip(hist, history, strict=True)
     )
     sums.add("force", f, i_sum)

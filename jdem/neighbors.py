@@ -16,8 +16,9 @@ particle x every plane. Each is a :class:`ContactList`:
   the next rebuild are kept, d < r_i + r_j + skin (LAMMPS's size-aware lists), each pair
   once (partner j > i in "gg" and "ww", except that the cell search puts a "ww" pair in
   either row, by its cells, :func:`cell_search_pairs`; "wg" holds each water-gravel pair
-  once anyway; "gw" lists the planes with gap < r + skin, in plane order),
-  compacted into rows of a fixed width (the contact history lives in these slots);
+  once anyway), compacted into rows of a fixed width (the contact history lives in these
+  slots); "gw" rows have one column per plane, holding the plane where gap < r + skin
+  (:func:`wall_search`);
 - ``pairs``: the same pairs as one flat list (row, partner, slot), in row order, padded to a
   fixed length. Forces are evaluated on this list, so the work per step follows the number of
   pairs, not rows x the fullest row; each pair's force goes to its row particle and, negated,
@@ -332,15 +333,47 @@ def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, sy
     return idx.astype(jnp.int32), over
 
 
-def wall_search(position, radius, width: int, system: System):
-    """Rows (n_gravel, width) of the planes each gravel particle can touch before the next
-    rebuild, gap < r + skin (a particle moves less than skin / 2 between rebuilds and a plane
-    not at all), in plane order; and an overflow flag (a row with more than ``width``)."""
-    ng = system.n_gravel
+def wall_search(position, radius, system: System):
+    """The "gw" rows (n_gravel, planes): plane k in column k where a gravel particle can
+    touch it before the next rebuild, gap < r + skin (a particle moves less than skin / 2
+    between rebuilds, a plane not at all), else the pad value (the number of planes)."""
+    ng, k = system.n_gravel, len(system.planes)
     gap, _ = plane_distance(position[:ng], system.planes)
     near = gap < radius[:ng, None] + system.skin
-    column, count = select_columns(pack_rows(near), width, len(system.planes))
-    return column, jnp.any(count > width)
+    return jnp.where(near, jnp.arange(k, dtype=jnp.int32), k)
+
+
+def wall_pairs(idx, capacity: int, gate=None):
+    """The listed entries of "gw" rows ``idx`` (n_gravel, planes) as one list (3, capacity),
+    and an overflow flag.
+
+    Entries are (row, plane, slot = row x planes + plane) in row order; the slot indexes the
+    dense wall history (n_gravel, planes, 3). Unused entries hold (n_rows, planes, n_rows x
+    planes). Each entry's place is its row's start (a running sum over the rows, staged with
+    ``gate``: fused into the scatter it is recomputed per entry) plus its rank in the row (an
+    unrolled sum over the few planes), then one scatter. Against :func:`flat_pairs` on rows
+    compacted first it compiles in 0.8 against 1.3 s (docs/PERFORMANCE.md T14).
+    """
+    n_rows, k = idx.shape
+    listed = idx < k
+    within, count = _exclusive_prefix(listed.astype(jnp.int32))
+    (start,) = stage(gate, jnp.cumsum(count) - count)
+    target = jnp.where(listed, start[:, None] + within, capacity).reshape(-1)
+    every = jnp.arange(n_rows * k, dtype=jnp.int32)
+    slot = jnp.full((capacity,), n_rows * k, jnp.int32).at[target].set(every, mode="drop")
+    (slot,) = stage(gate, slot)
+    used = slot < n_rows * k
+    pairs = jnp.stack([jnp.where(used, slot // k, n_rows), jnp.where(used, slot % k, k), slot])
+    return pairs, jnp.sum(count) > capacity
+
+
+def flat_list(name: str, idx, capacity: int, system: System, gate=None):
+    """The flat list (3, capacity) of list ``name``'s rows and an overflow flag
+    (:func:`wall_pairs` for "gw", staged with ``gate``; :func:`flat_pairs` for the particle
+    lists)."""
+    if name == WALLS:
+        return wall_pairs(idx, capacity, gate)
+    return flat_pairs(idx, capacity, pad_value(name, system))
 
 
 def wall_candidates(position, system: System):
@@ -447,8 +480,8 @@ def _fullest_row(name, cand_idx, position, radius, system: System):
 # The host-side allocation as compiled programs: run op by op, its few dozen operations would
 # each compile on their own (seconds per scene load on this CPU).
 _derive_pairs = jax.jit(derive_pairs, static_argnums=(0, 4, 5))
-_flat_pairs = jax.jit(flat_pairs, static_argnums=(1, 2))
-_wall_search = jax.jit(wall_search, static_argnums=(2, 3))
+_flat_list = jax.jit(flat_list, static_argnums=(0, 2, 3))
+_wall_search = jax.jit(wall_search, static_argnums=2)
 
 
 def _pair_width(occupancy: int, system: System) -> int:
@@ -488,15 +521,15 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
         pad = pad_value(name, system)
         count = int(np.sum(np.asarray(idx) < pad))
         flat = max(_flat_capacity(count, idx.shape[0], width, system), want_f)
-        pairs, _ = _flat_pairs(idx, min(flat, idx.size), pad)
+        pairs, _ = _flat_list(name, idx, min(flat, idx.size), system)
         cap = max(_cell_capacity(name, position, system), want_l) if system.cell_list else 0
         out[name] = ContactList(nb, idx, jnp.asarray(False), pairs, cap)
     if system.has(GRAVEL_WALL):
         want_f = (tuple((min_widths or {}).get(WALLS, ())) + (0, 0, 0))[2]
-        k = len(system.planes)
-        idx, _ = _wall_search(position, radius, k, system)
-        count = int(np.sum(np.asarray(idx) < k))
-        pairs, _ = _flat_pairs(idx, min(max(_wall_capacity(count, system), want_f), idx.size), k)
+        idx = _wall_search(position, radius, system)
+        count = int(np.sum(np.asarray(idx) < len(system.planes)))
+        flat = min(max(_wall_capacity(count, system), want_f), idx.size)
+        pairs, _ = _flat_list(WALLS, idx, flat, system)
         out[WALLS] = ContactList(wall_candidates(position, system), idx, jnp.asarray(False), pairs)
     return out
 
@@ -573,13 +606,14 @@ def rebuild(lists: dict, position, radius, system: System) -> dict:
         width = cl.idx.shape[1]
         cand = dataclasses.replace(cl.candidates, reference_position=x)
         if name == WALLS:
-            idx, over = wall_search(position, radius, width, system)
+            idx, over = wall_search(position, radius, system), False
         elif system.cell_list:
             cap = cl.cell_capacity
             idx, over = cell_search_pairs(name, position, radius, width, cap, system)
         else:
             idx, over = search_pairs(name, position, radius, width, system)
-        pairs, too_many = flat_pairs(idx, cl.pairs.shape[1], pad_value(name, system))
+        gate = position[0, 0] == position[0, 0]
+        pairs, too_many = flat_list(name, idx, cl.pairs.shape[1], system, gate)
         out[name] = ContactList(cand, idx, cl.overflow | over | too_many, pairs, cl.cell_capacity)
     return out
 
@@ -676,7 +710,7 @@ def widen(lists_old: dict, lists_wide: dict, history: dict, system: System):
         pad = pad_value(name, system)
         idx = _pad_columns(old.idx, p_width, pad)
         flat = min(max(wide.pairs.shape[1], old.pairs.shape[1]), idx.shape[0] * p_width)
-        pairs, _ = _flat_pairs(idx, flat, pad)
+        pairs, _ = _flat_list(name, idx, flat, system)
         cap = max(wide.cell_capacity, old.cell_capacity)
         out[name] = ContactList(cand, idx, jnp.asarray(False), pairs, cap)
         if name == "gg":

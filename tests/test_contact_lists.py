@@ -83,24 +83,23 @@ def test_pair_rows_hold_every_pair_within_reach_once(seed_state):
 
 
 def test_wall_rows_hold_every_plane_within_reach_once(seed_state):
-    """Each gravel particle's "gw" row lists, in plane order, each plane with gap < r + skin."""
+    """The "gw" rows: plane k in column k exactly where gap < r + skin; the flat list holds
+    those (particle, plane) entries once each, in row order, slot particle x planes + plane."""
     scene, x, lists = seed_state
     system = scene.system
     ng, k = system.n_gravel, len(system.planes)
     r = np.asarray(scene.state.particles.radius)[:ng]
     normal = np.asarray([p.normal for p in system.planes])
     point = np.asarray([p.point for p in system.planes])
-    gap = np.einsum("ikc,kc->ik", x[:ng, None] - point[None], normal)
-    want = [np.flatnonzero(g < ri + system.skin) for g, ri in zip(gap, r, strict=True)]
-    idx = np.asarray(lists["gw"].idx)
-    assert idx.shape == (ng, k)
-    got = [row[row < k] for row in idx]
-    assert all(np.array_equal(a, b) for a, b in zip(got, want, strict=True))
-    assert np.all((idx < k)[:, :-1] >= (idx < k)[:, 1:]), "gw: rows not compacted"
-    i, j, _ = np.asarray(lists["gw"].pairs)
-    listed = sorted(zip(i[j < k].tolist(), j[j < k].tolist(), strict=True))
-    assert listed == sorted((a, int(b)) for a, row in enumerate(want) for b in row)
-    assert sum(map(len, want)) > 10  # the displaced gravel block near the bed and walls
+    near = np.einsum("ikc,kc->ik", x[:ng, None] - point[None], normal) < r[:, None] + system.skin
+    np.testing.assert_array_equal(np.asarray(lists["gw"].idx), np.where(near, np.arange(k), k))
+    i, j, slot = np.asarray(lists["gw"].pairs)
+    used = j < k
+    assert np.all(used[:-1] >= used[1:]), "gw: padding before an entry"
+    listed = list(zip(i[used].tolist(), j[used].tolist(), strict=True))
+    assert listed == [(int(a), int(b)) for a, b in zip(*np.nonzero(near), strict=True)]
+    np.testing.assert_array_equal(slot[used], i[used] * k + j[used])
+    assert near.sum() > 10  # the displaced gravel block near the bed and walls
 
 
 def test_cell_search_rows_give_the_brute_force_forces(seed_state):

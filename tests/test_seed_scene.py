@@ -32,7 +32,8 @@ from jdem.runner import run
 from jdem.system import GRAVEL, WATER
 
 OVERRIDES = {"duration": 0.5, "output_interval": 0.025, "dt_safety": 0.25}
-EXTRA_CAPACITY = {"gg": 12, "ww": 12, "wg": 24}  # wg starts empty: water far from gravel
+EXTRA_CAPACITY = {"gg": 12, "ww": 12, "wg": 24, "gw": 0}  # wg starts empty: water far from
+# gravel; gw rows hold every plane already
 
 
 def _roomy(scene):
