@@ -6,15 +6,23 @@
 
 "tree" is then the listed law, "variant" the dense one. The dense forces go through the
 step's one segment sum (one row per particle) where the old code added them directly; the
-"gw" list is still rebuilt, unused, in the variant.
+variant's rebuild passes the "gw" list through unchanged (it is not used), so the variant
+pays neither the list's rebuild nor its law.
 """
 
 import jax.numpy as jnp
 
-from jdem import forces
+from jdem import forces, integrate, neighbors
 from jdem.geometry import plane_distance
 
 LISTED = forces._gravel_walls
+REBUILD = neighbors.rebuild
+
+
+def _rebuild_without_walls(lists, position, radius, system):
+    rest = {name: cl for name, cl in lists.items() if name != neighbors.WALLS}
+    out = REBUILD(rest, position, radius, system)
+    return {name: out.get(name, cl) for name, cl in lists.items()}
 
 
 def _dense(x, v, w, p, history, nbrs, cp, params, system, sums):
@@ -30,3 +38,4 @@ def _dense(x, v, w, p, history, nbrs, cp, params, system, sums):
 
 def use(on):
     forces._gravel_walls = _dense if on else LISTED
+    integrate.neighbors.rebuild = _rebuild_without_walls if on else REBUILD
