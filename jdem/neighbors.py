@@ -502,7 +502,7 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
     The flat pair list gets capacity_multiplier x the pairs (see :func:`_flat_capacity`).
     ``min_widths`` {name: (candidate slots, pair slots[, flat pairs[, cell capacity]])} raises
     them (see :func:`grown`). "gw" rows are one slot per plane; its flat list gets
-    capacity_multiplier x the entries, at least one per gravel particle (:func:`_wall_capacity`).
+    capacity_multiplier x the entries, or x n_gravel if more (:func:`_wall_capacity`).
     """
     out = {}
     for name in system.lists:
