@@ -264,3 +264,34 @@ def test_pure_rollout_records_a_list_overflow_in_health(pile):
     final, _ = jdem.compiled_rollout(scene.system, 15)(scene.state, scene.params)
     assert bool(jdem.neighbors.overflowed(final.nbrs))
     assert int(final.health[2]) == OVERFLOW and int(final.health[1]) == -1
+
+
+def test_a_restart_point_keeps_every_list_allocation(tmp_path, pile):
+    """The restart datasets give back each list as it was: rows, flat list, reference and
+    every capacity, the cell search's cell capacity (large scenes; it was once lost, and the
+    first rebuild after a resume overflowed) and the "gw" wall list included."""
+    scene = jdem.load_scene(pile, {"neighbor.cell_list": "on"})
+    system = scene.system
+    assert "gw" in scene.state.nbrs and system.cell_list
+    nbrs = {  # capacities unlike a fresh allocation's, as after a replay
+        name: dataclasses.replace(cl, cell_capacity=cl.cell_capacity + 3)
+        if name in system.lists
+        else cl
+        for name, cl in scene.state.nbrs.items()
+    }
+    state = scene.state.replace(nbrs=nbrs)
+    path = str(tmp_path / "restart.h5")
+    writer = io.RunWriter(path, scene)
+    writer.write_restart(state)
+    writer.close()
+    back, _ = io.read_restart(path, scene)
+    assert jdem.neighbors.sizes(back.nbrs) == jdem.neighbors.sizes(state.nbrs)
+    for name, cl in state.nbrs.items():
+        got = back.nbrs[name]
+        np.testing.assert_array_equal(np.asarray(got.idx), np.asarray(cl.idx), err_msg=name)
+        np.testing.assert_array_equal(np.asarray(got.pairs), np.asarray(cl.pairs), err_msg=name)
+        np.testing.assert_array_equal(
+            np.asarray(got.candidates.reference_position),
+            np.asarray(cl.candidates.reference_position),
+            err_msg=name,
+        )
