@@ -352,7 +352,7 @@ def wall_pairs(idx, capacity: int, gate=None):
     planes). Each entry's place is its row's start (a running sum over the rows, staged with
     ``gate``: fused into the scatter it is recomputed per entry) plus its rank in the row (an
     unrolled sum over the few planes), then one scatter. Against :func:`flat_pairs` on rows
-    compacted first it compiles in 0.8 against 1.3 s (docs/PERFORMANCE.md T14).
+    compacted first it compiles in 0.8-0.9 against 1.3-1.5 s (docs/PERFORMANCE.md T14).
     """
     n_rows, k = idx.shape
     listed = idx < k
@@ -601,6 +601,7 @@ def rebuild(lists: dict, position, radius, system: System) -> dict:
     :func:`wall_search`.
     """
     out = {}
+    gate = position[0, 0] == position[0, 0]
     for name, cl in force_rebuild(lists).items():
         x = species_positions(name, position, system)
         width = cl.idx.shape[1]
@@ -612,7 +613,6 @@ def rebuild(lists: dict, position, radius, system: System) -> dict:
             idx, over = cell_search_pairs(name, position, radius, width, cap, system)
         else:
             idx, over = search_pairs(name, position, radius, width, system)
-        gate = position[0, 0] == position[0, 0]
         pairs, too_many = flat_list(name, idx, cl.pairs.shape[1], system, gate)
         out[name] = ContactList(cand, idx, cl.overflow | over | too_many, pairs, cl.cell_capacity)
     return out
