@@ -1,0 +1,67 @@
+"""Segment sums that stay one flat sum when an ensemble batches them.
+
+Under ``jax.vmap`` (K members stepped as one program,
+:func:`jdem.integrate.make_ensemble_rollout`) ``jax.ops.segment_sum`` becomes a scatter with
+a batch dimension: XLA:CPU then copies the values into a 4-d layout and builds (member,
+index) pairs at every step. In the K = 8 seed step that was 361 of 1,545 µs
+(docs/PERFORMANCE.md T15). The batch rule here offsets member k's indices by k × n instead
+and sums every member's rows in one flat segment sum, as a single scene of K × n particles
+does. Outside ``vmap`` it is ``jax.ops.segment_sum``. On other backends than the CPU the
+batch rule is JAX's own: nothing was measured there, and a flat sum would hide the members'
+independence from a batch sharded over devices.
+
+Indices outside [0, n) are dropped, as ``jax.ops.segment_sum`` drops them. The derivative is
+the same sum of the tangents (the sum is linear), written with ``jax.ops.segment_sum`` so
+that reverse mode can transpose it.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+
+def _sum(values, idx, n: int):
+    return jax.ops.segment_sum(values, idx, num_segments=n)
+
+
+@functools.cache
+def _batchable(n: int):
+    """The sum onto ``n`` segments, with the flat batch rule."""
+
+    @jax.custom_batching.custom_vmap
+    def flat(values, idx):
+        return _sum(values, idx, n)
+
+    @flat.def_vmap
+    def _rule(k, batched, values, idx):
+        values_b, idx_b = batched
+        if jax.default_backend() != "cpu":  # measured on XLA:CPU only: elsewhere JAX's rule
+            axes = (0 if values_b else None, 0 if idx_b else None)
+            return jax.vmap(lambda v, i: _sum(v, i, n), in_axes=axes)(values, idx), True
+        if not values_b:
+            values = jnp.broadcast_to(values, (k,) + values.shape)
+        if not idx_b:
+            idx = jnp.broadcast_to(idx, (k,) + idx.shape)
+        member = jnp.arange(k, dtype=idx.dtype).reshape((k,) + (1,) * (idx.ndim - 1))
+        inside = (idx >= 0) & (idx < n)
+        rows = jnp.where(inside, idx + member * n, k * n).reshape(-1)
+        tail = values.shape[idx.ndim :]
+        out = flat_sum(values.reshape((-1,) + tail), rows, k * n)
+        return out.reshape((k, n) + tail), True
+
+    return flat
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def flat_sum(values, idx, n: int):
+    """Sum of ``values`` (P, ...) into ``n`` segments by ``idx`` (P,): (n, ...)."""
+    return _batchable(n)(values, idx)
+
+
+@flat_sum.defjvp
+def _flat_sum_jvp(n, primals, tangents):
+    values, idx = primals
+    return flat_sum(values, idx, n), _sum(tangents[0], idx, n)
