@@ -245,7 +245,11 @@ def test_pillar_grid_equals_dense_test():
 def test_cell_list_members_stack_into_one_batch_that_steps_like_each_member():
     """Packings of a cell-list scene differ in their lists' static capacities (jax-md's
     occupancy, the cell search's cell capacity); stacked onto one allocation they step as one
-    vmapped batch, each member as it steps alone."""
+    vmapped batch, each member as it steps alone. In float64, where the batch and the single
+    program agree to rounding (1e-16): in float32 the batch's flat segment sums
+    (jdem.segment) are fused differently from the single program's, and 300 steps with
+    contacts grow that rounding to a few float32 ulps of the velocities (6e-7 m/s at 0.85 m/s
+    measured)."""
     rng = np.random.default_rng(0)
     scenes, states = [], []
     for seed in (1, 2, 3):
@@ -266,6 +270,7 @@ def test_cell_list_members_stack_into_one_batch_that_steps_like_each_member():
                 ],
                 "contact": {"gravel-gravel": {"kn": 1e4, "mu": 0.5}},
                 "neighbor": {"cell_list": "on"},
+                "precision": "float64",
             }
         )
         v = rng.normal(0.0, 0.5, scene.state.velocity.shape)  # relative motion: contacts
@@ -282,8 +287,8 @@ def test_cell_list_members_stack_into_one_batch_that_steps_like_each_member():
     assert not bool(np.any(np.asarray(neighbors.overflowed(batched.nbrs))))
     for k, s in enumerate(states):
         alone = jax.jit(run)(s)
-        np.testing.assert_allclose(batched.position[k], alone.position, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(batched.velocity[k], alone.velocity, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(batched.position[k], alone.position, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(batched.velocity[k], alone.velocity, rtol=1e-10, atol=1e-12)
         # contacts acted: velocities are not those of free flight under gravity
         free = np.asarray(s.velocity) + np.asarray(params.gravity) * 300 * float(params.dt)
         assert np.abs(np.asarray(alone.velocity) - free).max() > 0.1
