@@ -1,0 +1,55 @@
+"""The K-member vmapped seed rollout with jdem.segment's flat batch rule and with JAX's own
+(``jax.ops.segment_sum`` under ``vmap``), alternating in one process (docs/PERFORMANCE.md T15).
+
+    PYTHONSAFEPATH=1 PYTHONPATH=<tree> python docs/bench/stop23/ens_ab.py K MODE ROUNDS
+
+MODE: ``packings`` (members are jittered packings) or ``params`` (one packing, water
+coefficients per member), built as ``jdem bench speed --ensemble K`` builds them. Each round
+times the two programs (1,000 steps) in the order flat, jax, jax, flat. Prints µs per member
+and step, and the median over rounds of the jax / flat time.
+"""
+
+import statistics
+import sys
+import time
+
+import jax
+
+import jdem
+from jdem import checked, forces, integrate
+from jdem.bench.ensemble import member_configs, member_params
+from jdem.bench.speed import FRAMES, build
+
+K, MODE, ROUNDS = int(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+scene, cfg = build({"scene": "seed", "n": 570, "precision": "float32", "steps": 1000})
+system = scene.system
+if MODE == "params":
+    states, params = checked.stack([scene.state] * K, system), member_params(scene.params, K)
+else:
+    members = [jdem.load_scene(c) for c in member_configs(cfg, K)]
+    states, params = checked.stack([s.state for s in members], system), scene.params
+FLAT = forces.flat_sum
+RULES = {"flat": FLAT, "jax": lambda v, i, n: jax.ops.segment_sum(v, i, num_segments=n)}
+programs = {}
+for name, fn in RULES.items():
+    forces.flat_sum = fn
+    roll = integrate.make_ensemble_rollout(system, FRAMES, batch_params=MODE == "params")
+    programs[name] = jax.jit(roll).lower(states, params).compile()
+forces.flat_sum = FLAT
+warm, _ = jax.block_until_ready(programs["flat"](states, params))
+steps = FRAMES * system.stride
+times, ratios = {n: [] for n in programs}, []
+for _ in range(ROUNDS):
+    got = {n: 0.0 for n in programs}
+    for name in ("flat", "jax", "jax", "flat"):
+        t0 = time.perf_counter()
+        jax.block_until_ready(programs[name](warm, params))
+        dt = time.perf_counter() - t0
+        got[name] += dt
+        times[name].append(1e6 * dt / steps / K)
+    ratios.append(got["jax"] / got["flat"])
+us = {n: round(statistics.median(v), 1) for n, v in times.items()}
+print(
+    f"K={K} {MODE}: us per member-step (median) {us}; jax / flat per round: median"
+    f" {statistics.median(ratios):.3f} (range {min(ratios):.3f}-{max(ratios):.3f})"
+)
