@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from jdem import terms
+from jdem.batching import segment_sum
 from jdem.contact import drag, gravel, water
 from jdem.geometry import (
     cross,
@@ -32,7 +33,6 @@ from jdem.geometry import (
 )
 from jdem.neighbors import WALLS
 from jdem.pytree import pytree_dataclass
-from jdem.segment import flat_sum
 from jdem.staging import stage
 from jdem.system import (
     GRAVEL_GRAVEL,
@@ -152,7 +152,7 @@ def gravel_contact(geo: ContactGeometry, history, cp, system, dt):
 def _scatter(values, idx, n):
     """Sum of per-slot ``values`` (rows, slots, ...) onto partners ``idx`` (rows, slots)."""
     flat = values.reshape((-1,) + values.shape[2:])
-    return flat_sum(flat, idx.reshape(-1), n)
+    return segment_sum(flat, idx.reshape(-1), n)
 
 
 def _history_of(history, key):
@@ -200,7 +200,7 @@ class _Sums:
     def total(self, key, n, dtype):
         if key not in self.values:
             return jnp.zeros((n, 3), dtype)
-        return flat_sum(jnp.concatenate(self.values[key]), jnp.concatenate(self.idx[key]), n)
+        return segment_sum(jnp.concatenate(self.values[key]), jnp.concatenate(self.idx[key]), n)
 
 
 def _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate=None, sums=None):
@@ -283,7 +283,7 @@ def _gravel_walls(x, v, w, p, history, nbrs, cp, params, system, sums):
     sums.add("force", f, i_sum)
     if torque is not None:
         sums.add("torque", torque, i_sum)
-    return -flat_sum(f, k_sum, k_n), hist
+    return -segment_sum(f, k_sum, k_n), hist
 
 
 def _gravel_fixed(gap, n, x, v, w, p, history, cp, params, system):
@@ -447,7 +447,7 @@ def _water_forces(x, v, p, nbrs, params, system, grids, gate=None, sums=None):
         (ii, jj, i_raw, j_raw), n_ww, q, a_i, a_j, touching, vn, r_bar = _water_pairs(
             x, v, p, nbrs, system, gate
         )
-        volume_loss = volume_loss + flat_sum(
+        volume_loss = volume_loss + segment_sum(
             jnp.concatenate([a_i * q, a_j * q]), jnp.concatenate([i_raw, j_raw]), nw
         )
     fixed = []

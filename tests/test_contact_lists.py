@@ -247,7 +247,7 @@ def test_cell_list_members_stack_into_one_batch_that_steps_like_each_member():
     occupancy, the cell search's cell capacity); stacked onto one allocation they step as one
     vmapped batch, each member as it steps alone. In float64, where the batch and the single
     program agree to rounding (1e-16): in float32 the batch's flat segment sums
-    (jdem.segment) are fused differently from the single program's, and 300 steps with
+    (jdem.batching) are fused differently from the single program's, and 300 steps with
     contacts grow that rounding to a few float32 ulps of the velocities (6e-7 m/s at 0.85 m/s
     measured)."""
     rng = np.random.default_rng(0)

@@ -1,4 +1,4 @@
-"""The K-member vmapped seed rollout with jdem.segment's flat batch rule and with JAX's own
+"""The K-member vmapped seed rollout with jdem.batching's flat batch rule and with JAX's own
 (``jax.ops.segment_sum`` under ``vmap``), alternating in one process (docs/PERFORMANCE.md T15).
 
     PYTHONSAFEPATH=1 PYTHONPATH=<tree> python docs/bench/stop23/ens_ab.py K MODE ROUNDS
@@ -28,14 +28,14 @@ if MODE == "params":
 else:
     members = [jdem.load_scene(c) for c in member_configs(cfg, K)]
     states, params = checked.stack([s.state for s in members], system), scene.params
-FLAT = forces.flat_sum
+FLAT = forces.segment_sum
 RULES = {"flat": FLAT, "jax": lambda v, i, n: jax.ops.segment_sum(v, i, num_segments=n)}
 programs = {}
 for name, fn in RULES.items():
-    forces.flat_sum = fn
+    forces.segment_sum = fn
     roll = integrate.make_ensemble_rollout(system, FRAMES, batch_params=MODE == "params")
     programs[name] = jax.jit(roll).lower(states, params).compile()
-forces.flat_sum = FLAT
+forces.segment_sum = FLAT
 warm, _ = jax.block_until_ready(programs["flat"](states, params))
 steps = FRAMES * system.stride
 times, ratios = {n: [] for n in programs}, []

@@ -1,4 +1,4 @@
-"""The flat batch rule of jdem.segment.flat_sum: under vmap (an ensemble) it must give what
+"""The flat batch rule of jdem.batching.segment_sum: under vmap (an ensemble) it must give what
 ``jax.ops.segment_sum`` gives per member, drop the same out-of-range indices, nest, and keep
 forward- and reverse-mode derivatives (float64, so that any difference is a wrong index and
 not rounding)."""
@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jdem.batching import segment_sum
 from jdem.precision import set_precision
-from jdem.segment import flat_sum
 
 N_SEG, ROWS, MEMBERS = 7, 40, 4
 
@@ -41,20 +41,20 @@ def _by_member(values, idx):
 def test_batched_sums_are_each_members_sum(batch):
     values, idx = batch
     expected = _by_member(values, idx)
-    got = jax.jit(jax.vmap(lambda v, i: flat_sum(v, i, N_SEG)))(values, idx)
+    got = jax.jit(jax.vmap(lambda v, i: segment_sum(v, i, N_SEG)))(values, idx)
     np.testing.assert_allclose(got, expected, rtol=1e-13, atol=1e-13)
-    shared_idx = jax.vmap(lambda v: flat_sum(v, idx[1], N_SEG))(values)
+    shared_idx = jax.vmap(lambda v: segment_sum(v, idx[1], N_SEG))(values)
     np.testing.assert_allclose(
         shared_idx, _by_member(values, jnp.broadcast_to(idx[1], idx.shape)), rtol=1e-13, atol=1e-13
     )
-    shared_values = jax.vmap(lambda i: flat_sum(values[2], i, N_SEG))(idx)
+    shared_values = jax.vmap(lambda i: segment_sum(values[2], i, N_SEG))(idx)
     np.testing.assert_allclose(
         shared_values,
         _by_member(jnp.broadcast_to(values[2], values.shape), idx),
         rtol=1e-13,
         atol=1e-13,
     )
-    nested = jax.vmap(jax.vmap(lambda v, i: flat_sum(v, i, N_SEG)))(
+    nested = jax.vmap(jax.vmap(lambda v, i: segment_sum(v, i, N_SEG)))(
         values.reshape(2, 2, ROWS, 3), idx.reshape(2, 2, ROWS)
     )
     np.testing.assert_allclose(nested.reshape(expected.shape), expected, rtol=1e-13, atol=1e-13)
@@ -66,7 +66,7 @@ def test_batched_sums_keep_both_derivatives(batch):
     def loss(sum_fn):
         return lambda v, i: jnp.sum(jnp.sin(sum_fn(v * v, i)) * jnp.arange(N_SEG)[:, None])
 
-    ours = loss(lambda v, i: flat_sum(v, i, N_SEG))
+    ours = loss(lambda v, i: segment_sum(v, i, N_SEG))
     plain = loss(lambda v, i: jax.ops.segment_sum(v, i, num_segments=N_SEG))
     for fn in (jax.grad, lambda f: lambda v, i: jax.jvp(lambda u: f(u, i), (v,), (v,))[1]):
         np.testing.assert_allclose(
