@@ -1,5 +1,7 @@
 """The K-member vmapped seed rollout with jdem.batching's flat batch rule and with JAX's own
 (``jax.ops.segment_sum`` under ``vmap``), alternating in one process (docs/PERFORMANCE.md T15).
+With docs/bench/stop23/flat_take.patch applied to the tree (flat gathers too, tried and
+dropped), RULES=takes compares the gathers' rules alone.
 
     PYTHONSAFEPATH=1 PYTHONPATH=<tree> python docs/bench/stop23/ens_ab.py K MODE ROUNDS
 
@@ -9,6 +11,7 @@ times the two programs (1,000 steps) in the order flat, jax, jax, flat. Prints Â
 and step, and the median over rounds of the jax / flat time.
 """
 
+import os
 import statistics
 import sys
 import time
@@ -28,14 +31,21 @@ if MODE == "params":
 else:
     members = [jdem.load_scene(c) for c in member_configs(cfg, K)]
     states, params = checked.stack([s.state for s in members], system), scene.params
-FLAT = forces.segment_sum
-RULES = {"flat": FLAT, "jax": lambda v, i, n: jax.ops.segment_sum(v, i, num_segments=n)}
+# flat_take.patch (applied to the tree) adds forces.take, the flat gathers; RULES=takes then
+# gives the "jax" program JAX's gathers and the flat sums, RULES=sums the reverse
+TAKES = hasattr(forces, "take")
+FLAT = (forces.segment_sum, forces.take if TAKES else None)
+JAX = (lambda v, i, n: jax.ops.segment_sum(v, i, num_segments=n), lambda a, i: a[i])
+RULES = os.environ.get("RULES", "both")
+JAX = (JAX[0] if RULES != "takes" else FLAT[0], JAX[1] if RULES != "sums" else FLAT[1])
 programs = {}
-for name, fn in RULES.items():
-    forces.segment_sum = fn
+for name, (sum_fn, take_fn) in {"flat": FLAT, "jax": JAX}.items():
+    forces.segment_sum = sum_fn
+    if TAKES:
+        forces.take = take_fn
     roll = integrate.make_ensemble_rollout(system, FRAMES, batch_params=MODE == "params")
     programs[name] = jax.jit(roll).lower(states, params).compile()
-forces.segment_sum = FLAT
+forces.segment_sum = FLAT[0]
 warm, _ = jax.block_until_ready(programs["flat"](states, params))
 steps = FRAMES * system.stride
 times, ratios = {n: [] for n in programs}, []
