@@ -76,4 +76,3 @@ def segment_sum(values, idx, n: int):
 def _segment_sum_jvp(n, primals, tangents):
     values, idx = primals
     return segment_sum(values, idx, n), _sum(tangents[0], idx, n)
-

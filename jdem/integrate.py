@@ -57,7 +57,7 @@ def _update_lists(nbrs, history, x, radius, system: System, axis_name=None):
 
     def rebuild(args):
         old, h = args
-        new = neighbors.rebuild(old, x, radius, system)
+        new = neighbors.rebuild(old, x, radius, system, _across(x[0, 0] == x[0, 0], axis_name))
         remapped = {
             k: neighbors.remap_history(h[k], old["gg"].idx, new["gg"].idx, system.n_gravel)
             for k in keys
@@ -65,19 +65,22 @@ def _update_lists(nbrs, history, x, radius, system: System, axis_name=None):
         return new, {**h, **remapped}
 
     x = jax.lax.stop_gradient(x)  # the lists are integer structure: no tangent through them
-    stale = neighbors.stale(nbrs, x, system)
-    if axis_name is not None:
-        stale = jax.lax.psum(stale.astype(jnp.int32), axis_name) > 0
+    stale = _across(neighbors.stale(nbrs, x, system), axis_name)
     return jax.lax.cond(stale, rebuild, lambda args: args, (nbrs, history))
+
+
+def _across(flag, axis_name=None):
+    """``flag`` true for every member of an ensemble where it is true for any (reduced over
+    ``axis_name``), so that a ``lax.cond`` on it stays a cond under ``vmap``."""
+    if axis_name is None:
+        return flag
+    return jax.lax.psum(flag.astype(jnp.int32), axis_name) > 0
 
 
 def _gate(state: State, axis_name=None):
     """A traced bool for :func:`jdem.forces.stage`, shared by the members of an ensemble
-    (reduced over ``axis_name``) so that staging survives ``vmap``."""
-    gate = state.step >= 0
-    if axis_name is not None:
-        gate = jax.lax.psum(gate.astype(jnp.int32), axis_name) > 0
-    return gate
+    so that staging survives ``vmap``."""
+    return _across(state.step >= 0, axis_name)
 
 
 def _health(state: State, position, velocity, system: System):

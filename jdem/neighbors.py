@@ -589,7 +589,7 @@ def stale(lists: dict, position, system: System):
     return jnp.any(jnp.stack(flags)) if flags else jnp.asarray(False)
 
 
-def rebuild(lists: dict, position, radius, system: System) -> dict:
+def rebuild(lists: dict, position, radius, system: System, gate=None) -> dict:
     """Rebuild every list now: the pair rows straight from a search, then the flat list.
 
     Without cell lists (``system.cell_list`` off, small scenes) every row is tested against
@@ -598,10 +598,12 @@ def rebuild(lists: dict, position, radius, system: System) -> dict:
     reference (``reference_position``) and holds the allocation's candidate rows and cell
     capacity; jax-md's own update (a cell list over all particles for every species pair,
     or an N x N scatter) costs several times more than the searches. "gw" comes from
-    :func:`wall_search`.
+    :func:`wall_search`. ``gate``: the staging gate (:func:`jdem.staging.stage`); an ensemble
+    passes one reduced over its members, without which ``vmap`` drops the staging.
     """
     out = {}
-    gate = position[0, 0] == position[0, 0]
+    if gate is None:
+        gate = position[0, 0] == position[0, 0]
     for name, cl in force_rebuild(lists).items():
         x = species_positions(name, position, system)
         width = cl.idx.shape[1]
