@@ -44,20 +44,21 @@ class Frames:
     pressure: jax.Array
 
 
-def _update_lists(nbrs, history, x, radius, system: System, axis_name=None):
+def _update_lists(nbrs, history, x, radius, system: System, axis_name=None, gate=None):
     """Rebuild the contact lists if stale and carry the pair histories over.
 
     One ``lax.cond`` around the whole rebuild: steps without a rebuild pay only for the
     Verlet displacement check. Under ``jax.vmap(..., axis_name=axis_name)`` (an ensemble) the
     predicate is reduced over the batch, so the cond stays a cond: every member is rebuilt
     when any needs it (a rebuild changes no force), instead of ``vmap`` turning the cond into
-    a select that rebuilds every member at every step.
+    a select that rebuilds every member at every step. ``gate``: the step's staging gate
+    (:func:`_gate`), which the rebuild's own staging uses too.
     """
     keys = [k for k in history if k.startswith("gg")]
 
     def rebuild(args):
         old, h = args
-        new = neighbors.rebuild(old, x, radius, system, _across(x[0, 0] == x[0, 0], axis_name))
+        new = neighbors.rebuild(old, x, radius, system, gate)
         remapped = {
             k: neighbors.remap_history(h[k], old["gg"].idx, new["gg"].idx, system.n_gravel)
             for k in keys
@@ -130,8 +131,11 @@ def make_step(system: System, axis_name=None):
         if rotation:
             inv_i = 1.0 / p.inertia[:, None]
             w_half = moved(state.omega, state.omega + 0.5 * dt * state.torque * inv_i)
-        nbrs, history = _update_lists(state.nbrs, state.history, x, p.radius, system, axis_name)
-        out = force_fn(x, v_half, w_half, history, nbrs, p, params, _gate(state, axis_name))
+        gate = _gate(state, axis_name)
+        nbrs, history = _update_lists(
+            state.nbrs, state.history, x, p.radius, system, axis_name, gate
+        )
+        out = force_fn(x, v_half, w_half, history, nbrs, p, params, gate)
         force = out.force + p.mass[:, None] * params.gravity
         v = moved(v_half, v_half + 0.5 * dt * force * inv_m)
         w = moved(w_half, w_half + 0.5 * dt * out.torque * inv_i) if rotation else None

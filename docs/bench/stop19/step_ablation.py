@@ -10,7 +10,8 @@ if "nohealth" in mode:
 if "nostale" in mode:
     neighbors.stale = lambda lists, position, system: jnp.asarray(False)
 if "noupdate" in mode:
-    I._update_lists = lambda nbrs, history, x, radius, system, axis_name=None: (nbrs, history)
+    I._update_lists = lambda nbrs, history, x, radius, system, axis_name=None, gate=None: (
+        nbrs, history)
 from jdem.scene import load_scene
 sc = load_scene("sabo_dam_seed")
 s=sc.system

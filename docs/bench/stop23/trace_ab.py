@@ -8,17 +8,14 @@ Then trace_only.py prints the trace events one program has more of than the othe
 """
 
 import collections
-import glob
-import gzip
 import importlib
-import json
 import os
-import re
-import shutil
 import sys
-import time
 
 import jax
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import kernels  # noqa: E402
 
 from jdem.bench import speed
 from jdem.integrate import compiled_rollout, make_step
@@ -40,32 +37,10 @@ for name, on in (("tree", False), ("variant", True)):
 
     f = jax.jit(lambda s, body=body: jax.lax.scan(body, s, None, length=P)[0])
     c = f.lower(state).compile()
-    txt = c.as_text()
-    shape = {}
-    for m in re.finditer(
-        r"^\s*%?([\w.\-]+) = (\(?[a-z0-9]+\[[^=]*?)\s"
-        r"(fusion|copy|scatter|gather|while|conditional|custom-call|sort|reduce)",
-        txt,
-        re.M,
-    ):
-        shape[m.group(1)] = re.sub(r"\{.*", "", m.group(2))[:40] + " " + m.group(3)
-    for _ in range(3):
-        jax.block_until_ready(c(state))
-    t0 = time.perf_counter()
-    jax.block_until_ready(c(state))
-    us = (time.perf_counter() - t0) / P * 1e6
-    d = f"trab_{name}"
-    shutil.rmtree(d, ignore_errors=True)
-    jax.profiler.start_trace(d)
-    jax.block_until_ready(c(state))
-    jax.profiler.stop_trace()
-    ev = json.load(gzip.open(glob.glob(d + "/**/*.trace.json.gz", recursive=True)[0]))[
-        "traceEvents"
-    ]
+    us, times, kinds = kernels.profile(c, state, P, f"trab_{name}")
     g = collections.Counter()
-    for e in ev:
-        if e.get("ph") == "X" and e.get("name") in shape:
-            g[shape[e["name"]]] += e["dur"] / P
+    for k, t in times.items():
+        g[" ".join(kinds[k])] += t
     res[name] = (us, g)
     print(name, f"{us:.0f} us/step, kernels {sum(g.values()):.0f}")
 keys = sorted(

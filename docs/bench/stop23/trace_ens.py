@@ -4,17 +4,13 @@ its optimized HLO in $PWD/ens_hlo.txt (docs/PERFORMANCE.md T15).
     PYTHONSAFEPATH=1 PYTHONPATH=<tree> python trace_ens.py 8
 """
 
-import collections
-import glob
-import gzip
-import json
 import os
-import re
-import shutil
 import sys
-import time
 
 import jax
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import kernels  # noqa: E402
 
 import jdem
 from jdem import checked
@@ -38,31 +34,9 @@ step = make_step(system, axis_name=ENSEMBLE_AXIS)
 vstep = jax.vmap(lambda s: step(s, params), axis_name=ENSEMBLE_AXIS)
 f = jax.jit(lambda s: jax.lax.scan(lambda c, _: (vstep(c), None), s, None, length=P)[0])
 c = f.lower(states).compile()
-txt = c.as_text()
-kind = {}
-for m in re.finditer(
-    r"^\s*%?([\w.\-]+) = (\(?[a-z0-9]+\[[^=]*?)\s"
-    r"(fusion|copy|scatter|gather|custom-call|sort|reduce)\(",
-    txt,
-    re.M,
-):
-    kind[m.group(1)] = (re.sub(r"\{.*", "", m.group(2))[:40], m.group(3))
-for _ in range(3):
-    jax.block_until_ready(c(states))
-t0 = time.perf_counter()
-jax.block_until_ready(c(states))
-print("us/step", (time.perf_counter() - t0) / P * 1e6)
-d = os.path.abspath("tr_ens")
-shutil.rmtree(d, ignore_errors=True)
-jax.profiler.start_trace(d)
-jax.block_until_ready(c(states))
-jax.profiler.stop_trace()
-ev = json.load(gzip.open(glob.glob(d + "/**/*.trace.json.gz", recursive=True)[0]))["traceEvents"]
-byname = collections.Counter()
-for e in ev:
-    if e.get("ph") == "X" and e.get("name") in kind:
-        byname[e["name"]] += e["dur"] / P
+us, byname, kind = kernels.profile(c, states, P, os.path.abspath("tr_ens"))
+print("us/step", us)
 print("kernels", round(sum(byname.values())))
 for n, t in byname.most_common(25):
     print(f"{t:8.1f} {n:40s} {kind[n]}")
-open("ens_hlo.txt", "w").write(txt)
+open("ens_hlo.txt", "w").write(c.as_text())
