@@ -267,18 +267,54 @@ def cell_order(cell, n_cells: int):
     return order, cell[order]
 
 
-def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, system: System):
+def count_bits(cell_capacity: int) -> int:
+    """Bits of a cell table word that hold a cell's count (up to ``cell_capacity``)."""
+    return int(cell_capacity).bit_length()
+
+
+def cell_table(cell, cell_capacity: int, n_cells: int):
+    """Partners sorted by cell and one int32 per cell: ``start << b | min(count, cap)``.
+
+    ``cell`` (n,) int32 in [0, n_cells); cap = ``cell_capacity``, b = :func:`count_bits`.
+    Returns the sorting order (n,), the table (n_cells,) (0 for an empty cell) and the
+    fullest cell's count. One
+    table of one word per cell, written by one scatter at each cell's last partner, is read
+    by one gather per stencil cell (a (start, count) pair table needed two scatters, two
+    fills and twice the memory: docs/PERFORMANCE.md T16).
+    """
+    n, bits = cell.shape[0], count_bits(cell_capacity)
+    if n >= 2 ** (31 - bits):
+        raise ValueError(f"cell search: {n} partners, cell capacity {cell_capacity}: over int32")
+    order, lin = cell_order(cell, n_cells)
+    at = jnp.arange(n, dtype=jnp.int32)
+    head = jnp.concatenate([jnp.ones((1,), bool), lin[1:] != lin[:-1]])
+    last = jnp.concatenate([lin[1:] != lin[:-1], jnp.ones((1,), bool)])
+    start = jax.lax.cummax(jnp.where(head, at, 0))
+    count = at - start + 1
+    word = (start << bits) | jnp.minimum(count, cell_capacity)
+    table = jnp.zeros((n_cells,), jnp.int32).at[jnp.where(last, lin, n_cells)].set(
+        word, mode="drop"
+    )
+    return order, table, jnp.max(count, initial=0)
+
+
+def cell_search_pairs(
+    name, position, radius, width: int, cell_capacity: int, system: System, gate=None
+):
     """Pair rows (n_rows, width) of list ``name`` from a cell search (large scenes).
 
-    The partners are sorted by cell; each row tests the partners of the 27 cells around its
-    own, up to ``cell_capacity`` per cell, with the criterion of :func:`search_pairs`. Rows
-    list partners in cell order. "ww" searches the half stencil (:data:`HALF_CELLS`): a pair
-    lies in the row of the particle whose cell has the other's at a stencil offset (partner
-    j > i within one cell), each pair once, in half the cell tests (a water-water rebuild at
-    N = 5,000: 6.4 against 4.7 ms, docs/PERFORMANCE.md T13). "gg" keeps the full stencil and
-    j > i: its contact history is matched by (row, partner) at each rebuild, and a pair that
-    changed rows would lose it. Returns the rows and an overflow flag (a row with more than
-    ``width`` pairs, or a cell with more than ``cell_capacity`` partners).
+    The partners are sorted by cell (:func:`cell_table`); each row tests the partners of the
+    27 cells around its own, up to ``cell_capacity`` per cell, with the criterion of
+    :func:`search_pairs`, reading their positions and radii from copies in cell order (a
+    cell's partners are contiguous there). Rows list partners in cell order. "ww" searches
+    the half stencil (:data:`HALF_CELLS`): a pair lies in the row of the particle whose cell
+    has the other's at a stencil offset (partner j > i within one cell), each pair once, in
+    half the cell tests (a water-water rebuild at N = 5,000: 6.4 against 4.7 ms,
+    docs/PERFORMANCE.md T13). "gg" keeps the full stencil and j > i: its contact history is
+    matched by (row, partner) at each rebuild, and a pair that changed rows would lose it.
+    Returns the rows and an overflow flag (a row with more than ``width`` pairs, or a cell
+    with more than ``cell_capacity`` partners). ``gate``: the staging gate (made from
+    ``position`` if None; see :func:`rebuild`).
     """
     rows, partners = _rows_and_partners(name, system)
     cells, edge = _grid(name, system)
@@ -296,40 +332,43 @@ def cell_search_pairs(name, position, radius, width: int, cell_capacity: int, sy
         return c[..., 0] + cells[0] * (c[..., 1] + cells[1] * c[..., 2])
 
     n_cells = int(np.prod(cells))
-    order, lin_sorted = cell_order(linear(cell_of(xp)), n_cells)
-    start = (
-        jnp.full((n_cells,), n_p, jnp.int32).at[lin_sorted].min(jnp.arange(n_p, dtype=jnp.int32))
-    )
-    count = jnp.zeros((n_cells,), jnp.int32).at[lin_sorted].add(1)
+    if gate is None:
+        gate = position[0, 0] == position[0, 0]
+    partner_cell = linear(cell_of(xp))
+    order, table, fullest = cell_table(partner_cell, cell_capacity, n_cells)
+    xs, rs = xp[order], rp[order]
+    n_r = xr.shape[0]
+    # where rows are partners ("gg", "ww"), rows in cell order too: neighbouring rows then read
+    # neighbouring partners (sorting the "wg" rows cost more than it saved, T16)
+    row_order = jnp.arange(n_r, dtype=jnp.int32) if name == "wg" else order
+    xr, rr = xr[row_order], rr[row_order]
     half = name == "ww"
     stencil = HALF_CELLS if half else NEIGHBOUR_CELLS
-    around = cell_of(xr)[:, None, :] + jnp.asarray(stencil, jnp.int32)[None]
+    (own,) = stage(gate, cell_of(xr))  # else recomputed per stencil cell
+    around = own[:, None, :] + jnp.asarray(stencil, jnp.int32)[None]
     inside = jnp.all((around >= 0) & (around < shape), -1)
-    near_cell = jnp.where(inside, linear(jnp.clip(around, 0, shape - 1)), 0)
-    # one gather of (start, count) pairs: 1.4-1.5 ms less than two gathers over the three
-    # lists at N = 5,000 (docs/PERFORMANCE.md T13)
-    cell = jnp.stack([start, count], -1)[near_cell]  # (n_rows, stencil cells, 2)
-    first = cell[..., 0]
-    held = jnp.where(inside, cell[..., 1], 0)
+    word = jnp.where(inside, table[linear(jnp.clip(around, 0, shape - 1))], 0)
+    bits = count_bits(cell_capacity)
+    # staged: fused into the test and the final gather, the lookup ran once per slot
+    first, held = stage(gate, word >> bits, word & ((1 << bits) - 1))  # (n_rows, cells)
     k = jnp.arange(cell_capacity, dtype=jnp.int32)
-    listed = k[None, None, :] < held[..., None]  # (n_rows, stencil cells, cap)
-    slot = jnp.minimum(first[..., None] + k, n_p - 1)
-    partner = jnp.where(listed, order[slot], n_p).reshape(xr.shape[0], -1)
-    j = jnp.minimum(partner, n_p - 1)
-    d2 = sum((xr[:, None, c] - xp[j, c]) ** 2 for c in range(3))
-    reach = rr[:, None] + rp[j] + system.skin
-    keep = (partner < n_p) & (d2 < reach * reach)
+    listed = (k[None, None, :] < held[..., None]).reshape(n_r, -1)
+    slot = jnp.minimum(first[..., None] + k, n_p - 1).reshape(n_r, -1)
+    d2 = sum((xr[:, None, c] - xs[slot, c]) ** 2 for c in range(3))
+    reach = rr[:, None] + rs[slot] + system.skin
+    keep = listed & (d2 < reach * reach)
     if name != "wg":
-        above = partner > jnp.arange(xr.shape[0])[:, None]
-        own_cell = jnp.arange(partner.shape[1]) < cell_capacity  # stencil entry 0: offset 0
+        above = order[slot] > row_order[:, None]
+        own_cell = jnp.arange(slot.shape[1]) < cell_capacity  # stencil entry 0: offset 0
         keep = keep & (above | ~own_cell[None] if half else above)
-    gate = position[0, 0] == position[0, 0]
     (words,) = stage(gate, pack_rows(keep))
     column, found = select_columns(words, width, keep.shape[1])
-    idx = jnp.take_along_axis(
-        jnp.concatenate([partner, jnp.full((xr.shape[0], 1), n_p, jnp.int32)], 1), column, 1
-    )
-    over = jnp.any(found > width) | (jnp.max(count) > cell_capacity)
+    chosen = jnp.take_along_axis(slot, jnp.minimum(column, slot.shape[1] - 1), 1)
+    idx = jnp.where(column < keep.shape[1], order[chosen], n_p)
+    if name != "wg":  # back to particle order
+        rank = jnp.zeros((n_r,), jnp.int32).at[order].set(jnp.arange(n_r, dtype=jnp.int32))
+        idx = idx[rank]
+    over = jnp.any(found > width) | (fullest > cell_capacity)
     return idx.astype(jnp.int32), over
 
 
@@ -612,7 +651,7 @@ def rebuild(lists: dict, position, radius, system: System, gate=None) -> dict:
             idx, over = wall_search(position, radius, system), False
         elif system.cell_list:
             cap = cl.cell_capacity
-            idx, over = cell_search_pairs(name, position, radius, width, cap, system)
+            idx, over = cell_search_pairs(name, position, radius, width, cap, system, gate)
         else:
             idx, over = search_pairs(name, position, radius, width, system)
         pairs, too_many = flat_list(name, idx, cl.pairs.shape[1], system, gate)

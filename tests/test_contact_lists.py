@@ -384,3 +384,27 @@ def test_cell_order_sorts_stably(n_cells):
     order, sorted_cells = neighbors.cell_order(jnp.asarray(cells), n_cells)
     np.testing.assert_array_equal(order, np.argsort(cells, kind="stable"))
     np.testing.assert_array_equal(sorted_cells, np.sort(cells))
+
+
+@pytest.mark.parametrize("cap", [1, 2, 3, 5])
+def test_cell_table_words_hold_each_cells_first_partner_and_count(cap):
+    """Decoded by hand: word >> bits is the cell's first place in the sorted order, the low
+    bits its count up to the capacity; empty cells hold 0; the fullest count is uncapped."""
+    n_cells = 40  # cells 10-39 left empty, each of the others fuller than every cap
+    cells = np.random.default_rng(5).integers(0, 10, 90).astype(np.int32)
+    order, table, fullest = neighbors.cell_table(jnp.asarray(cells), cap, n_cells)
+    bits = neighbors.count_bits(cap)
+    assert (1 << bits) > cap  # the count field holds the capacity
+    np.testing.assert_array_equal(order, np.argsort(cells, kind="stable"))
+    counts = np.bincount(cells, minlength=n_cells)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    table = np.asarray(table)
+    np.testing.assert_array_equal(table & ((1 << bits) - 1), np.minimum(counts, cap))
+    np.testing.assert_array_equal((table >> bits)[counts > 0], starts[counts > 0])
+    np.testing.assert_array_equal(table[counts == 0], 0)
+    assert int(fullest) == counts.max() > cap
+
+
+def test_cell_table_refuses_words_beyond_int32():
+    with pytest.raises(ValueError, match="cell capacity 268435456"):
+        neighbors.cell_table(jnp.zeros((10,), jnp.int32), 2**28, 4)
