@@ -33,7 +33,7 @@ from jdem.geometry import (
 )
 from jdem.neighbors import WALLS
 from jdem.pytree import pytree_dataclass
-from jdem.staging import stage
+from jdem.staging import on_listed, stage
 from jdem.system import (
     GRAVEL_GRAVEL,
     KIND_NAMES,
@@ -203,7 +203,7 @@ class _Sums:
         return segment_sum(jnp.concatenate(self.values[key]), jnp.concatenate(self.idx[key]), n)
 
 
-def _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate=None, sums=None):
+def _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate=None, sums=None, axis_name=None):
     """Gravel-gravel pair forces. With ``sums`` (a :class:`_Sums` over all particles) the
     forces and torques on both partners are added to it and (None, None, history) returned;
     otherwise (force (ng, 3), torque (ng, 3) or None, history)."""
@@ -211,34 +211,35 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate=None, sums=Non
     ii, jj, valid, i_raw, j_raw, slot = _flat(nbrs, "gg", ng)
     r, m = p.radius[:ng], p.mass[:ng]
     xi_hist = _history_of(history, "gg")
-    hist_in = tuple(_slot_gather(h, slot) for h in xi_hist)
-    gathered = (x[ii], x[jj], v[ii], v[jj], r[ii], r[jj], m[ii], m[jj])
-    if w is not None:
-        gathered += (w[ii], w[jj])
-    x_i, x_j, v_i, v_j, r_i, r_j, m_i, m_j, *ws = gathered
-    d, n, ok = pair_geometry(x_i, x_j, valid)
-    q = r_i + r_j - d
-    touching = ok & (q > 0)
-    v_rel = v_i - v_j
-    omega_rel = None
-    if ws:
-        w_i, w_j = ws
-        v_rel = v_rel - cross(r_i[..., None] * w_i + r_j[..., None] * w_j, n)
-        omega_rel = w_i - w_j
-    m_eff = m_i * m_j / (m_i + m_j)
-    r_eff = r_i * r_j / (r_i + r_j)
-    geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, r_j)
-    f, t_i, t_j, hist = gravel_contact(
-        geo, hist_in, params.contact[GRAVEL_GRAVEL], system, params.dt
-    )
+
+    def law(ii, jj, valid, slot):
+        hist_in = tuple(_slot_gather(h, slot) for h in xi_hist)
+        gathered = (x[ii], x[jj], v[ii], v[jj], r[ii], r[jj], m[ii], m[jj])
+        if w is not None:
+            gathered += (w[ii], w[jj])
+        x_i, x_j, v_i, v_j, r_i, r_j, m_i, m_j, *ws = gathered
+        d, n, ok = pair_geometry(x_i, x_j, valid)
+        q = r_i + r_j - d
+        touching = ok & (q > 0)
+        v_rel = v_i - v_j
+        omega_rel = None
+        if ws:
+            w_i, w_j = ws
+            v_rel = v_rel - cross(r_i[..., None] * w_i + r_j[..., None] * w_j, n)
+            omega_rel = w_i - w_j
+        m_eff = m_i * m_j / (m_i + m_j)
+        r_eff = r_i * r_j / (r_i + r_j)
+        geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, r_j)
+        f, t_i, t_j, hist = gravel_contact(
+            geo, hist_in, params.contact[GRAVEL_GRAVEL], system, params.dt
+        )
+        return (f, t_i, t_j), hist
+
+    (f, t_i, t_j), hist = on_listed(law, gate, valid, ii, jj, valid, slot, axis_name=axis_name)
     hist = tuple(
         None if new is None else _slot_scatter(new, slot, old)
         for new, old in zip(hist, xi_hist, strict=True)
     )
-    if t_i is None:
-        (f,) = stage(gate, f)
-    else:
-        f, t_i, t_j = stage(gate, f, t_i, t_j)
     own = sums if sums is not None else _Sums()
     own.add("force", f, i_raw)
     own.add("force", -f, j_raw)
@@ -252,7 +253,7 @@ def _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate=None, sums=Non
     return own.total("force", ng, dtype), torque, hist
 
 
-def _gravel_walls(x, v, w, p, history, nbrs, cp, params, system, sums):
+def _gravel_walls(x, v, w, p, history, nbrs, cp, params, system, sums, axis_name=None):
     """Gravel on planes, on the (particle, plane) entries of the "gw" list (those that can
     touch before the next rebuild, :func:`jdem.neighbors.wall_search`).
 
@@ -264,18 +265,23 @@ def _gravel_walls(x, v, w, p, history, nbrs, cp, params, system, sums):
     k_n = len(system.planes)
     i, k, valid, i_sum, k_sum, slot = _flat(nbrs, WALLS, k_n)
     points, normals = plane_arrays(system.planes, x.dtype)
-    n = normals[k]
-    r, m = p.radius[i], p.mass[i]
-    q = r - _dot(x[i] - points[k], n)
-    touching = valid & (q > 0)
-    v_rel = v[i]
-    omega_rel = None
-    if w is not None:
-        v_rel = v_rel - cross(r[..., None] * w[i], n)
-        omega_rel = w[i]
-    hist_in = tuple(_slot_gather(h, slot) for h in history)
-    geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m, r, r, None)
-    f, torque, _, hist = gravel_contact(geo, hist_in, cp, system, params.dt)
+
+    def law(i, k, valid, slot):
+        n = normals[k]
+        r, m = p.radius[i], p.mass[i]
+        q = r - _dot(x[i] - points[k], n)
+        touching = valid & (q > 0)
+        v_rel = v[i]
+        omega_rel = None
+        if w is not None:
+            v_rel = v_rel - cross(r[..., None] * w[i], n)
+            omega_rel = w[i]
+        hist_in = tuple(_slot_gather(h, slot) for h in history)
+        geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m, r, r, None)
+        f, torque, _, hist = gravel_contact(geo, hist_in, cp, system, params.dt)
+        return (), (f, torque, hist)  # unstaged: staging the wall law was slower (T13)
+
+    _, (f, torque, hist) = on_listed(law, None, valid, i, k, valid, slot, axis_name=axis_name)
     hist = tuple(
         None if new is None else _slot_scatter(new, slot, old)
         for new, old in zip(hist, history, strict=True)
@@ -324,18 +330,22 @@ def _water_fixed(gap, n, v, r):
     return q, a, _dot(v[:, None], n)
 
 
-def _water_gravel_drag(x, v, p, nbrs, params, system, gate=None):
+def _water_gravel_drag(x, v, p, nbrs, params, system, gate=None, axis_name=None):
     """Drag on water from gravel partners per pair (P, 3), with (water, gravel) raw indices."""
     ng = system.n_gravel
     ii, jj, valid, i_raw, j_raw, _ = _flat(nbrs, "wg", ng)
     xw, vw, rw = x[ng:], v[ng:], p.radius[ng:]
-    x_i, x_g, v_i, v_g, r_i, r_g = xw[ii], x[jj], vw[ii], v[jj], rw[ii], p.radius[jj]
-    d, n, ok = pair_geometry(x_i, x_g, valid)
-    touching = ok & (r_i + r_g - d > 0)
-    u_n = _dot(v_i - v_g, n)
     wp = params.water
-    f = drag.drag_force(wp.eta_g, wp.rho_w, 0.5 * (r_i + r_g), u_n, touching)[..., None] * n
-    (f,) = stage(gate, f)
+
+    def law(ii, jj, valid):
+        x_i, x_g, v_i, v_g, r_i, r_g = xw[ii], x[jj], vw[ii], v[jj], rw[ii], p.radius[jj]
+        d, n, ok = pair_geometry(x_i, x_g, valid)
+        touching = ok & (r_i + r_g - d > 0)
+        u_n = _dot(v_i - v_g, n)
+        f = drag.drag_force(wp.eta_g, wp.rho_w, 0.5 * (r_i + r_g), u_n, touching)[..., None] * n
+        return (f,), ()
+
+    (f,), _ = on_listed(law, gate, valid, ii, jj, valid, axis_name=axis_name)
     return f, i_raw, j_raw
 
 
@@ -363,11 +373,12 @@ def _onto_pillars(f, cand, k):
     return -_scatter(f, cand, k + 1)[:k]
 
 
-def make_force_fn(system: System):
+def make_force_fn(system: System, axis_name=None):
     """Return ``force_fn(x, v, omega, history, nbrs, particles, params, gate=None) -> Forces``.
 
     ``gate``: a traced bool for :func:`stage` (default: one made from ``x``); the step
-    passes one that is shared by the members of an ensemble.
+    passes one that is shared by the members of an ensemble. ``axis_name``: the vmap axis of
+    an ensemble (:func:`jdem.staging.on_listed`), else None.
     """
     ng, nw = system.n_gravel, system.n_water
     planes, pillars = system.planes, system.pillars
@@ -393,13 +404,16 @@ def make_force_fn(system: System):
             return t if extra is None or t is None else t + extra
 
         if system.has(GRAVEL_GRAVEL):
-            _, _, hist = _gravel_pairs(x, v, w, p, history, nbrs, params, system, gate, sums)
+            _, _, hist = _gravel_pairs(
+                x, v, w, p, history, nbrs, params, system, gate, sums, axis_name
+            )
             _store_history(new_history, "gg", hist, system)
         for term in fixed_gravel_terms:
             key, cp = term.key, params.contact[term.name]
             if term.partner == "plane":
+                hist_w = _history_of(history, key)
                 wall_g, hist = _gravel_walls(
-                    x, v, w, p, _history_of(history, key), nbrs, cp, params, system, sums
+                    x, v, w, p, hist_w, nbrs, cp, params, system, sums, axis_name
                 )
                 wall_force = wall_force + wall_g
             else:
@@ -414,7 +428,7 @@ def make_force_fn(system: System):
 
         if nw:
             f_water, pressure, wall_w, pillar_w = _water_forces(
-                x, v, p, nbrs, params, system, grids, gate, sums
+                x, v, p, nbrs, params, system, grids, gate, sums, axis_name
             )
             wall_force = wall_force + wall_w
             pillar_force = pillar_force + pillar_w
@@ -427,7 +441,7 @@ def make_force_fn(system: System):
     return force_fn
 
 
-def _water_forces(x, v, p, nbrs, params, system, grids, gate=None, sums=None):
+def _water_forces(x, v, p, nbrs, params, system, grids, gate=None, sums=None, axis_name=None):
     """Water terms: two-pass pressure model, walls, pillars and drag (MODEL.md §3-5).
 
     Pair forces go into ``sums`` (global particle indices). Returns the fixed-wall force on
@@ -493,7 +507,7 @@ def _water_forces(x, v, p, nbrs, params, system, grids, gate=None, sums=None):
         )
 
     if system.has(WATER_GRAVEL):
-        f, i_raw, j_raw = _water_gravel_drag(x, v, p, nbrs, params, system, gate)
+        f, i_raw, j_raw = _water_gravel_drag(x, v, p, nbrs, params, system, gate, axis_name)
         sums.add("force", f, ng + i_raw)
         sums.add("force", -f, j_raw)
     return f_water, pressure, wall_force, pillar_force

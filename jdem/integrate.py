@@ -115,7 +115,7 @@ def make_step(system: System, axis_name=None):
     evaluated, as :func:`make_prime` does. A chunk primes this way (:func:`make_chunk`), so
     its program holds the force evaluation once.
     """
-    force_fn = make_force_fn(system)
+    force_fn = make_force_fn(system, axis_name)
     rotation = system.has(ROTATION)
     has_history = system.has(TANGENTIAL) or system.has(ROLLING)
 

@@ -292,8 +292,8 @@ def cell_table(cell, cell_capacity: int, n_cells: int):
     start = jax.lax.cummax(jnp.where(head, at, 0))
     count = at - start + 1
     word = (start << bits) | jnp.minimum(count, cell_capacity)
-    table = jnp.zeros((n_cells,), jnp.int32).at[jnp.where(last, lin, n_cells)].set(
-        word, mode="drop"
+    table = (
+        jnp.zeros((n_cells,), jnp.int32).at[jnp.where(last, lin, n_cells)].set(word, mode="drop")
     )
     return order, table, jnp.max(count, initial=0)
 

@@ -29,3 +29,38 @@ def stage(gate, *arrays):
     if gate is None or not arrays:
         return arrays
     return jax.lax.cond(gate, lambda a: a, lambda a: jax.tree_util.tree_map(_times_one, a), arrays)
+
+
+BLOCK = 2048
+"""Entries per block of :func:`on_listed` (a list of fewer is one block)."""
+
+
+def on_listed(fn, gate, valid, *args, axis_name=None):
+    """``fn(*args) -> (staged, rest)`` (tuples of arrays or None) on a flat list's per-entry
+    ``args`` (leading axis P), with ``staged`` materialised.
+
+    The listed entries (``valid``) come first and ``fn`` gives zeros for padding entries. A
+    list of more than :data:`BLOCK` entries is cut into blocks, each evaluated in a
+    ``lax.cond`` that skips it when it holds only padding: the work follows the listed
+    entries, not the allocation (docs/PERFORMANCE.md T16); the conds materialise everything.
+    A list of one block is :func:`stage`d with ``gate``. ``axis_name``: an ensemble's vmap
+    axis, over which the listed count is reduced (the largest member's), so that the conds
+    stay conds under ``vmap``.
+    """
+    n = valid.shape[0]
+    blocks = max(1, n // BLOCK)
+    if blocks == 1:
+        staged, rest = fn(*args)
+        done = iter(stage(gate, *(a for a in staged if a is not None)))
+        return tuple(None if a is None else next(done) for a in staged), rest
+    listed = jnp.sum(valid, dtype=jnp.int32)
+    if axis_name is not None:
+        listed = jax.lax.pmax(listed, axis_name)
+    size = -(-n // blocks)
+    outs = []
+    for b in range(blocks):
+        part = jax.tree_util.tree_map(lambda a, b=b: a[b * size : (b + 1) * size], args)
+        shapes = jax.eval_shape(fn, *part)
+        zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+        outs.append(jax.lax.cond(listed > b * size, lambda a: fn(*a), lambda a, z=zeros: z, part))
+    return jax.tree_util.tree_map(lambda *o: jnp.concatenate(o), *outs)

@@ -49,6 +49,7 @@ LONGEST_FIRST = (
     "tests/test_calibrate_cli.py",
     "tests/test_calibrate_gradients.py",
     "tests/test_gradients_water.py",
+    "tests/test_staging.py",
     "01_forward",
     "03_calibration",
 )

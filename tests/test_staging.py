@@ -1,0 +1,137 @@
+"""jdem.staging.on_listed: a flat list's law evaluated in blocks, the blocks that hold only
+padding skipped. Skipping must change no value and no derivative: checked on a toy law whose
+padding results are not zero (so a skipped block shows), under vmap, and on the seed scene
+stepped in float64 with small blocks against one block, values and both derivative modes."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jdem
+from jdem import neighbors, staging
+from jdem.integrate import make_step, prime_at_start
+from jdem.precision import set_precision
+
+N, BLOCK = 40, 8
+
+
+def _law(a, valid):
+    """a + 1 on every entry, padding included (a real law gives zeros there)."""
+    return (a + 1.0,), (jnp.where(valid, 2.0 * a, 0.0),)
+
+
+@pytest.fixture
+def small_blocks(monkeypatch):
+    monkeypatch.setattr(staging, "BLOCK", BLOCK)
+
+
+def test_blocks_past_the_listed_entries_are_skipped(small_blocks):
+    a = jnp.arange(N, dtype=jnp.float32)
+    valid = jnp.arange(N) < 13  # 13 listed: blocks 0 and 1 (entries 0-15) hold listed entries
+    (plus,), (twice,) = jax.jit(lambda a, v: staging.on_listed(_law, None, v, a, v))(a, valid)
+    np.testing.assert_array_equal(plus[:16], np.arange(16) + 1.0)
+    np.testing.assert_array_equal(plus[16:], 0.0)  # skipped: the zeros branch, not a + 1
+    np.testing.assert_array_equal(twice, np.where(np.arange(N) < 13, 2.0 * np.arange(N), 0.0))
+
+
+def test_one_block_is_the_law_itself():
+    a = jnp.arange(N, dtype=jnp.float32)
+    valid = jnp.arange(N) < 13
+    (plus,), _ = staging.on_listed(_law, a[0] == a[0], valid, a, valid)  # BLOCK > N
+    np.testing.assert_array_equal(plus, np.arange(N) + 1.0)
+
+
+def test_an_ensemble_steps_the_blocks_its_fullest_member_needs(small_blocks):
+    """With the axis name the listed count is the largest member's: member 0 (3 listed) gets
+    its law on the blocks member 1 (20 listed, blocks 0-2) needs; without it, its own."""
+    a = jnp.tile(jnp.arange(N, dtype=jnp.float32), (2, 1))
+    valid = jnp.arange(N)[None] < jnp.asarray([[3], [20]])
+
+    def one(a, v, axis_name):
+        return staging.on_listed(_law, None, v, a, v, axis_name=axis_name)[0][0]
+
+    shared = jax.vmap(lambda a, v: one(a, v, "k"), axis_name="k")(a, valid)
+    alone = jax.vmap(lambda a, v: one(a, v, None))(a, valid)
+    for k in range(2):
+        np.testing.assert_array_equal(shared[k, :24], np.arange(24) + 1.0)
+        np.testing.assert_array_equal(shared[k, 24:], 0.0)
+    np.testing.assert_array_equal(alone[0, 8:], 0.0)  # its own count: blocks 1-4 skipped
+    np.testing.assert_array_equal(alone[1], shared[1])
+
+
+STEPS = 40
+
+
+def _seed_run(block, monkeypatch):
+    """The float64 seed stepped STEPS times with blocks of ``block`` entries: final state, the
+    jvp of the final positions along every contact coefficient, and the reverse-mode gradient
+    of their sum with respect to the same coefficients. The gravel block is squeezed by 10 %
+    about its centre onto the bed (20 pairs and the bed overlap) and the water column moved
+    4 cm into it (water-gravel pairs), so that every blocked list has listed entries; random
+    velocities of 5 cm/s make the contacts slide."""
+    monkeypatch.setattr(staging, "BLOCK", block)
+    set_precision("float64")
+    scene = jdem.load_scene("sabo_dam_seed", {"precision": "float64"})
+    system, ng = scene.system, scene.system.n_gravel
+    x = np.array(scene.state.position)
+    r = np.asarray(scene.state.particles.radius)
+    x[:ng] = x[:ng].mean(0) + 0.9 * (x[:ng] - x[:ng].mean(0))
+    x[:ng, 2] -= (x[:ng, 2] - r[:ng]).min() + 2e-4
+    x[ng:, 0] += 0.04
+    lists = neighbors.allocate(neighbors.neighbor_fns(system), x, r, system)
+    v = np.random.default_rng(2).normal(0.0, 0.05, x.shape)  # sliding contacts: tangential springs
+    start = scene.state.replace(position=jnp.asarray(x), velocity=jnp.asarray(v), nbrs=lists)
+    step = make_step(system)
+
+    def run(contact):
+        params = scene.params.replace(contact=contact)
+        s = prime_at_start(start, params, system)
+        return jax.lax.scan(lambda s, _: (step(s, params), None), s, None, length=STEPS)[0]
+
+    contact = scene.params.contact
+    tangent = jax.tree_util.tree_map(lambda c: 1e-3 * c, contact)
+    final, d_final = jax.jit(lambda c, t: jax.jvp(run, (c,), (t,)))(contact, tangent)
+    grad = jax.jit(jax.grad(lambda c: jnp.sum(run(c).position)))(contact)
+    return final, d_final.position, grad
+
+
+@pytest.fixture(scope="module")
+def seed_runs():
+    with pytest.MonkeyPatch.context() as mp:
+        small = _seed_run(64, mp)
+        whole = _seed_run(10**9, mp)
+    return small, whole
+
+
+def test_seed_lists_are_cut_into_blocks_and_some_are_skipped(seed_runs):
+    (final, _, _), _ = seed_runs
+    pairs = final.nbrs["gg"].pairs
+    listed = int(np.sum(np.asarray(pairs[1]) < 120))
+    assert pairs.shape[1] >= 4 * 64  # several blocks of 64
+    assert listed < pairs.shape[1] - 64  # and at least one of them only padding
+    for key, least in (("gg", 10), ("gw", 3)):  # contacts with tangential springs
+        assert (np.abs(np.asarray(final.history[key])).max(-1) > 0).sum() >= least, key
+    assert int(np.sum(np.asarray(final.nbrs["wg"].pairs[1]) < 120)) >= 50  # drag pairs
+
+
+def test_blocks_change_no_value_and_no_derivative(seed_runs):
+    """Float64, 40 steps of the seed (gravel on the bed, water, pillars): blocks of 64 entries
+    against one block give the same state and jvp to 1e-12 of each array's scale, and the same
+    gradient to 1e-12 of its largest entry (the blocked law evaluates the same expression per
+    entry; only XLA's fusion and the order of the reverse pass's sums differ)."""
+    small, whole = seed_runs
+    for name, a, b in (("state", small[0], whole[0]), ("jvp", small[1], whole[1])):
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+            x, y = np.asarray(x, float), np.asarray(y, float)
+            scale = np.abs(y).max() + 1e-300
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * scale, err_msg=name)
+    # the gradient's entries span orders of magnitude: 1e-12 of the largest (the reverse pass
+    # sums the blocks' cotangents in another order; a block wrongly skipped changes O(1))
+    grads = [np.asarray(g) for g in jax.tree_util.tree_leaves(whole[2])]
+    scale = max(np.abs(g).max() for g in grads)
+    assert scale > 0
+    for x, y in zip(jax.tree_util.tree_leaves(small[2]), grads, strict=True):
+        np.testing.assert_allclose(np.asarray(x), y, rtol=0, atol=1e-12 * scale)
