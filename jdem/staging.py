@@ -31,36 +31,43 @@ def stage(gate, *arrays):
     return jax.lax.cond(gate, lambda a: a, lambda a: jax.tree_util.tree_map(_times_one, a), arrays)
 
 
-BLOCK = 2048
-"""Entries per block of :func:`on_listed` (a list of fewer is one block)."""
+BLOCK = 4096
+"""Lists of at most this many entries are evaluated whole by :func:`on_listed`."""
+
+PREFIXES = 4
+"""Prefix lengths :func:`on_listed` chooses among: 1/8, 1/4, 1/2 and all of the list."""
 
 
 def on_listed(fn, gate, valid, *args, axis_name=None):
     """``fn(*args) -> (staged, rest)`` (tuples of arrays or None) on a flat list's per-entry
     ``args`` (leading axis P), with ``staged`` materialised.
 
-    The listed entries (``valid``) come first and ``fn`` gives zeros for padding entries. A
-    list of more than :data:`BLOCK` entries is cut into blocks, each evaluated in a
-    ``lax.cond`` that skips it when it holds only padding: the work follows the listed
-    entries, not the allocation (docs/PERFORMANCE.md T16); the conds materialise everything.
-    A list of one block is :func:`stage`d with ``gate``. ``axis_name``: an ensemble's vmap
-    axis, over which the listed count is reduced (the largest member's), so that the conds
-    stay conds under ``vmap``.
+    The listed entries (``valid``) come first and ``fn`` gives zeros for padding entries. On a
+    list of more than :data:`BLOCK` entries ``fn`` runs on the shortest prefix of P / 8, P / 4,
+    P / 2 or P entries that holds every listed one, chosen by one ``lax.switch`` (the rest
+    are zeros): the work follows the listed entries, not the allocation (docs/PERFORMANCE.md
+    T16); the switch materialises everything. A list of at most :data:`BLOCK` entries is
+    :func:`stage`d with ``gate``. ``axis_name``: an ensemble's vmap axis, over which the
+    listed count is reduced (the largest member's), so that the switch stays a switch under
+    ``vmap``.
     """
     n = valid.shape[0]
-    blocks = max(1, n // BLOCK)
-    if blocks == 1:
+    if n <= BLOCK:
         staged, rest = fn(*args)
         done = iter(stage(gate, *(a for a in staged if a is not None)))
         return tuple(None if a is None else next(done) for a in staged), rest
     listed = jnp.sum(valid, dtype=jnp.int32)
     if axis_name is not None:
         listed = jax.lax.pmax(listed, axis_name)
-    size = -(-n // blocks)
-    outs = []
-    for b in range(blocks):
-        part = jax.tree_util.tree_map(lambda a, b=b: a[b * size : (b + 1) * size], args)
-        shapes = jax.eval_shape(fn, *part)
-        zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-        outs.append(jax.lax.cond(listed > b * size, lambda a: fn(*a), lambda a, z=zeros: z, part))
-    return jax.tree_util.tree_map(lambda *o: jnp.concatenate(o), *outs)
+    lengths = [-(-n // 2**k) for k in range(PREFIXES - 1, 0, -1)] + [n]
+
+    def prefix(length):
+        def run(args):
+            out = fn(*jax.tree_util.tree_map(lambda a: a[:length], args))
+            pad = [(0, n - length)]
+            return jax.tree_util.tree_map(lambda o: jnp.pad(o, pad + [(0, 0)] * (o.ndim - 1)), out)
+
+        return run
+
+    branch = jnp.sum(listed > jnp.asarray(lengths[:-1], jnp.int32))
+    return jax.lax.switch(branch, [prefix(length) for length in lengths], args)

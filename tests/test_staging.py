@@ -1,7 +1,8 @@
-"""jdem.staging.on_listed: a flat list's law evaluated in blocks, the blocks that hold only
-padding skipped. Skipping must change no value and no derivative: checked on a toy law whose
-padding results are not zero (so a skipped block shows), under vmap, and on the seed scene
-stepped in float64 with small blocks against one block, values and both derivative modes."""
+"""jdem.staging.on_listed: a flat list's law evaluated on the shortest prefix (1/8, 1/4, 1/2 or
+all of the list) that holds its listed entries. Leaving the padding out must change no value
+and no derivative: checked on a toy law whose padding results are not zero (so what was left
+out shows), under vmap, and on the seed scene stepped in float64 with a small threshold
+against the whole lists, values and both derivative modes."""
 
 from __future__ import annotations
 
@@ -24,29 +25,29 @@ def _law(a, valid):
 
 
 @pytest.fixture
-def small_blocks(monkeypatch):
+def small_threshold(monkeypatch):
     monkeypatch.setattr(staging, "BLOCK", BLOCK)
 
 
-def test_blocks_past_the_listed_entries_are_skipped(small_blocks):
+def test_the_law_runs_on_the_shortest_prefix_that_holds_the_listed_entries(small_threshold):
     a = jnp.arange(N, dtype=jnp.float32)
-    valid = jnp.arange(N) < 13  # 13 listed: blocks 0 and 1 (entries 0-15) hold listed entries
+    valid = jnp.arange(N) < 13  # prefixes of 5, 10, 20 and 40 entries: 20 holds the 13
     (plus,), (twice,) = jax.jit(lambda a, v: staging.on_listed(_law, None, v, a, v))(a, valid)
-    np.testing.assert_array_equal(plus[:16], np.arange(16) + 1.0)
-    np.testing.assert_array_equal(plus[16:], 0.0)  # skipped: the zeros branch, not a + 1
+    np.testing.assert_array_equal(plus[:20], np.arange(20) + 1.0)
+    np.testing.assert_array_equal(plus[20:], 0.0)  # left out: zeros, not a + 1
     np.testing.assert_array_equal(twice, np.where(np.arange(N) < 13, 2.0 * np.arange(N), 0.0))
 
 
-def test_one_block_is_the_law_itself():
+def test_a_list_under_the_threshold_is_the_law_itself():
     a = jnp.arange(N, dtype=jnp.float32)
     valid = jnp.arange(N) < 13
     (plus,), _ = staging.on_listed(_law, a[0] == a[0], valid, a, valid)  # BLOCK > N
     np.testing.assert_array_equal(plus, np.arange(N) + 1.0)
 
 
-def test_an_ensemble_steps_the_blocks_its_fullest_member_needs(small_blocks):
+def test_an_ensemble_takes_the_prefix_its_fullest_member_needs(small_threshold):
     """With the axis name the listed count is the largest member's: member 0 (3 listed) gets
-    its law on the blocks member 1 (20 listed, blocks 0-2) needs; without it, its own."""
+    its law on the 20 entries member 1 (20 listed) needs; without it, on its own 5."""
     a = jnp.tile(jnp.arange(N, dtype=jnp.float32), (2, 1))
     valid = jnp.arange(N)[None] < jnp.asarray([[3], [20]])
 
@@ -56,9 +57,10 @@ def test_an_ensemble_steps_the_blocks_its_fullest_member_needs(small_blocks):
     shared = jax.vmap(lambda a, v: one(a, v, "k"), axis_name="k")(a, valid)
     alone = jax.vmap(lambda a, v: one(a, v, None))(a, valid)
     for k in range(2):
-        np.testing.assert_array_equal(shared[k, :24], np.arange(24) + 1.0)
-        np.testing.assert_array_equal(shared[k, 24:], 0.0)
-    np.testing.assert_array_equal(alone[0, 8:], 0.0)  # its own count: blocks 1-4 skipped
+        np.testing.assert_array_equal(shared[k, :20], np.arange(20) + 1.0)
+        np.testing.assert_array_equal(shared[k, 20:], 0.0)
+    np.testing.assert_array_equal(alone[0, :5], np.arange(5) + 1.0)
+    np.testing.assert_array_equal(alone[0, 5:], 0.0)  # its own count: the 5-entry prefix
     np.testing.assert_array_equal(alone[1], shared[1])
 
 
@@ -66,12 +68,12 @@ STEPS = 40
 
 
 def _seed_run(block, monkeypatch):
-    """The float64 seed stepped STEPS times with blocks of ``block`` entries: final state, the
+    """The float64 seed stepped STEPS times with the threshold ``block``: final state, the
     jvp of the final positions along every contact coefficient, and the reverse-mode gradient
     of their sum with respect to the same coefficients. The gravel block is squeezed by 10 %
     about its centre onto the bed (20 pairs and the bed overlap) and the water column moved
-    4 cm into it (water-gravel pairs), so that every blocked list has listed entries; random
-    velocities of 5 cm/s make the contacts slide."""
+    4 cm into it (water-gravel pairs), so that every list over the threshold has listed
+    entries; random velocities of 5 cm/s make the contacts slide."""
     monkeypatch.setattr(staging, "BLOCK", block)
     set_precision("float64")
     scene = jdem.load_scene("sabo_dam_seed", {"precision": "float64"})
@@ -106,22 +108,22 @@ def seed_runs():
     return small, whole
 
 
-def test_seed_lists_are_cut_into_blocks_and_some_are_skipped(seed_runs):
+def test_seed_lists_are_over_the_threshold_and_mostly_padding(seed_runs):
     (final, _, _), _ = seed_runs
     pairs = final.nbrs["gg"].pairs
     listed = int(np.sum(np.asarray(pairs[1]) < 120))
-    assert pairs.shape[1] >= 4 * 64  # several blocks of 64
-    assert listed < pairs.shape[1] - 64  # and at least one of them only padding
+    assert pairs.shape[1] > 64  # over the threshold: a prefix is chosen
+    assert listed <= pairs.shape[1] // 2  # a shorter one than the whole list
     for key, least in (("gg", 10), ("gw", 3)):  # contacts with tangential springs
         assert (np.abs(np.asarray(final.history[key])).max(-1) > 0).sum() >= least, key
     assert int(np.sum(np.asarray(final.nbrs["wg"].pairs[1]) < 120)) >= 50  # drag pairs
 
 
-def test_blocks_change_no_value_and_no_derivative(seed_runs):
-    """Float64, 40 steps of the seed (gravel on the bed, water, pillars): blocks of 64 entries
-    against one block give the same state and jvp to 1e-12 of each array's scale, and the same
-    gradient to 1e-12 of its largest entry (the blocked law evaluates the same expression per
-    entry; only XLA's fusion and the order of the reverse pass's sums differ)."""
+def test_prefixes_change_no_value_and_no_derivative(seed_runs):
+    """Float64, 40 steps of the seed (gravel on the bed, water, pillars): prefixes (threshold
+    64 entries) against the whole lists give the same state and jvp to 1e-12 of each array's
+    scale, and the same gradient to 1e-12 of its largest entry (the law evaluates the same
+    expression per entry; only XLA's fusion and the order of the reverse pass's sums differ)."""
     small, whole = seed_runs
     for name, a, b in (("state", small[0], whole[0]), ("jvp", small[1], whole[1])):
         for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
@@ -129,7 +131,7 @@ def test_blocks_change_no_value_and_no_derivative(seed_runs):
             scale = np.abs(y).max() + 1e-300
             np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * scale, err_msg=name)
     # the gradient's entries span orders of magnitude: 1e-12 of the largest (the reverse pass
-    # sums the blocks' cotangents in another order; a block wrongly skipped changes O(1))
+    # sums in another order; a listed entry wrongly left out changes O(1))
     grads = [np.asarray(g) for g in jax.tree_util.tree_leaves(whole[2])]
     scale = max(np.abs(g).max() for g in grads)
     assert scale > 0
