@@ -6,6 +6,9 @@ gather, the whole chain that computes it is then evaluated once per consumer and
 element of the consumer's output, in element-by-element code. :func:`stage` ends the fusion:
 its arrays leave a ``lax.cond``, across which XLA cannot fuse, so consumers read them from
 memory (measured: a water-water pass 2.4 x faster, docs/PERFORMANCE.md).
+
+:func:`on_listed` evaluates a contact law on a long flat pair list's listed prefix only (its
+padding comes last), inside a ``lax.switch`` that stages the results as well.
 """
 
 from __future__ import annotations
@@ -31,8 +34,9 @@ def stage(gate, *arrays):
     return jax.lax.cond(gate, lambda a: a, lambda a: jax.tree_util.tree_map(_times_one, a), arrays)
 
 
-BLOCK = 4096
-"""Lists of at most this many entries are evaluated whole by :func:`on_listed`."""
+WHOLE = 4096
+"""Lists of at most this many entries are evaluated whole by :func:`on_listed` (a shorter
+threshold cost the mixed dam at N = 5,000, T16)."""
 
 PREFIXES = 4
 """Prefix lengths :func:`on_listed` chooses among: 1/8, 1/4, 1/2 and all of the list."""
@@ -43,16 +47,16 @@ def on_listed(fn, gate, valid, *args, axis_name=None):
     ``args`` (leading axis P), with ``staged`` materialised.
 
     The listed entries (``valid``) come first and ``fn`` gives zeros for padding entries. On a
-    list of more than :data:`BLOCK` entries ``fn`` runs on the shortest prefix of P / 8, P / 4,
+    list of more than :data:`WHOLE` entries ``fn`` runs on the shortest prefix of P / 8, P / 4,
     P / 2 or P entries that holds every listed one, chosen by one ``lax.switch`` (the rest
     are zeros): the work follows the listed entries, not the allocation (docs/PERFORMANCE.md
-    T16); the switch materialises everything. A list of at most :data:`BLOCK` entries is
+    T16); the switch materialises everything. A list of at most :data:`WHOLE` entries is
     :func:`stage`d with ``gate``. ``axis_name``: an ensemble's vmap axis, over which the
     listed count is reduced (the largest member's), so that the switch stays a switch under
     ``vmap``.
     """
     n = valid.shape[0]
-    if n <= BLOCK:
+    if n <= WHOLE:
         staged, rest = fn(*args)
         done = iter(stage(gate, *(a for a in staged if a is not None)))
         return tuple(None if a is None else next(done) for a in staged), rest

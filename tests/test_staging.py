@@ -16,7 +16,7 @@ from jdem import neighbors, staging
 from jdem.integrate import make_step, prime_at_start
 from jdem.precision import set_precision
 
-N, BLOCK = 40, 8
+N, WHOLE = 40, 8
 
 
 def _law(a, valid):
@@ -26,7 +26,7 @@ def _law(a, valid):
 
 @pytest.fixture
 def small_threshold(monkeypatch):
-    monkeypatch.setattr(staging, "BLOCK", BLOCK)
+    monkeypatch.setattr(staging, "WHOLE", WHOLE)
 
 
 def test_the_law_runs_on_the_shortest_prefix_that_holds_the_listed_entries(small_threshold):
@@ -41,7 +41,7 @@ def test_the_law_runs_on_the_shortest_prefix_that_holds_the_listed_entries(small
 def test_a_list_under_the_threshold_is_the_law_itself():
     a = jnp.arange(N, dtype=jnp.float32)
     valid = jnp.arange(N) < 13
-    (plus,), _ = staging.on_listed(_law, a[0] == a[0], valid, a, valid)  # BLOCK > N
+    (plus,), _ = staging.on_listed(_law, a[0] == a[0], valid, a, valid)  # WHOLE > N
     np.testing.assert_array_equal(plus, np.arange(N) + 1.0)
 
 
@@ -67,14 +67,14 @@ def test_an_ensemble_takes_the_prefix_its_fullest_member_needs(small_threshold):
 STEPS = 40
 
 
-def _seed_run(block, monkeypatch):
-    """The float64 seed stepped STEPS times with the threshold ``block``: final state, the
+def _seed_run(whole, monkeypatch):
+    """The float64 seed stepped STEPS times with the threshold ``whole``: final state, the
     jvp of the final positions along every contact coefficient, and the reverse-mode gradient
     of their sum with respect to the same coefficients. The gravel block is squeezed by 10 %
     about its centre onto the bed (20 pairs and the bed overlap) and the water column moved
     4 cm into it (water-gravel pairs), so that every list over the threshold has listed
     entries; random velocities of 5 cm/s make the contacts slide."""
-    monkeypatch.setattr(staging, "BLOCK", block)
+    monkeypatch.setattr(staging, "WHOLE", whole)
     set_precision("float64")
     scene = jdem.load_scene("sabo_dam_seed", {"precision": "float64"})
     system, ng = scene.system, scene.system.n_gravel

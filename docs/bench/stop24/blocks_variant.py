@@ -1,5 +1,5 @@
 """docs/bench/stop23/rollout_pairs.py variant: on_listed as first written in stop 24 (T16), the
-list cut into blocks of BLOCK entries, each in a lax.cond that skips it when it holds only
+list cut into blocks of 2,048 entries, each in a lax.cond that skips it when it holds only
 padding ("tree" is then the one-switch prefix form).
 
     PYTHONSAFEPATH=1 PYTHONPATH=<tree>:<tree>/docs/bench/stop24 \
@@ -16,7 +16,7 @@ PREFIX = staging.on_listed
 
 def _blocks(fn, gate, valid, *args, axis_name=None):
     n = valid.shape[0]
-    blocks = max(1, n // 2048)  # stop 24's first BLOCK
+    blocks = max(1, n // 2048)
     if blocks == 1:
         return PREFIX(fn, gate, valid, *args, axis_name=axis_name)
     listed = jnp.sum(valid, dtype=jnp.int32)

@@ -1,4 +1,5 @@
-"""Every leaf of a 4-frame rollout's result, blocked against one block, compared (T16).
+"""Every leaf of a 4-frame rollout's result, the law on the listed prefix against the whole
+lists (staging.WHOLE above every list), compared (T16).
 
 PYTHONSAFEPATH=1 PYTHONPATH=<tree> python docs/bench/stop24/same_blocks.py gravel 5000 box
 """
@@ -22,12 +23,13 @@ scene, _ = speed.build(
     }
 )
 outs = {}
-for tag, block in (("blocks", staging.BLOCK), ("one", 10**9)):
-    staging.BLOCK = block
+ON = staging.WHOLE
+for tag, whole in (("prefix", ON), ("one", 10**9)):
+    staging.WHOLE = whole
     f = jax.jit(integrate.make_rollout(scene.system, 4))
     outs[tag] = f(scene.state, scene.params)
-staging.BLOCK = 2048
-la = jax.tree_util.tree_leaves(outs["blocks"])
+staging.WHOLE = ON
+la = jax.tree_util.tree_leaves(outs["prefix"])
 lb = jax.tree_util.tree_leaves(outs["one"])
 diff = [
     float(np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))))
