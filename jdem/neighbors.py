@@ -277,18 +277,17 @@ def cell_table(cell, cell_capacity: int, n_cells: int):
 
     ``cell`` (n,) int32 in [0, n_cells); cap = ``cell_capacity``, b = :func:`count_bits`.
     Returns the sorting order (n,), the table (n_cells,) (0 for an empty cell) and the
-    fullest cell's count. One
-    table of one word per cell, written by one scatter at each cell's last partner, is read
-    by one gather per stencil cell (a (start, count) pair table needed two scatters, two
-    fills and twice the memory: docs/PERFORMANCE.md T16).
+    fullest cell's count. The table is written by one scatter at each cell's last partner
+    and read by one gather per stencil cell (a (start, count) pair table needed two
+    scatters, two fills and twice the memory: docs/PERFORMANCE.md T16).
     """
     n, bits = cell.shape[0], count_bits(cell_capacity)
     if n >= 2 ** (31 - bits):
         raise ValueError(f"cell search: {n} partners, cell capacity {cell_capacity}: over int32")
     order, lin = cell_order(cell, n_cells)
     at = jnp.arange(n, dtype=jnp.int32)
-    head = jnp.concatenate([jnp.ones((1,), bool), lin[1:] != lin[:-1]])
-    last = jnp.concatenate([lin[1:] != lin[:-1], jnp.ones((1,), bool)])
+    change, edge = lin[1:] != lin[:-1], jnp.ones((1,), bool)
+    head, last = jnp.concatenate([edge, change]), jnp.concatenate([change, edge])
     start = jax.lax.cummax(jnp.where(head, at, 0))
     count = at - start + 1
     word = (start << bits) | jnp.minimum(count, cell_capacity)

@@ -1,7 +1,7 @@
 #!/bin/bash
 # Writes old_neighbors.py beside this script: jdem/neighbors.py of stop 23's last commit
 # (ec1af39), with its ContactList taken from the tree's module (one pytree class for both), for
-# search_ab.py, rebuild_ab.py and step_ab.py (T16).   bash docs/bench/stop24/old_neighbors.sh
+# search_ab.py and step_ab.py (T16).   bash docs/bench/stop24/old_neighbors.sh
 here="$(cd "$(dirname "$0")" && pwd)"
 git -C "$here" show ec1af39:jdem/neighbors.py | python3 -c '
 import sys

@@ -1,5 +1,6 @@
 """The cell search of two neighbour modules, alternating in one process (T16): checks that both
-give identical rows and overflow flags, then times each list's search (P = 20 per call).
+give identical rows and overflow flags, then times each list's search and the rebuild of every
+list ("all": neighbors.rebuild, flat lists included), P = 20 per call.
 
     bash docs/bench/stop24/old_neighbors.sh   # stop 23's module, as old_neighbors
     PYTHONSAFEPATH=1 PYTHONPATH=<tree>:<tree>/docs/bench/stop24 \
@@ -54,6 +55,16 @@ for name in ("gg", "wg", "ww"):
     a, b = progs[(name, "old", "one")], progs[(name, "new", "one")]
     same = np.array_equal(np.asarray(a[0]), np.asarray(b[0])) and bool(a[1]) == bool(b[1])
     print(name, "rows identical:", same, "overflow", bool(a[1]), bool(b[1]), flush=True)
+for tag, mod in (("old", old), ("new", new)):
+
+    def rebuilds(x, mod=mod):
+        def body(c, i):
+            out = mod.rebuild(lists, x + 1e-9 * i, r, system)
+            return c + sum(o.pairs[1, 0] + o.idx[0, 0] + o.overflow for o in out.values()), None
+
+        return jax.lax.scan(body, 0, jnp.arange(P))[0]
+
+    progs[("all", tag)] = jax.jit(rebuilds).lower(x).compile()
 times = {k: [] for k in progs if len(k) == 2}
 for _ in range(ROUNDS):
     for k in times:
@@ -61,7 +72,7 @@ for _ in range(ROUNDS):
         t0 = time.perf_counter()
         jax.block_until_ready(progs[k](x))
         times[k].append(1e6 * (time.perf_counter() - t0) / P)
-for name in ("gg", "wg", "ww"):
+for name in ("gg", "wg", "ww", "all"):
     o, n_ = times[(name, "old")], times[(name, "new")]
     print(
         f"N={N} {name}: old {min(o):.0f}/{statistics.median(o):.0f}  "
