@@ -15,6 +15,10 @@ from jdem import xla_cpu  # noqa: E402  (before anything creates the JAX CPU bac
 
 xla_cpu.apply()
 
+from jdem import members  # noqa: E402
+
+members.use_environment()  # JDEM_CPU_DEVICES, before JAX's first computation
+
 from jdem import compile_cache  # noqa: E402, F401  (jdem.compile_cache.enable())
 from jdem.integrate import Frames, compiled_rollout, compiled_step, make_rollout, make_step  # noqa: E402
 from jdem.io import RunFileError  # noqa: E402

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -297,8 +298,24 @@ def _guarded(args) -> int:
     return 2
 
 
+def _use_devices(args) -> None:
+    """The CPU devices an ensemble command spreads its members over (jdem.members): the
+    default only where JAX has not started yet (cli.main called inside a session keeps it)."""
+    from jdem.members import ENSEMBLE_DEVICES, ENV, use_cpu_devices
+
+    if args.devices is None:
+        if not os.environ.get(ENV):  # else applied at import
+            use_cpu_devices(ENSEMBLE_DEVICES, started_ok=True)
+    elif args.devices < 1:
+        raise UsageError(f"--devices = {args.devices}: at least 1")
+    else:
+        use_cpu_devices(args.devices)
+
+
 def _synth(args):
     from jdem.calibrate import synth
+
+    _use_devices(args)
     from jdem.measured import summary, write_measured
     from jdem.scene import load_scene, parse_override
 
@@ -323,6 +340,7 @@ def _calibrate(args):
     from jdem.calibrate.fit import run_fit
     from jdem.calibrate.spec import FitError, load_fit
 
+    _use_devices(args)
     spec = load_fit(args.fit)
     out = args.output or str(Path("runs") / (Path(args.fit).stem + ".h5"))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
@@ -387,6 +405,17 @@ def _trust(spec, out):
     return 0
 
 
+def _devices_option(p):
+    from jdem.members import ENSEMBLE_DEVICES
+
+    p.add_argument(
+        "--devices",
+        type=int,
+        help="CPU devices the ensemble members are spread over (default: JDEM_CPU_DEVICES, "
+        f"else {ENSEMBLE_DEVICES})",
+    )
+
+
 def _add_calibration_commands(sub):
     p = sub.add_parser("synth", help="synthetic measurements of a scene at known parameters")
     p.add_argument("scene", help="shipped scene name or path to a .toml file")
@@ -409,6 +438,7 @@ def _add_calibration_commands(sub):
     p.add_argument("--packing", type=int, default=100, help="the held-out packing measured")
     p.add_argument("--noise", type=float, default=0.01, help="relative measurement noise")
     p.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    _devices_option(p)
     p.set_defaults(fn=_synth)
     p = sub.add_parser("calibrate", help="fit coefficients to measured profiles (FIT.toml)")
     p.add_argument("fit", help="fit specification (docs/CALIBRATION.md)")
@@ -426,6 +456,7 @@ def _add_calibration_commands(sub):
         help="only run the trust check at the start point (forward mode, the fit's "
         "window) and write FIT.trust.json",
     )
+    _devices_option(p)
     p.set_defaults(fn=_calibrate)
 
 

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 
 from jdem import neighbors
 from jdem.forces import make_force_fn
+from jdem.members import over_members
 from jdem.pytree import pytree_dataclass
 from jdem.state import ESCAPED, NOT_FINITE, OVERFLOW, State
 from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
@@ -271,17 +272,24 @@ ENSEMBLE_AXIS = "ensemble"
 
 
 def make_ensemble_rollout(
-    system: System, n_frames: int, checkpoint: bool = True, record=None, batch_params: bool = False
+    system: System,
+    n_frames: int,
+    checkpoint: bool = True,
+    record=None,
+    batch_params: bool = False,
+    devices=None,
 ):
     """:func:`make_rollout` over a batch of K states (leading axis), stepped as one program.
 
     ``states`` carry a leading member axis (different packings, or copies of one state);
     ``params`` are shared, or batched too when ``batch_params`` (a CMA-ES population). The
-    members share one rebuild decision per step (:func:`_update_lists`) and one row width
-    (an overflow of any member widens all: :func:`jdem.checked.call`).
+    members are spread over the devices (:func:`jdem.members.over_members`); those of one
+    device share one rebuild decision per step (:func:`_update_lists`), and all share one row
+    width (an overflow of any member widens all: :func:`jdem.checked.call`). ``devices``: the
+    devices to spread over (default: all of ``jax.devices()``).
     """
     rollout = make_rollout(system, n_frames, checkpoint, record, axis_name=ENSEMBLE_AXIS)
-    return jax.vmap(rollout, in_axes=(0, 0 if batch_params else None), axis_name=ENSEMBLE_AXIS)
+    return over_members(rollout, (0, 0 if batch_params else None), ENSEMBLE_AXIS, devices)
 
 
 @functools.lru_cache(maxsize=64)
@@ -314,6 +322,12 @@ def compiled_chunk(system: System, n_frames: int):
 
 
 @functools.lru_cache(maxsize=64)
-def compiled_ensemble_rollout(system: System, n_frames: int, batch_params: bool = False):
-    """The jitted :func:`make_ensemble_rollout` (full frames), cached per System."""
-    return jax.jit(make_ensemble_rollout(system, n_frames, batch_params=batch_params))
+def compiled_ensemble_rollout(
+    system: System, n_frames: int, batch_params: bool = False, devices: int | None = None
+):
+    """The jitted :func:`make_ensemble_rollout` (full frames) on the first ``devices`` devices
+    (default: all), cached per System."""
+    chosen = None if devices is None else jax.devices()[:devices]
+    return jax.jit(
+        make_ensemble_rollout(system, n_frames, batch_params=batch_params, devices=chosen)
+    )

@@ -36,6 +36,9 @@ def pytest_configure(config):
         config.jdem_cache = os.environ[CACHE]
     jax.config.update("jax_compilation_cache_dir", os.environ[CACHE])
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    # one CPU device, as `jdem run` has: started now, so that an ensemble command called
+    # in-process (cli.main) keeps it; the cases spread over devices start their own processes
+    jax.devices()
 
 
 def pytest_unconfigure(config):

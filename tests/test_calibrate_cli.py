@@ -236,32 +236,34 @@ def test_bad_fits_end_in_a_message_and_exit_2(folder, capsys, edit, message):
     assert message in err and "Traceback" not in err
 
 
-SHARDED = textwrap.dedent(
+SPREAD = textwrap.dedent(
     """
+    import functools
     import numpy as np, jax, jdem
-    from jdem.calibrate import problem as P, synth
+    from jdem import members
+    from jdem.calibrate import experiment, problem as P, synth
     from jdem.calibrate.experiment import Experiment, member_scenes
     from jdem.calibrate.space import Coefficient, ParameterSpace
     assert jax.device_count() == 2
     space = ParameterSpace((Coefficient("water.s_E", 1e-4, 1e-2, 1e-3),))
-    scenes = member_scenes(SCENE, {}, 2)
+    scenes = member_scenes(SCENE, {"precision": "float64"}, 2)
     series = synth.template(scenes[0], ["water_front"], 0.003)
-    exp = Experiment("c", scenes, series, space)
     thetas = np.array([[0.0], [0.5]])
-    sharded = P.Problem([exp], space).evaluate(thetas)
-    placed = P.shard(exp.tiled_states(2)).position
-    assert len(placed.sharding.device_set) == 2
-    P.shard = lambda tree: tree
-    plain = P.Problem([exp], space).evaluate(thetas)
-    np.testing.assert_allclose(sharded.residuals, plain.residuals, rtol=1e-12)
+    spread = P.Problem([Experiment("c", scenes, series, space)], space).evaluate(thetas)
+    experiment.over_members = functools.partial(members.over_members, devices=jax.devices()[:1])
+    plain = P.Problem([Experiment("c", scenes, series, space)], space).evaluate(thetas)
+    np.testing.assert_allclose(spread.residuals, plain.residuals, rtol=1e-12)
+    assert np.abs(plain.residuals[0] - plain.residuals[1]).max() > 1e-5  # thetas differ: ~1e-4
     print("same")
     """
 )
 
 
-def test_the_batch_axis_sharded_over_two_devices_gives_the_same_result(folder):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    code = SHARDED.replace("SCENE", repr(str(folder / "column.toml")))
+def test_a_population_spread_over_two_devices_gives_the_same_result(folder):
+    """Two thetas x two packings on two host devices (each device one theta's members, with
+    its own rebuild decisions) against all four as one batch on one device, in float64."""
+    env = {**os.environ, "JDEM_CPU_DEVICES": "2"}
+    code = SPREAD.replace("SCENE", repr(str(folder / "column.toml")))
     proc = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
     )

@@ -106,9 +106,12 @@ def run_case(case: dict, timeout: float, module: str) -> dict:
     """Run ``module``'s worker for ``case`` in a fresh process; its result, plus ``wall_s``.
 
     ``case["cpus"]`` pins the worker to that many cores (taskset, before the interpreter
-    starts, so that XLA sizes its thread pool to them).
+    starts, so that XLA sizes its thread pool to them); ``case["devices"]`` gives its JAX CPU
+    backend that many devices (``JDEM_CPU_DEVICES``, :mod:`jdem.members`).
     """
     env = dict(os.environ)
+    if case.get("devices"):
+        env["JDEM_CPU_DEVICES"] = str(case["devices"])
     cmd = [sys.executable, "-m", module, "--worker", json.dumps(case)]
     if case.get("cpus"):
         env.setdefault("OMP_NUM_THREADS", str(case["cpus"]))

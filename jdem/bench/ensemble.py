@@ -73,132 +73,169 @@ def _rebuild_counter(system, k_steps: int, axis_name=None):
     return lambda state, params: counted(state, params)[1]
 
 
-def measure(case: dict) -> dict:
-    """Compile, warm up and time K members against one (inside a worker process)."""
-    import jax
-    import numpy as np
+PROGRAMS = ("spread", "one_device", "single")
+"""The timed programs: the K members spread over the process's devices
+(:func:`jdem.members.over_members`), the same K as one vmapped batch on device 0, member 0
+alone."""
 
+
+def _members(case: dict):
+    """(system, batched states, params, batch_params) of the case's K members."""
     import jdem
-    from jdem import checked, neighbors
-    from jdem.bench.speed import FRAMES, build
-    from jdem.integrate import ENSEMBLE_AXIS, compiled_ensemble_rollout
+    from jdem import checked
+    from jdem.bench.speed import build
 
     k = int(case["ensemble"])
     mode = case.get("ensemble_mode", "packings")
     scene, cfg = build(case)
     system = scene.system
     if mode == "params":
-        states = checked.stack([scene.state] * k, system)
-        params = member_params(scene.params, k)
-    else:
-        scenes = [jdem.load_scene(c) for c in member_configs(cfg, k)]
-        if any(s.system != system for s in scenes):
-            raise ValueError("ensemble members compile to different Systems")
-        states = checked.stack([s.state for s in scenes], system)
-        params = scene.params
-    batch_params = mode == "params"
+        return (
+            system,
+            checked.stack([scene.state] * k, system),
+            member_params(scene.params, k),
+            True,
+        )
+    scenes = [jdem.load_scene(c) for c in member_configs(cfg, k)]
+    if any(s.system != system for s in scenes):
+        raise ValueError("ensemble members compile to different Systems")
+    return system, checked.stack([s.state for s in scenes], system), scene.params, False
+
+
+def measure(case: dict) -> dict:
+    """Compile, warm up and time the :data:`PROGRAMS` (inside a worker process); with
+    ``case["single_only"]`` only the single run (the reference in a one-device process)."""
+    import jax
+    import numpy as np
+
+    import jdem
+    from jdem import checked, neighbors
+    from jdem.bench.speed import FRAMES
+    from jdem.integrate import ENSEMBLE_AXIS, compiled_ensemble_rollout
+    from jdem.members import over_members
+
+    k = int(case["ensemble"])
+    system, states, params, batch_params = _members(case)
     first_params = jax.tree_util.tree_map(lambda a: a[0], params) if batch_params else params
     single = jax.tree_util.tree_map(lambda a: a[0], states)
     steps = FRAMES * system.stride
-    ens_fn = compiled_ensemble_rollout(system, FRAMES, batch_params)
-    one_fn = jdem.compiled_rollout(system, FRAMES)
+    programs = {  # name: (function, state, params, members)
+        "spread": (compiled_ensemble_rollout(system, FRAMES, batch_params), states, params, k),
+        "one_device": (
+            compiled_ensemble_rollout(system, FRAMES, batch_params, devices=1),
+            states,
+            params,
+            k,
+        ),
+        "single": (jdem.compiled_rollout(system, FRAMES), single, first_params, 1),
+    }
+    if case.get("single_only"):
+        programs = {"single": programs["single"]}
+    out = {
+        **case,
+        "members": k,
+        "devices": len(jax.devices()),
+        "n_gravel": system.n_gravel,
+        "n_water": system.n_water,
+    }
+    compiled, current = {}, {}
+    for name, (fn, state, p, _) in programs.items():
+        t0 = time.perf_counter()
+        compiled[name] = fn.lower(state, p).compile()
+        out[f"compile_{name}_s"] = time.perf_counter() - t0
 
-    out = {**case, "members": k, "n_gravel": system.n_gravel, "n_water": system.n_water}
-    t0 = time.perf_counter()
-    ens_c = ens_fn.lower(states, params).compile()
-    out["compile_ensemble_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    one_c = one_fn.lower(single, first_params).compile()
-    out["compile_single_s"] = time.perf_counter() - t0
+        def call(s, c=compiled[name], p=p):
+            return jax.block_until_ready(c(s, p))
 
-    def run(compiled, p):
-        def call(s):
-            return jax.block_until_ready(compiled(s, p))
-
-        return call
-
-    (ens_state, _), states, _ = checked.call(run(ens_c, params), states, system)
-    (one_state, _), single, _ = checked.call(run(one_c, first_params), single, system)
-    calls = {"ensemble": [], "single": []}
-    programs = {"ensemble": (ens_c, params), "single": (one_c, first_params)}
+        (current[name], _), _, _ = checked.call(call, state, system)  # warm-up
+    calls = {name: [] for name in programs}
     for _ in range(case["repeat"]):
-        for name in ("ensemble", "single"):
-            compiled, p = programs[name]
-            state = ens_state if name == "ensemble" else one_state
+        for name, (_, _, p, _) in programs.items():
             load = loadavg()
             t0, c0 = time.perf_counter(), time.process_time()
-            new, _ = jax.block_until_ready(compiled(state, p))
+            new, _ = jax.block_until_ready(compiled[name](current[name], p))
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             if bool(np.any(np.asarray(neighbors.overflowed(new.nbrs)))):
                 raise RuntimeError(f"{name}: a list overflowed during a timed call")
             calls[name].append({"wall_s": wall, "cpu_s": cpu, "loadavg": load})
-            if name == "ensemble":
-                ens_state = new
-            else:
-                one_state = new
+            current[name] = new
     for name, rows in calls.items():
-        members = k if name == "ensemble" else 1
+        members = programs[name][3]
         wall = statistics.median(r["wall_s"] for r in rows)
-        cpu = statistics.median(r["cpu_s"] for r in rows)
         out[name] = {
             "calls": rows,
             "median_wall_s": wall,
-            "median_cpu_s": cpu,
+            "median_cpu_s": statistics.median(r["cpu_s"] for r in rows),
             "per_member_particle_steps_per_s": members * system.n * steps / wall,
             "per_member_us_per_step": 1e6 * wall / steps / members,
         }
-    out["per_member_gain"] = (
-        out["ensemble"]["per_member_particle_steps_per_s"]
-        / out["single"]["per_member_particle_steps_per_s"]
-    )
-    out["per_member_gain_cpu"] = out["single"]["median_cpu_s"] * k / out["ensemble"]["median_cpu_s"]
-    paired = [
-        (k * s["wall_s"]) / e["wall_s"]
-        for e, s in zip(calls["ensemble"], calls["single"], strict=True)
-    ]
-    out["per_member_gain_paired"] = paired
+    out["steps"] = steps
+    out["machine"] = machine()
+    if case.get("single_only"):
+        return out
     counter_steps = case.get("rebuild_steps") or steps
-    count_one = jax.jit(_rebuild_counter(system, counter_steps))
-    count_ens = jax.jit(
-        jax.vmap(
-            _rebuild_counter(system, counter_steps, ENSEMBLE_AXIS),
-            in_axes=(0, 0 if batch_params else None),
-            axis_name=ENSEMBLE_AXIS,
-        )
-    )
+    in_axes = (0, 0 if batch_params else None)
+    counter = _rebuild_counter(system, counter_steps, ENSEMBLE_AXIS)
     out["rebuilds_per_1000_steps"] = {
-        "single": 1000.0 * int(count_one(one_state, first_params)) / counter_steps,
-        "ensemble": 1000.0 * int(np.asarray(count_ens(ens_state, params))[0]) / counter_steps,
+        "single": 1000.0
+        * int(jax.jit(_rebuild_counter(system, counter_steps))(current["single"], first_params))
+        / counter_steps,
         "steps_counted": counter_steps,
     }
-    out["steps"] = steps
-    out["memory"] = {"ensemble": compiled_memory(ens_c), "single": compiled_memory(one_c)}
+    for name, devices in (("spread", None), ("one_device", jax.devices()[:1])):
+        count = jax.jit(over_members(counter, in_axes, ENSEMBLE_AXIS, devices))
+        per_member = np.asarray(count(current[name], params))
+        out["rebuilds_per_1000_steps"][name] = 1000.0 * float(per_member.mean()) / counter_steps
+    out["memory"] = {name: compiled_memory(c) for name, c in compiled.items()}
     out["capacities"] = neighbors.sizes(states.nbrs)
     out["maxrss_mb"] = maxrss_mb()
-    out["machine"] = machine()
+    return out
+
+
+def gains(result: dict, alone: list[dict]) -> dict:
+    """Per-member throughput of each ensemble program over the single run's: against the
+    single run in the same process and against the best of the one-device processes
+    ``alone`` (a process with several CPU devices runs one member 10-25 % slower)."""
+    single = result["single"]["per_member_particle_steps_per_s"]
+    best = max([single] + [a["single"]["per_member_particle_steps_per_s"] for a in alone])
+    out = {}
+    for name in ("spread", "one_device"):
+        rate = result[name]["per_member_particle_steps_per_s"]
+        out[name] = {"same_process": rate / single, "single_alone": rate / best}
+    k = result["members"]
+    out["paired_same_process"] = [
+        k * s["wall_s"] / e["wall_s"]
+        for e, s in zip(result["spread"]["calls"], result["single"]["calls"], strict=True)
+    ]
     return out
 
 
 def table(results: list[dict]) -> str:
-    """Plain-text table of the ensemble cases."""
+    """Plain-text table of the ensemble cases (per-member µs per step; gains over the single
+    run in a one-device process, and in the ensemble's own process)."""
     head = (
-        f"{'scene':7} {'N':>5} {'prec':7} {'K':>3} {'mode':8} {'steps':>5} "
-        f"{'single us/step':>14} {'ens us/step/member':>18} {'gain':>5} {'gain cpu':>8} "
-        f"{'rebuilds/1000 1 | K':>19} {'load':>5}"
+        f"{'scene':7} {'N':>5} {'prec':7} {'K':>3} {'mode':8} {'dev':>3} {'steps':>5} "
+        f"{'single alone | here':>19} {'spread':>7} {'1 device':>8} "
+        f"{'gain spread':>11} {'(here)':>6} {'gain 1 dev':>10} "
+        f"{'rebuilds/1000 1 | spread | 1 dev':>33} {'load':>5}"
     )
     lines = [head, "-" * len(head)]
     for r in results:
         if "error" in r:
             lines.append(f"{r['scene']:7} {r['n']:>5} {r['precision']:7} error: {r['error']}")
             continue
-        rb = r["rebuilds_per_1000_steps"]
-        loads = [c["loadavg"] for c in r["ensemble"]["calls"] + r["single"]["calls"]]
+        rb, g = r["rebuilds_per_1000_steps"], r["gains"]
+        alone = min(a["single"]["per_member_us_per_step"] for a in r["single_alone"])
+        loads = [c["loadavg"] for name in PROGRAMS for c in r[name]["calls"]]
         lines.append(
             f"{r['scene']:7} {r['n']:>5} {r['precision']:7} {r['members']:>3} "
-            f"{r.get('ensemble_mode', 'packings'):8} {r['steps']:>5} "
-            f"{r['single']['per_member_us_per_step']:14.1f} "
-            f"{r['ensemble']['per_member_us_per_step']:18.1f} {r['per_member_gain']:5.2f} "
-            f"{r['per_member_gain_cpu']:8.2f} {rb['single']:9.1f} | {rb['ensemble']:7.1f} "
+            f"{r.get('ensemble_mode', 'packings'):8} {r['devices']:>3} {r['steps']:>5} "
+            f"{alone:9.1f} | {r['single']['per_member_us_per_step']:7.1f} "
+            f"{r['spread']['per_member_us_per_step']:7.1f} "
+            f"{r['one_device']['per_member_us_per_step']:8.1f} "
+            f"{g['spread']['single_alone']:11.2f} {g['spread']['same_process']:6.2f} "
+            f"{g['one_device']['single_alone']:10.2f} "
+            f"{rb['single']:13.1f} | {rb['spread']:6.1f} | {rb['one_device']:5.1f} "
             f"{statistics.median(loads):5.1f}"
         )
     return "\n".join(lines)

@@ -46,6 +46,7 @@ from jdem.bench.common import (
     run_case,
     worker,
 )
+from jdem.members import ENSEMBLE_DEVICES
 
 SCENES = {"gravel": "gravel", "water": "water", "seed": "mixed", "mixed": "mixed"}
 """Scene names on the command line -> compositions of jdem.bench.scaled."""
@@ -491,8 +492,14 @@ def parser() -> argparse.ArgumentParser:
         type=int,
         default=0,
         metavar="K",
-        help="time K members as one vmapped batch against one member (jdem.bench.ensemble) "
-        "instead of the single-run cases",
+        help="time K members spread over --devices CPU devices and as one vmapped batch on "
+        "one, against one member (jdem.bench.ensemble), instead of the single-run cases",
+    )
+    p.add_argument(
+        "--devices",
+        type=int,
+        default=ENSEMBLE_DEVICES,
+        help=f"--ensemble: CPU devices of the ensemble's process (default {ENSEMBLE_DEVICES})",
     )
     p.add_argument(
         "--ensemble-mode",
@@ -611,9 +618,22 @@ def _ensembles(args, argv, info) -> int:
             end=" ",
             flush=True,
         )
-        r = run_case(case, args.timeout, "jdem.bench.ensemble")
+        module = "jdem.bench.ensemble"
+        alone_case = {**case, "single_only": True, "devices": 1}
+        alone = [run_case(alone_case, args.timeout, module)]
+        r = run_case({**case, "devices": args.devices}, args.timeout, module)
+        alone.append(run_case(alone_case, args.timeout, module))
+        failed = [x for x in [r] + alone if "error" in x]
+        if failed:
+            r = failed[0]
+        else:
+            r["single_alone"] = alone
+            r["gains"] = ensemble.gains(r, alone)
         results.append(r)
-        print(r.get("error") or f"per-member gain {r['per_member_gain']:.2f}", flush=True)
+        print(
+            r.get("error") or f"per-member gain {r['gains']['spread']['single_alone']:.2f}",
+            flush=True,
+        )
     report = {
         "machine": info,
         "command": "jdem bench speed " + " ".join(argv or sys.argv[1:]),

@@ -5,7 +5,8 @@ their particle blocks (the jitter of the lattice and the shuffle of sizes), stac
 batched state, and the measured series it is compared with. It compiles, once per shape:
 
 - ``forward(states, thetas)``: the predicted series of M member rollouts (M = K, or a CMA-ES
-  population x K), each with its own theta, as one ``vmap``ped program;
+  population x K), each with its own theta, as one ``vmap``ped program (spread over the
+  devices: :func:`jdem.members.over_members`);
 - ``jacobian(states, theta)``: the same for one theta with its forward-mode Jacobian
   (``jax.jacfwd``: P tangents ride along the scan, no trajectory memory);
 - ``value_and_grad(states, theta)``: reverse mode through the checkpointed scan.
@@ -31,6 +32,7 @@ import numpy as np
 from jdem import checked, neighbors, observe
 from jdem.integrate import ENSEMBLE_AXIS, make_rollout
 from jdem.measured import OBSERVABLES
+from jdem.members import over_members
 from jdem.scene import load_scene
 
 SEED_STRIDE = 1000
@@ -214,8 +216,8 @@ class Experiment:
 
     def _build(self, kind, window):
         predict = self._member_prediction(window)
-        batched = jax.vmap(predict, in_axes=(0, 0), axis_name=ENSEMBLE_AXIS)
-        shared = jax.vmap(predict, in_axes=(0, None), axis_name=ENSEMBLE_AXIS)
+        batched = over_members(predict, (0, 0), ENSEMBLE_AXIS)
+        shared = over_members(predict, (0, None), ENSEMBLE_AXIS)
         if kind == "forward":
             return batched
         if kind == "jacobian":

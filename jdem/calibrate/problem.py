@@ -5,12 +5,12 @@ residuals r(theta) (R,) of all its experiments (each the ensemble mean over that
 packings, divided by sigma, times sqrt(weight)), for a batch of thetas at once (CMA-ES
 populations, smoothed-gradient perturbations, line searches), or with their forward-mode
 Jacobian, or with a reverse-mode gradient. Every call goes through :func:`jdem.checked.call`
-(a call whose contact lists overflowed is redone on wider lists, never silently wrong), has its
-member axis sharded over the local devices (:func:`shard`), is timed apart from its
-compilation, and is charged in **forward-run equivalents**: its wall time over the time of one
-member's forward run of every experiment, measured at set-up in the same process
-(``unit_seconds``). A candidate whose run blows up (NaN, escape) is reported as failed
-with the reason, not raised.
+(a call whose contact lists overflowed is redone on wider lists, never silently wrong), spreads
+its members over the devices (:func:`jdem.members.over_members`, in the compiled programs of
+:class:`jdem.calibrate.experiment.Experiment`), is timed apart from its compilation, and is
+charged in **forward-run equivalents**: its wall time over the time of one member's forward run
+of every experiment, measured at set-up in the same process (``unit_seconds``). A candidate
+whose run blows up (NaN, escape) is reported as failed with the reason, not raised.
 
 The loss is L = 0.5 |r|^2 (chi^2 / 2).
 """
@@ -94,10 +94,8 @@ class Problem:
     def _run(self, exp, kind, window, states, arg):
         """Call a compiled function of ``exp`` through the checked loop; (output, seconds)."""
         exe_key = (id(exp), kind, window)
-        arg = shard(arg) if kind == "forward" else arg
 
         def call(s):
-            s = shard(s)
             caps = tuple(sorted(neighbors.capacities(s.nbrs).items()))
             key = (*exe_key, checked.batch_shape(s), caps)
             if key not in self._executables:
@@ -215,27 +213,6 @@ class Problem:
         if self.unit_seconds is None:
             raise RuntimeError("call measure_unit first")
         return seconds / self.unit_seconds
-
-
-def shard(tree):
-    """Place ``tree`` with its leading (member) axis split over every local device.
-
-    Ensembles and populations are a batch axis: on a node with several devices (GPUs, or
-    ``--xla_force_host_platform_device_count``) each device steps its share of the members;
-    the one rebuild decision per step becomes an all-reduce. A batch that does not divide
-    evenly, or a single device, stays where it is.
-    """
-    devices = jax.devices()
-    leaves = jax.tree_util.tree_leaves(tree)
-    if (
-        len(devices) < 2
-        or not leaves
-        or any(np.ndim(a) == 0 or np.shape(a)[0] % len(devices) for a in leaves)
-    ):
-        return tree
-    mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
-    spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    return jax.device_put(tree, spec)
 
 
 def _failure(exp, pred, health) -> str:

@@ -1,0 +1,124 @@
+"""Ensemble members spread over devices, each device stepping its share as one vmapped batch.
+
+On the 2-core CPU a ``vmap`` of K seed members on one device costs what K runs one after the
+other cost (docs/PERFORMANCE.md T3, T15): the batch does the same work per member, and a
+570-particle step leaves the second core mostly idle. Members on separate devices run
+concurrently, so :func:`over_members` splits the member axis over the devices JAX has
+(``jax.shard_map`` over a one-axis mesh) and ``vmap``s each device's share. On the CPU the
+devices are host devices, one by default: :func:`use_cpu_devices` (or ``JDEM_CPU_DEVICES``
+in the environment, read at import) sets their number before JAX's first computation. It is
+a per-process choice because it costs a single run 10-25 % (docs/PERFORMANCE.md T17), so
+``jdem calibrate`` and ``jdem bench speed --ensemble`` set it and ``jdem run`` does not. On
+a machine with several GPUs the devices are the GPUs.
+
+What a shared ``axis_name`` reduces (the rebuild decision, the staging gates) is reduced over
+the members of one device only, so the members of different devices rebuild independently.
+A member count that the devices do not divide is padded with copies of the last member, whose
+outputs are dropped (their derivatives are zero).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+from jax.sharding import Mesh, PartitionSpec
+
+MESH_AXIS = "members"
+ENV = "JDEM_CPU_DEVICES"
+ENSEMBLE_DEVICES = 8
+"""CPU devices of the ensemble commands (``jdem calibrate``, ``jdem synth``, ``jdem bench speed
+--ensemble``): 8 seed members ran 1.6-2.2 x faster per member on 8 host devices than on one
+(2 cores; docs/PERFORMANCE.md T17)."""
+
+
+def use_cpu_devices(n: int, started_ok: bool = False) -> bool:
+    """Give JAX's CPU backend ``n`` devices; before JAX's first computation in the process.
+
+    Once the backend has started its device count is fixed: that is an error, or with
+    ``started_ok`` (a default, not a request) the count is left as it is. True when the
+    backend has (or will have) ``n`` devices.
+    """
+    if int(n) < 1:
+        raise ValueError(f"use_cpu_devices: n = {n} (at least 1)")
+    if jax.config.jax_num_cpu_devices == int(n):
+        return True
+    try:
+        jax.config.update("jax_num_cpu_devices", int(n))
+    except RuntimeError as err:
+        if started_ok:
+            return False
+        raise RuntimeError(
+            f"use_cpu_devices({n}): JAX's CPU backend already exists with "
+            f"{len(jax.devices('cpu'))} devices; call it (or set {ENV}) before the "
+            "first computation"
+        ) from err
+    return True
+
+
+def use_environment() -> None:
+    """:func:`use_cpu_devices` with ``JDEM_CPU_DEVICES`` when it is set (at import)."""
+    value = os.environ.get(ENV, "").strip()
+    if not value:
+        return
+    try:
+        n = int(value)
+    except ValueError:
+        raise ValueError(f"{ENV} = {value!r}: expected a whole number of devices") from None
+    use_cpu_devices(n)
+
+
+def layout(k: int, n_devices: int) -> tuple[int, int]:
+    """(devices used, members per device) for ``k`` members on ``n_devices``: the fewest
+    members per device, then the fewest devices that reach it."""
+    if k < 1 or n_devices < 1:
+        raise ValueError(f"layout: k = {k} members on {n_devices} devices")
+    per = math.ceil(k / n_devices)
+    return math.ceil(k / per), per
+
+
+def _padded(a, total: int):
+    """``a`` (k, ...) extended to (total, ...) with copies of its last member."""
+    extra = total - a.shape[0]
+    if extra == 0:
+        return a
+    return jnp.concatenate([a, jnp.repeat(a[-1:], extra, axis=0)])
+
+
+def over_members(fn, in_axes, axis_name: str, devices=None):
+    """``jax.vmap(fn, in_axes, axis_name=axis_name)``, with the member axis split over devices.
+
+    ``in_axes``: a tuple, 0 for an argument with a leading member axis, None for one shared by
+    all members (it is replicated). Every output has the leading member axis. ``devices``:
+    the devices to use (default ``jax.devices()``); with one device this is the plain vmap.
+    """
+    batched = jax.vmap(fn, in_axes=in_axes, axis_name=axis_name)
+    devices = list(jax.devices() if devices is None else devices)
+
+    def call(*args):
+        sizes = {
+            leaf.shape[0]
+            for arg, ax in zip(args, in_axes, strict=True)
+            if ax == 0
+            for leaf in jax.tree_util.tree_leaves(arg)
+        }
+        if len(sizes) != 1:
+            raise ValueError(f"over_members: the member axes differ in size: {sorted(sizes)}")
+        (k,) = sizes
+        used, per = layout(k, len(devices))
+        if used == 1:
+            return batched(*args)
+        padded = tuple(
+            jax.tree_util.tree_map(lambda a: _padded(a, used * per), arg) if ax == 0 else arg
+            for arg, ax in zip(args, in_axes, strict=True)
+        )
+        mesh = Mesh(devices[:used], (MESH_AXIS,))
+        specs = tuple(PartitionSpec(MESH_AXIS) if ax == 0 else PartitionSpec() for ax in in_axes)
+        out = jax.shard_map(
+            batched, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(MESH_AXIS), check_vma=False
+        )(*padded)
+        return jax.tree_util.tree_map(lambda a: a[:k], out)
+
+    return call

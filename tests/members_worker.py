@@ -1,0 +1,104 @@
+"""Run by tests/test_members.py in a process with three CPU devices (JDEM_CPU_DEVICES=3):
+jdem.members.over_members on toy functions and on the float64 seed step, written to an .npz."""
+
+from __future__ import annotations
+
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jdem import checked, neighbors
+from jdem.calibrate.experiment import member_scenes
+from jdem.integrate import ENSEMBLE_AXIS, make_step, prime_at_start
+from jdem.members import over_members
+from jdem.precision import set_precision
+
+STEPS = 30
+X = np.array([3.0, -1.0, 4.0, 1.5, -9.0])
+
+
+def toys() -> dict:
+    """Five members on the three devices (two per device, the last one padded)."""
+    x, c = jnp.asarray(X), jnp.asarray(2.0)
+
+    def shifted(x, c):
+        return c * x + jax.lax.pmax(x, "m")
+
+    def square(x, c):
+        return c * x * x
+
+    spread = over_members(shifted, (0, None), "m")
+    grad = jax.grad(lambda c: jnp.sum(over_members(square, (0, None), "m")(x, c)))(c)
+    return {
+        "devices": np.asarray(len(jax.devices())),
+        "shifted": np.asarray(jax.jit(spread)(x, c)),
+        "shifted_one_device": np.asarray(
+            over_members(shifted, (0, None), "m", jax.devices()[:1])(x, c)
+        ),
+        "grad": np.asarray(jax.jit(lambda c: grad)(c)),
+        "jacfwd": np.asarray(jax.jacfwd(lambda c: over_members(square, (0, None), "m")(x, c))(c)),
+    }
+
+
+def _squeezed(scene, k: int):
+    """The scene's state with its gravel squeezed by 10 % about its centre onto the bed and the
+    water moved 4 cm into it (gravel-gravel, gravel-wall and water-gravel contacts), with
+    random velocities of 5 cm/s (seed k) so that the contacts slide."""
+    system, ng = scene.system, scene.system.n_gravel
+    x = np.array(scene.state.position)
+    r = np.asarray(scene.state.particles.radius)
+    x[:ng] = x[:ng].mean(0) + 0.9 * (x[:ng] - x[:ng].mean(0))
+    x[:ng, 2] -= (x[:ng, 2] - r[:ng]).min() + 2e-4
+    x[ng:, 0] += 0.04
+    lists = neighbors.allocate(neighbors.neighbor_fns(system), x, r, system)
+    v = np.random.default_rng(k).normal(0.0, 0.05, x.shape)
+    return scene.state.replace(position=jnp.asarray(x), velocity=jnp.asarray(v), nbrs=lists)
+
+
+def seed() -> dict:
+    """Three packings of the float64 seed, squeezed into contact (:func:`_squeezed`), stepped
+    STEPS times: spread over two devices (two members on the first, one and a padded copy on
+    the second) and each alone; the gradient of the members' summed positions in the water
+    and contact coefficients, both ways."""
+    set_precision("float64")
+    scenes = member_scenes("sabo_dam_seed", {"precision": "float64"}, 3)
+    system, params = scenes[0].system, scenes[0].params
+    batch = checked.stack([_squeezed(sc, k) for k, sc in enumerate(scenes)], system)
+    member = [jax.tree_util.tree_map(lambda a, k=k: a[k], batch) for k in range(3)]
+
+    def run(axis_name):
+        step = make_step(system, axis_name)
+
+        def go(state, coeffs):
+            p = params.replace(water=coeffs[0], contact=coeffs[1])
+            s = prime_at_start(state, p, system)
+            return jax.lax.scan(lambda s, _: (step(s, p), None), s, None, length=STEPS)[0]
+
+        return go
+
+    spread = over_members(run(ENSEMBLE_AXIS), (0, None), ENSEMBLE_AXIS, jax.devices()[:2])
+    alone = run(None)
+    coeffs = (params.water, params.contact)
+    final = jax.jit(spread)(batch, coeffs)
+    single = jax.jit(alone)
+    out = {"n_members": np.asarray(3)}
+    for k in range(3):
+        one = single(member[k], coeffs)
+        for name in ("position", "velocity", "force"):
+            out[f"spread_{name}_{k}"] = np.asarray(getattr(final, name)[k])
+            out[f"alone_{name}_{k}"] = np.asarray(getattr(one, name))
+
+    def flat(tree):
+        return np.concatenate([np.ravel(g) for g in jax.tree_util.tree_leaves(tree)])
+
+    g_spread = jax.jit(jax.grad(lambda c: jnp.sum(spread(batch, c).position)))(coeffs)
+    g_alone = jax.jit(jax.grad(lambda c, s: jnp.sum(alone(s, c).position)))
+    out["grad_spread"] = flat(g_spread)
+    out["grad_alone"] = sum(flat(g_alone(coeffs, member[k])) for k in range(3))
+    return out
+
+
+if __name__ == "__main__":
+    np.savez(sys.argv[1], **toys(), **seed())
