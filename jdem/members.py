@@ -28,10 +28,11 @@ from jax.sharding import Mesh, PartitionSpec
 
 MESH_AXIS = "members"
 ENV = "JDEM_CPU_DEVICES"
-ENSEMBLE_DEVICES = 8
+ENSEMBLE_DEVICES = max(8, os.cpu_count() or 1)
 """CPU devices of the ensemble commands (``jdem calibrate``, ``jdem synth``, ``jdem bench speed
---ensemble``): 8 seed members ran 1.6-2.2 x faster per member on 8 host devices than on one
-(2 cores; docs/PERFORMANCE.md T17)."""
+--ensemble``): at least one per core, and 8 on small machines, where more members in flight hide
+each one's idle time: on the 2-core machine 8 seed members ran 1.3, 1.8 and 2.3 x faster per
+member on 2, 4 and 8 devices than on one, in one process (docs/PERFORMANCE.md T17)."""
 
 
 def use_cpu_devices(n: int, started_ok: bool = False) -> bool:
