@@ -7,9 +7,9 @@ concurrently, so :func:`over_members` splits the member axis over the devices JA
 (``jax.shard_map`` over a one-axis mesh) and ``vmap``s each device's share. On the CPU the
 devices are host devices, one by default: :func:`use_cpu_devices` (or ``JDEM_CPU_DEVICES``
 in the environment, read at import) sets their number before JAX's first computation. It is
-a per-process choice because it costs a single run 10-25 % (docs/PERFORMANCE.md T17), so
-``jdem calibrate`` and ``jdem bench speed --ensemble`` set it and ``jdem run`` does not. On
-a machine with several GPUs the devices are the GPUs.
+a per-process choice because a single run in such a process was up to 1.7 x slower
+(docs/PERFORMANCE.md T17), so ``jdem calibrate`` and ``jdem bench speed --ensemble`` set it
+and ``jdem run`` does not. On a machine with several GPUs the devices are the GPUs.
 
 What a shared ``axis_name`` reduces (the rebuild decision, the staging gates) is reduced over
 the members of one device only, so the members of different devices rebuild independently.
@@ -31,7 +31,7 @@ ENV = "JDEM_CPU_DEVICES"
 ENSEMBLE_DEVICES = max(8, os.cpu_count() or 1)
 """CPU devices of the ensemble commands (``jdem calibrate``, ``jdem synth``, ``jdem bench speed
 --ensemble``): at least one per core, and 8 on small machines, where more members in flight hide
-each one's idle time: on the 2-core machine 8 seed members ran 1.3, 1.8 and 2.3 x faster per
+each one's idle time: on the 2-core machine 8 seed members ran 1.2, 1.6 and 2.0 x faster per
 member on 2, 4 and 8 devices than on one, in one process (docs/PERFORMANCE.md T17)."""
 
 

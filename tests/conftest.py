@@ -53,6 +53,7 @@ LONGEST_FIRST = (
     "tests/test_calibrate_gradients.py",
     "tests/test_gradients_water.py",
     "tests/test_staging.py",
+    "tests/test_members.py",
     "01_forward",
     "03_calibration",
 )

@@ -1,10 +1,10 @@
 """jdem.members: ensemble members spread over devices, each device's share one vmapped batch.
 
-The spread cases run in a process of their own with three CPU devices (tests/members_worker.py:
-the device count is fixed when JAX's CPU backend starts). Toy functions check which members
-share a reduction and that padded copies add nothing to a derivative; the float64 seed,
-squeezed into sliding contact, checks that a member spread over devices steps exactly as it
-does alone, and that reverse mode sums the members' gradients.
+The spread cases run in a process of their own with three CPU devices
+(tests/helpers/members_child.py: the device count is fixed when JAX's CPU backend starts). Toy
+functions check which members share a reduction and that padded copies add nothing to a
+derivative; the float64 seed, squeezed into sliding contact, checks that a member spread over
+devices steps exactly as it does alone, and that reverse mode sums the members' gradients.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import pytest
 
 from jdem import members
 
-WORKER = Path(__file__).with_name("members_worker.py")
+CHILD = Path(__file__).parent / "helpers" / "members_child.py"
 X = np.array([3.0, -1.0, 4.0, 1.5, -9.0])  # as in the worker
 
 
@@ -64,7 +64,7 @@ def spread(tmp_path_factory):
     out = tmp_path_factory.mktemp("members") / "spread.npz"
     env = {**os.environ, members.ENV: "3"}
     proc = subprocess.run(
-        [sys.executable, str(WORKER), str(out)], capture_output=True, text=True, env=env
+        [sys.executable, str(CHILD), str(out)], capture_output=True, text=True, env=env
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return dict(np.load(out))

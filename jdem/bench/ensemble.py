@@ -1,18 +1,23 @@
-"""``jdem bench speed --ensemble K``: K members stepped as one vmapped batch against one member.
+"""``jdem bench speed --ensemble K``: K members spread over devices, as one batch on one
+device, and member 0 alone.
 
-Run by :mod:`jdem.bench.speed` in a worker process per case. The members are the case's scene
-with K different packings (the lattice jitter seed of every particle block is 1 + k, ...),
-or with ``--ensemble-mode params`` one packing and K parameter sets (s_E, eta_w, eta_g
-scaled by 0.8 ... 1.25: a CMA-ES population, ``batch_params=True``). They are stacked with
-:func:`jdem.checked.stack` and run by :func:`jdem.integrate.compiled_ensemble_rollout`; the
-single run is member 0 alone (:func:`jdem.compiled_rollout`) on the same row widths.
+Run by :mod:`jdem.bench.speed` in worker processes. The members are the case's scene with K
+different packings (the lattice jitter seed of every particle block is 1 + k, ...), or with
+``--ensemble-mode params`` one packing and K parameter sets (s_E, eta_w, eta_g scaled by
+0.8 ... 1.25: a CMA-ES population, ``batch_params=True``). They are stacked with
+:func:`jdem.checked.stack` and run by :func:`jdem.integrate.compiled_ensemble_rollout`, spread
+over the worker's devices (``--devices`` CPU devices: :mod:`jdem.members`) and on its first
+device only; the single run is member 0 alone (:func:`jdem.compiled_rollout`) on the same row
+widths.
 
-After one warm-up call of each (which also sets the particles moving), the ensemble call and
-the single call alternate ``repeat`` times, each continuing from its previous state, so that
-both see the same machine load; every call records wall and process CPU time and the load.
+After one warm-up call of each (which also sets the particles moving), the :data:`PROGRAMS`
+alternate ``repeat`` times, each continuing from its previous state, so that all see the same
+machine load; every call records wall and process CPU time and the load. Member 0 alone is also
+timed in a one-device process before the ensemble's (and after it, on a CPU with several
+devices), because in a many-device process a single run is slower (docs/PERFORMANCE.md T17).
 Reported: per-member throughput (K N steps / ensemble time) against the single run's
 (N steps / single time), and the rebuild rate of each (rebuilds per 1000 steps, counted in a
-separate scanned copy of the step: an ensemble rebuilds every member when any needs it).
+separate scanned copy of the step; members of one device rebuild together).
 """
 
 from __future__ import annotations
@@ -131,9 +136,12 @@ def measure(case: dict) -> dict:
     }
     if case.get("single_only"):
         programs = {"single": programs["single"]}
+    elif len(jax.devices()) == 1:  # one GPU, or one CPU device: the spread is the one batch
+        del programs["one_device"]
     out = {
         **case,
         "members": k,
+        "backend": jax.default_backend(),
         "devices": len(jax.devices()),
         "n_gravel": system.n_gravel,
         "n_water": system.n_water,
@@ -183,9 +191,13 @@ def measure(case: dict) -> dict:
         "steps_counted": counter_steps,
     }
     for name, devices in (("spread", None), ("one_device", jax.devices()[:1])):
-        count = jax.jit(over_members(counter, in_axes, ENSEMBLE_AXIS, devices))
-        per_member = np.asarray(count(current[name], params))
-        out["rebuilds_per_1000_steps"][name] = 1000.0 * float(per_member.mean()) / counter_steps
+        if name in programs:
+            count = jax.jit(over_members(counter, in_axes, ENSEMBLE_AXIS, devices))
+            per_member = np.asarray(count(current[name], params))
+            out["rebuilds_per_1000_steps"][name] = 1000.0 * per_member.mean() / counter_steps
+    if "one_device" not in programs:
+        out["one_device"] = out["spread"]
+        out["rebuilds_per_1000_steps"]["one_device"] = out["rebuilds_per_1000_steps"]["spread"]
     out["memory"] = {name: compiled_memory(c) for name, c in compiled.items()}
     out["capacities"] = neighbors.sizes(states.nbrs)
     out["maxrss_mb"] = maxrss_mb()
@@ -195,7 +207,7 @@ def measure(case: dict) -> dict:
 def gains(result: dict, alone: list[dict]) -> dict:
     """Per-member throughput of each ensemble program over the single run's: against the
     single run in the same process and against the best of the one-device processes
-    ``alone`` (a process with several CPU devices runs one member 10-25 % slower)."""
+    ``alone`` (a process with several CPU devices ran one member up to 1.7 x slower)."""
     single = result["single"]["per_member_particle_steps_per_s"]
     best = max([single] + [a["single"]["per_member_particle_steps_per_s"] for a in alone])
     out = {}

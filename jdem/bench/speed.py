@@ -622,7 +622,8 @@ def _ensembles(args, argv, info) -> int:
         alone_case = {**case, "single_only": True, "devices": 1}
         alone = [run_case(alone_case, args.timeout, module)]
         r = run_case({**case, "devices": args.devices}, args.timeout, module)
-        alone.append(run_case(alone_case, args.timeout, module))
+        if r.get("backend") == "cpu" and r.get("devices", 1) > 1:  # a second one after it
+            alone.append(run_case(alone_case, args.timeout, module))
         failed = [x for x in [r] + alone if "error" in x]
         if failed:
             r = failed[0]

@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 import h5py
+import jax
 import numpy as np
 
 from jdem import __version__, interrupts
@@ -465,6 +466,7 @@ def results_dict(spec, details, problem, unc, history, wall) -> dict:
         "uncertainty_method": unc.method,
         "unit_seconds": problem.unit_seconds,
         "wall_seconds": wall,
+        "devices": [str(d) for d in jax.devices()],  # the members were spread over these
         "method": spec.method,
         "dt": details["dt"],
         "dt_corner": details["dt_corner"],

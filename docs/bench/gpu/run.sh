@@ -34,9 +34,9 @@ S="--scenes seed --precisions float32"
 step 150 speed bench speed $S --sizes 570,5000 --profile --profile-steps 10 \
   --timeout 140 --out "$OUT/speed.json"
 # 2. ensembles (item 3): K = 8 as on the CPU, and K = 64, where a GPU should amortise
-step 100 ens8 bench speed $S --sizes 570 --ensemble 8 --repeat 3 --timeout 90 \
+step 130 ens8 bench speed $S --sizes 570 --ensemble 8 --repeat 3 --timeout 60 \
   --out "$OUT/ens8.json"
-step 100 ens64 bench speed $S --sizes 570 --ensemble 64 --repeat 3 --timeout 90 \
+step 130 ens64 bench speed $S --sizes 570 --ensemble 64 --repeat 3 --timeout 60 \
   --out "$OUT/ens64.json"
 # 3. reverse-mode memory and time (item 5), frames ~ sqrt(steps), float64
 step 110 gradient bench gradient --duration 0.05 --frames 69 --modes forward,grad \

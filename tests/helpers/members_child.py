@@ -1,4 +1,4 @@
-"""Run by tests/test_members.py in a process with three CPU devices (JDEM_CPU_DEVICES=3):
+"""Child process of tests/test_members.py, with three CPU devices (JDEM_CPU_DEVICES=3):
 jdem.members.over_members on toy functions and on the float64 seed step, written to an .npz."""
 
 from __future__ import annotations
@@ -80,23 +80,29 @@ def seed() -> dict:
 
     spread = over_members(run(ENSEMBLE_AXIS), (0, None), ENSEMBLE_AXIS, jax.devices()[:2])
     alone = run(None)
-    coeffs = (params.water, params.contact)
-    final = jax.jit(spread)(batch, coeffs)
-    single = jax.jit(alone)
-    out = {"n_members": np.asarray(3)}
-    for k in range(3):
-        one = single(member[k], coeffs)
-        for name in ("position", "velocity", "force"):
-            out[f"spread_{name}_{k}"] = np.asarray(getattr(final, name)[k])
-            out[f"alone_{name}_{k}"] = np.asarray(getattr(one, name))
+
+    def summed(fn):
+        """grad of the summed final positions, with the final state: one program each way."""
+
+        def loss(coeffs, state):
+            final = fn(state, coeffs)
+            return jnp.sum(final.position), final
+
+        return jax.jit(jax.grad(loss, has_aux=True))
 
     def flat(tree):
         return np.concatenate([np.ravel(g) for g in jax.tree_util.tree_leaves(tree)])
 
-    g_spread = jax.jit(jax.grad(lambda c: jnp.sum(spread(batch, c).position)))(coeffs)
-    g_alone = jax.jit(jax.grad(lambda c, s: jnp.sum(alone(s, c).position)))
-    out["grad_spread"] = flat(g_spread)
-    out["grad_alone"] = sum(flat(g_alone(coeffs, member[k])) for k in range(3))
+    coeffs = (params.water, params.contact)
+    g_spread, final = summed(spread)(coeffs, batch)
+    out = {"n_members": np.asarray(3), "grad_spread": flat(g_spread), "grad_alone": 0.0}
+    alone_grad = summed(alone)
+    for k in range(3):
+        g_one, one = alone_grad(coeffs, member[k])
+        out["grad_alone"] = out["grad_alone"] + flat(g_one)
+        for name in ("position", "velocity", "force"):
+            out[f"spread_{name}_{k}"] = np.asarray(getattr(final, name)[k])
+            out[f"alone_{name}_{k}"] = np.asarray(getattr(one, name))
     return out
 
 
