@@ -314,11 +314,10 @@ def _use_devices(args) -> None:
 
 def _synth(args):
     from jdem.calibrate import synth
-
-    _use_devices(args)
     from jdem.measured import summary, write_measured
     from jdem.scene import load_scene, parse_override
 
+    _use_devices(args)
     overrides = dict(parse_override(item) for item in args.set)
     scene = load_scene(args.scene, overrides)
     deposit = [float(t) for t in args.deposit_times.split(",")] if args.deposit_times else []

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -60,7 +61,8 @@ def use_cpu_devices(n: int, started_ok: bool = False) -> bool:
 
 
 def use_environment() -> None:
-    """:func:`use_cpu_devices` with ``JDEM_CPU_DEVICES`` when it is set (at import)."""
+    """:func:`use_cpu_devices` with ``JDEM_CPU_DEVICES`` when it is set (at import); a warning
+    if JAX's CPU backend had already started with another count."""
     value = os.environ.get(ENV, "").strip()
     if not value:
         return
@@ -68,7 +70,12 @@ def use_environment() -> None:
         n = int(value)
     except ValueError:
         raise ValueError(f"{ENV} = {value!r}: expected a whole number of devices") from None
-    use_cpu_devices(n)
+    if not use_cpu_devices(n, started_ok=True):
+        warnings.warn(
+            f"{ENV} = {n} not applied: JAX's CPU backend had started before jdem was imported, "
+            f"with {len(jax.devices('cpu'))} devices",
+            stacklevel=2,
+        )
 
 
 def layout(k: int, n_devices: int) -> tuple[int, int]:

@@ -53,6 +53,16 @@ def test_the_device_count_after_the_backend_started_is_refused():
         members.use_cpu_devices(5)
 
 
+def test_an_environment_value_too_late_for_the_backend_is_a_warning(monkeypatch):
+    import jax
+
+    jax.numpy.zeros(1).block_until_ready()  # as when jax computed before `import jdem`
+    monkeypatch.setenv(members.ENV, "4")
+    with pytest.warns(UserWarning, match="JDEM_CPU_DEVICES = 4 not applied"):
+        members.use_environment()
+    assert len(jax.devices()) == 1
+
+
 def test_a_malformed_environment_value_is_named(monkeypatch):
     monkeypatch.setenv(members.ENV, "four")
     with pytest.raises(ValueError, match="JDEM_CPU_DEVICES = 'four'"):
