@@ -249,11 +249,20 @@ SPREAD = textwrap.dedent(
     scenes = member_scenes(SCENE, {"precision": "float64"}, 2)
     series = synth.template(scenes[0], ["water_front"], 0.003)
     thetas = np.array([[0.0], [0.5]])
-    spread = P.Problem([Experiment("c", scenes, series, space)], space).evaluate(thetas)
+
+    def run():
+        problem = P.Problem([Experiment("c", scenes, series, space)], space)
+        lin = [problem.linearise(thetas[1], mode=m) for m in ("forward", "reverse")]
+        return problem.evaluate(thetas), lin
+
+    spread, (jac, grad) = run()
     experiment.over_members = functools.partial(members.over_members, devices=jax.devices()[:1])
-    plain = P.Problem([Experiment("c", scenes, series, space)], space).evaluate(thetas)
+    plain, (jac1, grad1) = run()
     np.testing.assert_allclose(spread.residuals, plain.residuals, rtol=1e-12)
     assert np.abs(plain.residuals[0] - plain.residuals[1]).max() > 1e-5  # thetas differ: ~1e-4
+    np.testing.assert_allclose(jac.jacobian, jac1.jacobian, rtol=1e-10)
+    np.testing.assert_allclose(grad.gradient, grad1.gradient, rtol=1e-10)
+    assert np.abs(jac1.jacobian).max() > 0 and np.abs(grad1.gradient).max() > 0
     print("same")
     """
 )
@@ -261,7 +270,9 @@ SPREAD = textwrap.dedent(
 
 def test_a_population_spread_over_two_devices_gives_the_same_result(folder):
     """Two thetas x two packings on two host devices (each device one theta's members, with
-    its own rebuild decisions) against all four as one batch on one device, in float64."""
+    its own rebuild decisions) against all four as one batch on one device, in float64: the
+    residuals, and at one theta the forward-mode Jacobian and the reverse-mode gradient of its
+    two packings (one per device)."""
     env = {**os.environ, "JDEM_CPU_DEVICES": "2"}
     code = SPREAD.replace("SCENE", repr(str(folder / "column.toml")))
     proc = subprocess.run(
