@@ -103,9 +103,9 @@ def over_members(fn, in_axes, axis_name: str, devices=None):
     the devices to use (default ``jax.devices()``); with one device this is the plain vmap.
     """
     batched = jax.vmap(fn, in_axes=in_axes, axis_name=axis_name)
-    devices = list(jax.devices() if devices is None else devices)
 
     def call(*args):
+        chosen = list(jax.devices() if devices is None else devices)  # at trace time
         sizes = {
             leaf.shape[0]
             for arg, ax in zip(args, in_axes, strict=True)
@@ -115,15 +115,18 @@ def over_members(fn, in_axes, axis_name: str, devices=None):
         if len(sizes) != 1:
             raise ValueError(f"over_members: the member axes differ in size: {sorted(sizes)}")
         (k,) = sizes
-        used, per = layout(k, len(devices))
+        used, per = layout(k, len(chosen))
         if used == 1:
             return batched(*args)
         padded = tuple(
             jax.tree_util.tree_map(lambda a: _padded(a, used * per), arg) if ax == 0 else arg
             for arg, ax in zip(args, in_axes, strict=True)
         )
-        mesh = Mesh(devices[:used], (MESH_AXIS,))
+        mesh = Mesh(chosen[:used], (MESH_AXIS,))
         specs = tuple(PartitionSpec(MESH_AXIS) if ax == 0 else PartitionSpec() for ax in in_axes)
+        # check_vma=False: with the check, a lax.cond under the vmap fails to trace ("pvary is
+        # a invariant->variant collective", jax 0.10); the replicated inputs' cotangents are
+        # still summed over the devices (tests/test_members.py)
         out = jax.shard_map(
             batched, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(MESH_AXIS), check_vma=False
         )(*padded)
