@@ -252,17 +252,15 @@ SPREAD = textwrap.dedent(
 
     def run():
         problem = P.Problem([Experiment("c", scenes, series, space)], space)
-        lin = [problem.linearise(thetas[1], mode=m) for m in ("forward", "reverse")]
-        return problem.evaluate(thetas), lin
+        return problem.evaluate(thetas), problem.linearise(thetas[1], mode="forward")
 
-    spread, (jac, grad) = run()
+    spread, jac = run()
     experiment.over_members = functools.partial(members.over_members, devices=jax.devices()[:1])
-    plain, (jac1, grad1) = run()
+    plain, jac1 = run()
     np.testing.assert_allclose(spread.residuals, plain.residuals, rtol=1e-12)
     assert np.abs(plain.residuals[0] - plain.residuals[1]).max() > 1e-5  # thetas differ: ~1e-4
     np.testing.assert_allclose(jac.jacobian, jac1.jacobian, rtol=1e-10)
-    np.testing.assert_allclose(grad.gradient, grad1.gradient, rtol=1e-10)
-    assert np.abs(jac1.jacobian).max() > 0 and np.abs(grad1.gradient).max() > 0
+    assert np.abs(jac1.jacobian).max() > 0
     print("same")
     """
 )
@@ -271,8 +269,8 @@ SPREAD = textwrap.dedent(
 def test_a_population_spread_over_two_devices_gives_the_same_result(folder):
     """Two thetas x two packings on two host devices (each device one theta's members, with
     its own rebuild decisions) against all four as one batch on one device, in float64: the
-    residuals, and at one theta the forward-mode Jacobian and the reverse-mode gradient of its
-    two packings (one per device)."""
+    residuals, and at one theta the forward-mode Jacobian of its two packings (one per device;
+    reverse mode over spread members: tests/test_members.py)."""
     env = {**os.environ, "JDEM_CPU_DEVICES": "2"}
     code = SPREAD.replace("SCENE", repr(str(folder / "column.toml")))
     proc = subprocess.run(
