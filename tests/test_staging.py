@@ -10,9 +10,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers.squeezed import squeezed
 
 import jdem
-from jdem import neighbors, staging
+from jdem import staging
 from jdem.integrate import make_step, prime_at_start
 from jdem.precision import set_precision
 
@@ -77,15 +78,8 @@ def _seed_run(whole, monkeypatch):
     monkeypatch.setattr(staging, "WHOLE", whole)
     set_precision("float64")
     scene = jdem.load_scene("sabo_dam_seed", {"precision": "float64"})
-    system, ng = scene.system, scene.system.n_gravel
-    x = np.array(scene.state.position)
-    r = np.asarray(scene.state.particles.radius)
-    x[:ng] = x[:ng].mean(0) + 0.9 * (x[:ng] - x[:ng].mean(0))
-    x[:ng, 2] -= (x[:ng, 2] - r[:ng]).min() + 2e-4
-    x[ng:, 0] += 0.04
-    lists = neighbors.allocate(neighbors.neighbor_fns(system), x, r, system)
-    v = np.random.default_rng(2).normal(0.0, 0.05, x.shape)  # sliding contacts: tangential springs
-    start = scene.state.replace(position=jnp.asarray(x), velocity=jnp.asarray(v), nbrs=lists)
+    system = scene.system
+    start = squeezed(scene, 2)
     step = make_step(system)
 
     def run(contact):

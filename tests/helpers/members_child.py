@@ -4,16 +4,20 @@ jdem.members.over_members on toy functions and on the float64 seed step, written
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jdem import checked, neighbors
+from jdem import checked
 from jdem.calibrate.experiment import member_scenes
 from jdem.integrate import ENSEMBLE_AXIS, make_step, prime_at_start
 from jdem.members import over_members
 from jdem.precision import set_precision
+
+sys.path.insert(0, str(Path(__file__).parents[1]))  # tests/: the helpers package
+from helpers.squeezed import squeezed  # noqa: E402
 
 STEPS = 30
 X = np.array([3.0, -1.0, 4.0, 1.5, -9.0])
@@ -42,30 +46,15 @@ def toys() -> dict:
     }
 
 
-def _squeezed(scene, k: int):
-    """The scene's state with its gravel squeezed by 10 % about its centre onto the bed and the
-    water moved 4 cm into it (gravel-gravel, gravel-wall and water-gravel contacts), with
-    random velocities of 5 cm/s (seed k) so that the contacts slide."""
-    system, ng = scene.system, scene.system.n_gravel
-    x = np.array(scene.state.position)
-    r = np.asarray(scene.state.particles.radius)
-    x[:ng] = x[:ng].mean(0) + 0.9 * (x[:ng] - x[:ng].mean(0))
-    x[:ng, 2] -= (x[:ng, 2] - r[:ng]).min() + 2e-4
-    x[ng:, 0] += 0.04
-    lists = neighbors.allocate(neighbors.neighbor_fns(system), x, r, system)
-    v = np.random.default_rng(k).normal(0.0, 0.05, x.shape)
-    return scene.state.replace(position=jnp.asarray(x), velocity=jnp.asarray(v), nbrs=lists)
-
-
 def seed() -> dict:
-    """Three packings of the float64 seed, squeezed into contact (:func:`_squeezed`), stepped
+    """Three packings of the float64 seed, squeezed into contact (helpers/squeezed.py), stepped
     STEPS times: spread over two devices (two members on the first, one and a padded copy on
     the second) and each alone; the gradient of the members' summed positions in the water
     and contact coefficients, both ways."""
     set_precision("float64")
     scenes = member_scenes("sabo_dam_seed", {"precision": "float64"}, 3)
     system, params = scenes[0].system, scenes[0].params
-    batch = checked.stack([_squeezed(sc, k) for k, sc in enumerate(scenes)], system)
+    batch = checked.stack([squeezed(sc, k) for k, sc in enumerate(scenes)], system)
     member = [jax.tree_util.tree_map(lambda a, k=k: a[k], batch) for k in range(3)]
 
     def run(axis_name):
