@@ -1,8 +1,8 @@
 """jdem.staging.on_listed: a flat list's law evaluated on the shortest prefix (1/8, 1/4, 1/2 or
 all of the list) that holds its listed entries. Leaving the padding out must change no value
 and no derivative: checked on a toy law whose padding results are not zero (so what was left
-out shows), under vmap, and on the seed scene stepped in float64 with a small threshold
-against the whole lists, values and both derivative modes."""
+out shows), under vmap, in both derivative modes on a toy law, and on the seed scene stepped
+in float64 with a small threshold against the whole lists (values, reverse-mode gradient)."""
 
 from __future__ import annotations
 
@@ -65,16 +65,37 @@ def test_an_ensemble_takes_the_prefix_its_fullest_member_needs(small_threshold):
     np.testing.assert_array_equal(alone[1], shared[1])
 
 
+def _real_law(a, valid):
+    """A law that gives zeros on padding, nonlinear in ``a``."""
+    return (jnp.where(valid, a * a, 0.0),), (jnp.where(valid, jnp.sin(a), 0.0),)
+
+
+def test_both_derivative_modes_see_the_prefix_as_the_whole_list(small_threshold):
+    """jvp and reverse-mode gradient of the law on the 20-entry prefix equal the law's on all
+    40 entries: 2 a and cos a on the 13 listed entries, 0 on the padding (hand values)."""
+    a = jnp.linspace(0.1, 2.0, N)
+    valid = jnp.arange(N) < 13
+
+    def total(a):
+        (square,), (sine,) = staging.on_listed(_real_law, None, valid, a, valid)
+        return square + sine
+
+    want = np.where(np.arange(N) < 13, 2.0 * np.asarray(a) + np.cos(np.asarray(a)), 0.0)
+    _, tangent = jax.jvp(total, (a,), (jnp.ones(N),))
+    np.testing.assert_allclose(tangent, want, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(jax.grad(lambda a: jnp.sum(total(a)))(a), want, rtol=1e-6, atol=1e-7)
+
+
 STEPS = 40
 
 
 def _seed_run(whole, monkeypatch):
-    """The float64 seed stepped STEPS times with the threshold ``whole``: final state, the
-    jvp of the final positions along every contact coefficient, and the reverse-mode gradient
-    of their sum with respect to the same coefficients. The gravel block is squeezed by 10 %
-    about its centre onto the bed (20 pairs and the bed overlap) and the water column moved
-    4 cm into it (water-gravel pairs), so that every list over the threshold has listed
-    entries; random velocities of 5 cm/s make the contacts slide."""
+    """The float64 seed stepped STEPS times with the threshold ``whole``: final state and the
+    reverse-mode gradient of the summed final positions in every contact coefficient (one
+    program; forward mode through the switch is the toy test's). The gravel block is
+    squeezed by 10 % about its centre onto the bed (20 pairs and the bed overlap) and the water
+    column moved 4 cm into it (water-gravel pairs), so that every list over the threshold has
+    listed entries; random velocities of 5 cm/s make the contacts slide."""
     monkeypatch.setattr(staging, "WHOLE", whole)
     set_precision("float64")
     scene = jdem.load_scene("sabo_dam_seed", {"precision": "float64"})
@@ -87,11 +108,12 @@ def _seed_run(whole, monkeypatch):
         s = prime_at_start(start, params, system)
         return jax.lax.scan(lambda s, _: (step(s, params), None), s, None, length=STEPS)[0]
 
-    contact = scene.params.contact
-    tangent = jax.tree_util.tree_map(lambda c: 1e-3 * c, contact)
-    final, d_final = jax.jit(lambda c, t: jax.jvp(run, (c,), (t,)))(contact, tangent)
-    grad = jax.jit(jax.grad(lambda c: jnp.sum(run(c).position)))(contact)
-    return final, d_final.position, grad
+    def loss(contact):
+        final = run(contact)
+        return jnp.sum(final.position), final
+
+    grad, final = jax.jit(jax.grad(loss, has_aux=True))(scene.params.contact)
+    return final, grad
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +125,7 @@ def seed_runs():
 
 
 def test_seed_lists_are_over_the_threshold_and_mostly_padding(seed_runs):
-    (final, _, _), _ = seed_runs
+    (final, _), _ = seed_runs
     pairs = final.nbrs["gg"].pairs
     listed = int(np.sum(np.asarray(pairs[1]) < 120))
     assert pairs.shape[1] > 64  # over the threshold: a prefix is chosen
@@ -115,19 +137,19 @@ def test_seed_lists_are_over_the_threshold_and_mostly_padding(seed_runs):
 
 def test_prefixes_change_no_value_and_no_derivative(seed_runs):
     """Float64, 40 steps of the seed (gravel on the bed, water, pillars): prefixes (threshold
-    64 entries) against the whole lists give the same state and jvp to 1e-12 of each array's
-    scale, and the same gradient to 1e-12 of its largest entry (the law evaluates the same
-    expression per entry; only XLA's fusion and the order of the reverse pass's sums differ)."""
-    small, whole = seed_runs
-    for name, a, b in (("state", small[0], whole[0]), ("jvp", small[1], whole[1])):
-        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
-            x, y = np.asarray(x, float), np.asarray(y, float)
-            scale = np.abs(y).max() + 1e-300
-            np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * scale, err_msg=name)
+    64 entries) against the whole lists give the same state to 1e-12 of each array's scale,
+    and the same gradient to 1e-12 of its largest entry (the law evaluates the same expression
+    per entry; only XLA's fusion and the order of the reverse pass's sums differ)."""
+    (small, small_grad), (whole, whole_grad) = seed_runs
+    leaves = zip(jax.tree_util.tree_leaves(small), jax.tree_util.tree_leaves(whole), strict=True)
+    for x, y in leaves:
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        scale = np.abs(y).max() + 1e-300
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * scale)
     # the gradient's entries span orders of magnitude: 1e-12 of the largest (the reverse pass
     # sums in another order; a listed entry wrongly left out changes O(1))
-    grads = [np.asarray(g) for g in jax.tree_util.tree_leaves(whole[2])]
+    grads = [np.asarray(g) for g in jax.tree_util.tree_leaves(whole_grad)]
     scale = max(np.abs(g).max() for g in grads)
     assert scale > 0
-    for x, y in zip(jax.tree_util.tree_leaves(small[2]), grads, strict=True):
+    for x, y in zip(jax.tree_util.tree_leaves(small_grad), grads, strict=True):
         np.testing.assert_allclose(np.asarray(x), y, rtol=0, atol=1e-12 * scale)
