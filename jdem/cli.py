@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+from jdem.bench.common import positive
+
 
 class UsageError(ValueError):
     """The command line itself is wrong (exit code 2)."""
@@ -431,9 +433,11 @@ def _add_calibration_commands(sub):
         default="captured_fraction,outflow_volume,water_front",
         help="comma-separated time series (jdem.measured.OBSERVABLES)",
     )
-    p.add_argument("--every", type=float, default=0.02, help="sampling interval [s]")
+    p.add_argument("--every", type=positive(float), default=0.02, help="sampling interval [s]")
     p.add_argument("--deposit-times", help="comma-separated times of deposit profiles [s]")
-    p.add_argument("--members", type=int, default=8, help="packings for the spread (sigma)")
+    p.add_argument(
+        "--members", type=positive(int), default=8, help="packings for the spread (sigma)"
+    )
     p.add_argument("--packing", type=int, default=100, help="the held-out packing measured")
     p.add_argument("--noise", type=float, default=0.01, help="relative measurement noise")
     p.add_argument("--seed", type=int, default=0, help="seed of the noise")

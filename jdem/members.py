@@ -70,6 +70,8 @@ def use_environment() -> None:
         n = int(value)
     except ValueError:
         raise ValueError(f"{ENV} = {value!r}: expected a whole number of devices") from None
+    if n < 1:
+        raise ValueError(f"{ENV} = {value!r}: at least 1 device")
     if not use_cpu_devices(n, started_ok=True):
         warnings.warn(
             f"{ENV} = {n} not applied: JAX's CPU backend had started before jdem was imported, "

@@ -149,3 +149,26 @@ def test_extreme_impact_warns_about_overlap():
     scene = jdem.load_scene(scene_with(particles__0__velocity=[10.0, 0.0, 0.0]))
     assert any("overlaps" in w and "raise k_n" in w for w in scene.warnings)
     assert not jdem.load_scene(scene_with()).warnings
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["bench", "speed", "--ensemble", "0"],
+        ["bench", "speed", "--ensemble", "4", "--devices", "-1"],
+        ["bench", "speed", "--sizes", "570,0"],
+        ["bench", "gradient", "--frames", "0"],
+        ["bench", "accuracy", "--duration", "0"],
+        ["synth", "sabo_dam_seed", "-o", "x.h5", "--members", "0"],
+        ["synth", "sabo_dam_seed", "-o", "x.h5", "--every", "-0.1"],
+    ],
+)
+def test_counts_and_durations_not_above_zero_are_refused_before_any_work(argv, capsys):
+    """The command line names the option and the value (argparse's exit status 2)."""
+    from jdem import cli
+
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(argv)
+    assert exit_.value.code == 2
+    value = argv[-1].split(",")[-1]
+    assert f"argument {argv[-2]}: {value}: must be > 0" in capsys.readouterr().err

@@ -63,9 +63,10 @@ def test_an_environment_value_too_late_for_the_backend_is_a_warning(monkeypatch)
     assert len(jax.devices()) == 1
 
 
-def test_a_malformed_environment_value_is_named(monkeypatch):
-    monkeypatch.setenv(members.ENV, "four")
-    with pytest.raises(ValueError, match="JDEM_CPU_DEVICES = 'four'"):
+@pytest.mark.parametrize("value, message", [("four", "whole number"), ("0", "at least 1")])
+def test_a_malformed_environment_value_is_named(monkeypatch, value, message):
+    monkeypatch.setenv(members.ENV, value)
+    with pytest.raises(ValueError, match=f"JDEM_CPU_DEVICES = '{value}': .*{message}"):
         members.use_environment()
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jdem.bench.common import positive
 from jdem.io import read_frames
 from jdem.runner import SimulationError, run
 from jdem.scene import load_scene
@@ -98,7 +99,7 @@ def main(argv=None):
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("--scene", default="sabo_dam_seed")
-    ap.add_argument("--duration", type=float, default=0.3, help="simulated time [s]")
+    ap.add_argument("--duration", type=positive(float), default=0.3, help="simulated time [s]")
     ap.add_argument("--s-e", default="1,0.1,0.01,0.001,0.0001", help="s_E values of the sweep")
     ap.add_argument("--ref-s-e", type=float, default=None, help="reference s_E (default: max)")
     ap.add_argument(

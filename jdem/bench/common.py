@@ -8,6 +8,7 @@ calls :func:`worker` is run case by case with ``run_case(case, timeout, module="
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
@@ -130,6 +131,18 @@ def run_case(case: dict, timeout: float, module: str) -> dict:
             result["wall_s"] = time.perf_counter() - t0
             return result
     return {**case, "error": f"worker exited {proc.returncode}: {proc.stderr[-2000:]}"}
+
+
+def positive(kind):
+    """argparse type: a ``kind`` (int or float) greater than 0."""
+
+    def parse(text):
+        value = kind(text)
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"{text}: must be > 0")
+        return value
+
+    return parse
 
 
 def csv_list(kind):

@@ -35,7 +35,7 @@ import time
 
 import numpy as np
 
-from jdem.bench.common import compiled_memory, machine, maxrss_mb, run_case, worker
+from jdem.bench.common import compiled_memory, machine, maxrss_mb, positive, run_case, worker
 
 MODES = ("forward", "jacfwd", "jacrev", "grad", "fd")
 PARAMETERS = ("eta_w", "eta_g", "s_E")
@@ -202,13 +202,13 @@ def report(results: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="jdem bench gradient", description=__doc__.split("\n")[0])
     p.add_argument("--scene", default="sabo_dam_seed")
-    p.add_argument("--duration", type=float, default=0.05, help="simulated time [s]")
-    p.add_argument("--frames", type=int, default=10, help="output frames (checkpoints)")
+    p.add_argument("--duration", type=positive(float), default=0.05, help="simulated time [s]")
+    p.add_argument("--frames", type=positive(int), default=10, help="output frames (checkpoints)")
     p.add_argument("--precision", choices=("float32", "float64"), default="float64")
     p.add_argument("--modes", default=",".join(MODES))
-    p.add_argument("--repeat", type=int, default=2)
+    p.add_argument("--repeat", type=positive(int), default=2)
     p.add_argument("--fd-step", type=float, default=1e-4, help="relative FD step")
-    p.add_argument("--timeout", type=float, default=3600.0, help="per mode [s]")
+    p.add_argument("--timeout", type=positive(float), default=3600.0, help="per mode [s]")
     p.add_argument("--out", help="JSON output")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     args = p.parse_args(argv)

@@ -43,6 +43,7 @@ from jdem.bench.common import (
     device_peak_mb,
     machine,
     maxrss_mb,
+    positive,
     run_case,
     worker,
 )
@@ -421,7 +422,7 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--sizes",
-        type=csv_list(int),
+        type=csv_list(positive(int)),
         default=list(DEFAULT_SIZES),
         help="comma list of particle counts N [default: 570,5000,50000]",
     )
@@ -437,7 +438,9 @@ def parser() -> argparse.ArgumentParser:
         help=f"steps per timed call, a multiple of {FRAMES}, or auto "
         f"(~{WORK_PER_CALL:.0e} particle-steps, 100..1000)",
     )
-    p.add_argument("--repeat", type=int, default=2, help="timed calls per case (best is kept)")
+    p.add_argument(
+        "--repeat", type=positive(int), default=2, help="timed calls per case (best is kept)"
+    )
     p.add_argument("--skin", type=float, help="neighbour skin [m] (default: the scene's)")
     p.add_argument("--capacity-multiplier", type=float, help="neighbour capacity factor")
     p.add_argument(
@@ -464,8 +467,10 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also time force evaluation, list rebuild, check and a step that rebuilds, per step",
     )
-    p.add_argument("--profile-steps", type=int, default=50, help="steps per profiled piece")
-    p.add_argument("--timeout", type=float, default=290.0, help="seconds per case")
+    p.add_argument(
+        "--profile-steps", type=positive(int), default=50, help="steps per profiled piece"
+    )
+    p.add_argument("--timeout", type=positive(float), default=290.0, help="seconds per case")
     p.add_argument("--out", default="bench_speed.json", help="JSON results file")
     p.add_argument(
         "--lammps",
@@ -480,7 +485,7 @@ def parser() -> argparse.ArgumentParser:
         default="hooke",
         help="pair granular (exact damping map) or gran/hooke/history (classic)",
     )
-    p.add_argument("--lammps-repeat", type=int, default=3)
+    p.add_argument("--lammps-repeat", type=positive(int), default=3)
     p.add_argument(
         "--lammps-jdem-cpus",
         type=csv_list(int),
@@ -489,15 +494,14 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--ensemble",
-        type=int,
-        default=0,
+        type=positive(int),
         metavar="K",
         help="time K members spread over --devices CPU devices and as one vmapped batch on "
         "one, against one member (jdem.bench.ensemble), instead of the single-run cases",
     )
     p.add_argument(
         "--devices",
-        type=int,
+        type=positive(int),
         default=ENSEMBLE_DEVICES,
         help=f"--ensemble: CPU devices of the ensemble's process (default {ENSEMBLE_DEVICES})",
     )
@@ -568,7 +572,7 @@ def main(argv=None) -> int:
         f"{info['loadavg']}), jax {info.get('jax')}",
         flush=True,
     )
-    if args.ensemble:
+    if args.ensemble is not None:
         return _ensembles(args, argv, info)
     results = []
     for case in cases_from(args):
