@@ -308,8 +308,6 @@ def _use_devices(args) -> None:
     if args.devices is None:
         if not os.environ.get(ENV):  # else applied at import
             use_cpu_devices(ENSEMBLE_DEVICES, started_ok=True)
-    elif args.devices < 1:
-        raise UsageError(f"--devices = {args.devices}: at least 1")
     else:
         use_cpu_devices(args.devices)
 
@@ -411,7 +409,7 @@ def _devices_option(p):
 
     p.add_argument(
         "--devices",
-        type=int,
+        type=positive(int),
         help="CPU devices the ensemble members are spread over (default: JDEM_CPU_DEVICES, "
         f"else {ENSEMBLE_DEVICES})",
     )

@@ -161,6 +161,7 @@ def test_extreme_impact_warns_about_overlap():
         ["bench", "accuracy", "--duration", "0"],
         ["synth", "sabo_dam_seed", "-o", "x.h5", "--members", "0"],
         ["synth", "sabo_dam_seed", "-o", "x.h5", "--every", "-0.1"],
+        ["calibrate", "no-such-fit.toml", "--devices", "0"],
     ],
 )
 def test_counts_and_durations_not_above_zero_are_refused_before_any_work(argv, capsys):

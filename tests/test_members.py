@@ -118,10 +118,3 @@ def test_reverse_mode_over_spread_members_sums_their_gradients(spread):
     scale = np.abs(ref).max()
     assert np.count_nonzero(ref) >= 8  # contact and water coefficients act in these steps
     np.testing.assert_allclose(spread["grad_spread"], ref, rtol=0, atol=1e-12 * scale)
-
-
-def test_a_bad_device_count_on_the_command_line_is_named(capsys):
-    from jdem import cli
-
-    assert cli.main(["calibrate", "no-such-fit.toml", "--devices", "0"]) == 2
-    assert "--devices = 0: at least 1" in capsys.readouterr().err
