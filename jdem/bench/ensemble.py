@@ -222,13 +222,21 @@ def gains(result: dict, alone: list[dict]) -> dict:
     return out
 
 
+def _cpu_us(program: dict, steps: int, members: int) -> float:
+    """Median process CPU time of a timed program, µs per member-step."""
+    return 1e6 * program["median_cpu_s"] / steps / members
+
+
 def table(results: list[dict]) -> str:
     """Plain-text table of the ensemble cases (per-member µs per step; gains over the single
-    run in a one-device process, and in the ensemble's own process)."""
+    run in a one-device process, and in the ensemble's own process; process CPU µs per
+    member-step of the spread and of the single run alone: with every core busy, the spread's
+    wall time per member-step is at least its CPU time over the cores)."""
     head = (
         f"{'scene':7} {'N':>5} {'prec':7} {'K':>3} {'mode':8} {'dev':>3} {'steps':>5} "
         f"{'single alone | here':>19} {'spread':>7} {'1 device':>8} "
         f"{'gain spread':>11} {'(here)':>6} {'gain 1 dev':>10} "
+        f"{'cpu spread | alone':>18} "
         f"{'rebuilds/1000 1 | spread | 1 dev':>33} {'load':>5}"
     )
     lines = [head, "-" * len(head)]
@@ -237,7 +245,9 @@ def table(results: list[dict]) -> str:
             lines.append(f"{r['scene']:7} {r['n']:>5} {r['precision']:7} error: {r['error']}")
             continue
         rb, g = r["rebuilds_per_1000_steps"], r["gains"]
-        alone = min(a["single"]["per_member_us_per_step"] for a in r["single_alone"])
+        fastest = min(r["single_alone"], key=lambda a: a["single"]["per_member_us_per_step"])
+        alone = fastest["single"]["per_member_us_per_step"]
+        cpu_alone = _cpu_us(fastest["single"], fastest["steps"], 1)
         loads = [c["loadavg"] for name in PROGRAMS for c in r[name]["calls"]]
         lines.append(
             f"{r['scene']:7} {r['n']:>5} {r['precision']:7} {r['members']:>3} "
@@ -247,6 +257,7 @@ def table(results: list[dict]) -> str:
             f"{r['one_device']['per_member_us_per_step']:8.1f} "
             f"{g['spread']['single_alone']:11.2f} {g['spread']['same_process']:6.2f} "
             f"{g['one_device']['single_alone']:10.2f} "
+            f"{_cpu_us(r['spread'], r['steps'], r['members']):10.1f} | {cpu_alone:5.1f} "
             f"{rb['single']:13.1f} | {rb['spread']:6.1f} | {rb['one_device']:5.1f} "
             f"{statistics.median(loads):5.1f}"
         )
