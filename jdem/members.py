@@ -12,7 +12,9 @@ a per-process choice because a single run in such a process was up to 1.7 x slow
 and ``jdem run`` does not. On a machine with several GPUs the devices are the GPUs.
 
 What a shared ``axis_name`` reduces (the rebuild decision, the staging gates) is reduced over
-the members of one device only, so the members of different devices rebuild independently.
+the members of one device only, so the members of different devices rebuild independently;
+on several CPU devices each device steps its members one after the other, and each member
+rebuilds when it needs to, as it would alone.
 A member count that the devices do not divide is padded with copies of the last member, whose
 outputs are dropped (their derivatives are zero).
 """
@@ -97,12 +99,37 @@ def _padded(a, total: int):
     return jnp.concatenate([a, jnp.repeat(a[-1:], extra, axis=0)])
 
 
+def _one_after_another(fn, in_axes, axis_name: str):
+    """``fn`` over the leading member axis of the ``in_axes == 0`` arguments, one member after
+    the other (``lax.map``), each as a batch of one under ``axis_name``: what the axis reduces
+    is then each member's own."""
+    alone = jax.vmap(fn, in_axes=in_axes, axis_name=axis_name)
+
+    def call(*args):
+        def member(xs):
+            it = iter(xs)
+            one = [
+                jax.tree_util.tree_map(lambda a: a[None], next(it)) if ax == 0 else arg
+                for arg, ax in zip(args, in_axes, strict=True)
+            ]
+            return jax.tree_util.tree_map(lambda a: a[0], alone(*one))
+
+        members = tuple(arg for arg, ax in zip(args, in_axes, strict=True) if ax == 0)
+        return jax.lax.map(member, members)
+
+    return call
+
+
 def over_members(fn, in_axes, axis_name: str, devices=None):
     """``jax.vmap(fn, in_axes, axis_name=axis_name)``, with the member axis split over devices.
 
     ``in_axes``: a tuple, 0 for an argument with a leading member axis, None for one shared by
     all members (it is replicated). Every output has the leading member axis. ``devices``:
     the devices to use (default ``jax.devices()``); with one device this is the plain vmap.
+    On several CPU devices each device steps its members one after the other, each with its
+    own reductions over ``axis_name``: 1.13-1.26 x faster per member than one batch per device
+    with 2-4 members per device (docs/PERFORMANCE.md T18), where on one device the batch is
+    faster. On other devices (GPUs) each device's share is one batch.
     """
     batched = jax.vmap(fn, in_axes=in_axes, axis_name=axis_name)
 
@@ -124,13 +151,18 @@ def over_members(fn, in_axes, axis_name: str, devices=None):
             jax.tree_util.tree_map(lambda a: _padded(a, used * per), arg) if ax == 0 else arg
             for arg, ax in zip(args, in_axes, strict=True)
         )
+        share = (
+            _one_after_another(fn, in_axes, axis_name)
+            if per > 1 and chosen[0].platform == "cpu"
+            else batched
+        )
         mesh = Mesh(chosen[:used], (MESH_AXIS,))
         specs = tuple(PartitionSpec(MESH_AXIS) if ax == 0 else PartitionSpec() for ax in in_axes)
         # check_vma=False: with the check, a lax.cond under the vmap fails to trace ("pvary is
         # a invariant->variant collective", jax 0.10); the replicated inputs' cotangents are
         # still summed over the devices (tests/test_members.py)
         out = jax.shard_map(
-            batched, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(MESH_AXIS), check_vma=False
+            share, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(MESH_AXIS), check_vma=False
         )(*padded)
         return jax.tree_util.tree_map(lambda a: a[:k], out)
 

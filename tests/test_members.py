@@ -81,13 +81,13 @@ def spread(tmp_path_factory):
     return dict(np.load(out))
 
 
-def test_members_on_one_device_share_a_reduction_and_the_padding_is_dropped(spread):
-    """Five members on three devices: (0, 1), (2, 3), (4 and its padded copy). pmax over the
-    member axis is taken per device: c x + max of the member's device group."""
+def test_which_members_share_a_reduction_and_the_padding_is_dropped(spread):
+    """Five members on three CPU devices: (0, 1), (2, 3), (4 and its padded copy), each
+    device's members one after the other, so pmax over the member axis is each member's own:
+    c x + x. On one device the five are one batch: c x + the largest x."""
     assert int(spread["devices"]) == 3
     c = 2.0
-    groups = [max(X[0], X[1])] * 2 + [max(X[2], X[3])] * 2 + [X[4]]
-    np.testing.assert_array_equal(spread["shifted"], c * X + np.array(groups))
+    np.testing.assert_array_equal(spread["shifted"], c * X + X)
     np.testing.assert_array_equal(spread["shifted_one_device"], c * X + X.max())
 
 
