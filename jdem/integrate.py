@@ -284,9 +284,10 @@ def make_ensemble_rollout(
     ``states`` carry a leading member axis (different packings, or copies of one state);
     ``params`` are shared, or batched too when ``batch_params`` (a CMA-ES population). The
     members are spread over the devices (:func:`jdem.members.over_members`); those of one
-    device share one rebuild decision per step (:func:`_update_lists`), and all share one row
-    width (an overflow of any member widens all: :func:`jdem.checked.call`). ``devices``: the
-    devices to spread over (default: all of ``jax.devices()``).
+    batch share one rebuild decision per step (:func:`_update_lists`; on several CPU devices
+    each member has its own), and all share one row width (an overflow of any member widens
+    all: :func:`jdem.checked.call`). ``devices``: the devices to spread over (default: all of
+    ``jax.devices()``).
     """
     rollout = make_rollout(system, n_frames, checkpoint, record, axis_name=ENSEMBLE_AXIS)
     return over_members(rollout, (0, 0 if batch_params else None), ENSEMBLE_AXIS, devices)

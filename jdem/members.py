@@ -1,10 +1,11 @@
-"""Ensemble members spread over devices, each device stepping its share as one vmapped batch.
+"""Ensemble members spread over devices, each device stepping its share (one vmapped batch, or
+on the CPU its members one after the other).
 
 On the 2-core CPU a ``vmap`` of K seed members on one device costs what K runs one after the
 other cost (docs/PERFORMANCE.md T3, T15): the batch does the same work per member, and a
 570-particle step leaves the second core mostly idle. Members on separate devices run
 concurrently, so :func:`over_members` splits the member axis over the devices JAX has
-(``jax.shard_map`` over a one-axis mesh) and ``vmap``s each device's share. On the CPU the
+(``jax.shard_map`` over a one-axis mesh) and steps each device's share. On the CPU the
 devices are host devices, one by default: :func:`use_cpu_devices` (or ``JDEM_CPU_DEVICES``
 in the environment, read at import) sets their number before JAX's first computation. It is
 a per-process choice because a single run in such a process was up to 1.7 x slower

@@ -17,7 +17,7 @@ timed in a one-device process before the ensemble's (and after it, on a CPU with
 devices), because in a many-device process a single run is slower (docs/PERFORMANCE.md T17).
 Reported: per-member throughput (K N steps / ensemble time) against the single run's
 (N steps / single time), and the rebuild rate of each (rebuilds per 1000 steps, counted in a
-separate scanned copy of the step; members of one device rebuild together).
+separate scanned copy of the step; the members of one batch rebuild together).
 """
 
 from __future__ import annotations
