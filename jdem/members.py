@@ -13,9 +13,9 @@ a per-process choice because a single run in such a process was up to 1.7 x slow
 and ``jdem run`` does not. On a machine with several GPUs the devices are the GPUs.
 
 What a shared ``axis_name`` reduces (the rebuild decision, the staging gates) is reduced over
-the members of one device only, so the members of different devices rebuild independently;
-on several CPU devices each device steps its members one after the other, and each member
-rebuilds when it needs to, as it would alone.
+one batch: on GPUs the members of one device; on several CPU devices, where each device steps
+its members one after the other, each member alone. Members of different devices always
+rebuild independently.
 A member count that the devices do not divide is padded with copies of the last member, whose
 outputs are dropped (their derivatives are zero).
 """
@@ -100,11 +100,10 @@ def _padded(a, total: int):
     return jnp.concatenate([a, jnp.repeat(a[-1:], extra, axis=0)])
 
 
-def _one_after_another(fn, in_axes, axis_name: str):
-    """``fn`` over the leading member axis of the ``in_axes == 0`` arguments, one member after
-    the other (``lax.map``), each as a batch of one under ``axis_name``: what the axis reduces
-    is then each member's own."""
-    alone = jax.vmap(fn, in_axes=in_axes, axis_name=axis_name)
+def _one_after_another(batched, in_axes):
+    """``batched`` (a vmapped function) over the leading member axis of the ``in_axes == 0``
+    arguments, one member after the other (``lax.map``), each as a batch of one: what the
+    batch's axis reduces is then each member's own."""
 
     def call(*args):
         def member(xs):
@@ -113,7 +112,7 @@ def _one_after_another(fn, in_axes, axis_name: str):
                 jax.tree_util.tree_map(lambda a: a[None], next(it)) if ax == 0 else arg
                 for arg, ax in zip(args, in_axes, strict=True)
             ]
-            return jax.tree_util.tree_map(lambda a: a[0], alone(*one))
+            return jax.tree_util.tree_map(lambda a: a[0], batched(*one))
 
         members = tuple(arg for arg, ax in zip(args, in_axes, strict=True) if ax == 0)
         return jax.lax.map(member, members)
@@ -128,7 +127,7 @@ def over_members(fn, in_axes, axis_name: str, devices=None):
     all members (it is replicated). Every output has the leading member axis. ``devices``:
     the devices to use (default ``jax.devices()``); with one device this is the plain vmap.
     On several CPU devices each device steps its members one after the other, each with its
-    own reductions over ``axis_name``: 1.13-1.26 x faster per member than one batch per device
+    own reductions over ``axis_name``: 1.12-1.26 x faster per member than one batch per device
     with 2-4 members per device (docs/PERFORMANCE.md T18), where on one device the batch is
     faster. On other devices (GPUs) each device's share is one batch.
     """
@@ -152,11 +151,8 @@ def over_members(fn, in_axes, axis_name: str, devices=None):
             jax.tree_util.tree_map(lambda a: _padded(a, used * per), arg) if ax == 0 else arg
             for arg, ax in zip(args, in_axes, strict=True)
         )
-        share = (
-            _one_after_another(fn, in_axes, axis_name)
-            if per > 1 and chosen[0].platform == "cpu"
-            else batched
-        )
+        cpu = chosen[0].platform == "cpu"
+        share = _one_after_another(batched, in_axes) if per > 1 and cpu else batched
         mesh = Mesh(chosen[:used], (MESH_AXIS,))
         specs = tuple(PartitionSpec(MESH_AXIS) if ax == 0 else PartitionSpec() for ax in in_axes)
         # check_vma=False: with the check, a lax.cond under the vmap fails to trace ("pvary is

@@ -267,8 +267,8 @@ SPREAD = textwrap.dedent(
 
 
 def test_a_population_spread_over_two_devices_gives_the_same_result(folder):
-    """Two thetas x two packings on two host devices (each device one theta's members, with
-    its own rebuild decisions) against all four as one batch on one device, in float64: the
+    """Two thetas x two packings on two host devices (each device one theta's two members, each
+    with its own rebuild decisions) against all four as one batch on one device, in float64: the
     residuals, and at one theta the forward-mode Jacobian of its two packings (one per device;
     reverse mode over spread members: tests/test_members.py)."""
     env = {**os.environ, "JDEM_CPU_DEVICES": "2"}
