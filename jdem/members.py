@@ -32,11 +32,12 @@ from jax.sharding import Mesh, PartitionSpec
 
 MESH_AXIS = "members"
 ENV = "JDEM_CPU_DEVICES"
-ENSEMBLE_DEVICES = max(8, os.cpu_count() or 1)
+ENSEMBLE_DEVICES = os.cpu_count() or 1
 """CPU devices of the ensemble commands (``jdem calibrate``, ``jdem synth``, ``jdem bench speed
---ensemble``): at least one per core, and 8 on small machines, where more members in flight hide
-each one's idle time: on the 2-core machine 8 seed members ran 1.2, 1.6 and 2.0 x faster per
-member on 2, 4 and 8 devices than on one, in one process (docs/PERFORMANCE.md T17)."""
+--ensemble``): one per core. On the 2-core machine a process with 2 devices was as fast as one
+with 8 over 1,000-step windows of 8 seed members, and faster over full 1.2 s runs: 1.03-1.08 x
+for a CMA-ES generation of 7 x 2 members, 1.3 x for 4 members, 1.6-1.9 x for 2, in alternating
+processes (docs/PERFORMANCE.md T19)."""
 
 
 def use_cpu_devices(n: int, started_ok: bool = False) -> bool:
