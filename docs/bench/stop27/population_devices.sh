@@ -8,11 +8,9 @@ set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/../../.." && pwd)
 py=${PY:-$root/.venv/bin/python}
-for d in "${@:-8 4 1 8}"; do
-  for n in $d; do
-    echo "$(date +%H:%M:%S) load $(cut -d' ' -f1 /proc/loadavg): JDEM_CPU_DEVICES=$n"
-    (cd /tmp && JDEM_CPU_DEVICES=$n PYTHONSAFEPATH=1 PYTHONPATH=$root "$py" \
-      "$root/docs/bench/stop25/population.py" ${POP_ARGS:-7 2 1.2 1})
-  done
+for n in ${@:-8 4 1 8}; do
+  echo "$(date +%H:%M:%S) load $(cut -d' ' -f1 /proc/loadavg): JDEM_CPU_DEVICES=$n"
+  (cd /tmp && JDEM_CPU_DEVICES=$n PYTHONSAFEPATH=1 PYTHONPATH=$root "$py" \
+    "$root/docs/bench/stop25/population.py" ${POP_ARGS:-7 2 1.2 1})
 done
 echo "$(date +%H:%M:%S) load $(cut -d' ' -f1 /proc/loadavg): done"
