@@ -18,7 +18,7 @@ from jdem.params import leaf_paths
 from jdem.scene import load_scene
 
 README = (Path(__file__).parents[1] / "README.md").read_text()
-FULL, SHORT = "duration=0.05", "duration=0.004"
+FULL, SHORT = "duration=0.05", "duration=0.02"
 
 
 def blocks(lang: str) -> list[str]:
