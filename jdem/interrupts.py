@@ -1,10 +1,19 @@
-"""Deferred interrupts: Ctrl-C (SIGINT) or SIGTERM during a run stops it at the next safe point.
+"""The interrupt policy of every jdem command that compiles: Ctrl-C (SIGINT) or SIGTERM stops
+it at the next safe point, never in the middle of a compile or a write.
 
 A KeyboardInterrupt raised in the middle of an XLA compile or of an HDF5 write can crash the
-process (segmentation fault, "pure virtual method called") or leave a damaged file. Inside
-:func:`deferred` the signals only record the request; the run raises :class:`Interrupted`
-where stopping is safe (after a compile, after a chunk is on disk), marks its file
-"interrupted" and leaves it resumable.
+process (segmentation fault, "pure virtual method called") or leave a damaged file; one raised
+inside a callback that JAX calls from C++ is printed and dropped, and the command runs on.
+Inside :func:`deferred` the signals only record the request and say what the command waits
+for; the command raises :class:`Interrupted` where stopping is safe (after a compile, after a
+chunk is on disk), and at the latest when the block ends, so that no signal is lost. The
+command line opens the block before anything is imported for a command that compiles.
+
+Named points (:func:`event`) mark the moments a test delivers a signal at: ``start`` (the
+command begins), ``imported`` (JAX is loaded), ``compile`` (an XLA compile begins), ``chunk``
+(a chunk or iteration is running), ``write`` (an output is being flushed). The environment
+variable ``JDEM_SIGNAL_AT=POINT[:N]`` makes the N-th (default first) such point send SIGINT
+to the process itself, through the real signal machinery.
 """
 
 from __future__ import annotations
@@ -15,6 +24,10 @@ import signal
 import threading
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+SIGNAL_AT = "JDEM_SIGNAL_AT"
+"""Environment variable: ``POINT[:N]`` sends SIGINT at the N-th :func:`event` named POINT."""
+
+POINTS = ("start", "imported", "compile", "chunk", "write")
 
 
 class Interrupted(KeyboardInterrupt):
@@ -26,25 +39,37 @@ class Interrupted(KeyboardInterrupt):
 
 
 class Deferral:
-    """Records SIGINT/SIGTERM; :meth:`check` raises :class:`Interrupted` once one arrived."""
+    """Records SIGINT/SIGTERM; :meth:`check` raises :class:`Interrupted` once one arrived.
+
+    ``waiting_for``: what the command finishes before it stops (set with :meth:`at`);
+    ``output``: the resumable file on disk, once there is one (:func:`note_output`).
+    """
 
     def __init__(self):
         self.signum: int | None = None
+        self.waiting_for = "the current step"
+        self.output: str | None = None
+
+    def at(self, waiting_for: str):
+        """Say what an interrupt now waits for, e.g. "the compile"."""
+        self.waiting_for = waiting_for
+
+    def message(self, again: bool) -> str:
+        """What the handler prints for the first signal, or for another while stopping."""
+        if again:
+            cut = f"; kill -9 would leave {self.output} at its last chunk" if self.output else ""
+            return f"\njdem: still stopping: waiting for {self.waiting_for}{cut}\n"
+        kept = f"{self.output} stays resumable" if self.output else "no file written yet"
+        return (
+            f"\njdem: interrupt: stopping at the next safe point (after {self.waiting_for}); "
+            f"{kept}\n"
+        )
 
     def handler(self, signum, _frame):
         again = self.signum is not None
         self.signum = self.signum or signum
         # os.write: a signal handler must not re-enter a buffered stream being written.
-        os.write(
-            2,
-            (
-                b"\njdem: still stopping: a compile or chunk cannot be cut safely; wait for it "
-                b"(kill -9 would leave the file at its last chunk, still resumable)\n"
-                if again
-                else b"\njdem: interrupt: stopping at the next safe point (after the current "
-                b"compile or chunk); the run file stays resumable\n"
-            ),
-        )
+        os.write(2, self.message(again).encode())
 
     def check(self):
         """Raise Interrupted if a signal arrived since the block began."""
@@ -52,16 +77,73 @@ class Deferral:
             raise Interrupted(self.signum)
 
 
+_ACTIVE: list[Deferral] = []
+
+
+def current() -> Deferral | None:
+    """The Deferral of the innermost active :func:`deferred` block, or None."""
+    return _ACTIVE[-1] if _ACTIVE else None
+
+
+def note_output(path):
+    """Record that a resumable output now exists at ``path`` (for the interrupt messages)."""
+    if _ACTIVE:
+        _ACTIVE[-1].output = str(path)
+
+
+def at(waiting_for: str):
+    """Say what an interrupt now waits for (no-op outside a :func:`deferred` block)."""
+    if _ACTIVE:
+        _ACTIVE[-1].at(waiting_for)
+
+
+_COUNTS: dict[str, int] = {}
+
+
+def event(point: str):
+    """A named point of a command; sends SIGINT here when ``JDEM_SIGNAL_AT`` names it."""
+    wanted = os.environ.get(SIGNAL_AT)
+    if not wanted:
+        return
+    name, _, nth = wanted.partition(":")
+    if name != point:
+        return
+    _COUNTS[point] = _COUNTS.get(point, 0) + 1
+    if _COUNTS[point] == int(nth or 1):
+        os.kill(os.getpid(), signal.SIGINT)
+
+
+def watch_compiles():
+    """From now on the start of every XLA compile is a ``compile`` :func:`event` (installed
+    only when ``JDEM_SIGNAL_AT`` names it), for commands whose compiles happen in library code.
+    """
+    if not os.environ.get(SIGNAL_AT, "").startswith("compile") or _LISTENING:
+        return
+    import jax
+
+    def listener(name, _value, **_kw):
+        if name.endswith("/backend_compile_duration"):  # recorded as the compile starts
+            event("compile")
+
+    jax.monitoring.register_scalar_listener(listener)
+    _LISTENING.append(listener)
+
+
+_LISTENING: list = []
+
+
 @contextlib.contextmanager
-def deferred():
+def deferred(final_check: bool = True):
     """Within the block SIGINT and SIGTERM only set a flag (see :class:`Deferral`).
 
-    Nested blocks share the outer block's flag. Outside the main thread (where Python cannot
-    install signal handlers) the block defers nothing and the signals keep their handlers; a
-    signal the process ignores (``nohup``, a background job) stays ignored.
+    A signal not yet raised at a safe point is raised as :class:`Interrupted` when the block
+    ends (``final_check``), so that none is swallowed. Nested blocks share the outer block's
+    flag. Outside the main thread (where Python cannot install signal handlers) the block
+    defers nothing and the signals keep their handlers; a signal the process ignores
+    (``nohup``, a background job) stays ignored.
     """
-    current = signal.getsignal(signal.SIGINT)
-    outer = getattr(current, "__self__", None)
+    current_handler = signal.getsignal(signal.SIGINT)
+    outer = getattr(current_handler, "__self__", None)
     if isinstance(outer, Deferral):
         yield outer
         return
@@ -74,8 +156,13 @@ def deferred():
         for s in SIGNALS
         if signal.getsignal(s) is not signal.SIG_IGN
     }
+    _ACTIVE.append(deferral)
     try:
         yield deferral
+        if final_check:
+            deferral.check()
     finally:
+        _ACTIVE.remove(deferral)
         for s, handler in previous.items():
             signal.signal(s, signal.SIG_DFL if handler is None else handler)
+

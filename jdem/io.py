@@ -24,10 +24,11 @@ import json
 from pathlib import Path
 
 import h5py
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jdem import __version__, neighbors
+from jdem import __version__, neighbors, outputs
 from jdem.params import to_dict
 from jdem.state import State
 from jdem.system import KIND_NAMES
@@ -131,15 +132,31 @@ def _strings(group, name: str, values):
     ds.attrs["units"] = "1"
 
 
+def _nbytes(tree) -> int:
+    """Bytes of the arrays in a pytree (None leaves are empty)."""
+    return sum(np.asarray(a).nbytes for a in jax.tree_util.tree_leaves(tree))
+
+
+RESERVE_FACTOR, RESERVE_SLACK = 2, 2**20
+"""Disk reserved before a write: twice its arrays' bytes plus 1 MiB (chunk checksums, HDF5
+metadata, the old restart point kept until the new one is in place)."""
+
+
 class RunWriter:
-    """Append-only writer of a run file; every :meth:`append` is flushed to disk."""
+    """Append-only writer of a run file (:class:`jdem.outputs.H5Output`: locked, created
+    atomically at the first flush, disk reserved and flushed at every :meth:`append`)."""
 
     def __init__(self, path, scene, resume: bool = False):
         self.scene = scene
-        self.file = open_run_file(path, "a" if resume else "w")
+        self.out = outputs.H5Output(path, resume=resume)
+        self.file = self.out.file
         if not resume:
-            self._create(scene)
+            with self.out.writing():
+                self._create(scene)
             self.write_restart(scene.state)
+
+    def _reserve(self, tree):
+        self.out.reserve(RESERVE_FACTOR * _nbytes(tree) + RESERVE_SLACK)
 
     def _create(self, scene):
         f, system = self.file, scene.system
@@ -153,7 +170,7 @@ class RunWriter:
             frames_written=0,
             status="running",
         )
-        self.set_plan(scene)
+        self._plan(scene)
         p = scene.state.particles
         g = f.create_group("particles")
         write_dataset(g, "radius", p.radius, "m")
@@ -193,10 +210,14 @@ class RunWriter:
                 fletcher32=True,
             )
             ds.attrs["units"] = FRAME_UNITS[key]
-        f.flush()
 
     def set_plan(self, scene):
         """Record what the scene asks for: text, overrides, System, duration, frames."""
+        with self.out.writing():
+            self._plan(scene)
+        self.out.flush()
+
+    def _plan(self, scene):
         self.file.attrs.update(
             scene_text=scene.text,
             overrides=json.dumps(scene.overrides),
@@ -204,7 +225,6 @@ class RunWriter:
             duration=float(scene.config["duration"]),
             n_frames_planned=scene.n_frames,
         )
-        self.file.flush()
 
     @property
     def frames_written(self) -> int:
@@ -212,16 +232,19 @@ class RunWriter:
 
     def append(self, frames, count: int | None = None):
         """Append the first ``count`` frames of a Frames pytree and flush."""
-        fr = self.file["frames"]
-        start = self.frames_written
-        for key in fr:
-            data = np.asarray(getattr(frames, key))
-            data = data[:count] if count is not None else data
-            ds = fr[key]
-            ds.resize(start + len(data), axis=0)
-            ds[start:] = data
-        self.file.attrs["frames_written"] = start + (len(frames.time) if count is None else count)
-        self.file.flush()
+        self._reserve(frames)
+        with self.out.writing():
+            fr = self.file["frames"]
+            start = self.frames_written
+            for key in fr:
+                data = np.asarray(getattr(frames, key))
+                data = data[:count] if count is not None else data
+                ds = fr[key]
+                ds.resize(start + len(data), axis=0)
+                ds[start:] = data
+            written = start + (len(frames.time) if count is None else count)
+            self.file.attrs["frames_written"] = written
+        self.out.flush()
 
     def write_restart(self, state: State):
         """Replace the restart group with ``state`` (the state after the last written frame).
@@ -229,6 +252,12 @@ class RunWriter:
         The new group is written beside the old one and then moved into place, so the file
         always holds one complete restart point.
         """
+        self._reserve(state)
+        with self.out.writing():
+            self._restart_group(state)
+        self.out.flush()
+
+    def _restart_group(self, state: State):
         g = self.file.create_group("restart_new")
         g.attrs["frames"] = self.frames_written
         for key in STATE_KEYS:
@@ -252,30 +281,37 @@ class RunWriter:
         if "restart" in self.file:
             del self.file["restart"]
         self.file.move("restart_new", "restart")
-        self.file.flush()
 
     def write_group(self, name: str, data: dict, units: dict):
         """Replace group ``name`` with arrays ``data`` (attrs ``units`` per dataset)."""
-        if name in self.file:
-            del self.file[name]
-        g = self.file.create_group(name)
-        for key, value in data.items():
-            write_dataset(g, key, value, units.get(key, "1"))
-        self.file.flush()
+        self._reserve(data)
+        with self.out.writing():
+            if name in self.file:
+                del self.file[name]
+            g = self.file.create_group(name)
+            for key, value in data.items():
+                write_dataset(g, key, value, units.get(key, "1"))
+        self.out.flush()
 
     def truncate(self, count: int):
         """Drop frames beyond ``count`` (written after the last restart point)."""
-        for ds in self.file["frames"].values():
-            ds.resize(count, axis=0)
-        self.file.attrs["frames_written"] = count
-        self.file.flush()
+        with self.out.writing():
+            for ds in self.file["frames"].values():
+                ds.resize(count, axis=0)
+            self.file.attrs["frames_written"] = count
+        self.out.flush()
 
     def set_status(self, status: str):
-        self.file.attrs["status"] = status
-        self.file.flush()
+        """Record the run's status; nothing is written once a write has failed (the file
+        stays as it was at its last flush: status "running", resumable)."""
+        if self.out.failed:
+            return
+        with self.out.writing():
+            self.file.attrs["status"] = status
+        self.out.flush()
 
     def close(self):
-        self.file.close()
+        self.out.close()
 
 
 def _os_error(path, err: Exception) -> RunFileError:

@@ -9,13 +9,14 @@ budget, then appends the frames and a restart point to the HDF5 file.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass
 
 import jax
 import numpy as np
 
-from jdem import checked, interrupts, io, neighbors, observe, stability
+from jdem import checked, interrupts, io, neighbors, observe, outputs, stability
 from jdem.integrate import compiled_chunk
 from jdem.state import HEALTH_REASONS
 from jdem.system import KIND_NAMES
@@ -170,7 +171,8 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
     """
     system, params = scene.system, scene.params
     validate_params(params, reference_params(system, params), "scene.params")
-    with interrupts.deferred() as stop:
+    held = outputs.lock(path) if path else contextlib.nullcontext()
+    with interrupts.deferred() as stop, held:  # the lock: from the resume check to the end
         writer, state, done = _open_writer(scene, path, resume)
         budget = energy_budget(scene)
         bar = _Progress(scene, progress)
@@ -188,12 +190,17 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
                     key = tuple(sorted(neighbors.sizes(start.nbrs).items()))
                     if key not in executables:
                         t0 = time.perf_counter()
+                        stop.at("the compile")
                         rollout = compiled_chunk(system, system.chunk_frames)
-                        executables[key] = rollout.lower(start, params, count).compile()
+                        lowered = rollout.lower(start, params, count)
+                        interrupts.event("compile")
+                        executables[key] = lowered.compile()
                         compile_s += time.perf_counter() - t0
                         stop.check()  # a safe point: the compile is done, nothing is running
+                    stop.at("the chunk in progress and its write")
                     new, frames = executables[key](start, params, count)
                     frames = jax.tree_util.tree_map(lambda a: a[:count], frames)
+                    interrupts.event("chunk")
                     return jax.block_until_ready((new, frames))
 
                 (new, frames), state, widened = checked.call(chunk, state, system)
@@ -211,6 +218,8 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
             if writer:
                 writer.set_status(f"interrupted after {done} frames; {RESUME_HINT}")
             raise
+        except outputs.WriteFailed:
+            raise  # the file stays as it was at its last flush: status running, resumable
         except (SimulationError, checked.ListOverflowError) as err:
             if writer:
                 writer.set_status(f"failed: {err}")
@@ -225,7 +234,7 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
             bar.close()
             if writer:
                 try:
-                    if write_profiles and writer.frames_written:
+                    if write_profiles and writer.frames_written and not writer.out.failed:
                         observe.write_profiles(writer, scene)
                 finally:
                     writer.close()

@@ -1,0 +1,275 @@
+"""Safe outputs: every file a jdem command writes goes through this module.
+
+Four guarantees, the same for every command (``run``, ``synth``, ``data import``,
+``calibrate``, ``export``, ``plot``):
+
+1. **Path check before any work** (:func:`check_output`): an existing output is refused unless
+   the command was given ``--force`` (replace it) or ``--resume`` (continue it); an output that
+   is the same file as an input of the command (through symlinks) is always refused;
+   ``--resume`` on a missing file is refused.
+2. **One writer at a time** (:func:`lock`): a lock on the sibling file ``.NAME.lock`` (filelock,
+   ``flock``) is taken before the output is opened for writing and held for the whole command,
+   across a whole read-modify-write. A second writer is refused without touching the file. The
+   lock file stays beside the output (removing it would race with a waiting writer).
+3. **Atomic creation** (:class:`H5Output`): a new file is written as ``.NAME.part`` in the
+   same folder and renamed onto ``NAME`` at its first flush, when it is already a valid file;
+   until then an existing file (``--force``) is untouched. From then on it is written in place
+   and flushed after every chunk (run frames, fit iteration): the file on disk is valid up to
+   its last flushed chunk, and its status attribute says "complete" only at the end.
+   Whole-file outputs (measured data, exports) are written under the temporary name and
+   renamed when complete (:func:`replace_atomically`).
+4. **Disk full**: before each chunk the writer reserves the disk space the chunk needs
+   (``posix_fallocate`` past the file's end, :meth:`H5Output.reserve`), so that a full disk
+   or quota fails *before* HDF5 writes anything and the file stays exactly as it was at its
+   last flush (HDF5 updates its superblock in place; a write cut short by ENOSPC after that
+   would leave a file that no longer opens). Any write error is raised as :class:`WriteFailed`
+   (an OSError naming the file and the reason in one line); after it nothing more is written to
+   the file, which stays resumable from its last flushed chunk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import re
+from pathlib import Path
+
+import filelock
+
+
+class OutputError(ValueError):
+    """An output cannot be written as asked: it exists, is an input, is locked, is missing."""
+
+
+class WriteFailed(OSError):
+    """Writing an output failed (disk full, quota, I/O error); the file keeps what was flushed
+    before the failure. ``str()`` is one line: ``FILE: reason``."""
+
+    def __str__(self):
+        return f"{self.filename}: {self.strerror}"
+
+
+def _real(path) -> Path:
+    return Path(os.path.realpath(path))
+
+
+def _same_file(a, b) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return _real(a) == _real(b)
+
+
+def check_output(
+    path,
+    *,
+    inputs: dict | None = None,
+    force: bool = False,
+    resume: bool = False,
+    continue_with: str | None = "--resume to continue it",
+) -> Path:
+    """Check the output ``path`` of a command before it does any work; return it as a Path.
+
+    Args:
+      inputs: {what: path} of the command's inputs (e.g. {"scene file": "pile.toml"}); the
+        output may be none of them (entries that are no existing file are skipped).
+      force: the command may replace an existing file (``--force``).
+      resume: the command continues an existing file (``--resume``).
+      continue_with: how the command continues an existing file, for the message (None: it
+        cannot; e.g. "--append to add a series").
+    Raises: OutputError with a message that says what to do.
+    """
+    path = Path(path)
+    if force and resume:
+        raise OutputError(f"{path}: give --force (replace it) or --resume (continue it), not both")
+    if path.is_dir():
+        raise OutputError(f"-o {path}: is a directory; give a file name, e.g. {path}/run.h5")
+    for what, source in (inputs or {}).items():
+        if source and Path(source).is_file() and _same_file(path, source):
+            raise OutputError(
+                f"-o {path} is the {what} {source} of this command: an output never "
+                f"replaces an input; choose another output file"
+            )
+    exists = path.exists() or path.is_symlink()
+    if resume and not exists:
+        raise OutputError(f"{path}: does not exist, nothing to resume; leave out --resume")
+    if exists and not (force or resume):
+        keep = f"{continue_with} or " if continue_with else ""
+        raise OutputError(f"{path}: exists; give {keep}--force to replace it")
+    return path
+
+
+def lock_path(path) -> Path:
+    """The sibling lock file of an output: ``.NAME.lock`` beside the real file."""
+    real = _real(path)
+    return real.with_name(f".{real.name}.lock")
+
+
+_LOCKS: dict[str, filelock.FileLock] = {}
+"""One lock object per output in this process, so that nested :func:`lock` calls re-enter."""
+
+
+@contextlib.contextmanager
+def lock(path):
+    """Hold the output's lock for the block (re-entrant in one process).
+
+    Raises OutputError at once if another process holds it.
+    """
+    where = lock_path(path)
+    where.parent.mkdir(parents=True, exist_ok=True)
+    held = _LOCKS.setdefault(str(where), filelock.FileLock(str(where), timeout=0))
+    try:
+        held.acquire()
+    except filelock.Timeout:
+        raise OutputError(
+            f"{path}: another jdem process is writing it (lock {where} is held); wait for it "
+            f"to end, or write to another file"
+        ) from None
+    try:
+        yield Path(path)
+    finally:
+        held.release()
+
+
+def reason(err: BaseException) -> str:
+    """A readable one-line reason of an OS or HDF5 error (no raw HDF5 stack text)."""
+    code = getattr(err, "errno", None)
+    text = str(err)
+    found = re.search(r"errno = (\d+)", text)
+    if code is None and found:
+        code = int(found.group(1))
+    if code:
+        return os.strerror(code)
+    known = {
+        "truncated file": "the file is truncated (cut off while being written or copied)",
+        "file signature not found": "not an HDF5 file",
+        "unable to lock file": "the file is open in another process",
+        "No space left": os.strerror(errno.ENOSPC),
+    }
+    for key, said in known.items():
+        if key in text:
+            return said
+    inner = re.findall(r"\(([^()]*)\)", text)
+    return (inner[-1] if inner else text).strip() or type(err).__name__
+
+
+def write_failed(path, err: BaseException) -> WriteFailed:
+    """The WriteFailed of an error raised while writing ``path``."""
+    code = getattr(err, "errno", None) or errno.EIO
+    return WriteFailed(code, f"writing failed: {reason(err)}", str(path))
+
+
+def _part(path: Path) -> Path:
+    return path.with_name(f".{path.name}.part")
+
+
+def replace_atomically(path, write) -> Path:
+    """Call ``write(tmp)`` under the output's lock and rename the result onto ``path``.
+
+    ``path`` is replaced only by a complete file; a failure leaves it as it was (and removes
+    the temporary file). Write errors are raised as :class:`WriteFailed`.
+    """
+    path = Path(path)
+    with lock(path):
+        target = _real(path)
+        tmp = _part(target)
+        try:
+            write(tmp)
+            os.replace(tmp, target)
+        except OSError as err:
+            raise write_failed(path, err) from err
+        finally:
+            tmp.unlink(missing_ok=True)
+    return path
+
+
+class H5Output:
+    """An HDF5 output under its lock: created atomically, flushed per chunk (module doc).
+
+    ``file`` is the open h5py.File. A new file (``resume=False``) is written under a temporary
+    name until the first :meth:`flush`; ``resume=True`` opens the existing file read-write.
+    After a :class:`WriteFailed` nothing more is written (:attr:`failed`).
+    """
+
+    def __init__(self, path, resume: bool = False):
+        import h5py
+
+        self.path = Path(path)
+        self._lock = lock(self.path)
+        self._lock.__enter__()
+        self.failed = False
+        target = _real(self.path)
+        self._part = None if resume else _part(target)
+        self._target = target
+        try:
+            self.file = h5py.File(target if resume else self._part, "r+" if resume else "w")
+        except (OSError, ValueError) as err:
+            self._lock.__exit__(None, None, None)
+            if resume:
+                raise OutputError(
+                    f"{self.path}: cannot be opened to continue it ({reason(err)})"
+                ) from err
+            raise write_failed(self.path, err) from err
+        if resume:
+            _announce(self.path)
+
+    @property
+    def placed(self) -> bool:
+        """The file is at its final name (a resumed file, or a new one after its first flush)."""
+        return self._part is None
+
+    @contextlib.contextmanager
+    def writing(self):
+        """Run the block's HDF5 writes; an OS or HDF5 error becomes :class:`WriteFailed`."""
+        if self.failed:
+            raise WriteFailed(errno.EIO, "an earlier write failed; not written", str(self.path))
+        try:
+            yield self.file
+        except WriteFailed:
+            self.failed = True
+            raise
+        except (OSError, RuntimeError) as err:
+            self.failed = True
+            raise write_failed(self.path, err) from err
+
+    def reserve(self, nbytes: int):
+        """Reserve ``nbytes`` of disk past the file's end before a chunk is written, so that a
+        full disk fails here, before HDF5 has written any of the chunk."""
+        with self.writing():
+            fd = self.file.id.get_vfd_handle()
+            try:
+                os.posix_fallocate(fd, 0, int(self.file.id.get_filesize()) + int(nbytes))
+            except OSError as err:
+                if err.errno in (errno.EOPNOTSUPP, errno.EINVAL):
+                    return  # a file system without preallocation: the write itself may fail
+                raise
+
+    def flush(self):
+        """Flush to disk; the first flush of a new file renames it into place."""
+        from jdem import interrupts
+
+        interrupts.event("write")
+        with self.writing():
+            self.file.flush()
+            if self._part is not None:
+                os.replace(self._part, self._target)
+                self._part = None
+                _announce(self.path)
+
+    def close(self):
+        """Close the file (a new file never flushed is removed) and release the lock."""
+        try:
+            with contextlib.suppress(OSError, RuntimeError, ValueError):
+                self.file.close()
+            if self._part is not None:
+                self._part.unlink(missing_ok=True)
+        finally:
+            self._lock.__exit__(None, None, None)
+
+
+def _announce(path):
+    """Tell the interrupt policy that a resumable file now exists at ``path``."""
+    from jdem import interrupts
+
+    interrupts.note_output(path)
