@@ -1,4 +1,21 @@
-"""Command line: ``jdem run | plot | export | scenes | bench | data | synth | calibrate``."""
+"""Command line: ``jdem run | plot | export | scenes | data | synth | calibrate``.
+
+Exit status, the same for every command:
+
+  0      done (or nothing to do: a complete run resumed without a longer duration)
+  1      a file could not be read or written (disk full, quota, permission, I/O error); the
+         message names the file and the reason, and what was flushed before stays readable
+  2      bad input: the command line, a scene, data or fit file, a parameter, an output that is
+         refused (it exists without --force/--resume, is an input of the command, or another
+         jdem process is writing it), or a run that became unphysical
+  128+N  stopped by signal N (130: Ctrl-C, 143: SIGTERM), at a safe point; the message says
+         whether a resumable file was left and how to continue it
+
+No user input ends in a traceback (:func:`_guarded`). Commands that compile (run, synth,
+calibrate) and export (which writes into the run file) defer Ctrl-C from their first moment
+(:mod:`jdem.interrupts`); the others stop at once. Every output is checked, locked and written
+through :mod:`jdem.outputs`.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +24,34 @@ import os
 import sys
 from pathlib import Path
 
-from jdem.bench.common import positive
-
 
 class UsageError(ValueError):
     """The command line itself is wrong (exit code 2)."""
+
+
+def _number(kind, minimum=0, strict=True):
+    """argparse type: a ``kind`` (int or float) above ``minimum`` (or at least it)."""
+
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text}: not a number") from None
+        if not (value > minimum if strict else value >= minimum):
+            raise argparse.ArgumentTypeError(f"{text}: must be {'>' if strict else '>='} {minimum}")
+        return value
+
+    return parse
+
+
+def positive(kind):
+    """argparse type: a ``kind`` (int or float) greater than 0."""
+    return _number(kind)
+
+
+def _inputs(**paths) -> dict:
+    """{what: path} of a command's inputs, for :func:`jdem.outputs.check_output`."""
+    return {what.replace("_", " "): path for what, path in paths.items() if path}
 
 
 RESUME_KEYS = ("duration", "chunk_frames", "title", "description")
@@ -65,50 +105,67 @@ def _print_plan(scene, out):
 
 
 def _new_output(args, scene) -> str:
-    from jdem.io import RunFileError
+    from jdem import outputs
 
     out = args.output or f"runs/{scene.name}.h5"
-    if Path(out).is_dir():
-        raise RunFileError(f"-o {out}: is a directory; give a file name, e.g. {out}/run.h5")
+    outputs.check_output(
+        out, inputs=_inputs(scene_file=args.scene), force=args.force, continue_with=(
+            f"--resume {out} (without a scene) to continue it"
+        )
+    )
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     return out
 
 
+def _stopped(err, out: str, resumable: bool, kept: str, resume_command: str) -> int:
+    """Say how an interrupted command left its output ``out``; return 128 + the signal.
+
+    ``resumable``: a file that the command can continue exists at ``out``."""
+    if resumable:
+        message = f"interrupted; {kept} are in {out}; continue with `{resume_command}`"
+    else:
+        message = f"interrupted before anything was written to {out}; nothing to resume"
+    print(f"jdem: {message}", file=sys.stderr)
+    return 128 + getattr(err, "signum", 2)
+
+
 def _run(args):
-    from jdem import interrupts
     from jdem.checked import ListOverflowError
     from jdem.runner import SimulationError, run
     from jdem.scene import load_scene, parse_override
 
-    with interrupts.deferred() as stop:
-        overrides = dict(parse_override(item) for item in args.set)
-        if args.resume:
-            scene, attrs = _resume_scene(args, overrides)
-            out = args.resume
-            if attrs["status"] == "complete" and attrs["frames_written"] == scene.n_frames:
-                print(f"jdem: {out} is complete ({scene.n_frames} frames); nothing to resume")
-                return 0
-        else:
-            if not args.scene:
-                raise UsageError("jdem run: give a scene name or file (or --resume RUN.h5)")
-            scene = load_scene(args.scene, overrides)
-            out = _new_output(args, scene)
-        if stop.signum is not None:
-            print("jdem: interrupted while loading the scene; nothing was written", file=sys.stderr)
-            return 128 + stop.signum
-        _print_plan(scene, out)
-        try:
-            result, _ = run(scene, out, resume=bool(args.resume), progress=not args.quiet)
-        except (SimulationError, ListOverflowError) as err:
-            print(f"jdem: error: {err}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt as err:
-            print(
-                f"jdem: interrupted; frames so far are in {out}; continue with "
-                f"`jdem run --resume {out}`",
-                file=sys.stderr,
-            )
-            return 128 + getattr(err, "signum", 2)
+    stop = args.stop
+    if args.resume and args.output:
+        raise UsageError(
+            f"give -o {args.output} or --resume {args.resume}, not both: a resumed run "
+            f"continues in its own file"
+        )
+    overrides = dict(parse_override(item) for item in args.set)
+    if args.resume:
+        if args.force:
+            raise UsageError("--force replaces a file, --resume continues one: give one")
+        scene, attrs = _resume_scene(args, overrides)
+        out = args.resume
+        if attrs["status"] == "complete" and attrs["frames_written"] == scene.n_frames:
+            print(f"jdem: {out} is complete ({scene.n_frames} frames); nothing to resume")
+            return 0
+    else:
+        if not args.scene:
+            raise UsageError("jdem run: give a scene name or file (or --resume RUN.h5)")
+        scene = load_scene(args.scene, overrides)
+        out = _new_output(args, scene)
+    if stop.signum is not None:
+        print("jdem: interrupted while loading the scene; nothing was written", file=sys.stderr)
+        return 128 + stop.signum
+    _print_plan(scene, out)
+    try:
+        result, _ = run(scene, out, resume=bool(args.resume), progress=not args.quiet)
+    except (SimulationError, ListOverflowError) as err:
+        print(f"jdem: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as err:
+        resumable = bool(stop.output)
+        return _stopped(err, out, resumable, "frames so far", f"jdem run --resume {out}")
     print(
         f"jdem: wrote {result.frames_written} frames to {out} in {result.wall_seconds:.1f} s "
         f"(compile {result.compile_seconds:.1f} s, {result.particle_steps_per_second:,.0f} "
@@ -124,7 +181,7 @@ def _plot(args):
         times = [float(t) for t in args.times.split(",")] if args.times else None
     except ValueError as err:
         raise UsageError(f"--times {args.times!r}: give times in s, e.g. 0,0.1,0.2") from err
-    for path in plot_run(args.run, args.out, times, animation=args.animate):
+    for path in plot_run(args.run, args.out, times, animation=args.animate, force=args.force):
         print(f"jdem: wrote {path}")
     return 0
 
@@ -132,28 +189,47 @@ def _plot(args):
 def _export(args):
     from jdem.export import FORMATS
 
-    path = FORMATS[args.format](args.run, args.output)
+    path = FORMATS[args.format](args.run, args.output, force=args.force)
     print(f"jdem: wrote {path}")
     return 0
 
 
-def _scenes(_args):
-    from jdem.scene import shipped_scenes
+def _shipped_scenes() -> list[str]:
+    """Names of the shipped scene files (read without importing the simulator)."""
+    from importlib import resources
 
-    print("\n".join(shipped_scenes()))
+    folder = resources.files("jdem.scenes")
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _scenes(args):
+    if not args.copy:
+        print("\n".join(_shipped_scenes()))
+        return 0
+    from importlib import resources
+
+    from jdem import outputs
+
+    name, dest = args.copy
+    if name not in _shipped_scenes():
+        shipped = ", ".join(_shipped_scenes())
+        raise UsageError(f"--copy {name}: not a shipped scene; shipped: {shipped}")
+    outputs.check_output(dest, force=args.force, continue_with=None)
+    text = (resources.files("jdem.scenes") / f"{name}.toml").read_text()
+    outputs.replace_atomically(dest, lambda tmp: Path(tmp).write_text(text))
+    print(f"jdem: wrote {dest} (the shipped scene {name!r}); run it with `jdem run {dest}`")
     return 0
 
 
-def _bench(args):
-    import importlib
-
-    from jdem.bench import MODULES
-
-    module = importlib.import_module(f"jdem.bench.{MODULES[args.which]}")
-    return module.main(args.rest) or 0
-
-
 def _data_import(args):
+    from jdem import outputs
+
+    outputs.check_not_input(args.output, _inputs(CSV_file=args.csv))
+    with outputs.lock(args.output):  # the whole read-modify-write of an --append
+        return _import_series(args)
+
+
+def _import_series(args):
     import dataclasses
 
     from jdem.measured import DataError, MeasuredData, import_csv, read_measured, write_measured
@@ -229,8 +305,8 @@ def _add_data_commands(sub):
     p.set_defaults(fn=_data_show)
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="jdem", description=__doc__)
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="jdem", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run a scene to its duration, writing an HDF5 file")
     p.add_argument("scene", nargs="?", help="shipped scene name or path to a .toml file")
@@ -242,62 +318,92 @@ def main(argv=None) -> int:
         metavar="KEY=VALUE",
         help="override a scene key, e.g. --set duration=0.05 --set water.s_E=0.01",
     )
-    p.add_argument("--resume", metavar="RUN.h5", help="continue an interrupted run")
+    p.add_argument("--resume", metavar="RUN.h5", help="continue an interrupted run in its file")
+    _force_option(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(fn=_run)
+    p.set_defaults(fn=_run, defer=True)
     p = sub.add_parser("plot", help="draw snapshots, profiles and an animation of a run")
     p.add_argument("run", help="HDF5 run file")
     p.add_argument("--times", help="comma-separated snapshot times [s] (default: 6 even)")
     p.add_argument("--out", help="output folder (default: next to the run file)")
     p.add_argument("--animate", action="store_true", help="also write an animation (GIF/MP4)")
+    _force_option(p, "replace pictures that exist")
     p.set_defaults(fn=_plot)
     p = sub.add_parser("export", help="write a run as XDMF (ParaView) or a LAMMPS dump (OVITO)")
     p.add_argument("run", help="HDF5 run file")
     p.add_argument("--format", required=True, choices=("xdmf", "lammps-dump"))
     p.add_argument("-o", "--output", help="output file (default: beside the run, .xdmf / .dump)")
-    p.set_defaults(fn=_export)
-    p = sub.add_parser("scenes", help="list the shipped scenes")
+    _force_option(p)
+    p.set_defaults(fn=_export, defer=True)  # xdmf writes its frame views into the run file
+    p = sub.add_parser("scenes", help="list the shipped scenes, or copy one to edit it")
+    p.add_argument(
+        "--copy", nargs=2, metavar=("NAME", "FILE"), help="write the shipped scene NAME to FILE"
+    )
+    _force_option(p)
     p.set_defaults(fn=_scenes)
-    p = sub.add_parser("bench", help="benchmarks: speed | accuracy | stability | gradient")
-    p.add_argument("which", choices=("speed", "accuracy", "stability", "gradient"))
-    p.add_argument("rest", nargs=argparse.REMAINDER)
-    p.set_defaults(fn=_bench)
     _add_data_commands(sub)
     _add_calibration_commands(sub)
-    args = parser.parse_args(argv)
-    from jdem import compile_cache
+    return parser
 
-    compile_cache.enable()
-    return _guarded(args)
+
+def _force_option(p, what="replace an existing output file"):
+    p.add_argument("--force", action="store_true", help=what)
+
+
+def main(argv=None) -> int:
+    """The ``jdem`` command; returns its exit status (module doc)."""
+    return _guarded(_parser().parse_args(argv))
+
+
+def _deferring(args) -> int:
+    """Run a command that compiles or writes a run file under the interrupt policy, from its
+    first moment (before JAX is imported)."""
+    from jdem import interrupts
+
+    with interrupts.deferred() as stop:
+        args.stop = stop
+        interrupts.event("start")
+        from jdem import compile_cache
+
+        compile_cache.enable()
+        interrupts.event("imported")
+        return args.fn(args)
 
 
 def _guarded(args) -> int:
-    """Run a subcommand; user errors end in one message and exit code 2, never a traceback."""
-    from jdem.calibrate.space import SpaceError
-    from jdem.calibrate.spec import FitError
-    from jdem.interrupts import Interrupted
-    from jdem.io import RunFileError
-    from jdem.measured import DataError
-    from jdem.schema import SceneError
-    from jdem.validate import ParamsError
+    """Run a subcommand: every user error ends in one message and its exit status (module
+    doc), never a traceback."""
+    from jdem.outputs import OutputError, WriteFailed, reason
 
+    args.stop = None
     try:
-        return args.fn(args)
-    except SceneError as err:
-        print(f"jdem: scene error: {err}", file=sys.stderr)
-    except DataError as err:
-        print(f"jdem: data error: {err}", file=sys.stderr)
-    except (FitError, SpaceError) as err:
-        print(f"jdem: fit error: {err}", file=sys.stderr)
-
-    except (RunFileError, ParamsError, UsageError) as err:
-        print(f"jdem: error: {err}", file=sys.stderr)
-    except OSError as err:
-        print(f"jdem: error: {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
+        return _deferring(args) if getattr(args, "defer", False) else args.fn(args)
     except KeyboardInterrupt as err:
         print("jdem: interrupted", file=sys.stderr)
-        return 128 + (err.signum if isinstance(err, Interrupted) else 2)
-    return 2
+        return 128 + getattr(err, "signum", 2)
+    except WriteFailed as err:
+        print(f"jdem: error: {err}; what was flushed before it is kept", file=sys.stderr)
+        return 1
+    except OutputError as err:
+        print(f"jdem: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"jdem: error: {where}{reason(err)}", file=sys.stderr)
+        return 1
+    except (ValueError, RuntimeError) as err:
+        print(f"jdem: {_kind(err)}: {err}", file=sys.stderr)
+        return 2
+
+
+def _kind(err) -> str:
+    """The message prefix of a user error: "scene error", "data error", "fit error", "error"."""
+    names = {"SceneError": "scene error", "DataError": "data error"}
+    names.update(FitError="fit error", SpaceError="fit error")
+    for cls in type(err).__mro__:
+        if cls.__name__ in names and cls.__module__.startswith("jdem"):
+            return names[cls.__name__]
+    return "error"
 
 
 def _use_devices(args) -> None:
@@ -313,6 +419,17 @@ def _use_devices(args) -> None:
 
 
 def _synth(args):
+    from jdem import outputs
+
+    out = args.output
+    inputs = _inputs(scene_file=args.scene)
+    outputs.check_output(out, inputs=inputs, force=args.force, continue_with=None)
+    with outputs.lock(out):
+        return _synthesize(args, out)
+
+
+def _synthesize(args, out):
+    from jdem import interrupts
     from jdem.calibrate import synth
     from jdem.measured import summary, write_measured
     from jdem.scene import load_scene, parse_override
@@ -325,38 +442,51 @@ def _synth(args):
     if deposit and "deposit_height" not in names:
         names.append("deposit_height")
     series = synth.template(scene, names, args.every, deposit)
+    args.stop.check()  # a safe point: nothing is compiled or written yet
+    interrupts.watch_compiles()
+    args.stop.at("the synthetic runs (nothing is written before they end)")
     data = synth.synthesize(
         args.scene, overrides, series, args.members, args.packing, args.noise, args.seed
     )
-    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-    write_measured(args.output, data)
+    args.stop.check()  # a safe point: before the file is written
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    args.stop.at(f"the write of {out}")
+    write_measured(out, data)
     print(summary(data))
-    print(f"jdem: wrote {args.output}")
+    print(f"jdem: wrote {out}")
     return 0
 
 
 def _calibrate(args):
+    from jdem import interrupts, outputs
     from jdem.calibrate.fit import run_fit
     from jdem.calibrate.spec import FitError, load_fit
 
     _use_devices(args)
     spec = load_fit(args.fit)
     out = args.output or str(Path("runs") / (Path(args.fit).stem + ".h5"))
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
     if (args.resume or args.report) and not Path(out).is_file():
         raise FitError(f"the fit file {out} does not exist (give it with -o)")
     if args.trust:
         return _trust(spec, out)
+    inputs = _inputs(fit_file=args.fit)
+    for e in spec.experiments:
+        inputs[f"data file of experiment {e.name!r}"] = e.data
+        if isinstance(e.scene, (str, Path)):
+            inputs[f"scene file of experiment {e.name!r}"] = e.scene
+    continuing = args.resume or args.report
+    outputs.check_output(out, inputs=inputs, force=args.force, resume=continuing)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    again = "--report" if args.report else "--resume"
+    args.stop.at("the current compile, iteration or packing")
+    interrupts.watch_compiles()
     try:
-        results = run_fit(spec, out, resume=args.resume, report_only=args.report)
+        with outputs.lock(out):  # from the resume check to the last write
+            results = run_fit(spec, out, resume=args.resume, report_only=args.report)
     except KeyboardInterrupt as err:
-        again = "--report" if args.report else "--resume"
-        print(
-            f"\njdem: interrupted; the iterations (and packings of the uncertainty) so far are "
-            f"in {out}; continue with `jdem calibrate {args.fit} -o {out} {again}`",
-            file=sys.stderr,
-        )
-        return 128 + getattr(err, "signum", 2)
+        resumable = bool(args.stop.output) or continuing
+        kept = "the iterations (and packings of the uncertainty) so far"
+        return _stopped(err, out, resumable, kept, f"jdem calibrate {args.fit} -o {out} {again}")
     for name, p in results["parameters"].items():
         lo, hi = p["interval_95"]
         truth = results.get("truth", {}).get(name)
@@ -405,13 +535,11 @@ def _trust(spec, out):
 
 
 def _devices_option(p):
-    from jdem.members import ENSEMBLE_DEVICES
-
     p.add_argument(
         "--devices",
         type=positive(int),
         help="CPU devices the ensemble members are spread over (default: JDEM_CPU_DEVICES, "
-        f"else {ENSEMBLE_DEVICES})",
+        "else one per CPU core: jdem.members.ENSEMBLE_DEVICES)",
     )
 
 
@@ -437,10 +565,13 @@ def _add_calibration_commands(sub):
         "--members", type=positive(int), default=8, help="packings for the spread (sigma)"
     )
     p.add_argument("--packing", type=int, default=100, help="the held-out packing measured")
-    p.add_argument("--noise", type=float, default=0.01, help="relative measurement noise")
+    p.add_argument(
+        "--noise", type=_number(float, strict=False), default=0.01, help="relative noise (>= 0)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    _force_option(p)
     _devices_option(p)
-    p.set_defaults(fn=_synth)
+    p.set_defaults(fn=_synth, defer=True)
     p = sub.add_parser("calibrate", help="fit coefficients to measured profiles (FIT.toml)")
     p.add_argument("fit", help="fit specification (docs/CALIBRATION.md)")
     p.add_argument("-o", "--output", help="fit file (HDF5; default runs/FIT.h5)")
@@ -457,8 +588,9 @@ def _add_calibration_commands(sub):
         help="only run the trust check at the start point (forward mode, the fit's "
         "window) and write FIT.trust.json",
     )
+    _force_option(p, "replace an existing fit file (start the fit afresh)")
     _devices_option(p)
-    p.set_defaults(fn=_calibrate)
+    p.set_defaults(fn=_calibrate, defer=True)
 
 
 if __name__ == "__main__":

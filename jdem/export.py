@@ -21,7 +21,7 @@ from xml.etree import ElementTree as ET
 import h5py
 import numpy as np
 
-from jdem import io
+from jdem import io, outputs
 from jdem.scene import scene_config
 
 VIEW_GROUP = "xdmf"
@@ -30,15 +30,13 @@ VIEW_GROUP = "xdmf"
 XDMF_TYPES = {"f": "Float", "i": "Int", "u": "UInt"}
 
 
-def _replace_atomically(path: Path, write) -> Path:
-    """Call ``write(tmp_path)`` and move the result onto ``path`` (no half-written file)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+def _output(run_path, out, suffix: str, force: bool) -> Path:
+    """The checked export path (default beside the run file): never the run file itself, an
+    existing file only with ``force`` (:func:`jdem.outputs.check_output`)."""
+    out = Path(out or Path(run_path).with_suffix(suffix))
+    inputs = {"run file": run_path}
+    outputs.check_output(out, inputs=inputs, force=force, continue_with=None)
+    return out
 
 
 def _frame_views(f, key: str, count: int) -> list[str]:
@@ -105,19 +103,24 @@ def _xdmf_tree(f, file_ref: str, positions, velocities) -> ET.Element:
     return root
 
 
-def write_xdmf(run_path, out=None) -> Path:
+def write_xdmf(run_path, out=None, force: bool = False) -> Path:
     """Write the XDMF sidecar of a run file (and its frame views into the run file).
 
     Args:
       run_path: the HDF5 run file (jdem run).
       out: the .xdmf path (default: beside the run file, same name).
+      force: replace an existing ``out`` (else :class:`jdem.outputs.OutputError`).
     Returns: the path written.
     """
-    attrs = io.check_run_file(run_path)
-    count = int(attrs["frames_written"])
+    out = _output(run_path, out, ".xdmf", force)
+    count = int(io.check_run_file(run_path)["frames_written"])
     if count == 0:
         raise io.RunFileError(f"run file {str(run_path)!r} has no frames yet: nothing to export")
-    run_path, out = Path(run_path), Path(out or Path(run_path).with_suffix(".xdmf"))
+    with outputs.lock(run_path):  # the views are written into the run file
+        return _write_xdmf(Path(run_path), out, count)
+
+
+def _write_xdmf(run_path: Path, out: Path, count: int) -> Path:
     file_ref = os.path.relpath(run_path.resolve(), out.resolve().parent)
     with io.open_run_file(run_path, "r+") as f:
         if VIEW_GROUP in f:
@@ -133,7 +136,7 @@ def write_xdmf(run_path, out=None) -> Path:
     def write(tmp):
         tree.write(tmp, encoding="utf-8", xml_declaration=True)
 
-    return _replace_atomically(out, write)
+    return outputs.replace_atomically(out, write)
 
 
 def _box(attrs) -> np.ndarray:
@@ -163,25 +166,26 @@ def _dump_frames(f, box, stream):
         np.savetxt(stream, table, fmt=["%d", "%d"] + [number] * 7)
 
 
-def write_lammps_dump(run_path, out=None) -> Path:
+def write_lammps_dump(run_path, out=None, force: bool = False) -> Path:
     """Write a run file's frames as a LAMMPS text dump (id type radius x y z vx vy vz).
 
     Args:
       run_path: the HDF5 run file (jdem run).
       out: the dump path (default: beside the run file, suffix .dump).
+      force: replace an existing ``out`` (else :class:`jdem.outputs.OutputError`).
     Returns: the path written.
     """
+    out = _output(run_path, out, ".dump", force)
     attrs = io.check_run_file(run_path)
     if int(attrs["frames_written"]) == 0:
         raise io.RunFileError(f"run file {str(run_path)!r} has no frames yet: nothing to export")
-    out = Path(out or Path(run_path).with_suffix(".dump"))
     box = _box(attrs)
 
     def write(tmp):
         with io.open_run_file(run_path, "r") as f, open(tmp, "w") as stream:
             _dump_frames(f, box, stream)
 
-    return _replace_atomically(out, write)
+    return outputs.replace_atomically(out, write)
 
 
 FORMATS = {"xdmf": write_xdmf, "lammps-dump": write_lammps_dump}

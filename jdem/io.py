@@ -137,9 +137,9 @@ def _nbytes(tree) -> int:
     return sum(np.asarray(a).nbytes for a in jax.tree_util.tree_leaves(tree))
 
 
-RESERVE_FACTOR, RESERVE_SLACK = 2, 2**20
-"""Disk reserved before a write: twice its arrays' bytes plus 1 MiB (chunk checksums, HDF5
-metadata, the old restart point kept until the new one is in place)."""
+RESERVE_FACTOR = 2
+"""Disk reserved before a write: twice its arrays' bytes (checksums, HDF5 metadata, the old
+restart point kept until the new one is in place), plus :data:`jdem.outputs.RESERVE_SLACK`."""
 
 
 class RunWriter:
@@ -148,15 +148,14 @@ class RunWriter:
 
     def __init__(self, path, scene, resume: bool = False):
         self.scene = scene
-        self.out = outputs.H5Output(path, resume=resume)
-        self.file = self.out.file
+        self.file = outputs.H5File(path, resume=resume)
         if not resume:
-            with self.out.writing():
+            with self.file.writing():
                 self._create(scene)
             self.write_restart(scene.state)
 
     def _reserve(self, tree):
-        self.out.reserve(RESERVE_FACTOR * _nbytes(tree) + RESERVE_SLACK)
+        self.file.reserve(RESERVE_FACTOR * _nbytes(tree) + outputs.RESERVE_SLACK)
 
     def _create(self, scene):
         f, system = self.file, scene.system
@@ -213,9 +212,9 @@ class RunWriter:
 
     def set_plan(self, scene):
         """Record what the scene asks for: text, overrides, System, duration, frames."""
-        with self.out.writing():
+        with self.file.writing():
             self._plan(scene)
-        self.out.flush()
+        self.file.flush()
 
     def _plan(self, scene):
         self.file.attrs.update(
@@ -233,7 +232,7 @@ class RunWriter:
     def append(self, frames, count: int | None = None):
         """Append the first ``count`` frames of a Frames pytree and flush."""
         self._reserve(frames)
-        with self.out.writing():
+        with self.file.writing():
             fr = self.file["frames"]
             start = self.frames_written
             for key in fr:
@@ -244,7 +243,7 @@ class RunWriter:
                 ds[start:] = data
             written = start + (len(frames.time) if count is None else count)
             self.file.attrs["frames_written"] = written
-        self.out.flush()
+        self.file.flush()
 
     def write_restart(self, state: State):
         """Replace the restart group with ``state`` (the state after the last written frame).
@@ -253,9 +252,9 @@ class RunWriter:
         always holds one complete restart point.
         """
         self._reserve(state)
-        with self.out.writing():
+        with self.file.writing():
             self._restart_group(state)
-        self.out.flush()
+        self.file.flush()
 
     def _restart_group(self, state: State):
         g = self.file.create_group("restart_new")
@@ -285,33 +284,33 @@ class RunWriter:
     def write_group(self, name: str, data: dict, units: dict):
         """Replace group ``name`` with arrays ``data`` (attrs ``units`` per dataset)."""
         self._reserve(data)
-        with self.out.writing():
+        with self.file.writing():
             if name in self.file:
                 del self.file[name]
             g = self.file.create_group(name)
             for key, value in data.items():
                 write_dataset(g, key, value, units.get(key, "1"))
-        self.out.flush()
+        self.file.flush()
 
     def truncate(self, count: int):
         """Drop frames beyond ``count`` (written after the last restart point)."""
-        with self.out.writing():
+        with self.file.writing():
             for ds in self.file["frames"].values():
                 ds.resize(count, axis=0)
             self.file.attrs["frames_written"] = count
-        self.out.flush()
+        self.file.flush()
 
     def set_status(self, status: str):
         """Record the run's status; nothing is written once a write has failed (the file
         stays as it was at its last flush: status "running", resumable)."""
-        if self.out.failed:
+        if self.file.failed:
             return
-        with self.out.writing():
+        with self.file.writing():
             self.file.attrs["status"] = status
-        self.out.flush()
+        self.file.flush()
 
     def close(self):
-        self.out.close()
+        self.file.close()
 
 
 def _os_error(path, err: Exception) -> RunFileError:

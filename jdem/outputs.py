@@ -11,7 +11,7 @@ Four guarantees, the same for every command (``run``, ``synth``, ``data import``
    ``flock``) is taken before the output is opened for writing and held for the whole command,
    across a whole read-modify-write. A second writer is refused without touching the file. The
    lock file stays beside the output (removing it would race with a waiting writer).
-3. **Atomic creation** (:class:`H5Output`): a new file is written as ``.NAME.part`` in the
+3. **Atomic creation** (:class:`H5File`): a new file is written as ``.STEM.part.SUFFIX`` in the
    same folder and renamed onto ``NAME`` at its first flush, when it is already a valid file;
    until then an existing file (``--force``) is untouched. From then on it is written in place
    and flushed after every chunk (run frames, fit iteration): the file on disk is valid up to
@@ -19,7 +19,7 @@ Four guarantees, the same for every command (``run``, ``synth``, ``data import``
    Whole-file outputs (measured data, exports) are written under the temporary name and
    renamed when complete (:func:`replace_atomically`).
 4. **Disk full**: before each chunk the writer reserves the disk space the chunk needs
-   (``posix_fallocate`` past the file's end, :meth:`H5Output.reserve`), so that a full disk
+   (``posix_fallocate`` past the file's end, :meth:`H5File.reserve`), so that a full disk
    or quota fails *before* HDF5 writes anything and the file stays exactly as it was at its
    last flush (HDF5 updates its superblock in place; a write cut short by ENOSPC after that
    would leave a file that no longer opens). Any write error is raised as :class:`WriteFailed`
@@ -36,6 +36,7 @@ import re
 from pathlib import Path
 
 import filelock
+import h5py
 
 
 class OutputError(ValueError):
@@ -85,12 +86,7 @@ def check_output(
         raise OutputError(f"{path}: give --force (replace it) or --resume (continue it), not both")
     if path.is_dir():
         raise OutputError(f"-o {path}: is a directory; give a file name, e.g. {path}/run.h5")
-    for what, source in (inputs or {}).items():
-        if source and Path(source).is_file() and _same_file(path, source):
-            raise OutputError(
-                f"-o {path} is the {what} {source} of this command: an output never "
-                f"replaces an input; choose another output file"
-            )
+    check_not_input(path, inputs)
     exists = path.exists() or path.is_symlink()
     if resume and not exists:
         raise OutputError(f"{path}: does not exist, nothing to resume; leave out --resume")
@@ -98,6 +94,17 @@ def check_output(
         keep = f"{continue_with} or " if continue_with else ""
         raise OutputError(f"{path}: exists; give {keep}--force to replace it")
     return path
+
+
+def check_not_input(path, inputs: dict | None):
+    """Refuse an output that is the same file as one of ``inputs`` ({what: path}), through
+    symlinks and hard links (OutputError)."""
+    for what, source in (inputs or {}).items():
+        if source and Path(source).is_file() and _same_file(path, source):
+            raise OutputError(
+                f"-o {path} is the {what} {source} of this command: an output never "
+                f"replaces an input; choose another output file"
+            )
 
 
 def lock_path(path) -> Path:
@@ -112,12 +119,12 @@ _LOCKS: dict[str, filelock.FileLock] = {}
 
 @contextlib.contextmanager
 def lock(path):
-    """Hold the output's lock for the block (re-entrant in one process).
+    """Hold the output's lock for the block (re-entrant in one process). The output's folder
+    must exist.
 
     Raises OutputError at once if another process holds it.
     """
     where = lock_path(path)
-    where.parent.mkdir(parents=True, exist_ok=True)
     held = _LOCKS.setdefault(str(where), filelock.FileLock(str(where), timeout=0))
     try:
         held.acquire()
@@ -161,7 +168,9 @@ def write_failed(path, err: BaseException) -> WriteFailed:
 
 
 def _part(path: Path) -> Path:
-    return path.with_name(f".{path.name}.part")
+    """The temporary name of a new output: ``.STEM.part.SUFFIX`` beside it (the suffix kept,
+    for writers that choose the format by it)."""
+    return path.with_name(f".{path.stem}.part{path.suffix}")
 
 
 def replace_atomically(path, write) -> Path:
@@ -184,35 +193,41 @@ def replace_atomically(path, write) -> Path:
     return path
 
 
-class H5Output:
+RESERVE_SLACK = 2**20
+"""Disk reserved past an HDF5 output's end beyond twice its last chunk [bytes]."""
+
+
+class H5File(h5py.File):
     """An HDF5 output under its lock: created atomically, flushed per chunk (module doc).
 
-    ``file`` is the open h5py.File. A new file (``resume=False``) is written under a temporary
-    name until the first :meth:`flush`; ``resume=True`` opens the existing file read-write.
-    After a :class:`WriteFailed` nothing more is written (:attr:`failed`).
+    An ``h5py.File`` opened read-write. A new file (``resume=False``) is written under a
+    temporary name until its first :meth:`flush`; ``resume=True`` opens the existing file.
+    After every flush the disk for the next chunk is reserved (twice the last chunk, at least
+    :data:`RESERVE_SLACK`); :meth:`reserve` reserves more before a larger write. After a
+    :class:`WriteFailed` nothing more is written (:attr:`failed`).
     """
 
     def __init__(self, path, resume: bool = False):
-        import h5py
-
-        self.path = Path(path)
-        self._lock = lock(self.path)
-        self._lock.__enter__()
+        self.output = Path(path)
+        self._held = lock(self.output)
+        self._held.__enter__()
         self.failed = False
-        target = _real(self.path)
+        target = _real(self.output)
         self._part = None if resume else _part(target)
         self._target = target
         try:
-            self.file = h5py.File(target if resume else self._part, "r+" if resume else "w")
+            super().__init__(target if resume else self._part, "r+" if resume else "w")
         except (OSError, ValueError) as err:
-            self._lock.__exit__(None, None, None)
+            self._held.__exit__(None, None, None)
             if resume:
                 raise OutputError(
-                    f"{self.path}: cannot be opened to continue it ({reason(err)})"
+                    f"{self.output}: cannot be opened to continue it ({reason(err)})"
                 ) from err
-            raise write_failed(self.path, err) from err
+            raise write_failed(self.output, err) from err
+        self._flushed_end = int(self.id.get_filesize())
         if resume:
-            _announce(self.path)
+            _announce(self.output)
+        self.reserve(RESERVE_SLACK)
 
     @property
     def placed(self) -> bool:
@@ -223,49 +238,55 @@ class H5Output:
     def writing(self):
         """Run the block's HDF5 writes; an OS or HDF5 error becomes :class:`WriteFailed`."""
         if self.failed:
-            raise WriteFailed(errno.EIO, "an earlier write failed; not written", str(self.path))
+            raise WriteFailed(errno.EIO, "an earlier write failed; not written", str(self.output))
         try:
-            yield self.file
+            yield self
         except WriteFailed:
             self.failed = True
             raise
         except (OSError, RuntimeError) as err:
             self.failed = True
-            raise write_failed(self.path, err) from err
+            raise write_failed(self.output, err) from err
 
     def reserve(self, nbytes: int):
-        """Reserve ``nbytes`` of disk past the file's end before a chunk is written, so that a
-        full disk fails here, before HDF5 has written any of the chunk."""
+        """Reserve ``nbytes`` of disk past the file's end, so that a full disk fails here,
+        before HDF5 has written any of the next chunk."""
         with self.writing():
-            fd = self.file.id.get_vfd_handle()
+            end = int(self.id.get_filesize())
             try:
-                os.posix_fallocate(fd, 0, int(self.file.id.get_filesize()) + int(nbytes))
+                os.posix_fallocate(self.id.get_vfd_handle(), 0, end + int(nbytes))
             except OSError as err:
-                if err.errno in (errno.EOPNOTSUPP, errno.EINVAL):
-                    return  # a file system without preallocation: the write itself may fail
-                raise
+                if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+                    raise
+                # a file system without preallocation: a full disk fails in the write itself
 
     def flush(self):
-        """Flush to disk; the first flush of a new file renames it into place."""
+        """Flush to disk (the first flush of a new file renames it into place), then reserve
+        the disk for the next chunk."""
         from jdem import interrupts
 
         interrupts.event("write")
         with self.writing():
-            self.file.flush()
+            super().flush()
             if self._part is not None:
                 os.replace(self._part, self._target)
                 self._part = None
-                _announce(self.path)
+                _announce(self.output)
+        end = int(self.id.get_filesize())
+        self.reserve(max(2 * (end - self._flushed_end), RESERVE_SLACK))
+        self._flushed_end = end
 
     def close(self):
         """Close the file (a new file never flushed is removed) and release the lock."""
+        if not self.id.valid:
+            return
         try:
             with contextlib.suppress(OSError, RuntimeError, ValueError):
-                self.file.close()
+                super().close()
             if self._part is not None:
                 self._part.unlink(missing_ok=True)
         finally:
-            self._lock.__exit__(None, None, None)
+            self._held.__exit__(None, None, None)
 
 
 def _announce(path):

@@ -11,11 +11,20 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import EllipseCollection  # noqa: E402
 
+from jdem import outputs  # noqa: E402
 from jdem.io import read_frames  # noqa: E402
 from jdem.system import GRAVEL, WATER  # noqa: E402
 
 COLOURS = {GRAVEL: "#8c6d46", WATER: "#3a7bd5"}
 PILLAR_COLOUR = "#444444"
+
+
+def _save(fig, path):
+    """Write a figure through :func:`jdem.outputs.replace_atomically` and close it."""
+    try:
+        return outputs.replace_atomically(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    finally:
+        plt.close(fig)
 
 
 def _discs(ax, centres, radius, colour, alpha):
@@ -101,9 +110,7 @@ def snapshots(run: dict, times, path, title=""):
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def profiles_figure(run: dict, path):
@@ -146,9 +153,7 @@ def profiles_figure(run: dict, path):
         ax.legend(fontsize=7)
     ax.set(xlabel="x [m]", ylabel="gravel surface height [mm]", title="deposit shape")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def animate(run: dict, path, view="side", fps=15):
@@ -168,26 +173,35 @@ def animate(run: dict, path, view="side", fps=15):
     anim = animation.FuncAnimation(fig, draw, frames=len(run["time"]))
     path = Path(path)
     if path.suffix == ".mp4" and animation.writers.is_available("ffmpeg"):
-        anim.save(path, writer="ffmpeg", fps=fps)
+        writer = animation.FFMpegWriter(fps=fps)
     else:
-        path = path.with_suffix(".gif")
-        anim.save(path, writer=animation.PillowWriter(fps=fps))
-    plt.close(fig)
-    return path
+        path, writer = path.with_suffix(".gif"), animation.PillowWriter(fps=fps)
+    try:
+        return outputs.replace_atomically(path, lambda tmp: anim.save(tmp, writer=writer))
+    finally:
+        plt.close(fig)
 
 
-def plot_run(path, out_dir=None, times=None, animation=False):
-    """Every picture of a run file; returns the written paths."""
-    run = read_frames(path)
+PICTURES = ("snapshots.png", "profiles.png")
+ANIMATION = "animation.gif"
+
+
+def plot_run(path, out_dir=None, times=None, animation=False, force=False):
+    """Every picture of a run file into ``out_dir`` (default: beside the run file, named as
+    it); returns the written paths. Pictures that exist are replaced only with ``force``
+    (else :class:`jdem.outputs.OutputError`, before anything is drawn)."""
     out_dir = Path(out_dir or Path(path).with_suffix(""))
+    for name in PICTURES + ((ANIMATION,) if animation else ()):
+        outputs.check_output(out_dir / name, force=force, continue_with=None)
+    run = read_frames(path)
     out_dir.mkdir(parents=True, exist_ok=True)
     if times is None:
         times = np.linspace(run["time"][0], run["time"][-1], 6)
     title = f"{run['attrs'].get('scene_name', '')}"
-    written = [snapshots(run, times, out_dir / "snapshots.png", title)]
-    prof = profiles_figure(run, out_dir / "profiles.png")
+    written = [snapshots(run, times, out_dir / PICTURES[0], title)]
+    prof = profiles_figure(run, out_dir / PICTURES[1])
     if prof:
         written.append(prof)
     if animation:
-        written.append(animate(run, out_dir / "animation.gif"))
+        written.append(animate(run, out_dir / ANIMATION))
     return written

@@ -234,7 +234,7 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
             bar.close()
             if writer:
                 try:
-                    if write_profiles and writer.frames_written and not writer.out.failed:
+                    if write_profiles and writer.frames_written and not writer.file.failed:
                         observe.write_profiles(writer, scene)
                 finally:
                     writer.close()

@@ -154,11 +154,6 @@ def test_extreme_impact_warns_about_overlap():
 @pytest.mark.parametrize(
     "argv",
     [
-        ["bench", "speed", "--ensemble", "0"],
-        ["bench", "speed", "--ensemble", "4", "--devices", "-1"],
-        ["bench", "speed", "--sizes", "570,0"],
-        ["bench", "gradient", "--frames", "0"],
-        ["bench", "accuracy", "--duration", "0"],
         ["synth", "sabo_dam_seed", "-o", "x.h5", "--members", "0"],
         ["synth", "sabo_dam_seed", "-o", "x.h5", "--every", "-0.1"],
         ["calibrate", "no-such-fit.toml", "--devices", "0"],
@@ -173,3 +168,12 @@ def test_counts_and_durations_not_above_zero_are_refused_before_any_work(argv, c
     assert exit_.value.code == 2
     value = argv[-1].split(",")[-1]
     assert f"argument {argv[-2]}: {value}: must be > 0" in capsys.readouterr().err
+
+
+def test_a_negative_noise_is_refused(capsys):
+    from jdem import cli
+
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["synth", "sabo_dam_seed", "-o", "x.h5", "--noise", "-1"])
+    assert exit_.value.code == 2
+    assert "argument --noise: -1: must be >= 0" in capsys.readouterr().err

@@ -40,7 +40,7 @@ import h5py
 import jax
 import numpy as np
 
-from jdem import __version__, interrupts
+from jdem import __version__, interrupts, outputs
 from jdem.calibrate import estimators, optimizers, uncertainty
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
@@ -173,7 +173,7 @@ class FitFile:
 
     def __init__(self, path, spec, details, problem, resume=False):
         self.path = Path(path)
-        self.file = h5py.File(self.path, "a" if resume else "w")
+        self.file = outputs.H5File(self.path, resume=resume)  # locked, atomic, flushed
         if not resume:
             self.file.attrs.update(
                 format=FORMAT,
