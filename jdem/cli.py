@@ -109,9 +109,10 @@ def _new_output(args, scene) -> str:
 
     out = args.output or f"runs/{scene.name}.h5"
     outputs.check_output(
-        out, inputs=_inputs(scene_file=args.scene), force=args.force, continue_with=(
-            f"--resume {out} (without a scene) to continue it"
-        )
+        out,
+        inputs=_inputs(scene_file=args.scene),
+        force=args.force,
+        continue_with=(f"--resume {out} (without a scene) to continue it"),
     )
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     return out
@@ -379,7 +380,10 @@ def _guarded(args) -> int:
     try:
         return _deferring(args) if getattr(args, "defer", False) else args.fn(args)
     except KeyboardInterrupt as err:
-        print("jdem: interrupted", file=sys.stderr)
+        stop, said = args.stop, ""
+        if stop is not None:
+            said = f" after writing {stop.output}" if stop.output else "; nothing was written"
+        print(f"jdem: interrupted{said}", file=sys.stderr)
         return 128 + getattr(err, "signum", 2)
     except WriteFailed as err:
         print(f"jdem: error: {err}; what was flushed before it is kept", file=sys.stderr)
@@ -444,7 +448,7 @@ def _synthesize(args, out):
     series = synth.template(scene, names, args.every, deposit)
     args.stop.check()  # a safe point: nothing is compiled or written yet
     interrupts.watch_compiles()
-    args.stop.at("the synthetic runs (nothing is written before they end)")
+    args.stop.at("the synthetic runs")
     data = synth.synthesize(
         args.scene, overrides, series, args.members, args.packing, args.noise, args.seed
     )
@@ -452,6 +456,7 @@ def _synthesize(args, out):
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     args.stop.at(f"the write of {out}")
     write_measured(out, data)
+    interrupts.note_output(out)
     print(summary(data))
     print(f"jdem: wrote {out}")
     return 0

@@ -165,4 +165,3 @@ def deferred(final_check: bool = True):
         _ACTIVE.remove(deferral)
         for s, handler in previous.items():
             signal.signal(s, signal.SIG_DFL if handler is None else handler)
-

@@ -1,18 +1,21 @@
-"""Interrupts at any moment never crash ``jdem run`` and leave a resumable, truthful file.
+"""Interrupts at any moment never crash a command and leave a resumable, truthful file.
 
 Real subprocesses get real signals: SIGINT while the scene loads, at the first XLA compile,
-inside a chunk, in the middle of an HDF5 write, SIGTERM inside a chunk, and SIGINT from
-outside while the first compile runs (the audited crash: a segfault or abort). Each must end
-with exit code 128 + signal, no traceback, and a file marked interrupted that resumes to the
-frames of an uninterrupted run.
+inside a chunk, in the middle of an HDF5 write, SIGTERM inside a chunk. Then SIGINT at the
+named points of :mod:`jdem.interrupts` (``JDEM_SIGNAL_AT``) of ``jdem run`` (the command's
+first moment, after JAX is imported, the compile (the audited crash: a segfault or abort),
+mid-chunk, while writing), ``jdem synth`` and ``jdem calibrate`` (at their compiles). Each must
+end with exit code 128 + signal, no traceback, never be swallowed (exit 0), advise ``--resume``
+only for a file that exists, and leave a file marked interrupted that resumes to the frames of
+an uninterrupted run.
 """
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import h5py
@@ -66,44 +69,17 @@ def interrupted(tmp_path_factory, make_pile):
         text=True,
         env=_env(),
     )
-    outside = _signal_during_first_compile(scene_file, root / "outside.h5")
     out, err = child.communicate(timeout=300)
     assert child.returncode == 0, err  # the process itself did not crash
     codes = json.loads(out.strip().splitlines()[-1])
     reference = root / "reference.h5"
     jdem.run(jdem.load_scene(scene_file), str(reference), progress=False)
-    return root, codes, outside, _frames(reference)
-
-
-def _signal_during_first_compile(scene_file, out):
-    """`jdem run` from outside: SIGINT 0.3 s after it announces its frames (it compiles)."""
-    argv = ["jdem", "run", str(scene_file), "-o", str(out), "-q"]
-    child = subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            TERMINAL_SIGNALS + f"import sys; sys.argv = {argv!r}; "
-            "from jdem.cli import main; sys.exit(main())",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=_env(),
-    )
-    lines = []
-    for line in child.stdout:
-        lines.append(line)
-        if "frames of" in line:
-            time.sleep(0.3)
-            child.send_signal(signal.SIGINT)
-            break
-    out_rest, err = child.communicate(timeout=300)
-    return child.returncode, "".join(lines) + out_rest, err
+    return root, codes, _frames(reference)
 
 
 @pytest.mark.parametrize("point", POINTS)
 def test_a_signal_at_any_point_ends_cleanly_with_a_truthful_file(interrupted, point):
-    root, codes, _, _ = interrupted
+    root, codes, _ = interrupted
     err = (root / f"{point}.err").read_text()
     signum = signal.SIGTERM if point == "term" else signal.SIGINT
     assert codes[point] == 128 + signum, err
@@ -121,7 +97,7 @@ def test_a_signal_at_any_point_ends_cleanly_with_a_truthful_file(interrupted, po
 
 @pytest.mark.parametrize("point", ("compile", "chunk", "hdf5", "term"))
 def test_the_interrupted_file_resumes_to_the_uninterrupted_frames(interrupted, point):
-    root, _, _, reference = interrupted
+    root, _, reference = interrupted
     path = root / f"{point}.h5"
     assert cli.main(["run", "--resume", str(path), "-q"]) == 0
     assert _status(path)[0] == "complete"
@@ -130,12 +106,102 @@ def test_the_interrupted_file_resumes_to_the_uninterrupted_frames(interrupted, p
         np.testing.assert_array_equal(frames[key], reference[key])
 
 
-def test_ctrl_c_from_outside_during_the_first_compile_does_not_crash(interrupted):
-    root, _, (returncode, out, err), reference = interrupted
-    assert returncode == 130, err  # not 139 (segfault) or 134 (abort)
-    assert "Traceback" not in err and "continue with `jdem run --resume" in err
-    path = root / "outside.h5"
-    status, frames = _status(path)
-    assert status.startswith(f"interrupted after {frames} frames")
-    assert cli.main(["run", "--resume", str(path), "-q"]) == 0
-    np.testing.assert_array_equal(_frames(path)["position"], reference["position"])
+FIT_FILES = Path(__file__).parent / "helpers" / "fit"
+IMPORT = ["--id", "front", "--observable", "water_front", "--coordinate-column", "t"]
+IMPORT += ["--value-column", "x", "--sigma", "0.001", "--units", "m", "--coordinate-units", "s"]
+
+
+def named_cases(root):
+    """{case: (argv, JDEM_SIGNAL_AT, output)}: SIGINT at a named point of each command."""
+    pile, fit = root / "pile.toml", root / "fit" / "fit.toml"
+    cases = {
+        f"run-{point.split(':')[0]}": (["run", str(pile)], point)
+        for point in ("start", "imported", "compile", "chunk:2", "write:4")
+    }
+    cases["synth-compile"] = (
+        ["synth", str(root / "fit" / "column.toml"), "--members", "2", "--every", "0.003"]
+        + ["--observables", "water_front"],
+        "compile",
+    )
+    cases["calibrate-compile"] = (["calibrate", str(fit)], "compile")
+    return {
+        name: (argv + ["-o", str(root / f"{name}.h5")], point, root / f"{name}.h5")
+        for name, (argv, point) in cases.items()
+    }
+
+
+@pytest.fixture(scope="module")
+def named(interrupted):
+    """Every named case in its own process, three at a time: {case: (code, stderr, output)}."""
+    root = interrupted[0]
+    shutil.copytree(FIT_FILES, root / "fit")
+    csv, data = root / "fit" / "front.csv", root / "fit" / "column.h5"
+    assert cli.main(["data", "import", str(csv), "-o", str(data), *IMPORT, "--source", "x"]) == 0
+    results, cases = {}, list(named_cases(root).items())
+    for start in range(0, len(cases), 3):
+        running = []
+        for name, (argv, point, out) in cases[start : start + 3]:
+            code = TERMINAL_SIGNALS + f"import sys, jdem.cli; sys.exit(jdem.cli.main({argv!r}))"
+            env = {**_env(), "JDEM_SIGNAL_AT": point}
+            proc = subprocess.Popen(
+                [sys.executable, "-c", code],
+                stderr=subprocess.PIPE,
+                text=True,
+                env=env,
+                stdout=subprocess.DEVNULL,
+            )
+            running.append((name, proc, out))
+        for name, proc, out in running:
+            _, err = proc.communicate(timeout=600)
+            results[name] = proc.returncode, err, out
+    return results
+
+
+@pytest.mark.parametrize("case", ["run-start", "run-imported"])
+def test_ctrl_c_in_the_first_moments_is_not_swallowed(named, case):
+    code, err, out = named[case]
+    assert code == 130, err  # not 0: the command did not run on
+    assert "Traceback" not in err
+    assert "jdem: interrupt: stopping at the next safe point" in err
+    assert "no file written yet" in err
+    assert "interrupted while loading the scene; nothing was written" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "case, waits_for, frames",
+    [
+        ("run-compile", "the compile", 0),
+        ("run-chunk", "the chunk in progress and its write", 4),
+        ("run-write", "the chunk in progress and its write", 4),
+    ],
+)
+def test_ctrl_c_at_a_named_point_of_a_run_stops_there_and_resumes(
+    interrupted, named, case, waits_for, frames
+):
+    code, err, out = named[case]
+    assert code == 130, err  # not 139 (segfault) or 134 (abort)
+    assert "Traceback" not in err
+    assert f"stopping at the next safe point (after {waits_for}); {out} stays resumable" in err
+    assert f"continue with `jdem run --resume {out}`" in err
+    status, written = _status(out)
+    assert status.startswith("interrupted after") and written == frames
+    assert cli.main(["run", "--resume", str(out), "-q"]) == 0
+    reference = interrupted[2]
+    for key in KEYS:
+        np.testing.assert_array_equal(_frames(out)[key], reference[key])
+
+
+def test_ctrl_c_during_synth_compile_does_not_crash_and_writes_nothing(named):
+    code, err, out = named["synth-compile"]
+    assert code == 130, err
+    assert "Traceback" not in err and "interrupted; nothing was written" in err
+    assert not out.exists()
+
+
+def test_ctrl_c_during_calibrate_compile_does_not_advise_resuming_a_missing_file(named):
+    code, err, out = named["calibrate-compile"]
+    assert code == 130, err
+    assert "Traceback" not in err and "--resume" not in err
+    assert f"interrupted before anything was written to {out}; nothing to resume" in err
+    assert not out.exists()

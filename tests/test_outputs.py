@@ -11,6 +11,7 @@ import argparse
 import errno
 import hashlib
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -22,7 +23,6 @@ import pytest
 
 import jdem
 from jdem import cli, io, outputs
-from jdem.measured import MeasuredData, Series
 from jdem.scene import dumps_toml
 
 REPO = Path(jdem.__file__).resolve().parent.parent
@@ -63,58 +63,18 @@ def existing(pile, tmp_path):
     return path
 
 
-COLUMN = """
-precision = "float64"
-duration = 0.012
-output_interval = 0.003
-[domain]
-length = 0.12
-width = 0.0124
-height = 0.06
-[[particles]]
-kind = "water"
-diameter = 0.006
-count = 12
-region = { min = [0.0, 0.0, 0.0], max = [0.025, 0.0124, 0.040] }
-packing = "fcc"
-spacing = 1.0205
-seed = 1
-"""
-
-FIT = """
-title = "column"
-[parameters]
-"water.s_E" = { lower = 1e-4, upper = 1e-2, start = 1e-3 }
-[method]
-estimator = "forward"
-optimizer = "levenberg-marquardt"
-members = 1
-budget = 4
-max_iterations = 1
-[[experiments]]
-name = "column"
-scene = "column.toml"
-data = "column.h5"
-"""
+FIT_FILES = Path(__file__).parent / "helpers" / "fit"
+IMPORT = ["--id", "front", "--observable", "water_front", "--coordinate-column", "t"]
+IMPORT += ["--value-column", "x", "--sigma", "0.001", "--units", "m", "--coordinate-units", "s"]
 
 
 @pytest.fixture(scope="module")
 def fit_folder(tmp_path_factory):
-    """A fit specification, its scene and a measured-data file (made by hand, not simulated)."""
+    """A fit specification, its scene and its measured data (imported from a CSV)."""
     d = tmp_path_factory.mktemp("fit")
-    (d / "column.toml").write_text(COLUMN)
-    (d / "fit.toml").write_text(FIT)
-    t = np.array([0.003, 0.006, 0.009, 0.012])
-    front = Series(
-        observable="water_front",
-        coordinate=t,
-        value=0.03 + t,
-        sigma=np.full(4, 1e-3),
-        units="m",
-        coordinate_units="s",
-    )
-    data = MeasuredData(title="column", source="by hand", series={"front": front})
-    jdem.write_measured(d / "column.h5", data)
+    shutil.copytree(FIT_FILES, d, dirs_exist_ok=True)
+    argv = ["data", "import", str(d / "front.csv"), "-o", str(d / "column.h5"), *IMPORT]
+    assert cli.main(argv + ["--source", "made up"]) == 0
     return d
 
 
