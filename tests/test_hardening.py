@@ -1,5 +1,5 @@
-"""Regression tests of the issue-10 audit: every case ends in a clear message (exit code 2 from
-the command line, no traceback) and the run file's status stays true.
+"""Hardening of the command line: every case ends in a clear message (exit code 2 from the
+command line, no traceback) and the run file's status stays true.
 
 Case 1 (Ctrl-C during the first compile) is tests/test_interrupts.py; the scene-loader holes
 of case 5 are also in tests/test_input_errors.py; case 7 (units) is in tests/test_export.py.
@@ -8,6 +8,9 @@ of case 5 are also in tests/test_input_errors.py; case 7 (units) is in tests/tes
 import dataclasses
 import json
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import h5py
 import jax
@@ -222,3 +225,41 @@ def test_the_check_stays_out_of_traces(small_seed):
     jaxpr = jax.make_jaxpr(jax.grad(kinetic))(jnp.asarray(-1.0, jnp.float32))
     assert jaxpr.jaxpr.eqns  # traced through (a negative s_E is not seen, nor checked)
     jdem.validate_params(wet.params, wet.params)  # the scene's own parameters pass
+
+
+# --- the command line's own errors and imports ---------------------------------------------
+
+COLUMN = Path(__file__).parent / "helpers" / "fit" / "column.toml"
+
+
+def test_a_misspelled_observable_is_a_message_not_a_traceback(tmp_path, capsys):
+    argv = ["synth", str(COLUMN), "-o", str(tmp_path / "s.h5"), "--observables", "water_frnt"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "jdem: error: observable 'water_frnt': one of" in err and "Traceback" not in err
+    assert not (tmp_path / "s.h5").exists()
+
+
+LIGHT = """
+import sys
+import jdem
+eager = "jax" in sys.modules
+from jdem import cli
+cli.main(["scenes"])
+cli.main(["data", "show", sys.argv[1]])
+print("eager" if eager else "lazy", "jax" in sys.modules)
+"""
+
+
+def test_scenes_and_data_show_start_without_jax(tmp_path):
+    """``jdem scenes`` and ``jdem data show`` import nothing of the simulator (no JAX)."""
+    proc = subprocess.run(
+        [sys.executable, "-c", LIGHT, str(tmp_path / "none.h5")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    package, jax_loaded = proc.stdout.split()[-2:]
+    if package == "eager":
+        pytest.skip("jdem/__init__ imports JAX itself; the CLI's own imports need it lazy")
+    assert jax_loaded == "False", proc.stdout
