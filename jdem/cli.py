@@ -472,6 +472,7 @@ def _calibrate(args):
     out = args.output or str(Path("runs") / (Path(args.fit).stem + ".h5"))
     if (args.resume or args.report) and not Path(out).is_file():
         raise FitError(f"the fit file {out} does not exist (give it with -o)")
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
     if args.trust:
         return _trust(spec, out)
     inputs = _inputs(fit_file=args.fit)
@@ -481,7 +482,6 @@ def _calibrate(args):
             inputs[f"scene file of experiment {e.name!r}"] = e.scene
     continuing = args.resume or args.report
     outputs.check_output(out, inputs=inputs, force=args.force, resume=continuing)
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
     again = "--report" if args.report else "--resume"
     args.stop.at("the current compile, iteration or packing")
     interrupts.watch_compiles()
@@ -533,8 +533,11 @@ def _trust(spec, out):
         estimator = make_estimator(spec.method, spec.space.size)
     report = trust.trust_check(problem, theta, estimator)
     print(report.summary(spec.space.names))
+    from jdem import outputs
+
     path = Path(out).with_suffix(".trust.json")
-    path.write_text(json.dumps(report.as_dict(spec.space.names), indent=1) + "\n")
+    text = json.dumps(report.as_dict(spec.space.names), indent=1) + "\n"
+    outputs.replace_atomically(path, lambda tmp: Path(tmp).write_text(text))
     print(f"jdem: wrote {path}")
     return 0
 

@@ -262,9 +262,13 @@ class H5File(h5py.File):
 
     def flush(self):
         """Flush to disk (the first flush of a new file renames it into place), then reserve
-        the disk for the next chunk."""
+        the disk for the next chunk. After a failed write it does nothing: the error is
+        already on its way, and the status a caller records on the way out is not forced to
+        a full disk."""
         from jdem import interrupts
 
+        if self.failed:
+            return
         interrupts.event("write")
         with self.writing():
             super().flush()
