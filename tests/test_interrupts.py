@@ -124,6 +124,7 @@ def named_cases(root):
         "compile",
     )
     cases["calibrate-compile"] = (["calibrate", str(fit)], "compile")
+    cases["calibrate-write"] = (["calibrate", str(fit)], "write:2")  # the first iteration's
     return {
         name: (argv + ["-o", str(root / f"{name}.h5")], point, root / f"{name}.h5")
         for name, (argv, point) in cases.items()
@@ -205,3 +206,15 @@ def test_ctrl_c_during_calibrate_compile_does_not_advise_resuming_a_missing_file
     assert "Traceback" not in err and "--resume" not in err
     assert f"interrupted before anything was written to {out}; nothing to resume" in err
     assert not out.exists()
+
+
+def test_ctrl_c_while_a_fit_file_is_written_advises_resuming_it(named):
+    code, err, out = named["calibrate-write"]
+    assert code == 130, err
+    assert "Traceback" not in err and f"{out} stays resumable" in err
+    assert (
+        f"continue with `jdem calibrate {out.parent / 'fit' / 'fit.toml'} -o {out} --resume`" in err
+    )
+    with h5py.File(out, "r") as f:
+        assert f.attrs["status"] == "interrupted; continue with --resume"
+        assert len(f["history/loss"]) == 1  # the iteration being written when the signal came
