@@ -307,7 +307,13 @@ def _add_data_commands(sub):
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jdem", description=__doc__.split("\n\n")[0])
+    parts = __doc__.split("\n\n")
+    parser = argparse.ArgumentParser(
+        prog="jdem",
+        description=parts[0],
+        epilog="\n\n".join(parts[1:3]),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run a scene to its duration, writing an HDF5 file")
     p.add_argument("scene", nargs="?", help="shipped scene name or path to a .toml file")
@@ -400,13 +406,22 @@ def _guarded(args) -> int:
         return 2
 
 
+PREFIXES = {
+    "jdem.schema.SceneError": "scene error",
+    "jdem.measured.DataError": "data error",
+    "jdem.calibrate.spec.FitError": "fit error",
+    "jdem.calibrate.space.SpaceError": "fit error",
+}
+"""Message prefixes of jdem's user errors (by class path: the boundary imports none of them);
+every other error is "error"."""
+
+
 def _kind(err) -> str:
-    """The message prefix of a user error: "scene error", "data error", "fit error", "error"."""
-    names = {"SceneError": "scene error", "DataError": "data error"}
-    names.update(FitError="fit error", SpaceError="fit error")
+    """The message prefix of a user error (:data:`PREFIXES`)."""
     for cls in type(err).__mro__:
-        if cls.__name__ in names and cls.__module__.startswith("jdem"):
-            return names[cls.__name__]
+        said = PREFIXES.get(f"{cls.__module__}.{cls.__qualname__}")
+        if said:
+            return said
     return "error"
 
 

@@ -11,7 +11,7 @@ command line opens the block before anything is imported for a command that comp
 
 Named points (:func:`event`) mark the moments a test delivers a signal at: ``start`` (the
 command begins), ``imported`` (JAX is loaded), ``compile`` (an XLA compile begins), ``chunk``
-(a chunk or iteration is running), ``write`` (an output is being flushed). The environment
+(a chunk of ``jdem run`` is running), ``write`` (an output is being flushed). The environment
 variable ``JDEM_SIGNAL_AT=POINT[:N]`` makes the N-th (default first) such point send SIGINT
 to the process itself, through the real signal machinery.
 """
@@ -26,8 +26,6 @@ import threading
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 SIGNAL_AT = "JDEM_SIGNAL_AT"
 """Environment variable: ``POINT[:N]`` sends SIGINT at the N-th :func:`event` named POINT."""
-
-POINTS = ("start", "imported", "compile", "chunk", "write")
 
 
 class Interrupted(KeyboardInterrupt):
@@ -80,21 +78,10 @@ class Deferral:
 _ACTIVE: list[Deferral] = []
 
 
-def current() -> Deferral | None:
-    """The Deferral of the innermost active :func:`deferred` block, or None."""
-    return _ACTIVE[-1] if _ACTIVE else None
-
-
 def note_output(path):
     """Record that a resumable output now exists at ``path`` (for the interrupt messages)."""
     if _ACTIVE:
         _ACTIVE[-1].output = str(path)
-
-
-def at(waiting_for: str):
-    """Say what an interrupt now waits for (no-op outside a :func:`deferred` block)."""
-    if _ACTIVE:
-        _ACTIVE[-1].at(waiting_for)
 
 
 _COUNTS: dict[str, int] = {}
@@ -113,6 +100,9 @@ def event(point: str):
         os.kill(os.getpid(), signal.SIGINT)
 
 
+_LISTENING: list = []
+
+
 def watch_compiles():
     """From now on the start of every XLA compile is a ``compile`` :func:`event` (installed
     only when ``JDEM_SIGNAL_AT`` names it), for commands whose compiles happen in library code.
@@ -129,18 +119,15 @@ def watch_compiles():
     _LISTENING.append(listener)
 
 
-_LISTENING: list = []
-
-
 @contextlib.contextmanager
-def deferred(final_check: bool = True):
+def deferred():
     """Within the block SIGINT and SIGTERM only set a flag (see :class:`Deferral`).
 
     A signal not yet raised at a safe point is raised as :class:`Interrupted` when the block
-    ends (``final_check``), so that none is swallowed. Nested blocks share the outer block's
-    flag. Outside the main thread (where Python cannot install signal handlers) the block
-    defers nothing and the signals keep their handlers; a signal the process ignores
-    (``nohup``, a background job) stays ignored.
+    ends, so that none is swallowed. Nested blocks share the outer block's flag (and its end).
+    Outside the main thread (where Python cannot install signal handlers) the block defers
+    nothing and the signals keep their handlers; a signal the process ignores (``nohup``, a
+    background job) stays ignored.
     """
     current_handler = signal.getsignal(signal.SIGINT)
     outer = getattr(current_handler, "__self__", None)
@@ -159,8 +146,7 @@ def deferred(final_check: bool = True):
     _ACTIVE.append(deferral)
     try:
         yield deferral
-        if final_check:
-            deferral.check()
+        deferral.check()
     finally:
         _ACTIVE.remove(deferral)
         for s, handler in previous.items():

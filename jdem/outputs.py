@@ -119,12 +119,13 @@ _LOCKS: dict[str, filelock.FileLock] = {}
 
 @contextlib.contextmanager
 def lock(path):
-    """Hold the output's lock for the block (re-entrant in one process). The output's folder
-    must exist.
+    """Hold the output's lock for the block (re-entrant in one process); the output's folder
+    is made if missing.
 
     Raises OutputError at once if another process holds it.
     """
     where = lock_path(path)
+    where.parent.mkdir(parents=True, exist_ok=True)
     held = _LOCKS.setdefault(str(where), filelock.FileLock(str(where), timeout=0))
     try:
         held.acquire()
@@ -228,11 +229,6 @@ class H5File(h5py.File):
         if resume:
             _announce(self.output)
         self.reserve(RESERVE_SLACK)
-
-    @property
-    def placed(self) -> bool:
-        """The file is at its final name (a resumed file, or a new one after its first flush)."""
-        return self._part is None
 
     @contextlib.contextmanager
     def writing(self):

@@ -305,6 +305,47 @@ def test_a_second_writer_is_refused_without_touching_the_first_writers_file(
         assert list(f["first"][()]) == [1, 2, 3] and list(f["second"][()]) == [4, 5]
 
 
+AT_ONCE = textwrap.dedent(
+    """
+    import os, sys, time
+    from jdem import cli
+    print("ready", flush=True)
+    while not os.path.exists(sys.argv[1]):  # all start their read-modify-write together
+        time.sleep(0.001)
+    sys.exit(cli.main(sys.argv[2:]))
+    """
+)
+
+
+def test_concurrent_appends_keep_every_series_they_report(fit_folder, tmp_path):
+    """Four ``jdem data import --append`` released at once on one file: each either reports
+    its series written (and the file keeps it) or is refused as a second writer; none is lost."""
+    data, go = tmp_path / "data.h5", tmp_path / "go"
+    shutil.copy(fit_folder / "column.h5", data)
+    argv = ["data", "import", str(fit_folder / "front.csv"), "-o", str(data), "--append"]
+    procs = {
+        f"s{k}": subprocess.Popen(
+            [sys.executable, "-c", AT_ONCE, str(go), *argv, *IMPORT[2:], "--id", f"s{k}"],
+            stderr=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=_env(),
+        )
+        for k in range(4)
+    }
+    for proc in procs.values():
+        assert proc.stdout.readline().strip() == "ready"
+    go.touch()
+    written = set()
+    for sid, proc in procs.items():
+        err = proc.communicate(timeout=120)[1]
+        if proc.returncode == 0:
+            written.add(sid)
+        else:
+            assert proc.returncode == 2 and "another jdem process is writing it" in err, err
+    assert written and set(jdem.read_measured(data).series) == {"front"} | written
+
+
 # --- a full disk -------------------------------------------------------------------------
 
 
