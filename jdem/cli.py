@@ -118,6 +118,16 @@ def _new_output(args, scene) -> str:
     return out
 
 
+def _write_failed(err, resumable: bool, kept: str, resume_command: str) -> int:
+    """Say that writing failed, what was kept and how to continue; return exit status 1."""
+    if resumable:
+        then = f"{kept} are kept: make room, then continue with `{resume_command}`"
+    else:
+        then = "nothing was written"
+    print(f"jdem: error: {err}; {then}", file=sys.stderr)
+    return 1
+
+
 def _stopped(err, out: str, resumable: bool, kept: str, resume_command: str) -> int:
     """Say how an interrupted command left its output ``out``; return 128 + the signal.
 
@@ -131,6 +141,7 @@ def _stopped(err, out: str, resumable: bool, kept: str, resume_command: str) -> 
 
 
 def _run(args):
+    from jdem import outputs
     from jdem.checked import ListOverflowError
     from jdem.runner import SimulationError, run
     from jdem.scene import load_scene, parse_override
@@ -155,6 +166,7 @@ def _run(args):
             raise UsageError("jdem run: give a scene name or file (or --resume RUN.h5)")
         scene = load_scene(args.scene, overrides)
         out = _new_output(args, scene)
+    resume = f"jdem run --resume {out}"
     if stop.signum is not None:
         print("jdem: interrupted while loading the scene; nothing was written", file=sys.stderr)
         return 128 + stop.signum
@@ -166,7 +178,9 @@ def _run(args):
         return 2
     except KeyboardInterrupt as err:
         resumable = bool(stop.output)
-        return _stopped(err, out, resumable, "frames so far", f"jdem run --resume {out}")
+        return _stopped(err, out, resumable, "frames so far", resume)
+    except outputs.WriteFailed as err:
+        return _write_failed(err, bool(stop.output), "the frames flushed before it", resume)
     print(
         f"jdem: wrote {result.frames_written} frames to {out} in {result.wall_seconds:.1f} s "
         f"(compile {result.compile_seconds:.1f} s, {result.particle_steps_per_second:,.0f} "
@@ -507,6 +521,11 @@ def _calibrate(args):
         resumable = bool(args.stop.output) or continuing
         kept = "the iterations (and packings of the uncertainty) so far"
         return _stopped(err, out, resumable, kept, f"jdem calibrate {args.fit} -o {out} {again}")
+    except outputs.WriteFailed as err:
+        resumable = bool(args.stop.output) or continuing
+        kept = "the iterations flushed before it"
+        command = f"jdem calibrate {args.fit} -o {out} {again}"
+        return _write_failed(err, resumable, kept, command)
     for name, p in results["parameters"].items():
         lo, hi = p["interval_95"]
         truth = results.get("truth", {}).get(name)

@@ -371,6 +371,7 @@ def test_a_full_disk_ends_in_one_message_and_the_run_resumes(pile, tmp_path, mon
     assert cli.main(["run", str(pile[0]), "-o", str(path), "-q"]) == 1
     err = capsys.readouterr().err
     assert f"jdem: error: {path}: writing failed: No space left on device" in err
+    assert f"make room, then continue with `jdem run --resume {path}`" in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     monkeypatch.undo()
     attrs = io.check_run_file(path)  # every object reads back (checksums)
@@ -415,6 +416,7 @@ def test_a_real_write_failure_of_the_kernel_keeps_the_flushed_frames(pile, tmp_p
     )
     assert proc.returncode == 1, proc.stderr
     assert f"jdem: error: {path}: writing failed: File too large" in proc.stderr
+    assert "the frames flushed before it are kept" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert io.check_run_file(path)["frames_written"] == 2
     assert cli.main(["run", "--resume", str(path), "-q"]) == 0
