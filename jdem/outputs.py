@@ -25,6 +25,10 @@ Four guarantees, the same for every command (``run``, ``synth``, ``data import``
    would leave a file that no longer opens). Any write error is raised as :class:`WriteFailed`
    (an OSError naming the file and the reason in one line); after it nothing more is written to
    the file, which stays resumable from its last flushed chunk.
+
+The mechanism is a flush per chunk into one file (not SWMR, whose writers cannot add the groups
+and attributes a run updates, nor a checkpoint file per chunk): what a flush has written is
+what a reader, a resume or a crash finds.
 """
 
 from __future__ import annotations
@@ -226,9 +230,13 @@ class H5File(h5py.File):
                 ) from err
             raise write_failed(self.output, err) from err
         self._flushed_end = int(self.id.get_filesize())
+        try:
+            self.reserve(RESERVE_SLACK)
+        except WriteFailed:
+            self.close()
+            raise
         if resume:
             _announce(self.output)
-        self.reserve(RESERVE_SLACK)
 
     @contextlib.contextmanager
     def writing(self):
