@@ -13,7 +13,10 @@ Layout (documented in docs/OUTPUT.md; every dataset has a ``units`` attribute):
   restart/     the state after the last written frame (for ``jdem run --resume``)
 
 Numeric datasets carry Fletcher-32 checksums, so a damaged file is found when it is opened
-(:func:`check_run_file`), not after a compile.
+(:func:`check_run_file`), not after a compile. :class:`RunWriter` writes through
+:class:`jdem.outputs.H5File`: locked for the run, created under a temporary name and renamed
+into place once it holds its frame-0 restart point, disk reserved before and flushed after
+every chunk; ``status`` says "complete" only at the end.
 """
 
 from __future__ import annotations
