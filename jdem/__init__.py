@@ -20,9 +20,9 @@ from jdem import members  # noqa: E402
 members.use_environment()  # JDEM_CPU_DEVICES, before JAX's first computation
 
 from jdem import compile_cache  # noqa: E402, F401  (jdem.compile_cache.enable())
+from jdem.data import DataError, MeasuredData, Series, read_measured, write_measured  # noqa: E402
 from jdem.integrate import Frames, compiled_rollout, compiled_step, make_rollout, make_step  # noqa: E402
 from jdem.io import RunFileError  # noqa: E402
-from jdem.measured import DataError, MeasuredData, Series, read_measured, write_measured  # noqa: E402
 from jdem.params import ContactParams, Params, WaterParams  # noqa: E402
 from jdem.runner import SimulationError, run  # noqa: E402
 from jdem.scene import Scene, load_scene, shipped_scenes  # noqa: E402

@@ -156,7 +156,7 @@ def _bench(args):
 def _data_import(args):
     import dataclasses
 
-    from jdem.measured import DataError, MeasuredData, import_csv, read_measured, write_measured
+    from jdem.data import DataError, MeasuredData, import_csv, read_measured, write_measured
 
     options = ("observable", "coordinate_column", "value_column", "sigma_column", "sigma")
     options += ("units", "coordinate_units", "time", "value_scale", "coordinate_scale")
@@ -188,7 +188,7 @@ def _data_import(args):
 
 
 def _data_show(args):
-    from jdem.measured import read_measured, summary
+    from jdem.data import read_measured, summary
 
     print(f"{args.file}:")
     print(summary(read_measured(args.file), values=args.values))
@@ -197,7 +197,7 @@ def _data_show(args):
 
 def _add_data_commands(sub):
     """``jdem data import | show``: measured data for calibration (docs/DATA.md)."""
-    from jdem.measured import OBSERVABLES
+    from jdem.data import OBSERVABLES
 
     data = sub.add_parser("data", help="measured data for calibration: import CSV, show a file")
     cmds = data.add_subparsers(dest="data_command", required=True)
@@ -275,9 +275,9 @@ def _guarded(args) -> int:
     """Run a subcommand; user errors end in one message and exit code 2, never a traceback."""
     from jdem.calibrate.space import SpaceError
     from jdem.calibrate.spec import FitError
+    from jdem.data import DataError
     from jdem.interrupts import Interrupted
     from jdem.io import RunFileError
-    from jdem.measured import DataError
     from jdem.schema import SceneError
     from jdem.validate import ParamsError
 
@@ -314,7 +314,7 @@ def _use_devices(args) -> None:
 
 def _synth(args):
     from jdem.calibrate import synth
-    from jdem.measured import summary, write_measured
+    from jdem.data import summary, write_measured
     from jdem.scene import load_scene, parse_override
 
     _use_devices(args)
@@ -429,7 +429,7 @@ def _add_calibration_commands(sub):
     p.add_argument(
         "--observables",
         default="captured_fraction,outflow_volume,water_front",
-        help="comma-separated time series (jdem.measured.OBSERVABLES)",
+        help="comma-separated time series (jdem.data.OBSERVABLES)",
     )
     p.add_argument("--every", type=positive(float), default=0.02, help="sampling interval [s]")
     p.add_argument("--deposit-times", help="comma-separated times of deposit profiles [s]")

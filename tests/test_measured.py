@@ -1,4 +1,4 @@
-"""Measured-data files (jdem.measured, docs/DATA.md): round trip, every bad file named, CSV, CLI.
+"""Measured-data files (jdem.data, docs/DATA.md): round trip, every bad file named, CSV, CLI.
 
 No simulation: these are file-format checks, each well under a second.
 """
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from jdem import cli, observe
-from jdem.measured import (
+from jdem.data import (
     COORDINATE_UNITS,
     OBSERVABLES,
     DataError,

@@ -30,8 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jdem import checked, neighbors, observe
+from jdem.data import OBSERVABLES
 from jdem.integrate import ENSEMBLE_AXIS, make_rollout
-from jdem.measured import OBSERVABLES
 from jdem.members import over_members
 from jdem.scene import load_scene
 
@@ -84,7 +84,7 @@ class Experiment:
     Args:
       name: experiment name (reports, HDF5 groups).
       scenes: the member scenes (:func:`member_scenes`), same System.
-      series: {id: Series} measured data (jdem.measured); only points up to ``horizon`` [s]
+      series: {id: Series} measured data (jdem.data); only points up to ``horizon`` [s]
         are kept (all when None).
       space: the fit's ParameterSpace.
       width: smoothing length [m] of the capture profiles (None: exact, no gradient).

@@ -45,7 +45,7 @@ from jdem.calibrate import estimators, optimizers, uncertainty
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
 from jdem.calibrate.spec import FitError, resume_differences
-from jdem.measured import DataError, read_measured
+from jdem.data import DataError, read_measured
 from jdem.params import SCENE_KEYS, ParamPathError, get_leaf
 from jdem.scene import load_scene
 

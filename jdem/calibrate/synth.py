@@ -22,7 +22,7 @@ from jdem import observe
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
 from jdem.calibrate.space import ParameterSpace
-from jdem.measured import OBSERVABLES, MeasuredData, Series
+from jdem.data import OBSERVABLES, MeasuredData, Series
 from jdem.params import get_leaf, leaf_paths
 
 RESOLUTION = {
