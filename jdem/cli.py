@@ -153,37 +153,102 @@ def _bench(args):
     return module.main(args.rest) or 0
 
 
+_SIGMAS = {"sigma_column", "sigma"}
+
+DATA_IMPORT_HELP = """\
+Each --id begins a series; the series options after it (up to the next --id) are its own, and
+those given before the first --id are shared by every series. Several CSV files are repeat
+runs of one experiment, sampled at the same times: each series is then their mean, and its sigma
+their sample standard deviation (in quadrature with --sigma or --sigma-column, if given).
+
+example: two series of three repeat runs, up to 2 s:
+  jdem data import run1.csv run2.csv run3.csv -o flume.h5 --source "flume B, gauge U2" \\
+      --coordinate-column t --coordinate-units ms --until 2 \\
+      --id water_front --observable water_front --value-column front --units mm \\
+      --id force --observable pillar_force_x --value-column F --units N --sigma 0.05
+"""
+
+
+class _SeriesOption(argparse.Action):
+    """A series option, kept in ``namespace.series``: [shared options, one dict per --id]."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        groups = namespace.series = namespace.series or [{}]
+        key = self.option_strings[-1].lstrip("-").replace("-", "_")
+        if key == "id":
+            groups.append({"id": values})
+            return
+        where = f"series {groups[-1]['id']!r}" if "id" in groups[-1] else "the shared options"
+        if key in groups[-1]:
+            parser.error(f"{option_string} given twice for {where}")
+        if key in _SIGMAS and _SIGMAS & groups[-1].keys():
+            parser.error(f"give either --sigma-column or --sigma for {where}, not both")
+        groups[-1][key] = values
+
+
+def _series_specs(groups, n_csv: int) -> list[dict]:
+    """The options of each series: its own over the shared ones (its sigma replaces theirs)."""
+    shared, *own = groups
+    specs = []
+    for spec in own:
+        drop = _SIGMAS if _SIGMAS & spec.keys() else set()
+        merged = {k: v for k, v in shared.items() if k not in drop} | spec
+        needed = ["observable", "coordinate_column", "value_column", "units", "coordinate_units"]
+        missing = [f"--{k.replace('_', '-')}" for k in needed if k not in merged]
+        if n_csv == 1 and not _SIGMAS & merged.keys():
+            missing.append("--sigma-column or --sigma (or several CSVs of repeat runs)")
+        if missing:
+            raise UsageError(f"series {spec['id']!r}: give {', '.join(missing)}")
+        if spec["id"] in [s["id"] for s in specs]:
+            raise UsageError(f"--id {spec['id']} given twice; each series needs its own id")
+        specs.append(merged)
+    return specs
+
+
 def _data_import(args):
     import dataclasses
 
-    from jdem.data import DataError, MeasuredData, import_csv, read_measured, write_measured
-
-    options = ("observable", "coordinate_column", "value_column", "sigma_column", "sigma")
-    options += ("units", "coordinate_units", "time", "value_scale", "coordinate_scale")
-    series = import_csv(
-        args.csv, source=args.source or "", **{k: getattr(args, k) for k in options}
+    from jdem.data import (
+        DataError,
+        MeasuredData,
+        import_runs,
+        read_measured,
+        updating,
+        write_measured,
     )
+
+    specs = _series_specs(args.series, len(args.csv))
+    source = args.source or ""
+    series = {spec.pop("id"): import_runs(args.csv, source=source, **spec) for spec in specs}
     out = Path(args.output)
-    if out.exists() and args.append:
-        data = read_measured(out)
-        if args.id in data.series:
-            raise DataError(f"{out}: series/{args.id} exists; choose another --id")
-        changes = {"series": {**data.series, args.id: series}}
-        changes.update({k: getattr(args, k) for k in ("title", "notes") if getattr(args, k)})
-        data = dataclasses.replace(data, **changes)
-    elif out.exists() and not args.force:
-        raise DataError(f"{out}: exists; give --append to add a series or --force to replace it")
-    else:
-        if not args.source:
-            raise DataError(f"{out}: a new data file needs --source (citation or lab/instrument)")
-        data = MeasuredData(
-            title=args.title or Path(args.csv).stem,
-            source=args.source,
-            notes=args.notes or "",
-            series={args.id: series},
-        )
-    write_measured(out, data)
-    print(f"jdem: wrote series/{args.id} ({len(series)} points, {series.observable}) to {out}")
+    with updating(out):
+        if out.exists() and args.append:
+            data = read_measured(out)
+            taken = [key for key in series if key in data.series]
+            if taken:
+                raise DataError(f"{out}: series/{taken[0]} exists; choose another --id")
+            changes = {"series": {**data.series, **series}}
+            changes.update({k: getattr(args, k) for k in ("title", "notes") if getattr(args, k)})
+            data = dataclasses.replace(data, **changes)
+        elif out.exists() and not args.force:
+            raise DataError(
+                f"{out}: exists; give --append to add a series or --force to replace it"
+            )
+        else:
+            if not args.source:
+                raise DataError(
+                    f"{out}: a new data file needs --source (citation or lab/instrument)"
+                )
+            data = MeasuredData(
+                title=args.title or Path(args.csv[0]).stem,
+                source=args.source,
+                notes=args.notes or "",
+                series=series,
+            )
+        write_measured(out, data)
+    runs = f", mean of {len(args.csv)} runs" if len(args.csv) > 1 else ""
+    for key, s in series.items():
+        print(f"jdem: wrote series/{key} ({len(s)} points, {s.observable}{runs}) to {out}")
     return 0
 
 
@@ -197,27 +262,46 @@ def _data_show(args):
 
 def _add_data_commands(sub):
     """``jdem data import | show``: measured data for calibration (docs/DATA.md)."""
-    from jdem.data import OBSERVABLES
+    from jdem.data import OBSERVABLES, UNITS
 
     data = sub.add_parser("data", help="measured data for calibration: import CSV, show a file")
     cmds = data.add_subparsers(dest="data_command", required=True)
-    p = cmds.add_parser("import", help="add a CSV series to a measured-data HDF5 file")
-    p.add_argument("csv", help="CSV file: a header line, then rows; '#' lines are comments")
+    p = cmds.add_parser(
+        "import",
+        help="add series from CSV files to a measured-data HDF5 file",
+        description="Import series from the columns of CSV files into a measured-data file.",
+        epilog=DATA_IMPORT_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "csv",
+        nargs="+",
+        help="CSV file(s): a header line, then rows; '#' lines are comments; several: repeat runs",
+    )
     p.add_argument("-o", "--output", required=True, help="measured-data HDF5 file to write")
-    p.add_argument("--id", required=True, help="series id, e.g. water_front")
-    p.add_argument("--observable", required=True, choices=list(OBSERVABLES))
-    p.add_argument("--coordinate-column", required=True, help="column of times or x positions")
-    p.add_argument("--value-column", required=True, help="column of measured values")
-    group = p.add_mutually_exclusive_group(required=True)
-    group.add_argument("--sigma-column", help="column of one-standard-deviation uncertainties")
-    group.add_argument("--sigma", type=float, help="one uncertainty for every point (in --units)")
-    p.add_argument("--units", required=True, help="units of value and sigma: m, mm, N, L, %%, 1")
-    p.add_argument("--coordinate-units", required=True, help="s, ms, m, mm, ... or 1")
-    p.add_argument("--time", type=float, help="when a deposit profile was measured [s]")
-    p.add_argument("--value-scale", help="dimensionless value: formula of its SI factor, e.g. L")
-    p.add_argument("--coordinate-scale", help="dimensionless coordinate, e.g. 'sqrt(L/(2*g))'")
+    p.set_defaults(series=None)
+    add = p.add_argument_group("series options (each --id begins a series: see below)")
+
+    def option(*flags, **kwargs):
+        add.add_argument(*flags, action=_SeriesOption, dest="series", **kwargs)
+
+    option("--id", required=True, metavar="ID", help="begins a series: its id, e.g. water_front")
+    option("--observable", choices=list(OBSERVABLES), metavar="OBS", help=", ".join(OBSERVABLES))
+    option("--coordinate-column", metavar="COL", help="column of times or x positions")
+    option("--value-column", metavar="COL", help="column of measured values")
+    option("--sigma-column", metavar="COL", help="column of one-standard-deviation uncertainties")
+    option("--sigma", type=float, metavar="S", help="one uncertainty for every point (in --units)")
+    units = " ".join(UNITS).replace("%", "%%")
+    option("--units", metavar="U", help=f"units of value and sigma: {units}")
+    option("--coordinate-units", metavar="U", help="units of the coordinate: s, ms, m, mm, ... 1")
+    option("--time", type=float, metavar="T", help="when a deposit profile was measured [s]")
+    option("--until", type=float, metavar="T", help="keep the points at times <= T [s] only")
+    option(
+        "--value-scale", metavar="F", help="dimensionless value: formula of its SI factor, e.g. L"
+    )
+    option("--coordinate-scale", metavar="F", help="dimensionless coordinate: e.g. 'sqrt(L/(2*g))'")
     p.add_argument("--source", help="citation or lab/instrument (required for a new file)")
-    p.add_argument("--title", help="one-line title of the file (default: the CSV's name)")
+    p.add_argument("--title", help="one-line title of the file (default: the first CSV's name)")
     p.add_argument("--notes", help="free text: conditions, how sigma was chosen")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--append", action="store_true", help="add the series to an existing file")

@@ -103,6 +103,10 @@ def import_csv(
     if not rows:
         raise DataError(f"{csv_path}: no data rows after the header {header}")
     wanted = [coordinate_column, value_column] + ([sigma_column] if sigma_column else [])
+    if len(set(wanted)) < len(wanted):
+        raise DataError(
+            f"{csv_path}: columns {wanted}: the coordinate, value and sigma columns differ"
+        )
     for name in wanted:
         if name not in header:
             close = difflib.get_close_matches(name, header, n=1)
@@ -217,7 +221,7 @@ def _same_coordinates(path, run: Series, first_path, first: Series) -> None:
     if len(differ):
         i = differ[0]
         raise DataError(
-            f"{path}: {name} [{i}] = {run.coordinate[i]:g} [{units}], where {first_path} has "
+            f"{path}: {name}[{i}] = {run.coordinate[i]:g} [{units}], where {first_path} has "
             f"{first.coordinate[i]:g}: repeat runs must share their {name}s (resample them "
             "onto one grid first)"
         )

@@ -98,6 +98,14 @@ def _text(field, value, required=False):
     return value
 
 
+def _finite(number) -> bool:
+    """True for a number a float holds and that is finite (an int past 1e308 is not)."""
+    try:
+        return math.isfinite(number)
+    except OverflowError:
+        return False
+
+
 def _array(field, value, length=None):
     try:
         a = np.array(value, dtype=np.float64)
@@ -162,7 +170,7 @@ def _profile_time(coordinate_name, time):
         raise FieldError(
             "time", time, "a deposit profile needs the time it was measured [s], a number"
         )
-    if not (math.isfinite(time) and time >= 0):
+    if not (_finite(time) and time >= 0):
         raise FieldError("time", time, "must be finite and >= 0 [s]")
     return float(time)
 
@@ -200,7 +208,7 @@ class Series:
     coordinate_scale: str | None = None
 
     def __post_init__(self):
-        obs = OBSERVABLES.get(self.observable)
+        obs = OBSERVABLES.get(self.observable) if isinstance(self.observable, str) else None
         if obs is None:
             close = difflib.get_close_matches(str(self.observable), list(OBSERVABLES), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
@@ -342,7 +350,7 @@ class MeasuredData:
             for key, v in self.truth.items():
                 if not isinstance(key, str) or not key:
                     raise FieldError("truth", key, "keys are dotted parameter names")
-                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                if isinstance(v, bool) or not isinstance(v, int | float) or not _finite(v):
                     raise FieldError(f"truth[{key!r}]", v, "expected a finite number")
             object.__setattr__(self, "truth", {k: float(v) for k, v in self.truth.items()})
         if not isinstance(self.series, dict) or not self.series:

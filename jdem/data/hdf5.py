@@ -51,8 +51,13 @@ def _attr(obj, name, path, place, required=True, default=None):
             raise DataError(f"{path}: {place}.attrs[{name!r}] is missing")
         return default
     v = obj.attrs[name]
+    if isinstance(v, np.ndarray | h5py.Empty):
+        raise DataError(f"{path}: {place}.attrs[{name!r}] = {v!r}: expected one value")
     if isinstance(v, bytes):
-        v = v.decode()
+        try:
+            v = v.decode()
+        except UnicodeDecodeError as err:
+            raise DataError(f"{path}: {place}.attrs[{name!r}] = {v!r}: not UTF-8 ({err})") from None
     elif isinstance(v, np.generic):
         v = v.item()
     return v
@@ -147,10 +152,10 @@ def _read_file(f, path) -> MeasuredData:
     if truth is not None:
         try:
             truth = json.loads(truth)
-        except (TypeError, json.JSONDecodeError) as err:
+        except (TypeError, json.JSONDecodeError, RecursionError) as err:
             raise DataError(f"{path}: .attrs['truth'] = {truth!r}: not JSON ({err})") from None
     fields["truth"] = truth
-    if not isinstance(_member(f, "series", path, "series/"), h5py.Group):
+    if not isinstance(_member(f, "series", path, "series"), h5py.Group):
         raise DataError(f"{path}: group series/ is missing (one group per measured series)")
     fields["series"] = {key: _read_series(f, key, path) for key in f["series"]}
     try:
