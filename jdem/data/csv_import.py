@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jdem.data.errors import DataError, FieldError
+from jdem.data.errors import DataError, FieldError, shown
 from jdem.data.format import COORDINATE_UNITS, OBSERVABLES, UNITS, Series
 
 
@@ -125,7 +125,7 @@ def import_csv(
             except ValueError:
                 why = "empty cell" if not cell else "not a number"
                 raise DataError(
-                    f"{csv_path}: line {n}, column {name!r} = {cell!r}: {why}"
+                    f"{csv_path}: line {n}, column {name!r} = {shown(cell)}: {why}"
                 ) from None
     s = np.asarray(columns[sigma_column]) if sigma_column else np.full(len(rows), float(sigma))
     column_of = {"coordinate": coordinate_column, "value": value_column, "sigma": sigma_column}
@@ -145,12 +145,12 @@ def import_csv(
     except FieldError as err:
         if err.index is not None and column_of.get(err.field):
             line, cell = rows[err.index][0], rows[err.index][1][header.index(column_of[err.field])]
-            where = f"line {line}, column {column_of[err.field]!r} = {cell!r}"
+            where = f"line {line}, column {column_of[err.field]!r} = {shown(cell)}"
         elif err.field == "sigma":
             where = f"sigma = {sigma!r}"
         else:
             option = err.field.replace("_", "-")
-            where = f"{err.field} (--{option}) = {err.value!r}"
+            where = f"{err.field} (--{option}) = {shown(err.value)}"
         raise DataError(f"{csv_path}: {where}: {err.why}") from None
     return series if until is None else _window(series, until, csv_path)
 

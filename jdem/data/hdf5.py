@@ -18,7 +18,7 @@ import filelock
 import h5py
 import numpy as np
 
-from jdem.data.errors import DataError, FieldError
+from jdem.data.errors import DataError, FieldError, shown
 from jdem.data.format import FORMAT, FORMAT_VERSION, MeasuredData, Series
 
 LOCK_TIMEOUT = 60.0
@@ -110,7 +110,7 @@ def _read_series(f, key, path):
         series = Series(**fields)
     except FieldError as err:
         where = _series_place(key, err.field, err.index)
-        raise DataError(f"{path}: {where} = {err.value!r}: {err.why}") from None
+        raise DataError(f"{path}: {where} = {shown(err.value)}: {err.why}") from None
     if units["sigma"] != series.units:
         raise DataError(
             f"{path}: {place}/sigma.attrs['units'] = {units['sigma']!r}: sigma is in the value's "
@@ -163,7 +163,7 @@ def _read_file(f, path) -> MeasuredData:
     except FieldError as err:
         root = err.field.partition("[")[0]
         where = "series/" if root == "series" else f".attrs[{root!r}]" + err.field[len(root) :]
-        raise DataError(f"{path}: {where} = {err.value!r}: {err.why}") from None
+        raise DataError(f"{path}: {where} = {shown(err.value)}: {err.why}") from None
 
 
 @contextlib.contextmanager

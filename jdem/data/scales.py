@@ -12,7 +12,7 @@ import ast
 import math
 import operator
 
-from jdem.data.errors import DataError
+from jdem.data.errors import DataError, shown
 
 MAX_SCALE_LENGTH = 200
 """The longest scale formula accepted [characters] ("sqrt(L/(2*g))" has 13)."""
@@ -51,20 +51,28 @@ def parse_scale(expression: str) -> ast.AST:
     return tree
 
 
+def _checked_tree(expression: str) -> ast.AST:
+    """:func:`parse_scale`, its ValueError a DataError naming the formula."""
+    try:
+        return parse_scale(expression)
+    except ValueError as err:
+        raise DataError(f"scale {shown(expression)}: {err}") from None
+
+
 def scale_symbols(expression: str) -> list[str]:
     """The symbols a scale formula needs, sorted ("sqrt(L/(2*g))" -> ["L", "g"])."""
-    tree = parse_scale(expression)
+    tree = _checked_tree(expression)
     names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} - set(_FUNCTIONS)
     return sorted(names)
 
 
 def scale_factor(expression: str, **symbols: float) -> float:
     """Evaluate a scale formula for the given symbols (e.g. L [m], g [m/s^2]); must be > 0."""
-    tree = parse_scale(expression)
+    tree = _checked_tree(expression)
     missing = [s for s in scale_symbols(expression) if s not in symbols]
     if missing:
         raise DataError(
-            f"scale {expression!r} needs {', '.join(missing)}: give "
+            f"scale {shown(expression)} needs {', '.join(missing)}: give "
             f"{', '.join(f'{s}=...' for s in missing)} (in SI units)"
         )
 
@@ -82,7 +90,9 @@ def scale_factor(expression: str, **symbols: float) -> float:
     try:
         value = ev(tree)
     except (ValueError, ZeroDivisionError, OverflowError) as err:
-        raise DataError(f"scale {expression!r} with {symbols}: {err}") from None
+        raise DataError(f"scale {shown(expression)} with {symbols}: {err}") from None
     if not (math.isfinite(value) and value > 0):
-        raise DataError(f"scale {expression!r} with {symbols} = {value!r}: must be finite, > 0")
+        raise DataError(
+            f"scale {shown(expression)} with {symbols} = {value!r}: must be finite, > 0"
+        )
     return value
