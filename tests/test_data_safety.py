@@ -95,7 +95,11 @@ LINKS = {
     ),
     "dangling soft link": (
         relink("series/front/sigma", lambda e: h5py.SoftLink("/nowhere")),
-        r"series/front/sigma is a dangling soft link to /nowhere",
+        r"series/front/sigma is a soft link to /nowhere; the reader follows no link",
+    ),
+    "circular soft link": (
+        relink("series", lambda e: h5py.SoftLink("/series")),
+        r"series is a soft link to /series",
     ),
     "soft link": (
         relink("series/front/sigma", lambda e: h5py.SoftLink("/series/front/value")),

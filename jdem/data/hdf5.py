@@ -73,11 +73,10 @@ def _member(group, name, path, place):
             f"{path}: {place} is an external link to {link.filename}:{link.path}; the reader "
             "follows no link out of the file: store the data in this file"
         )
-    if isinstance(link, h5py.SoftLink):
-        dangling = "a dangling" if group.get(name) is None else "a"
+    if isinstance(link, h5py.SoftLink):  # dangling, circular or not: never resolved
         raise DataError(
-            f"{path}: {place} is {dangling} soft link to {link.path}; the reader follows no "
-            "link: store the group or dataset itself"
+            f"{path}: {place} is a soft link to {link.path}; the reader follows no link: store "
+            "the group or dataset itself"
         )
     obj = group[name]
     if isinstance(obj, h5py.Dataset) and (obj.external or obj.is_virtual):
