@@ -230,3 +230,12 @@ def test_cli_append_of_several_series_writes_none_when_one_id_is_taken(tmp_path,
     assert cli_import([path], out, *again) == 2
     assert "series/a exists; choose another --id" in capsys.readouterr().err
     assert out.read_bytes() == before
+
+
+def test_cli_never_writes_over_one_of_its_csv_files(tmp_path, capsys):
+    paths = write_runs(tmp_path, RUNS[:2])
+    before = paths[1].read_bytes()
+    args = [*COMPLETE, "--force", "--id", "a", "--value-column", "front"]
+    assert cli_import(paths, paths[1], *args) == 2
+    assert f"is the CSV file {paths[1]} of this command" in capsys.readouterr().err
+    assert paths[1].read_bytes() == before

@@ -9,10 +9,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import filelock
 import h5py
 import numpy as np
 import pytest
 
+from jdem import outputs
 from jdem.data import (
     MAX_SCALE_LENGTH,
     DataError,
@@ -136,13 +138,15 @@ def test_a_scale_formula_has_at_most_its_length_so_recursion_is_bounded(good):
         read_measured(good)
 
 
-def test_an_update_waits_for_the_lock_and_then_says_who_holds_it(good):
-    with updating(good):
-        with pytest.raises(DataError, match=r"good\.h5: another process has been updating it"):
+def test_an_update_waits_for_another_writer_and_then_says_who_holds_it(good):
+    other = filelock.FileLock(str(outputs.lock_path(good)))  # as another process holds it
+    with other:
+        with pytest.raises(DataError, match=r"good\.h5: another process has been writing it"):
             with updating(good, timeout=0.2):
                 pass
     with updating(good, timeout=0.2):
-        assert read_measured(good) == data()
+        write_measured(good, data())  # the writer takes the same lock again
+    assert read_measured(good) == data()
 
 
 APPEND = """

@@ -11,18 +11,20 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import secrets
+import time
 from pathlib import Path
 
-import filelock
 import h5py
 import numpy as np
 
+from jdem import outputs
 from jdem.data.errors import DataError, FieldError, shown
 from jdem.data.format import FORMAT, FORMAT_VERSION, MeasuredData, Series
 
 LOCK_TIMEOUT = 60.0
-"""How long an update waits for another process's update of the same file [s]."""
+"""How long an update waits for another process writing the same file [s]."""
+LOCK_POLL = 0.05
+"""How often a waiting update tries the lock again [s]."""
 
 _SERIES_ATTRS = (
     "observable",
@@ -167,41 +169,43 @@ def _read_file(f, path) -> MeasuredData:
 
 @contextlib.contextmanager
 def updating(path, timeout: float = LOCK_TIMEOUT):
-    """Hold the lock of ``path`` (``PATH.lock``) for a whole read-modify-write of it.
+    """Hold the output lock of ``path`` (:func:`jdem.outputs.lock`) for a whole read-modify-write
+    of it; the block gets ``path`` as a Path.
 
-    Another process updating the same file waits up to ``timeout`` [s]; then DataError.
+    Another process updating the same file is waited for, up to ``timeout`` [s]; then DataError.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    lock = filelock.FileLock(path.with_name(path.name + ".lock"))
-    try:
-        lock.acquire(timeout=timeout)
-    except filelock.Timeout:
-        raise DataError(
-            f"{path}: another process has been updating it for {timeout:g} s ({lock.lock_file}); "
-            "try again when it has finished"
-        ) from None
-    try:
+    deadline = time.monotonic() + timeout
+    with contextlib.ExitStack() as held:
+        while True:
+            try:
+                held.enter_context(outputs.lock(path))
+                break
+            except outputs.OutputError:
+                if time.monotonic() >= deadline:
+                    raise DataError(
+                        f"{path}: another process has been writing it for {timeout:g} s (lock "
+                        f"{outputs.lock_path(path)}); try again when it has finished"
+                    ) from None
+                time.sleep(LOCK_POLL)
         yield path
-    finally:
-        lock.release()
 
 
 def write_measured(path, data: MeasuredData) -> None:
-    """Write ``data`` to ``path``, replacing it: written to a temporary file beside it, then
-    renamed into place, so a failed write leaves the old file (or none)."""
+    """Write ``data`` to ``path``, replacing it, under its lock: written to a temporary file
+    beside it, then renamed into place (:func:`jdem.outputs.replace_atomically`), so a failed
+    write leaves the old file (or none)."""
     if not isinstance(data, MeasuredData):
         raise DataError(f"{path}: expected a MeasuredData, got {type(data).__name__}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
-    try:
-        with h5py.File(tmp, "w-") as f:
+
+    def write(tmp):
+        with h5py.File(tmp, "w") as f:
             _write_file(f, data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+
+    outputs.replace_atomically(path, write)
 
 
 def _write_file(f, data: MeasuredData):
