@@ -362,7 +362,12 @@ def _add_data_commands(sub):
     option("--units", metavar="U", help=f"units of value and sigma: {units}")
     option("--coordinate-units", metavar="U", help="units of the coordinate: s, ms, m, mm, ... 1")
     option("--time", type=float, metavar="T", help="when a deposit profile was measured [s]")
-    option("--until", type=float, metavar="T", help="keep the points at times <= T [s] only")
+    option(
+        "--until",
+        type=float,
+        metavar="T",
+        help="keep only the points at times <= T [s] (dimensionless: in its units)",
+    )
     option(
         "--value-scale", metavar="F", help="dimensionless value: formula of its SI factor, e.g. L"
     )

@@ -46,6 +46,9 @@ def test_repeat_runs_are_their_mean_with_their_sample_standard_deviation(tmp_pat
     np.testing.assert_allclose(s.value, [statistics.mean(v) * 1e-3 for v in column(1)])
     np.testing.assert_allclose(s.sigma, [statistics.stdev(v) * 1e-3 for v in column(1)])
     assert (s.units, s.coordinate_units) == ("m", "s")
+    assert (
+        s.source == "the mean and sample standard deviation of 3 runs: run1.csv, run2.csv, run3.csv"
+    )
 
 
 def test_repeat_runs_add_a_given_sigma_in_quadrature(tmp_path):

@@ -179,9 +179,9 @@ def import_runs(csv_paths, *, sigma_column=None, sigma=None, **options) -> Serie
 
     The value is the runs' mean at each coordinate and sigma their sample standard deviation
     (n - 1 degrees of freedom), in quadrature with the runs' own sigma where one is given
-    (``sigma_column`` or ``sigma``: the root mean square over the runs). ``options``: those of
-    :func:`import_csv`, the same for every run. One CSV is :func:`import_csv` itself, and needs
-    its sigma.
+    (``sigma_column`` or ``sigma``: the root mean square over the runs); its source says so,
+    naming the files. ``options``: those of :func:`import_csv`, the same for every run. One CSV
+    is :func:`import_csv` itself, and needs its sigma.
     """
     paths = [str(p) for p in csv_paths]
     if len(paths) == 1:
@@ -210,7 +210,12 @@ def import_runs(csv_paths, *, sigma_column=None, sigma=None, **options) -> Serie
             "spread gives sigma = 0: give the instrument's sigma too (--sigma or --sigma-column, "
             "added in quadrature)"
         )
-    return dataclasses.replace(first, value=values.mean(axis=0), sigma=np.sqrt(variance))
+    made = f"the mean and sample standard deviation of {len(runs)} runs: "
+    made += ", ".join(Path(p).name for p in paths)
+    source = f"{first.source}; {made}" if first.source else made
+    return dataclasses.replace(
+        first, value=values.mean(axis=0), sigma=np.sqrt(variance), source=source
+    )
 
 
 def _same_coordinates(path, run: Series, first_path, first: Series) -> None:
