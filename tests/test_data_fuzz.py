@@ -25,6 +25,7 @@ from jdem.data import (
     Series,
     import_csv,
     read_measured,
+    scale_factor,
     summary,
     write_measured,
 )
@@ -290,13 +291,39 @@ def test_a_crafted_scale_in_a_file_is_a_clear_error(tmp_path, formula):
         read_measured(path)
 
 
-@FUZZ
-@given(st.text(alphabet="L g 0123456789.+-*/()sqrt_e", max_size=300))
-def test_any_scale_formula_is_a_series_or_a_data_error(formula):
+LEAF = st.one_of(
+    st.sampled_from(["L", "g"]), st.floats(0, 10).map(repr), st.integers(-3, 3).map(str)
+)
+FORMULA = st.recursive(
+    LEAF,
+    lambda e: st.one_of(
+        st.tuples(e, st.sampled_from("+-*/"), e).map(lambda t: f"({t[0]}{t[1]}{t[2]})"),
+        st.tuples(e, e).map(lambda t: f"({t[0]})**({t[1]})"),
+        e.map(lambda x: f"-{x}"),
+        e.map(lambda x: f"sqrt({x})"),
+    ),
+    max_leaves=8,
+)
+
+
+@settings(FUZZ, max_examples=300)
+@given(
+    st.one_of(FORMULA, st.text(alphabet="L g 0123456789.+-*/()sqrt_e", max_size=300)),
+    st.floats(-10, 10),
+    st.floats(-10, 10),
+)
+def test_any_scale_formula_is_a_series_or_a_data_error_and_a_positive_factor(formula, L, g):
     try:
         Series(**{**vars_of(good_data().series["profile"]), "value_scale": formula})
     except DataError as err:
         assert str(err).startswith("value_scale = ")
+        return
+    try:
+        factor = scale_factor(formula, L=L, g=g)
+    except DataError as err:
+        assert str(err).startswith("scale ")
+        return
+    assert isinstance(factor, float) and math.isfinite(factor) and factor > 0
 
 
 def vars_of(s: Series) -> dict:

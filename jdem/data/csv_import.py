@@ -105,7 +105,7 @@ def import_csv(
     wanted = [coordinate_column, value_column] + ([sigma_column] if sigma_column else [])
     if len(set(wanted)) < len(wanted):
         raise DataError(
-            f"{csv_path}: columns {wanted}: the coordinate, value and sigma columns differ"
+            f"{csv_path}: columns {wanted}: coordinate, value and sigma need columns of their own"
         )
     for name in wanted:
         if name not in header:
@@ -189,7 +189,8 @@ def import_runs(csv_paths, *, sigma_column=None, sigma=None, **options) -> Serie
     if not paths:
         raise DataError("csv_paths = []: give at least one CSV file")
     own = sigma_column is not None or sigma is not None
-    # each run is checked as a series of its own; without sigma, 1 stands in for the spread's
+    # each run is checked as a series of its own; where the spread alone gives sigma, 1 stands
+    # in for the run's (and is not used)
     runs = [
         import_csv(p, sigma_column=sigma_column, sigma=sigma if own else 1.0, **options)
         for p in paths

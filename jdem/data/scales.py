@@ -37,7 +37,10 @@ def parse_scale(expression: str) -> ast.AST:
         tree = ast.parse(expression, mode="eval").body
     except SyntaxError as err:
         raise ValueError(f"not a formula ({err.msg})") from None
+    called = {id(n.func) for n in ast.walk(tree) if isinstance(n, ast.Call)}
     for node in ast.walk(tree):
+        if isinstance(node, ast.Name) and node.id in _FUNCTIONS and id(node) not in called:
+            raise ValueError(f"{node.id} is a function, not a symbol: write {node.id}(...)")
         ok = isinstance(node, ast.BinOp | ast.UnaryOp | ast.Name | ast.Load | ast.Call)
         ok = ok or isinstance(node, tuple(_BINARY) + (ast.USub, ast.UAdd))
         ok = ok or (isinstance(node, ast.Constant) and type(node.value) in (int, float))
@@ -85,7 +88,10 @@ def scale_factor(expression: str, **symbols: float) -> float:
             return -ev(node.operand) if isinstance(node.op, ast.USub) else ev(node.operand)
         if isinstance(node, ast.Call):
             return _FUNCTIONS[node.func.id](ev(node.args[0]))
-        return _BINARY[type(node.op)](ev(node.left), ev(node.right))
+        result = _BINARY[type(node.op)](ev(node.left), ev(node.right))
+        if isinstance(result, complex):
+            raise ValueError("a negative number raised to a fractional power")
+        return result
 
     try:
         value = ev(tree)
