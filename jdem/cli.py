@@ -275,20 +275,33 @@ def _series_specs(groups, n_csv: int) -> list[dict]:
 
 
 def _data_import(args):
-    from jdem import outputs
     from jdem.data import import_runs, updating
 
-    for csv in args.csv:
-        outputs.check_not_input(args.output, {"CSV file": csv})
+    _check_data_output(args)  # before any work, and again under the lock
     specs = _series_specs(args.series, len(args.csv))
     source = args.source or ""
     series = {spec.pop("id"): import_runs(args.csv, source=source, **spec) for spec in specs}
     with updating(args.output) as out:  # waits for another import's read-modify-write
+        _check_data_output(args)
         _store_series(args, out, series)
     runs = f", mean of {len(args.csv)} runs" if len(args.csv) > 1 else ""
     for key, s in series.items():
         print(f"jdem: wrote series/{key} ({len(s)} points, {s.observable}{runs}) to {out}")
     return 0
+
+
+def _check_data_output(args) -> None:
+    """Check ``data import``'s output: none of its CSVs; if it exists, --append or --force."""
+    from jdem import outputs
+
+    several = len(args.csv) > 1
+    inputs = {f"CSV file{f' of run {i}' if several else ''}": p for i, p in enumerate(args.csv, 1)}
+    outputs.check_output(
+        args.output,
+        inputs=inputs,
+        force=args.force or args.append,
+        continue_with="--append to add a series",
+    )
 
 
 def _store_series(args, out: Path, series: dict) -> None:
@@ -305,8 +318,6 @@ def _store_series(args, out: Path, series: dict) -> None:
         changes = {"series": {**data.series, **series}}
         changes.update({k: getattr(args, k) for k in ("title", "notes") if getattr(args, k)})
         data = dataclasses.replace(data, **changes)
-    elif out.exists() and not args.force:
-        raise DataError(f"{out}: exists; give --append to add a series or --force to replace it")
     else:
         if not args.source:
             raise DataError(f"{out}: a new data file needs --source (citation or lab/instrument)")

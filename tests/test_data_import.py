@@ -240,5 +240,5 @@ def test_cli_never_writes_over_one_of_its_csv_files(tmp_path, capsys):
     before = paths[1].read_bytes()
     args = [*COMPLETE, "--force", "--id", "a", "--value-column", "front"]
     assert cli_import(paths, paths[1], *args) == 2
-    assert f"is the CSV file {paths[1]} of this command" in capsys.readouterr().err
+    assert f"is the CSV file of run 2 {paths[1]} of this command" in capsys.readouterr().err
     assert paths[1].read_bytes() == before
