@@ -333,8 +333,9 @@ def _store_series(args, out: Path, series: dict) -> None:
 def _data_show(args):
     from jdem.data import read_measured, summary
 
+    data = read_measured(args.file)  # checked before anything is printed
     print(f"{args.file}:")
-    print(summary(read_measured(args.file), values=args.values))
+    print(summary(data, values=args.values))
     return 0
 
 
