@@ -229,6 +229,7 @@ Each --id begins a series; the series options after it (up to the next --id) are
 those given before the first --id are shared by every series. Several CSV files are repeat
 runs of one experiment, sampled at the same times: each series is then their mean, and its sigma
 their sample standard deviation (in quadrature with --sigma or --sigma-column, if given).
+Another process writing the same file (another import) is waited for up to {wait:g} s.
 
 example: two series of three repeat runs, up to 2 s:
   jdem data import run1.csv run2.csv run3.csv -o flume.h5 --source "flume B, gauge U2" \\
@@ -342,6 +343,7 @@ def _data_show(args):
 def _add_data_commands(sub):
     """``jdem data import | show``: measured data for calibration (docs/DATA.md)."""
     from jdem.data import OBSERVABLES, UNITS
+    from jdem.data.hdf5 import LOCK_WAIT
 
     data = sub.add_parser("data", help="measured data for calibration: import CSV, show a file")
     cmds = data.add_subparsers(dest="data_command", required=True)
@@ -349,7 +351,7 @@ def _add_data_commands(sub):
         "import",
         help="add series from CSV files to a measured-data HDF5 file",
         description="Import series from the columns of CSV files into a measured-data file.",
-        epilog=DATA_IMPORT_HELP,
+        epilog=DATA_IMPORT_HELP.format(wait=LOCK_WAIT),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(

@@ -141,7 +141,9 @@ def test_a_scale_formula_has_at_most_its_length_so_recursion_is_bounded(good):
 def test_an_update_waits_for_another_writer_and_then_says_who_holds_it(good):
     other = filelock.FileLock(str(outputs.lock_path(good)))  # as another process holds it
     with other:
-        with pytest.raises(DataError, match=r"good\.h5: another process has been writing it"):
+        with pytest.raises(
+            outputs.OutputError, match=r"good\.h5: another jdem .* \(waited 0\.2 s\)"
+        ):
             with updating(good, timeout=0.2):
                 pass
     with updating(good, timeout=0.2):

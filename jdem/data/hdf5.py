@@ -21,7 +21,7 @@ from jdem import outputs
 from jdem.data.errors import DataError, FieldError, shown
 from jdem.data.format import FORMAT, FORMAT_VERSION, MeasuredData, Series
 
-LOCK_TIMEOUT = 60.0
+LOCK_WAIT = 5.0
 """How long an update waits for another process writing the same file [s]."""
 LOCK_POLL = 0.05
 """How often a waiting update tries the lock again [s]."""
@@ -168,11 +168,12 @@ def _read_file(f, path) -> MeasuredData:
 
 
 @contextlib.contextmanager
-def updating(path, timeout: float = LOCK_TIMEOUT):
+def updating(path, timeout: float = LOCK_WAIT):
     """Hold the output lock of ``path`` (:func:`jdem.outputs.lock`) for a whole read-modify-write
     of it; the block gets ``path`` as a Path.
 
-    Another process updating the same file is waited for, up to ``timeout`` [s]; then DataError.
+    Another writer of the same file is waited for up to ``timeout`` [s] (another update takes
+    well under a second); then the lock's OutputError, which says that it waited.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -182,12 +183,9 @@ def updating(path, timeout: float = LOCK_TIMEOUT):
             try:
                 held.enter_context(outputs.lock(path))
                 break
-            except outputs.OutputError:
+            except outputs.OutputError as err:
                 if time.monotonic() >= deadline:
-                    raise DataError(
-                        f"{path}: another process has been writing it for {timeout:g} s (lock "
-                        f"{outputs.lock_path(path)}); try again when it has finished"
-                    ) from None
+                    raise outputs.OutputError(f"{err} (waited {timeout:g} s)") from None
                 time.sleep(LOCK_POLL)
         yield path
 
