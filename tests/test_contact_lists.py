@@ -17,10 +17,10 @@ import pytest
 
 import jdem
 from jdem import checked, neighbors, terms
-from jdem.bench.scaled import scaled_scene
 from jdem.forces import ROLL_SUFFIX, _gravel_fixed, _history_of, make_force_fn
 from jdem.geometry import pillar_distance, pillar_grid, plane_distance
 from jdem.integrate import compiled_rollout
+from jdem.scaling import scaled_scene
 from jdem.system import GRAVEL_WALL
 
 
@@ -292,29 +292,6 @@ def test_cell_list_members_stack_into_one_batch_that_steps_like_each_member():
         # contacts acted: velocities are not those of free flight under gravity
         free = np.asarray(s.velocity) + np.asarray(params.gravity) * 300 * float(params.dt)
         assert np.abs(np.asarray(alone.velocity) - free).max() > 0.1
-
-
-def test_bench_min_capacity_sets_the_list_allocation():
-    """``jdem bench speed --min-capacity 4`` reaches the scene: pair rows 1.5 x the fullest row
-    (at least 4 slots) and a flat list of 1.5 x the listed pairs, at least 1 per row
-    (min_capacity / 4), where the default's floor is 3 per row."""
-    from jdem.bench import speed
-
-    args = speed.parser().parse_args(
-        ["--scenes", "gravel", "--sizes", "570", "--precisions", "float32", "--min-capacity", "4"]
-    )
-    (case,) = speed.cases_from(args)
-    scene, _ = speed.build(case)
-    system, lists = scene.system, scene.state.nbrs
-    assert system.min_capacity == 4
-    gg = lists["gg"]
-    ng = system.n_gravel
-    listed = int(np.sum(np.asarray(gg.idx) < ng))
-    fullest = int(np.max(np.sum(np.asarray(gg.idx) < ng, axis=1)))
-    assert gg.idx.shape == (ng, max(int(np.ceil(1.5 * fullest)), 4))
-    assert gg.pairs.shape[1] == max(int(np.ceil(1.5 * listed)), ng)
-    default = speed.build({**case, "min_capacity": None})[0].state.nbrs["gg"]
-    assert default.pairs.shape[1] == max(int(np.ceil(1.5 * listed)), 3 * ng)
 
 
 def _flat_pairs_by_definition(idx, capacity, pad):

@@ -154,11 +154,6 @@ def test_extreme_impact_warns_about_overlap():
 @pytest.mark.parametrize(
     "argv",
     [
-        ["bench", "speed", "--ensemble", "0"],
-        ["bench", "speed", "--ensemble", "4", "--devices", "-1"],
-        ["bench", "speed", "--sizes", "570,0"],
-        ["bench", "gradient", "--frames", "0"],
-        ["bench", "accuracy", "--duration", "0"],
         ["synth", "sabo_dam_seed", "-o", "x.h5", "--members", "0"],
         ["synth", "sabo_dam_seed", "-o", "x.h5", "--every", "-0.1"],
         ["calibrate", "no-such-fit.toml", "--devices", "0"],

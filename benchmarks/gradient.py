@@ -1,4 +1,4 @@
-"""``jdem bench gradient``: what a gradient costs against a forward run and finite differences.
+"""What a gradient costs against a forward run and finite differences.
 
 On the seed scene (``sabo_dam_seed``, 570 particles) over a fixed simulated time (default 0.05 s:
 the collapsing water column pushes into the gravel block, nothing reaches the dam yet), three
@@ -23,19 +23,30 @@ its row, FD close to them) and writes JSON.
 
 Example (what docs/PERFORMANCE.md reports)::
 
-    jdem bench gradient --duration 0.05 --precision float64 --out bench_gradient.json
+    python benchmarks/gradient.py --duration 0.05 --precision float64
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
+from pathlib import Path
 
 import numpy as np
+from common import (
+    command,
+    compiled_memory,
+    machine,
+    maxrss_mb,
+    out_argument,
+    positive,
+    run_case,
+    worker,
+    write_results,
+)
 
-from jdem.bench.common import compiled_memory, machine, maxrss_mb, positive, run_case, worker
+SCRIPT = Path(__file__).resolve()
 
 MODES = ("forward", "jacfwd", "jacrev", "grad", "fd")
 PARAMETERS = ("eta_w", "eta_g", "s_E")
@@ -169,7 +180,7 @@ def compare(results: dict) -> dict:
     return out
 
 
-def report(results: dict) -> str:
+def table(results: dict) -> str:
     base = results.get("forward", {}).get("best_s")
     lines = [
         f"{'mode':8} {'run s':>8} {'x forward':>9} {'compile s':>9} {'XLA tmp MB':>10} "
@@ -200,7 +211,9 @@ def report(results: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="jdem bench gradient", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python benchmarks/gradient.py", description=__doc__.split("\n")[0]
+    )
     p.add_argument("--scene", default="sabo_dam_seed")
     p.add_argument("--duration", type=positive(float), default=0.05, help="simulated time [s]")
     p.add_argument("--frames", type=positive(int), default=10, help="output frames (checkpoints)")
@@ -209,7 +222,7 @@ def main(argv=None) -> int:
     p.add_argument("--repeat", type=positive(int), default=2)
     p.add_argument("--fd-step", type=float, default=1e-4, help="relative FD step")
     p.add_argument("--timeout", type=positive(float), default=3600.0, help="per mode [s]")
-    p.add_argument("--out", help="JSON output")
+    out_argument(p, "gradient")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
@@ -226,18 +239,28 @@ def main(argv=None) -> int:
             "fd_step": args.fd_step,
         }
         print(f"  {mode} ...", flush=True)
-        results[mode] = run_case(case, args.timeout, module="jdem.bench.gradient")
+        results[mode] = run_case(case, args.timeout, SCRIPT)
     agreement = compare(results)
-    text = report(results)
+    text = table(results)
     print(text)
     for key, value in agreement.items():
         print(f"  {key}: max relative difference {value:.2e}")
-    if args.out:
-        payload = {"machine": machine(), "results": results, "agreement": agreement}
-        with open(args.out, "w") as f:
-            json.dump(payload, f, indent=1)
-        print(f"written {args.out}")
-    return 0
+    report = {
+        "machine": machine(),
+        "command": command("gradient", argv),
+        "results": results,
+        "agreement": agreement,
+    }
+    metrics = {f"{mode}/best_s": r["best_s"] for mode, r in results.items() if "best_s" in r}
+    metrics.update(
+        {
+            f"{mode}/temp_mb": r["memory"]["temp_mb"]
+            for mode, r in results.items()
+            if "temp_mb" in r.get("memory", {})
+        }
+    )
+    write_results(report, args.out, "gradient", metrics)
+    return 1 if any("error" in r for r in results.values()) else 0
 
 
 if __name__ == "__main__":

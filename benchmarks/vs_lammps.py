@@ -3,10 +3,15 @@
 :func:`inputs` writes the jdem scene (same N, positions, radii, density, k_n, k_t,
 damping, friction, dt, skin, walls and pillars) as a LAMMPS data file and input
 script in SI units; :func:`run` runs it with ``mpirun -np P lmp`` and reads LAMMPS's
-own loop time; :func:`compare` (``jdem bench speed --lammps``) runs jdem and LAMMPS one
-after the other and reports jdem/LAMMPS throughput.
+own loop time; :func:`compare` runs jdem (``speed.py``'s worker) and LAMMPS one after the
+other and reports jdem/LAMMPS throughput. The file is not called ``lammps.py``: that name would
+hide the ``lammps`` package this script runs.
 
-Mapping of the contact law (MODEL.md §6; jdem: c_n = 2 ζ_n sqrt(m* k_n),
+Example (LAMMPS from the ``bench`` extra: ``pip install -e ".[bench]"``)::
+
+    python benchmarks/vs_lammps.py --sizes 5000 --np 1
+
+Mapping of the contact law (jdem's linear law: c_n = 2 ζ_n sqrt(m* k_n),
 c_t = 2 ζ_t sqrt(m* k_t), |f_t| <= μ |f_n|, f_n clipped at zero):
 
 - ``--lammps-style granular`` (exact): ``pair_style granular`` with
@@ -38,6 +43,7 @@ tangential history with magnitude rescaling, jdem projects it; LAMMPS's
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import math
 import os
@@ -50,6 +56,21 @@ import time
 from pathlib import Path
 
 import numpy as np
+from common import (
+    build,
+    case_arguments,
+    case_for,
+    command,
+    csv_list,
+    machine,
+    out_argument,
+    positive,
+    run_case,
+    write_results,
+)
+
+SPEED = Path(__file__).resolve().with_name("speed.py")
+"""The script whose worker times the jdem side."""
 
 LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms")
 SECTION = re.compile(r"^(Pair|Neigh|Comm|Output|Modify|Other)\s*\|(.*)$")
@@ -133,7 +154,7 @@ def inputs(
     lo, hi = np.asarray(system.domain_lo), np.asarray(system.domain_hi)
     n = len(r)
     lines = [
-        "LAMMPS data file: jdem bench (jdem.bench.lammps)",
+        "LAMMPS data file: jdem gravel benchmark scene (benchmarks/vs_lammps.py)",
         "",
         f"{n} atoms",
         "1 atom types",
@@ -190,7 +211,7 @@ def inputs(
     g = np.asarray(params.gravity, float)
     g_mag = float(np.linalg.norm(g))
     script = [
-        "# jdem bench: the gravel-only benchmark scene (jdem.bench.lammps)",
+        "# the gravel-only jdem benchmark scene (benchmarks/vs_lammps.py)",
         "units si",
         "atom_style sphere",
         "dimension 3",
@@ -339,74 +360,44 @@ def run(
     return out
 
 
-def compare(args, results: list[dict], run_jdem, case_for, scene_for) -> dict:
-    """jdem (gravel scene, float64 and float32, all cores and one core) against LAMMPS.
-
-    ``run_jdem(case, timeout)`` measures a jdem case (reused from ``results`` when there),
-    ``case_for(args, scene, n, precision, cpus)`` makes one, ``scene_for(case)`` builds its
-    (Scene, config); LAMMPS warms up and runs for the case's steps.
-    """
+def compare(args) -> dict:
+    """jdem (gravel scene, each precision and --jdem-cpus pinning) against LAMMPS (--np ranks)
+    at each size; LAMMPS warms up and runs for the jdem case's steps."""
     if not available():
         return {"error": 'LAMMPS not found: pip install "lammps[mpi]"'}
     rows = []
-    for n in args.lammps_sizes:
+    for n in args.sizes:
         row = {"n": n, "jdem": {}, "lammps": {}}
-        steps = None
-        for prec in ("float64", "float32"):
-            for cpus in args.lammps_jdem_cpus:
+        for prec in args.precisions:
+            for cpus in args.jdem_cpus:
                 key = f"{prec}/{'all' if not cpus else cpus}cpu"
-                found = [
-                    r
-                    for r in results
-                    if r["scene"] == "gravel"
-                    and r["n"] == n
-                    and bool(r.get("no_pillars")) == bool(args.no_pillars)
-                    and r["precision"] == prec
-                    and (r.get("cpus") or 0) == cpus
-                    and "particle_steps_per_s" in r
-                ]
-                if found:
-                    r = found[0]
-                else:
-                    print(
-                        f"  jdem gravel N={n} {prec} cpus={cpus or 'all'} ...", end=" ", flush=True
-                    )
-                    r = run_jdem(case_for(args, "gravel", n, prec, cpus), args.timeout)
-                    results.append(r)
-                    print(
-                        r.get("error") or f"{r.get('particle_steps_per_s', 0) / 1e6:.3f} M",
-                        flush=True,
-                    )
+                print(f"  jdem gravel N={n} {prec} cpus={cpus or 'all'} ...", end=" ", flush=True)
+                r = run_case(case_for(args, "gravel", n, prec, cpus), args.timeout, SPEED)
+                print(r.get("error") or f"{r['particle_steps_per_s'] / 1e6:.3f} M", flush=True)
                 row["jdem"][key] = r
-                steps = steps or r.get("steps")
         case = case_for(args, "gravel", n, "float64", 0)
-        case = {**case, "steps": steps or case["steps"]}
-        scene, _ = scene_for(case)
-        for procs in args.lammps_np:
-            print(
-                f"  LAMMPS gravel N={n} np={procs} ({args.lammps_style}) ...", end=" ", flush=True
-            )
+        scene, _ = build(case)
+        for procs in args.np:
+            print(f"  LAMMPS gravel N={n} np={procs} ({args.style}) ...", end=" ", flush=True)
             lam = run(
                 scene,
                 procs,
-                args.lammps_style,
+                args.style,
                 warm=case["steps"],
                 steps=case["steps"],
-                repeat=args.lammps_repeat,
+                repeat=args.repeat,
                 timeout=args.timeout,
             )
             row["lammps"][f"np{procs}"] = lam
             print(lam.get("error") or f"{lam['particle_steps_per_s'] / 1e6:.3f} M", flush=True)
-        ratios = {}
-        for jkey, j in row["jdem"].items():
-            for lkey, lam in row["lammps"].items():
-                if "particle_steps_per_s" in j and "particle_steps_per_s" in lam:
-                    ratios[f"{jkey} / {lkey}"] = (
-                        j["particle_steps_per_s"] / lam["particle_steps_per_s"]
-                    )
-        row["ratios"] = ratios
+        row["ratios"] = {
+            f"{jkey} / {lkey}": j["particle_steps_per_s"] / lam["particle_steps_per_s"]
+            for jkey, j in row["jdem"].items()
+            for lkey, lam in row["lammps"].items()
+            if "particle_steps_per_s" in j and "particle_steps_per_s" in lam
+        }
         rows.append(row)
-    return {"style": args.lammps_style, "no_pillars": bool(args.no_pillars), "rows": rows}
+    return {"style": args.style, "no_pillars": bool(args.no_pillars), "rows": rows}
 
 
 def table(comparison: dict) -> str:
@@ -437,3 +428,57 @@ def table(comparison: dict) -> str:
         for key, ratio in row["ratios"].items():
             out.append(f"  ratio  {key:34} {ratio:6.3f}")
     return "\n".join(out)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python benchmarks/vs_lammps.py",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    case_arguments(p, scenes=("gravel",), sizes=(570, 5000))
+    p.add_argument("--np", type=csv_list(positive(int)), default=[1, 2], help="MPI ranks to try")
+    p.add_argument(
+        "--style",
+        choices=("granular", "hooke"),
+        default="hooke",
+        help="pair granular (exact damping map) or gran/hooke/history (classic)",
+    )
+    p.add_argument(
+        "--jdem-cpus",
+        type=csv_list(int),
+        default=[0],
+        help="jdem worker pinnings (0 = all cores; e.g. 0,1)",
+    )
+    out_argument(p, "vs_lammps")
+    return p
+
+
+def metrics(comparison: dict) -> dict:
+    """jdem / LAMMPS throughput ratios and each side's particle-steps per second."""
+    out = {}
+    for row in comparison.get("rows", []):
+        for key, ratio in row["ratios"].items():
+            out[f"{row['n']}/{key}"] = ratio
+        for side in ("jdem", "lammps"):
+            for key, r in row[side].items():
+                if "particle_steps_per_s" in r:
+                    out[f"{row['n']}/{side}/{key}/particle_steps_per_s"] = r["particle_steps_per_s"]
+    return out
+
+
+def main(argv=None) -> int:
+    """Run the comparison; write the results file; 1 if LAMMPS or a case failed."""
+    args = parser().parse_args(argv)
+    if args.scenes != ["gravel"]:
+        raise SystemExit("--scenes: the LAMMPS comparison covers the gravel scene only")
+    comparison = compare(args)
+    print()
+    print(table(comparison))
+    report = {"machine": machine(), "command": command("vs_lammps", argv), **comparison}
+    write_results(report, args.out, "vs_lammps", metrics(comparison))
+    return 1 if "error" in comparison else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

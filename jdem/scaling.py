@@ -1,4 +1,4 @@
-"""Scaled copies of the paper's sabo-dam scene (MODEL.md §8) for benchmarks.
+"""Scaled copies of the paper's sabo-dam scene: the seed geometry at any particle count.
 
 :func:`scaled_scene` returns a scene dict (the structure of a TOML scene file, for
 :func:`jdem.load_scene`) with exactly ``n`` particles of one composition:
@@ -199,7 +199,7 @@ def scaled_scene(
     scene = {k: v for k, v in seed.items() if k not in dropped}
     scene.update(
         title=f"Scaled sabo dam, {composition}, N = {n} ({pillars} pillars)",
-        description=f"jdem.bench.scaled.scaled_scene({n}, {composition!r}); side gap {side:.4g} m",
+        description=f"jdem.scaling.scaled_scene({n}, {composition!r}); side gap {side:.4g} m",
         precision=precision,
         domain={**dom, "length": length, "width": width},
         pillars=[{**pil, "x": dam_x, "count": pillars}],

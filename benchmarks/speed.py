@@ -1,9 +1,9 @@
-"""``jdem bench speed``: throughput, compile time and peak memory of jdem's time step.
+"""Throughput, compile time and peak memory of jdem's time step.
 
 For each scene (gravel-only, water-only, the seed's gravel + water), size N and
 precision, a fresh Python process (so that peak memory and the float64 switch belong
-to one case) builds the scaled seed geometry (:mod:`jdem.bench.scaled`), compiles the
-rollout, runs it once (warm-up, which also sets the particles moving), then times
+to one case) builds the scaled seed geometry (:func:`jdem.scaling.scaled_scene`), compiles
+the rollout, runs it once (warm-up, which also sets the particles moving), then times
 ``--repeat`` further calls of the compiled rollout, each continuing from the last,
 with ``jax.block_until_ready``. It checks that no particle went bad
 (``final.health[0] == -1``) and that no neighbour list overflowed; on overflow it
@@ -15,14 +15,13 @@ resident memory of the process (``getrusage`` maxrss), XLA's buffer sizes for th
 compiled rollout and, on GPUs, the device's peak bytes in use. ``--profile`` also times
 the pieces of a step (force evaluation, neighbour-list rebuild, no-rebuild check, and
 the whole step made to rebuild, whose excess over the plain step is a rebuild's cost in a
-run) and counts rebuilds. ``--lammps`` adds the side-by-side run of the same gravel-only
-scene in LAMMPS (:mod:`jdem.bench.lammps`).
+run) and counts rebuilds.
 
 Examples::
 
-    jdem bench speed --sizes 570,5000 --scenes gravel
-    jdem bench speed --out bench_speed.json                       # full matrix
-    jdem bench speed --scenes gravel --sizes 570,5000 --precisions float64 --lammps
+    python benchmarks/speed.py --sizes 570,5000 --scenes gravel
+    python benchmarks/speed.py                                   # full matrix
+    python benchmarks/speed.py --scenes seed --sizes 570 --precisions float32 --profile
 """
 
 from __future__ import annotations
@@ -30,64 +29,36 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import json
 import os
 import sys
 import time
 from pathlib import Path
 
-from jdem.bench.common import (
+from common import (
+    FRAMES,
+    build,
+    case_arguments,
+    case_name,
+    cases_from,
+    command,
     compiled_memory,
     counted_steps,
-    csv_list,
     device_peak_mb,
     machine,
     maxrss_mb,
+    out_argument,
     positive,
     run_case,
     worker,
+    write_results,
 )
-from jdem.members import ENSEMBLE_DEVICES
 
-SCENES = {"gravel": "gravel", "water": "water", "seed": "mixed", "mixed": "mixed"}
-"""Scene names on the command line -> compositions of jdem.bench.scaled."""
-DEFAULT_SIZES = (570, 5000, 50000)
-PRECISIONS = ("float32", "float64")
-WORK_PER_CALL = 1.0e6
-"""Default particle-steps per timed call (sets --steps auto) [-]."""
-FRAMES = 10
-"""Frames per rollout call; steps per call = FRAMES x stride."""
-MODULE = "jdem.bench.speed"
+SCRIPT = Path(__file__).resolve()
 MAX_ATTEMPTS = 4
 """Neighbour-list widenings tried before a case is reported as overflowing."""
 
 
-def auto_steps(n: int) -> int:
-    """Steps per timed call: about WORK_PER_CALL particle-steps, 100..1000, x FRAMES."""
-    steps = min(1000, max(100, round(WORK_PER_CALL / max(n, 1))))
-    return FRAMES * max(1, round(steps / FRAMES))
-
-
 # --------------------------------------------------------------------------- one case
-
-
-def build(case: dict):
-    """The case's Scene (scaled seed geometry)."""
-    import jdem
-    from jdem.bench.scaled import scaled_scene
-
-    keys = ("skin", "capacity_multiplier", "min_capacity", "cell_list")
-    neighbor = {k: case[k] for k in keys if case.get(k)}
-    cfg = scaled_scene(
-        case["n"],
-        SCENES[case["scene"]],
-        case["precision"],
-        output_stride=case["steps"] // FRAMES,
-        neighbor=neighbor,
-    )
-    if case.get("no_pillars"):
-        cfg["pillars"] = []
-    return jdem.load_scene(cfg), cfg
 
 
 def widen(scene, state, extra: int):
@@ -201,7 +172,7 @@ def _time(fn, *args, calls=5, budget_s=0.5):
     """Best wall time of one call of ``fn(*args)`` [s]: after a first (compiling) call, at
     least ``calls`` calls and as many more as fit in ``budget_s``. The first few calls after a
     compile run slow (a forced seed rebuild: 1.0-1.2 ms in the best of 2 calls, 0.69-0.80 ms
-    in the best of 15, docs/PERFORMANCE.md T13)."""
+    in the best of 15)."""
     import jax
 
     jax.block_until_ready(fn(*args))  # compile + warm
@@ -410,58 +381,17 @@ def profile_table(results: list[dict]) -> str:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="jdem bench speed",
+        prog="python benchmarks/speed.py",
         description=__doc__.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument(
-        "--scenes",
-        type=csv_list(str),
-        default=["gravel", "water", "seed"],
-        help="comma list of gravel, water, seed (= mixed) [default: all three]",
-    )
-    p.add_argument(
-        "--sizes",
-        type=csv_list(positive(int)),
-        default=list(DEFAULT_SIZES),
-        help="comma list of particle counts N [default: 570,5000,50000]",
-    )
-    p.add_argument(
-        "--precisions",
-        type=csv_list(str),
-        default=list(PRECISIONS),
-        help="comma list of float32, float64 [default: both]",
-    )
-    p.add_argument(
-        "--steps",
-        default="auto",
-        help=f"steps per timed call, a multiple of {FRAMES}, or auto "
-        f"(~{WORK_PER_CALL:.0e} particle-steps, 100..1000)",
-    )
-    p.add_argument(
-        "--repeat", type=positive(int), default=2, help="timed calls per case (best is kept)"
-    )
-    p.add_argument("--skin", type=float, help="neighbour skin [m] (default: the scene's)")
-    p.add_argument("--capacity-multiplier", type=float, help="neighbour capacity factor")
-    p.add_argument(
-        "--min-capacity",
-        type=int,
-        help="smallest neighbour-row width; the flat pair lists get a quarter of it per row "
-        "(default: the scene's, 12)",
-    )
-    p.add_argument("--cell-list", choices=("auto", "on", "off"), help="neighbour cell lists")
+    case_arguments(p)
     p.add_argument(
         "--extra-capacity",
         type=int,
         help="extra candidate and pair slots per row from the start (default: none, "
         "the scene's allocation; doubled on overflow as jdem run does)",
     )
-    p.add_argument(
-        "--no-pillars",
-        action="store_true",
-        help="drop the dam pillars (isolates particle-particle and wall costs)",
-    )
-    p.add_argument("--cpus", type=int, default=0, help="pin each worker to this many cores")
     p.add_argument(
         "--profile",
         action="store_true",
@@ -470,186 +400,63 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--profile-steps", type=positive(int), default=50, help="steps per profiled piece"
     )
-    p.add_argument("--timeout", type=positive(float), default=290.0, help="seconds per case")
-    p.add_argument("--out", default="bench_speed.json", help="JSON results file")
-    p.add_argument(
-        "--lammps",
-        action="store_true",
-        help="also run the gravel scene in LAMMPS and report jdem/LAMMPS",
-    )
-    p.add_argument("--lammps-sizes", type=csv_list(int), default=[570, 5000])
-    p.add_argument("--lammps-np", type=csv_list(int), default=[1, 2], help="MPI ranks to try")
-    p.add_argument(
-        "--lammps-style",
-        choices=("granular", "hooke"),
-        default="hooke",
-        help="pair granular (exact damping map) or gran/hooke/history (classic)",
-    )
-    p.add_argument("--lammps-repeat", type=positive(int), default=3)
-    p.add_argument(
-        "--lammps-jdem-cpus",
-        type=csv_list(int),
-        default=[0],
-        help="jdem worker pinnings for the comparison (0 = all cores; e.g. 0,1)",
-    )
-    p.add_argument(
-        "--ensemble",
-        type=positive(int),
-        metavar="K",
-        help="time K members spread over --devices CPU devices and as one vmapped batch on "
-        "one, against one member (jdem.bench.ensemble), instead of the single-run cases",
-    )
-    p.add_argument(
-        "--devices",
-        type=positive(int),
-        default=ENSEMBLE_DEVICES,
-        help=f"--ensemble: CPU devices of the ensemble's process (default {ENSEMBLE_DEVICES})",
-    )
-    p.add_argument(
-        "--ensemble-mode",
-        choices=("packings", "params"),
-        default="packings",
-        help="members differ by packing, or share one and differ by water coefficients",
-    )
     p.add_argument("--worker", help=argparse.SUPPRESS)
+    out_argument(p, "speed")
     return p
 
 
-def cases_from(args) -> list[dict]:
-    unknown = [s for s in args.scenes if s not in SCENES]
-    if unknown:
-        raise SystemExit(
-            f"jdem bench speed: unknown scene(s) {unknown}; choose from {list(SCENES)}"
-        )
-    bad = [p for p in args.precisions if p not in PRECISIONS]
-    if bad:
-        raise SystemExit(f"jdem bench speed: unknown precision(s) {bad}")
-    out = []
-    for scene in args.scenes:
-        for n in args.sizes:
-            for prec in args.precisions:
-                out.append(case_for(args, scene, n, prec))
+def metrics(results: list[dict]) -> dict:
+    """Headline numbers per case: particle-steps per second, compile time, peak memory."""
+    out = {}
+    for r in results:
+        name = case_name(r)
+        for key in ("particle_steps_per_s", "compile_s", "maxrss_mb"):
+            if isinstance(r.get(key), int | float):
+                out[f"{name}/{key}"] = r[key]
+        for key, value in r.get("pieces", {}).items():
+            if key.endswith("_s") and isinstance(value, int | float):
+                out[f"{name}/profile/{key}"] = value
     return out
 
 
-def case_for(args, scene, n, precision, cpus=None) -> dict:
-    steps = auto_steps(n) if args.steps == "auto" else int(args.steps)
-    if steps % FRAMES:
-        raise SystemExit(f"jdem bench speed: --steps {steps} is not a multiple of {FRAMES}")
-    return {
-        "scene": scene,
-        "n": n,
-        "precision": precision,
-        "steps": steps,
-        "repeat": args.repeat,
-        "skin": args.skin,
-        "capacity_multiplier": args.capacity_multiplier,
-        "min_capacity": args.min_capacity,
-        "cell_list": args.cell_list,
-        "extra_capacity": args.extra_capacity,
-        "no_pillars": args.no_pillars,
-        "cpus": args.cpus if cpus is None else cpus,
-        "profile": args.profile,
-        "profile_steps": args.profile_steps,
-        "ensemble": args.ensemble,
-        "ensemble_mode": args.ensemble_mode,
-    }
-
-
-def run_jdem(case: dict, timeout: float) -> dict:
-    """:func:`measure` of ``case`` in a fresh worker process."""
-    return run_case(case, timeout, MODULE)
-
-
 def main(argv=None) -> int:
-    """Entry point of ``jdem bench speed``; returns the exit status."""
+    """Time every case in its own worker process; write the results file; 1 if one failed."""
     args = parser().parse_args(argv)
     if args.worker:
         return worker(args.worker, measure)
     info = machine()
     print(
-        f"jdem bench speed on {info['cpu_model']} ({info['nproc']} cores, load "
+        f"speed on {info['cpu_model']} ({info['nproc']} cores, load "
         f"{info['loadavg']}), jax {info.get('jax')}",
         flush=True,
     )
-    if args.ensemble is not None:
-        return _ensembles(args, argv, info)
     results = []
     for case in cases_from(args):
-        print(f"  {case['scene']} N={case['n']} {case['precision']} ...", end=" ", flush=True)
-        r = run_case(case, args.timeout, MODULE)
+        case.update(
+            extra_capacity=args.extra_capacity,
+            profile=args.profile,
+            profile_steps=args.profile_steps,
+        )
+        print(f"  {case_name(case)} ...", end=" ", flush=True)
+        r = run_case(case, args.timeout, SCRIPT)
         results.append(r)
         rate = r.get("particle_steps_per_s")
-        print(
-            r.get("error") or f"{rate / 1e6:.3f} M particle-steps/s"
-            if rate
-            else r.get("error", "no timing"),
-            flush=True,
-        )
-    report = {
-        "machine": info,
-        "command": "jdem bench speed " + " ".join(argv or sys.argv[1:]),
-        "results": results,
-    }
+        print(f"{rate / 1e6:.3f} M particle-steps/s" if rate else r.get("error"), flush=True)
     text = table(results)
     if args.profile:
         text += "\n\n" + profile_table(results)
-    if args.lammps:
-        from jdem.bench import lammps
-
-        comparison = lammps.compare(args, results, run_jdem, case_for, build)
-        report["lammps"] = comparison
-        text += "\n\n" + lammps.table(comparison)
-    report["machine_end"] = {"loadavg": list(os.getloadavg())}
-    Path(args.out).write_text(json.dumps(report, indent=1))
     print()
     print(text)
-    print(f"\nwritten {args.out}")
+    report = {
+        "machine": info,
+        "command": command("speed", argv),
+        "results": results,
+    }
+    write_results(report, args.out, "speed", metrics(results))
     failed = [
         r for r in results if r.get("error") or r.get("overflowed") or r.get("healthy") is False
     ]
     return 1 if failed else 0
-
-
-def _ensembles(args, argv, info) -> int:
-    """``--ensemble K``: every case as K members against one (:mod:`jdem.bench.ensemble`)."""
-    from jdem.bench import ensemble
-
-    results = []
-    for case in cases_from(args):
-        print(
-            f"  {case['scene']} N={case['n']} {case['precision']} K={args.ensemble} ...",
-            end=" ",
-            flush=True,
-        )
-        module = "jdem.bench.ensemble"
-        alone_case = {**case, "single_only": True, "devices": 1}
-        alone = [run_case(alone_case, args.timeout, module)]
-        r = run_case({**case, "devices": args.devices}, args.timeout, module)
-        if r.get("backend") == "cpu" and r.get("devices", 1) > 1:  # a second one after it
-            alone.append(run_case(alone_case, args.timeout, module))
-        failed = [x for x in [r] + alone if "error" in x]
-        if failed:
-            r = failed[0]
-        else:
-            r["single_alone"] = alone
-            r["gains"] = ensemble.gains(r, alone)
-        results.append(r)
-        print(
-            r.get("error") or f"per-member gain {r['gains']['spread']['single_alone']:.2f}",
-            flush=True,
-        )
-    report = {
-        "machine": info,
-        "command": "jdem bench speed " + " ".join(argv or sys.argv[1:]),
-        "ensembles": results,
-        "machine_end": {"loadavg": list(os.getloadavg())},
-    }
-    Path(args.out).write_text(json.dumps(report, indent=1))
-    print()
-    print(ensemble.table(results))
-    print(f"\nwritten {args.out}")
-    return 1 if any(r.get("error") for r in results) else 0
 
 
 if __name__ == "__main__":

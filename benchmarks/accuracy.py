@@ -1,13 +1,14 @@
-"""`jdem bench accuracy`: error of every capture profile against run time.
+"""Error of every capture profile against run time.
 
 A reference run of the seed scene (float64, smallest dt, stiffest s_E) is compared with a sweep
 over dt, s_E and precision. For each run: wall time after compile, compile time, and the error of
 captured fraction, outflow volume, deposit height, pillar force and water front against the
 reference (RMS over the common frames, normalised by the reference's range; the front in metres).
-Writes JSON and a Pareto figure (error against wall time).
+Writes JSON and, with ``--figure``, a Pareto figure (error against wall time).
 
-Example (what docs/PERFORMANCE.md reports):
-  jdem bench accuracy --duration 0.3 --s-e 1,0.1,0.01,0.001,0.0001 --dt-factors 1,2,4
+Example (what docs/PERFORMANCE.md reports)::
+
+  python benchmarks/accuracy.py --duration 1.2 --s-e 1,0.1,0.01,0.001,0.0001 --dt-factors 1,2,4
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from common import command, machine, out_argument, positive, write_results
 
-from jdem.bench.common import positive
 from jdem.io import read_frames
 from jdem.runner import SimulationError, run
 from jdem.scene import load_scene
@@ -63,6 +64,12 @@ def profile_errors(prof, ref) -> dict:
     return out
 
 
+def run_name(row) -> str:
+    """``precision/s_E/dt xF`` of a sweep run (the metrics' prefix)."""
+    o = row["overrides"]
+    return f"{o['precision']}/s_E={o['water.s_E']:g}/dt x{row['dt_factor']:g}"
+
+
 def pareto_figure(rows, path):
     import matplotlib
 
@@ -94,7 +101,7 @@ def pareto_figure(rows, path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(
-        prog="jdem bench accuracy",
+        prog="python benchmarks/accuracy.py",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -114,10 +121,9 @@ def main(argv=None):
         default=None,
         help="dt factors for float64 runs (default: --dt-factors)",
     )
-    ap.add_argument("--out", default="bench/accuracy", help="output folder")
+    ap.add_argument("--figure", help="also write the Pareto figure (PNG) here")
+    out_argument(ap, "accuracy")
     args = ap.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     s_values = [float(s) for s in args.s_e.split(",")]
     ref_s = args.ref_s_e or max(s_values)
     base = {"duration": args.duration, "output_interval": 0.01}
@@ -159,11 +165,22 @@ def main(argv=None):
                         )
                     )
         ref.pop("profiles")
-    (out / "accuracy.json").write_text(
-        json.dumps({"reference": ref, "runs": rows}, indent=1, default=float)
-    )
-    pareto_figure(rows, out / "pareto.png")
-    print(f"wrote {out / 'accuracy.json'} and {out / 'pareto.png'}")
+    report = {
+        "machine": machine(),
+        "command": command("accuracy", argv),
+        "reference": ref,
+        "runs": rows,
+    }
+    metrics = {
+        f"{run_name(r)}/{key}": value
+        for r in rows
+        if "errors" in r
+        for key, value in [("wall_s", r["wall_s"])] + sorted(r["errors"].items())
+    }
+    write_results(report, args.out, "accuracy", metrics)
+    if args.figure:
+        pareto_figure(rows, args.figure)
+        print(f"written {args.figure}")
     return 0
 
 

@@ -1,9 +1,8 @@
-"""``jdem bench speed --ensemble K``: K members spread over devices, as one batch on one
-device, and member 0 alone.
+"""K ensemble members spread over devices, as one batch on one device, and member 0 alone.
 
-Run by :mod:`jdem.bench.speed` in worker processes. The members are the case's scene with K
-different packings (the lattice jitter seed of every particle block is 1 + k, ...), or with
-``--ensemble-mode params`` one packing and K parameter sets (s_E, eta_w, eta_g scaled by
+The members are a scaled seed scene (:func:`jdem.scaling.scaled_scene`) with K different
+packings (the lattice jitter seed of every particle block is 1 + k, ...), or with
+``--mode params`` one packing and K parameter sets (s_E, eta_w, eta_g scaled by
 0.8 ... 1.25: a CMA-ES population, ``batch_params=True``). They are stacked with
 :func:`jdem.checked.stack` and run by :func:`jdem.integrate.compiled_ensemble_rollout`, spread
 over the worker's devices (``--devices`` CPU devices: :mod:`jdem.members`) and on its first
@@ -14,28 +13,47 @@ After one warm-up call of each (which also sets the particles moving), the :data
 alternate ``repeat`` times, each continuing from its previous state, so that all see the same
 machine load; every call records wall and process CPU time and the load. Member 0 alone is also
 timed in a one-device process before the ensemble's (and after it, on a CPU with several
-devices), because in a many-device process a single run is slower (docs/PERFORMANCE.md T17).
+devices), because in a many-device process a single run is slower (up to 1.7 x).
 Reported: per-member throughput (K N steps / ensemble time) against the single run's
 (N steps / single time), and the rebuild rate of each (rebuilds per 1000 steps, counted in a
 separate scanned copy of the step; the members of one batch rebuild together).
+
+Example::
+
+    python benchmarks/ensemble.py --members 8 --devices 2 --scenes seed --sizes 570
 """
 
 from __future__ import annotations
 
+import argparse
 import copy
 import statistics
 import sys
 import time
+from pathlib import Path
 
-from jdem.bench.common import (
+from common import (
+    FRAMES,
+    build,
+    case_arguments,
+    case_name,
+    cases_from,
+    command,
     compiled_memory,
     counted_steps,
     loadavg,
     machine,
     maxrss_mb,
+    out_argument,
+    positive,
+    run_case,
     worker,
+    write_results,
 )
 
+from jdem.members import ENSEMBLE_DEVICES
+
+SCRIPT = Path(__file__).resolve()
 PARAM_SCALES = (1.0, 0.8, 1.25, 0.9, 1.1, 0.85, 1.18, 0.95)
 """Multipliers of the water coefficients of the members in ``params`` mode (cycled)."""
 
@@ -88,10 +106,9 @@ def _members(case: dict):
     """(system, batched states, params, batch_params) of the case's K members."""
     import jdem
     from jdem import checked
-    from jdem.bench.speed import build
 
-    k = int(case["ensemble"])
-    mode = case.get("ensemble_mode", "packings")
+    k = int(case["members"])
+    mode = case.get("mode", "packings")
     scene, cfg = build(case)
     system = scene.system
     if mode == "params":
@@ -115,11 +132,10 @@ def measure(case: dict) -> dict:
 
     import jdem
     from jdem import checked, neighbors
-    from jdem.bench.speed import FRAMES
     from jdem.integrate import ENSEMBLE_AXIS, compiled_ensemble_rollout
     from jdem.members import over_members
 
-    k = int(case["ensemble"])
+    k = int(case["members"])
     system, states, params, batch_params = _members(case)
     first_params = jax.tree_util.tree_map(lambda a: a[0], params) if batch_params else params
     single = jax.tree_util.tree_map(lambda a: a[0], states)
@@ -251,7 +267,7 @@ def table(results: list[dict]) -> str:
         loads = [c["loadavg"] for name in PROGRAMS for c in r[name]["calls"]]
         lines.append(
             f"{r['scene']:7} {r['n']:>5} {r['precision']:7} {r['members']:>3} "
-            f"{r.get('ensemble_mode', 'packings'):8} {r['devices']:>3} {r['steps']:>5} "
+            f"{r.get('mode', 'packings'):8} {r['devices']:>3} {r['steps']:>5} "
             f"{alone:9.1f} | {r['single']['per_member_us_per_step']:7.1f} "
             f"{r['spread']['per_member_us_per_step']:7.1f} "
             f"{r['one_device']['per_member_us_per_step']:8.1f} "
@@ -264,7 +280,76 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python benchmarks/ensemble.py",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    case_arguments(p, scenes=("seed",), sizes=(570,))
+    p.add_argument("--members", type=positive(int), default=8, metavar="K", help="members K")
+    p.add_argument(
+        "--devices",
+        type=positive(int),
+        default=ENSEMBLE_DEVICES,
+        help=f"CPU devices of the ensemble's process (default {ENSEMBLE_DEVICES})",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("packings", "params"),
+        default="packings",
+        help="members differ by packing, or share one and differ by water coefficients",
+    )
+    p.add_argument("--worker", help=argparse.SUPPRESS)
+    out_argument(p, "ensemble")
+    return p
+
+
+def metrics(results: list[dict]) -> dict:
+    """Per-member gains of the spread and of the one-device batch over the single run alone."""
+    out = {}
+    for r in results:
+        if "gains" in r:
+            name = f"{case_name(r)}/K{r['members']}/{r.get('mode', 'packings')}"
+            out[f"{name}/gain_spread"] = r["gains"]["spread"]["single_alone"]
+            out[f"{name}/gain_one_device"] = r["gains"]["one_device"]["single_alone"]
+            out[f"{name}/spread_us_per_member_step"] = r["spread"]["per_member_us_per_step"]
+    return out
+
+
+def main(argv=None) -> int:
+    """Every case as K members against one, each program set in its own process."""
+    args = parser().parse_args(argv)
+    if args.worker:
+        return worker(args.worker, measure)
+    info = machine()
+    print(f"ensemble on {info['cpu_model']} ({info['nproc']} cores, load {info['loadavg']})")
+    results = []
+    for case in cases_from(args):
+        case.update(members=args.members, mode=args.mode)
+        print(f"  {case_name(case)} K={args.members} ...", end=" ", flush=True)
+        alone_case = {**case, "single_only": True, "devices": 1}
+        alone = [run_case(alone_case, args.timeout, SCRIPT)]
+        r = run_case({**case, "devices": args.devices}, args.timeout, SCRIPT)
+        if r.get("backend") == "cpu" and r.get("devices", 1) > 1:  # a second one after it
+            alone.append(run_case(alone_case, args.timeout, SCRIPT))
+        failed = [x for x in [r] + alone if "error" in x]
+        if failed:
+            r = failed[0]
+        else:
+            r["single_alone"] = alone
+            r["gains"] = gains(r, alone)
+        results.append(r)
+        print(
+            r.get("error") or f"per-member gain {r['gains']['spread']['single_alone']:.2f}",
+            flush=True,
+        )
+    print()
+    print(table(results))
+    report = {"machine": info, "command": command("ensemble", argv), "results": results}
+    write_results(report, args.out, "ensemble", metrics(results))
+    return 1 if any(r.get("error") for r in results) else 0
+
+
 if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
-        sys.exit(worker(sys.argv[2], measure))
-    raise SystemExit("jdem.bench.ensemble is run by `jdem bench speed --ensemble K`")
+    sys.exit(main())
