@@ -13,7 +13,7 @@ independence from a batch sharded over devices.
 Indices outside [0, n) are dropped, as ``jax.ops.segment_sum`` drops them. The derivative
 is the same sum of the tangents (the sum is linear), written with ``jax.ops.segment_sum`` so
 that reverse mode can transpose it. Gathers were tried the same way (``a[idx]`` from the
-flat array at idx + k × n, docs/bench/stop23/flat_take.patch): the K = 8 seed batch ran
+flat array at idx + k × n): the K = 8 seed batch ran
 0.86-0.91 × as fast, so they stay JAX's.
 """
 

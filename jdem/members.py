@@ -8,9 +8,9 @@ concurrently, so :func:`over_members` splits the member axis over the devices JA
 (``jax.shard_map`` over a one-axis mesh) and steps each device's share. On the CPU the
 devices are host devices, one by default: :func:`use_cpu_devices` (or ``JDEM_CPU_DEVICES``
 in the environment, read at import) sets their number before JAX's first computation. It is
-a per-process choice because a single run in such a process was up to 1.7 x slower
-(docs/PERFORMANCE.md T17), so ``jdem calibrate`` and ``jdem bench speed --ensemble`` set it
-and ``jdem run`` does not. On a machine with several GPUs the devices are the GPUs.
+a per-process choice because a single run in such a process was up to 1.7 x slower, so
+``jdem calibrate`` and ``benchmarks/ensemble.py`` set it and ``jdem run`` does not. On a
+machine with several GPUs the devices are the GPUs.
 
 What a shared ``axis_name`` reduces (the rebuild decision, the staging gates) is reduced over
 one batch: on GPUs the members of one device; on several CPU devices, where each device steps
@@ -33,11 +33,11 @@ from jax.sharding import Mesh, PartitionSpec
 MESH_AXIS = "members"
 ENV = "JDEM_CPU_DEVICES"
 ENSEMBLE_DEVICES = os.cpu_count() or 1
-"""CPU devices of the ensemble commands (``jdem calibrate``, ``jdem synth``, ``jdem bench speed
---ensemble``): one per core. On the 2-core machine a process with 2 devices was as fast as one
-with 8 over 1,000-step windows of 8 seed members, and faster over full 1.2 s runs: 1.03-1.08 x
-for a CMA-ES generation of 7 x 2 members, 1.3 x for 4 members, 1.6-1.9 x for 2, in alternating
-processes (docs/PERFORMANCE.md T19)."""
+"""CPU devices of the ensemble commands (``jdem calibrate``, ``jdem synth``,
+``benchmarks/ensemble.py``): one per core. On the 2-core machine a process with 2 devices was
+as fast as one with 8 over 1,000-step windows of 8 seed members, and faster over full 1.2 s
+runs: 1.03-1.08 x for a CMA-ES generation of 7 x 2 members, 1.3 x for 4 members, 1.6-1.9 x for
+2, in alternating processes (docs/PERFORMANCE.md, "Ensembles")."""
 
 
 def use_cpu_devices(n: int, started_ok: bool = False) -> bool:

@@ -4,8 +4,8 @@
 history slots, contact law). It is read by the scene builder (:func:`select_terms`,
 :func:`list_cutoffs`), by the initial state (history slots), by the force assembly (which
 fixed-partner contacts and pillar grids exist), by the step-time profiler
-(``jdem bench speed``) and by the stability estimate (:mod:`jdem.timestep`). Adding a term is
-one row here plus its force function.
+(``benchmarks/speed.py --profile``) and by the stability estimate (:mod:`jdem.timestep`).
+Adding a term is one row here plus its force function.
 
 The choice is made once, on the host, from the particle counts, the geometry and the contact
 coefficients; :class:`jdem.system.System` carries the result and the force assembly compiles
