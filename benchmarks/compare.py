@@ -93,8 +93,8 @@ def describe(repo: Path, rev: str) -> str:
 def check_import(tree: Path, package: str, env: dict) -> None:
     """Fail unless ``package`` imports from ``tree`` under ``env``."""
     code = "import importlib.util, sys; s = importlib.util.find_spec(sys.argv[1]); print(s.origin)"
-    proc = subprocess.run(
-        [sys.executable, "-c", code, package], env=env, capture_output=True, text=True
+    proc = subprocess.run(  # -P: not the current folder first, as a script's process has it
+        [sys.executable, "-P", "-c", code, package], env=env, capture_output=True, text=True
     )
     origin = proc.stdout.strip()
     if proc.returncode or not Path(origin).resolve().is_relative_to(tree.resolve()):
@@ -105,8 +105,10 @@ def check_import(tree: Path, package: str, env: dict) -> None:
 
 
 def run_once(script: Path, args: list[str], tree: Path, out: Path) -> dict:
-    """One process of the benchmark on ``tree``'s library; its metrics, wall time and load."""
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    """One process of the benchmark on ``tree``'s library; its metrics, wall time and load. No
+    persistent compilation cache: a revision must not load the other's compiled programs."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "JDEM_COMPILATION_CACHE": "off"}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
     proc = subprocess.run(

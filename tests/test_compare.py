@@ -80,9 +80,11 @@ def test_ratios_are_b_over_a_of_each_revisions_library(repo, tmp_path, capsys):
     assert "value_s" in printed and "3.000  [3.000, 3.000]" in printed
 
 
-def test_working_tree_and_metric_filter(repo, capsys):
-    """``.`` runs the uncommitted library in place; --metric keeps the matching metrics only."""
+def test_working_tree_and_metric_filter(repo, capsys, monkeypatch):
+    """``.`` runs the uncommitted library in place; --metric keeps the matching metrics only.
+    Run from inside the repository, whose own ``fakelib`` must not stand in for revision A's."""
     repo, bench = repo
+    monkeypatch.chdir(repo)
     (repo / "fakelib.py").write_text("VALUE = 4.5\n")  # not committed
     _compare(repo, bench, "HEAD", ".", extra=["--repeats", "1", "--metric", "value*"])
     printed = capsys.readouterr().out
