@@ -2,8 +2,8 @@
 
 ``python benchmarks/stability.py [--quick] [-o FILE.json] [--parts limits,health]``
 
-Two parts (results in docs/PERFORMANCE.md, section "Stability"; the scenes at the edges of the
-model are ``extremes.py``):
+Two parts (results in docs/PERFORMANCE.md, "Stability limit and health checks"; the scenes at
+the edges of the model are ``extremes.py``):
 
 ``limits``
     For a grid of the parameters that set the time step (E_w scale s_E, gravel k_n,
