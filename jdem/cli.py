@@ -515,7 +515,7 @@ def _guarded(args) -> int:
 
 PREFIXES = {
     "jdem.schema.SceneError": "scene error",
-    "jdem.measured.DataError": "data error",
+    "jdem.data.errors.DataError": "data error",
     "jdem.calibrate.spec.FitError": "fit error",
     "jdem.calibrate.space.SpaceError": "fit error",
 }
