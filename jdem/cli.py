@@ -358,16 +358,22 @@ def _calibrate(args):
         )
         return 128 + getattr(err, "signum", 2)
     for name, p in results["parameters"].items():
-        lo, hi = p["interval_95"]
         truth = results.get("truth", {}).get(name)
         extra = f" (truth {truth:.4g})" if truth is not None else ""
+        bound = [
+            f", {s} bound {p[s + '_bound']:.4g}" for s in ("upper", "lower") if s + "_bound" in p
+        ]
+        where = (
+            f", 95 % [{p['interval_95'][0]:.4g}, {p['interval_95'][1]:.4g}]"
+            if p["identified"]
+            else ""
+        )
         print(
-            f"jdem: {name} = {p['value']:.4g}, 95 % [{lo:.4g}, {hi:.4g}], "
-            f"{p['identifiability']}{extra}"
+            f"jdem: {name} = {p['value']:.4g}{where}, {p['identifiability']}{''.join(bound)}{extra}"
         )
     for d in results["directions"]:
         combo = " ".join(f"{c:+.2f} {n}" for n, c in d["combination"].items())
-        sigma = "flat" if d["sigma_log"] is None else f"sigma {d['sigma_log']:.3g}"
+        sigma = d["status"] if d["sigma_log"] is None else f"sigma {d['sigma_log']:.3g}"
         if d["sigma_log"] is not None and d.get("information_se") is not None:
             sigma += f" (information {d['information']:.3g} ± {d['information_se']:.2g})"
         print(f"jdem: direction (log values) {combo}: {sigma}")
@@ -390,7 +396,7 @@ def _trust(spec, out):
     problem, _ = build_problem(spec)
     theta = spec.space.theta0
     problem.measure_unit(theta)
-    if spec.method["estimator"] == "smoothed" or spec.method["optimizer"] == "cma-es":
+    if spec.method["estimator"] in ("smoothed", "auto") or spec.method["optimizer"] == "cma-es":
         from jdem.calibrate.estimators import ForwardMode
 
         estimator = ForwardMode(spec.method["window"])

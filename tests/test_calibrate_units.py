@@ -98,7 +98,10 @@ data = "x.h5"
         (('scene = "dam_break_ko"', ""), "experiments\\[0\\].scene: required"),
         (("[method]", '[method]\nestimator = "reverse"'), "needs a residual Jacobian"),
         (("[method]", '[method]\nestimator = "smoothed"\nwindow = 0.1'), "has no window"),
-        (("[method]", "[method]\nsmoothed_trials = true"), "smoothed_trials = true: needs"),
+        (
+            ("[method]", '[method]\nestimator = "forward"\nsmoothed_trials = true'),
+            "smoothed_trials = true: needs",
+        ),
         (("title", "title = = "), "not valid TOML"),
     ],
 )
@@ -223,7 +226,7 @@ def test_gauss_newton_covariance_of_a_linear_problem(linear):
     assert at_edge.identifiability[2] == "at the lower bound"
     blind = dataclasses.replace(problem, a=np.concatenate([a[:, :2], 1e-9 * a[:, 2:]], 1))
     unc = uncertainty.estimate(blind, theta, step=0.1)
-    assert unc.identifiability[2] == "not identified" and unc.sigma_psi[2] > 1e3
+    assert unc.identifiability[2] == "not identified by these data" and unc.sigma_psi[2] > 1e3
     assert "not identified" not in unc.identifiability[:2]
     flattest = unc.eigenvectors[:, 0]  # eigh: ascending eigenvalues
     assert abs(flattest[2]) > 0.99
@@ -360,7 +363,7 @@ def test_ensemble_uncertainty_counts_correlated_chaos_and_gauss_newton_does_not(
     # on 4 fresh members the difference noise swamps coefficient 0: its direction is flat
     few = uncertainty.ensemble(_chaotic(4, 30.0), theta, fit_members=k, fit_chi2=1.0, step=0.3)
     assert few.directions()[-1]["sigma_log"] is None
-    assert few.identifiability[0] == "not identified"
+    assert few.identifiability[0] == "not identified by these data"
 
 
 def test_ensemble_intervals_cover_the_truth_at_the_nominal_rate():

@@ -31,6 +31,7 @@ Fit file layout (HDF5)::
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -41,7 +42,7 @@ import jax
 import numpy as np
 
 from jdem import __version__, interrupts
-from jdem.calibrate import estimators, optimizers, uncertainty
+from jdem.calibrate import estimators, optimizers, trust, uncertainty
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
 from jdem.calibrate.spec import FitError, resume_differences
@@ -317,7 +318,6 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
     if resume:
         check_resume(spec, out)
     problem, details = build_problem(spec, log)
-    opt = make_optimizer(spec.method, spec.space.size)
     theta0 = spec.space.theta0
     t0 = time.perf_counter()
     unit = problem.measure_unit(theta0)
@@ -325,6 +325,10 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
         f"jdem: one forward run (all experiments, one packing) takes {unit:.3g} s; "
         f"compile {problem.compile_seconds:.1f} s"
     )
+    choice = trust.resolve_method(problem, theta0, spec.method, log)
+    spec = dataclasses.replace(spec, method=choice.method)
+    weights = uncertainty.weigh_by_packing_spread(problem, theta0)
+    opt = make_optimizer(spec.method, spec.space.size)
     stop.check()
     fit_file = FitFile(out, spec, details, problem, resume=resume)
     state = fit_file.state() if resume else None
@@ -389,7 +393,15 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
         prof = profiles_at(problem, theta, theta0)
         fit_file.write_group("profiles", prof)
         hist = fit_file.history()
+        valley = valley_report(problem, theta, unc, hist, spec.space)
+        log(f"jdem: {valley['message']}")
         results = results_dict(spec, details, problem, unc, hist, time.perf_counter() - t0)
+        results.update(
+            method_choice=choice.as_dict(),
+            residual_weights=weights,
+            identified_at_information_se=uncertainty.Z_IDENTIFIED,
+            valley=valley,
+        )
         fit_file.set_status("complete")
     except KeyboardInterrupt:
         fit_file.set_status(
@@ -435,6 +447,7 @@ def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None
     while done < m:
         fresh, _ = build_problem(spec, log, min(UNCERTAINTY_CHUNK, m - done), first=k + done)
         fresh.count_in_unit_of(problem)
+        uncertainty.copy_weights(fresh, problem)
         chunk, chunk_cost = uncertainty.member_residuals(fresh, theta, step, log)
         z = chunk if z is None else np.concatenate([z, chunk], 1)
         cost, done = cost + chunk_cost, z.shape[1]
@@ -444,6 +457,21 @@ def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None
     unc = uncertainty.from_member_residuals(z, spec.space, theta, k, fit_chi2, step)
     unc.cost = cost
     return unc
+
+
+def valley_report(problem, theta, unc, history, space) -> dict:
+    """:func:`uncertainty.valley` from the fit's history and a :func:`uncertainty.scan` of the
+    coefficients not identified (which also marks the one-sided ones), on the fit's packings."""
+    scanned = uncertainty.scan(problem, theta, unc)
+    key = "best_theta" if "best_theta" in history else "theta"  # cma-es: the loss is the best's
+    chi2 = 2.0 * np.asarray(history["loss"], float)
+    keep = np.isfinite(chi2)
+    points = np.concatenate([np.asarray(history[key], float)[keep], scanned["theta"]])
+    out = uncertainty.valley(
+        unc, space, theta, unc.chi2, points, np.concatenate([chi2[keep], scanned["chi2"]])
+    )
+    out["scan_cost_forward_runs"] = scanned["cost_forward_runs"]
+    return out
 
 
 def results_dict(spec, details, problem, unc, history, wall) -> dict:
@@ -480,8 +508,9 @@ def results_dict(spec, details, problem, unc, history, wall) -> dict:
         out["error_log"] = {
             n: float(np.log(out["parameters"][n]["value"] / truth[n])) for n in truth
         }
-        out["covered_95"] = {
+        out["covered_95"] = {  # identified coefficients only: the others have no interval
             n: bool(abs(out["error_log"][n]) <= 1.96 * out["parameters"][n]["sigma_log"])
             for n in truth
+            if out["parameters"][n]["identified"]
         }
     return out

@@ -9,7 +9,7 @@
     "water.s_E"   = { lower = 1e-4, upper = 1e-2, start = 1e-3 }
 
     [method]
-    estimator = "forward"             # forward | reverse | smoothed
+    estimator = "auto"                # auto (by the trust check) | forward | reverse | smoothed
     window = 0.02                     # [s] derivative window (forward / reverse); none: full run
     optimizer = "levenberg-marquardt" # levenberg-marquardt | adam | cma-es
     members = 4                       # packings per experiment (ensemble)
@@ -50,7 +50,7 @@ COEFFICIENT = {
     "transform": Field("str", "log", choices=TRANSFORMS),
 }
 METHOD = {
-    "estimator": Field("str", "forward", choices=("forward", "reverse", "smoothed")),
+    "estimator": Field("str", "auto", choices=("auto", "forward", "reverse", "smoothed")),
     "window": Field("float", None, positive=True, doc="derivative window [s]"),
     "optimizer": Field(
         "str", "levenberg-marquardt", choices=("levenberg-marquardt", "adam", "cma-es")
@@ -72,7 +72,10 @@ METHOD = {
     "sigma0": Field("float", 1.0, positive=True, doc="cma-es initial step in theta"),
     "seed": Field("int", 1, doc="smoothed directions / cma-es sampling"),
     "uncertainty": Field(
-        "str", "gauss-newton", choices=("gauss-newton", "ensemble"), doc="uncertainty estimate"
+        "str",
+        "auto",
+        choices=("auto", "gauss-newton", "ensemble"),
+        doc="uncertainty estimate (auto: jdem.calibrate.trust.choose)",
     ),
     "uncertainty_step": Field(
         "float", None, positive=True, doc="central-difference step in theta (0.1; ensemble 0.3)"
@@ -247,9 +250,9 @@ def parse_fit(text: str, folder=".") -> FitSpec:
             )
         )
     method = dict(cfg["method"])
-    if method["uncertainty_step"] is None:
+    if method["uncertainty_step"] is None and method["uncertainty"] != "auto":
         method["uncertainty_step"] = 0.3 if method["uncertainty"] == "ensemble" else 0.1
-    if method["uncertainty"] == "ensemble" and method["uncertainty_members"] < 3:
+    if method["uncertainty"] in ("ensemble", "auto") and method["uncertainty_members"] < 3:
         raise FitError(
             f"method.uncertainty_members = {method['uncertainty_members']}: the ensemble "
             "uncertainty needs at least 3 fresh packings"
@@ -257,11 +260,13 @@ def parse_fit(text: str, folder=".") -> FitSpec:
     if method["estimator"] == "smoothed" and method["window"] is not None:
         raise FitError("method.window: the smoothed estimator has no window (it runs no tangents)")
     if method["smoothed_trials"] and (
-        method["estimator"] != "smoothed" or method["optimizer"] != "levenberg-marquardt"
+        method["estimator"] not in ("smoothed", "auto")
+        or method["optimizer"] != "levenberg-marquardt"
     ):
         raise FitError(
-            'method.smoothed_trials = true: needs estimator = "smoothed" and optimizer = '
-            f'"levenberg-marquardt" (got {method["estimator"]!r}, {method["optimizer"]!r})'
+            'method.smoothed_trials = true: needs estimator = "smoothed" (or "auto") and '
+            'optimizer = "levenberg-marquardt" '
+            f'(got {method["estimator"]!r}, {method["optimizer"]!r})'
         )
     if method["optimizer"] == "levenberg-marquardt" and method["estimator"] == "reverse":
         raise FitError(

@@ -10,6 +10,10 @@ value), its exponential growth rate, and the **trust horizon**, the first time a
 particles by more than ``displacement`` (default the smallest particle radius) in RMS. Beyond
 it a derivative describes a grain-scale event, not the response of the profiles: a window
 longer than the trust horizon gives no information, and the report says so.
+
+The same horizons choose a fit's defaults (:func:`resolve_method`, ``estimator = "auto"`` and
+``uncertainty = "auto"``): forward mode only inside the trusted horizon, the smoothed estimator
+beyond it, and the ensemble uncertainty wherever the scene is chaotic within the fit.
 """
 
 from __future__ import annotations
@@ -160,3 +164,130 @@ def trust_check(problem, theta, estimator, steps=(0.05, 0.2), relative_change=0.
         trust_horizon=[g[3] for g in growth],
         cost=cost,
     )
+
+
+# --- the defaults follow the evidence -------------------------------------------------------
+
+
+@dataclasses.dataclass
+class MethodChoice:
+    """The estimator and uncertainty a fit uses, and why (:func:`choose`).
+
+    method: the fit's method table with "auto" resolved; trust_horizon, fit_horizon: per
+    experiment [s] (None: no tangent run was needed); reasons, warnings: one line each."""
+
+    method: dict
+    trust_horizon: list | None
+    fit_horizon: list
+    reasons: list
+    warnings: list
+
+    def as_dict(self) -> dict:
+        return {
+            "estimator": self.method["estimator"],
+            "window": self.method["window"],
+            "uncertainty": self.method["uncertainty"],
+            "uncertainty_step": self.method["uncertainty_step"],
+            "trust_horizon": self.trust_horizon,
+            "fit_horizon": self.fit_horizon,
+            "reasons": self.reasons,
+            "warnings": self.warnings,
+        }
+
+
+def needs_tangents(method) -> bool:
+    """Whether :func:`choose` needs the trust horizons for ``method``: to resolve an "auto",
+    or to check an explicit forward-mode estimator or Gauss-Newton uncertainty."""
+    gradient = method["optimizer"] != "cma-es"
+    return (gradient and method["estimator"] in ("auto", "forward")) or method["uncertainty"] in (
+        "auto",
+        "gauss-newton",
+    )
+
+
+def choose(method: dict, trust_horizon, fit_horizon) -> MethodChoice:
+    """Resolve ``estimator = "auto"`` and ``uncertainty = "auto"`` from the trust horizons.
+
+    The scene is *smooth* over the fit when every experiment's trust horizon reaches its
+    horizon (``trust_horizon``, ``fit_horizon``: per experiment [s]; trust None: not measured,
+    allowed only when nothing needs it). Estimator: forward mode when it stays inside the
+    trusted horizon (the whole run on a smooth scene; a ``window`` no longer than every trust
+    horizon), else the smoothed estimator. Uncertainty: Gauss-Newton on a smooth scene, else
+    the ensemble. An explicit forward estimator beyond the trusted horizon, or Gauss-Newton on
+    a chaotic scene, is kept with a warning. The default ``uncertainty_step``: 0.3 for the
+    ensemble, 0.1 for Gauss-Newton."""
+    out = dict(method)
+    reasons, warnings = [], []
+    if trust_horizon is None:
+        smooth, short = None, "not measured"
+    else:
+        smooth = all(t >= h - 1e-12 for t, h in zip(trust_horizon, fit_horizon, strict=True))
+        short = ", ".join(
+            f"{t:.3g} s of {h:.3g} s" for t, h in zip(trust_horizon, fit_horizon, strict=True)
+        )
+    window = method["window"]
+    inside = smooth or (
+        window is not None
+        and trust_horizon is not None
+        and all(window <= t + 1e-12 for t in trust_horizon)
+    )
+    if method["optimizer"] == "cma-es":
+        if out["estimator"] == "auto":
+            out["estimator"] = "none"
+            reasons.append("estimator: none (cma-es uses no gradient)")
+    elif out["estimator"] == "auto":
+        if inside:
+            out["estimator"] = "forward"
+            span = "the whole run" if window is None else f"windows of {window:g} s"
+            reasons.append(
+                f"estimator: forward mode over {span}, inside the trust horizon ({short})"
+            )
+        else:
+            out["estimator"], out["window"] = "smoothed", None
+            reasons.append(
+                f"estimator: smoothed, since the trust horizon ({short}) is shorter than "
+                + ("the fit" if window is None else f"the window {window:g} s")
+            )
+    elif out["estimator"] == "forward" and not inside:
+        warnings.append(
+            f'estimator = "forward" beyond the trust horizon ({short}): its derivative '
+            'describes grain-scale events, not the profiles; use estimator = "auto"'
+        )
+    if out["estimator"] != "smoothed" and out["smoothed_trials"]:
+        out["smoothed_trials"] = False
+        reasons.append("smoothed_trials: off (the estimator is not the smoothed one)")
+    if out["uncertainty"] == "auto":
+        out["uncertainty"] = "gauss-newton" if smooth else "ensemble"
+        reasons.append(
+            "uncertainty: "
+            + (
+                f"gauss-newton, the scene is smooth over the fit ({short})"
+                if smooth
+                else f"ensemble, the scene is chaotic within the fit ({short})"
+            )
+        )
+    elif out["uncertainty"] == "gauss-newton" and not smooth:
+        warnings.append(
+            f'uncertainty = "gauss-newton" while the trust horizon ({short}) is shorter than '
+            "the fit: it reads the packings' chaos as information and understates the "
+            'uncertainty; use uncertainty = "auto" (the ensemble)'
+        )
+    if out["uncertainty_step"] is None:
+        out["uncertainty_step"] = 0.3 if out["uncertainty"] == "ensemble" else 0.1
+    return MethodChoice(out, trust_horizon, list(fit_horizon), reasons, warnings)
+
+
+def resolve_method(problem, theta, method: dict, log=print) -> MethodChoice:
+    """:func:`choose` for ``problem`` at ``theta``: the trust horizon of each experiment by
+    :func:`tangent_growth` (one forward-mode run of one member each) when it is needed;
+    the choice and its reasons are logged."""
+    horizons = [float(e.horizon) for e in problem.experiments]
+    trust = None
+    if needs_tangents(method):
+        trust = [float(tangent_growth(e, theta)[3]) for e in problem.experiments]
+    choice = choose(method, trust, horizons)
+    for line in choice.reasons:
+        log(f"jdem: {line}")
+    for line in choice.warnings:
+        log(f"jdem: warning: {line}")
+    return choice

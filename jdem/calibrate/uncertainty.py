@@ -7,10 +7,16 @@ psi = log(value):
 
 - Gauss-Newton covariance C = (J^T J)^-1 (residuals are already divided by the data sigma);
   sigma_psi = sqrt(diag C) is the relative uncertainty of each coefficient;
-- identifiability from the eigen-decomposition of the Fisher information J^T J: a coefficient
-  is *identified* when sigma_psi < 0.5 (known within a factor 1.6), *weakly* when
-  sigma_psi < ln 10 (within a decade), else *not identified*; the flattest direction is
-  reported (a flat direction is a result, not a failure);
+- identifiability from the eigen-decomposition of the Fisher information F = J^T J: a
+  direction, or a coefficient (its information profiled over the others, 1 / C_ii), is
+  *identified* only when its information is established against its own standard error over
+  the packings (a jackknife, :func:`jackknife_se`): at least :data:`Z_IDENTIFIED` = 2 standard
+  errors above zero. Otherwise it is *not identified by these data* and gets no interval; the
+  flat directions are reported (a flat direction is a result, not a failure). Intervals are
+  given per identified eigen-direction (:func:`directions`), and per coefficient only where the
+  coefficient itself is identified, so that a flat direction never inflates them. With one
+  packing no standard error can be measured: the information is then taken as it is, and the
+  report says so (``information_se`` None);
 - a model that cannot fit the data within their sigma (reduced chi^2 > 1) gets its sigma
   scaled by sqrt(reduced chi^2) (the Birge ratio): ``sigma_psi`` is that scaled value,
   ``sigma_psi_data`` the one from the data sigma alone;
@@ -55,6 +61,21 @@ correlated realisation noise the 95 % intervals cover the truth at the nominal r
 (:attr:`Uncertainty.member_residuals`): :func:`from_member_residuals` re-analyses them without
 running anything, on fewer members, and ``previous`` extends them with more packings at the
 cost of the new ones only.
+
+Two more parts of every fit report:
+
+- the residual weights (:func:`weigh_by_packing_spread`): each residual is divided by
+  sqrt(sigma_instrument^2 + (1 + 1/K) s^2), s^2 the variance of the fit's K packings at that
+  point at the start (the measured run is one realisation, the prediction a mean of K), frozen
+  for the whole fit, so that a chaotic series with a small instrument sigma cannot outweigh a
+  smooth one;
+- the valley (:func:`valley`): the points the fit and its uncertainty evaluated, and a scan
+  along each coefficient that is not identified (:func:`scan`), whose chi^2 lies within the
+  noise of the lowest one (chi^2 - chi^2_min <= chi2_1(95 %) x the Birge ratio); whether the
+  data prefer a point other than the optimum found, and how far the valley reaches along each
+  coefficient and each eigen-direction, from those points and from the information. A
+  coefficient not identified whose scan stays within the noise up to one end of its box and
+  leaves it on the other side is *bounded* on that side only (:func:`one_sided`).
 """
 
 from __future__ import annotations
@@ -64,8 +85,13 @@ import dataclasses
 import numpy as np
 import scipy.stats
 
-IDENTIFIED, WEAK = 0.5, float(np.log(10.0))
-"""sigma_psi thresholds: identified (factor 1.6), weakly identified (a decade)."""
+Z_IDENTIFIED = 2.0
+"""A direction or coefficient is identified when its information exceeds this many of its
+standard errors over the packings (and is positive): below it, M packings cannot tell its
+information from zero. It must also bound the value more tightly than the box does: its 95 %
+interval narrower than the box's extent along it."""
+
+IDENTIFIED_LABEL, NOT_IDENTIFIED = "identified", "not identified by these data"
 
 BELOW_NOISE = 1e-3
 """Lower-tail probability of chi^2 under which a fit is "below the noise" (see the module doc)."""
@@ -75,10 +101,34 @@ AT_BOUND = 0.02
 bound": the data want a value outside the box, and a Gauss-Newton sigma, which assumes an
 interior minimum, does not describe it."""
 
+VALLEY_LEVEL = 0.95
+"""The valley: chi^2 within chi2_1(VALLEY_LEVEL) (3.84) x the Birge ratio of the minimum."""
+
+SCAN_FRACTIONS = (1.0 / 3.0, 2.0 / 3.0, 1.0)
+"""Scan points along a coefficient: these fractions of the way (in theta) from the fit to the
+AT_BOUND end of the box, on each side."""
+
+
+def established(information, se, sigma, extent) -> bool:
+    """True when ``information`` > 0, at least Z_IDENTIFIED x its standard error ``se`` (None:
+    one packing, no standard error measured: not required), and the 95 % interval, 2 x 1.96
+    ``sigma``, is narrower than the box's ``extent`` along it (all in psi)."""
+    if not information > 0:
+        return False
+    if se is not None and information < Z_IDENTIFIED * se:
+        return False
+    return bool(2 * 1.96 * sigma < extent)
+
 
 @dataclasses.dataclass
 class Uncertainty:
-    """All in psi = log(value) ("linear" coefficients: value) unless named otherwise."""
+    """All in psi = log(value) ("linear" coefficients: value) unless named otherwise.
+
+    ``coefficient_information``: 1 / C_ii of the data covariance (the information about psi_i
+    with the others profiled out), with its jackknife standard error
+    ``coefficient_information_se`` (None: not measured); ``information_se``: that of each
+    eigen-direction (columns of ``eigenvectors``). ``bounds``: {i: ("upper" | "lower",
+    value)} one-sided bounds found by :func:`one_sided`."""
 
     names: tuple
     values: np.ndarray
@@ -97,7 +147,12 @@ class Uncertainty:
     chi2_fresh: float | None = None
     member_residuals: np.ndarray | None = None  # ensemble: (1 + 2P, M, R), kept for re-analysis
     birge: float = 1.0  # the factor on the covariance (reduced chi^2 when above 1)
-    information_se: np.ndarray | None = None  # ensemble: jackknife SE of each eigenvalue
+    information_se: np.ndarray | None = None  # jackknife SE of each eigenvalue
+    coefficient_information: np.ndarray | None = None
+    coefficient_information_se: np.ndarray | None = None
+    bounds: dict = dataclasses.field(default_factory=dict)
+    is_log: np.ndarray | None = None  # (P,) True for a "log" coefficient
+    box_psi: np.ndarray | None = None  # (P,) width of each coefficient's box in psi
 
     @property
     def warning(self) -> str | None:
@@ -105,11 +160,27 @@ class Uncertainty:
         the fit's own chi^2)."""
         return below_noise_warning(self.chi2, self.dof) if self.method == "gauss-newton" else None
 
+    def identified(self, i: int) -> bool:
+        """Whether coefficient i is identified (its label, not at a bound nor bounded)."""
+        return self.identifiability[i] == IDENTIFIED_LABEL
+
     def directions(self) -> list[dict]:
-        """:func:`directions` of this estimate."""
+        """:func:`directions` of this estimate, with each combination's value at the fit."""
         return directions(
-            self.names, self.eigenvalues, self.eigenvectors, self.birge, self.information_se
+            self.names,
+            self.eigenvalues,
+            self.eigenvectors,
+            self.birge,
+            self.information_se,
+            centre=self.psi,
+            box=self.box_psi,
         )
+
+    @property
+    def psi(self) -> np.ndarray:
+        """The fit in psi (log value, or value for a linear coefficient)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(self.is_log, np.log(self.values), self.values)
 
     @property
     def information(self) -> np.ndarray:
@@ -118,38 +189,72 @@ class Uncertainty:
         return (self.eigenvectors * np.maximum(self.eigenvalues, 0.0)) @ self.eigenvectors.T
 
     def as_dict(self) -> dict:
+        """Per coefficient: value, status (``identifiability``: "identified", "not identified
+        by these data", "bounded above" / "bounded below", "at the lower / upper bound"), and
+        only when identified its sigma_log and 95 % interval; a bounded one its bound."""
         out = {}
         for i, name in enumerate(self.names):
-            with np.errstate(over="ignore"):  # a flat direction: an unbounded interval
-                interval = self.values[i] * np.exp(np.array([-1.96, 1.96]) * self.sigma_psi[i])
-            out[name] = {
+            ok = self.identified(i)
+            info, se = self.coefficient_information, self.coefficient_information_se
+            entry = {
                 "value": float(self.values[i]),
-                "sigma_log": float(self.sigma_psi[i]),
-                "interval_95": [float(interval[0]), float(interval[1])],
-                "sigma_log_data": float(self.sigma_psi_data[i]),
-                "packing_spread_log": float(self.spread_psi[i]),
                 "identifiability": self.identifiability[i],
+                "identified": ok,
+                "sigma_log": float(self.sigma_psi[i]) if ok else None,
+                "interval_95": _interval(self.values[i], self.sigma_psi[i], self.is_log[i])
+                if ok
+                else None,
+                "sigma_log_data": float(self.sigma_psi_data[i]) if ok else None,
+                "information": None if info is None else float(info[i]),
+                "information_se": None if se is None else float(se[i]),
+                "packing_spread_log": float(self.spread_psi[i]),
             }
+            if i in self.bounds:
+                side, value = self.bounds[i]
+                entry[f"{side}_bound"] = float(value)
+            out[name] = entry
         return out
 
 
-def directions(names, eigenvalues, eigenvectors, birge: float = 1.0, information_se=None):
+def _interval(value, sigma, log: bool) -> list:
+    """The 95 % interval of a value with sigma in psi (log: a factor; else additive)."""
+    half = 1.96 * float(sigma)
+    if log:
+        with np.errstate(over="ignore"):
+            return [float(value * np.exp(-half)), float(value * np.exp(half))]
+    return [float(value - half), float(value + half)]
+
+
+def directions(
+    names, eigenvalues, eigenvectors, birge=1.0, information_se=None, centre=None, box=None
+):
     """The eigen-directions of the information, most informative first: the combination of the
-    psi (log value; value for a linear coefficient) as a unit vector, its information and
-    sigma_log (Birge-scaled; None where the information is not positive: a flat direction,
-    which the data do not pin), and, given ``information_se``, the information's standard
-    error over the packings (:func:`information_se`; None for a flat direction)."""
+    psi (log value; value for a linear coefficient) as a unit vector, its information, its
+    standard error over the packings (:func:`jackknife_se`; None where not measured or the
+    direction is flat), its status ("identified" when :func:`established`, its extent the
+    box's ``box`` (P,) widths in psi projected on it; else "not identified by these data") and,
+    identified only, sigma_log (Birge-scaled) and, given the fit's psi ``centre``, the
+    combination's value there with its 95 % interval."""
     out = []
     for j in np.argsort(eigenvalues)[::-1]:
         w, vec = float(eigenvalues[j]), np.asarray(eigenvectors[:, j], float)
         vec = vec * np.sign(vec[np.argmax(np.abs(vec))])
+        se = None if information_se is None or w <= 0 else float(information_se[j])
+        extent = np.inf if box is None else float(np.abs(vec) @ box)
+        sigma = float(np.sqrt(birge / w)) if w > 0 else np.inf
+        ok = established(w, se, sigma, extent)
+        sigma = sigma if ok else None
         d = {
             "combination": {n: float(c) for n, c in zip(names, vec, strict=True)},
             "information": w,
-            "sigma_log": float(np.sqrt(birge / w)) if w > 0 else None,
+            "information_se": se,
+            "status": IDENTIFIED_LABEL if ok else NOT_IDENTIFIED,
+            "sigma_log": sigma,
         }
-        if information_se is not None:
-            d["information_se"] = float(information_se[j]) if w > 0 else None
+        if centre is not None:
+            c = float(vec @ centre)
+            d["value"] = c
+            d["interval_95"] = [c - 1.96 * sigma, c + 1.96 * sigma] if ok else None
         out.append(d)
     return out
 
@@ -167,22 +272,20 @@ def below_noise_warning(chi2: float, dof: int) -> str | None:
     )
 
 
-def classify(sigma_psi, u=None) -> list:
-    """Identifiability of each coefficient from sigma_psi and its place u in the box."""
+def classify(information, information_se, sigma, box, u=None) -> list:
+    """Status of each coefficient from its information (P,), the information's standard error
+    (P,) or None, its sigma_psi (P,), the box's width in psi (P,) and its place u in the box
+    (see :func:`established`, :data:`AT_BOUND`)."""
     out = []
-    for i, s in enumerate(sigma_psi):
+    for i, w in enumerate(information):
         if u is not None and u[i] < AT_BOUND:
             out.append("at the lower bound")
         elif u is not None and u[i] > 1 - AT_BOUND:
             out.append("at the upper bound")
         else:
-            out.append(
-                "identified"
-                if s < IDENTIFIED
-                else "weakly identified"
-                if s < WEAK
-                else "not identified"
-            )
+            se = None if information_se is None else information_se[i]
+            ok = established(w, se, sigma[i], box[i])
+            out.append(IDENTIFIED_LABEL if ok else NOT_IDENTIFIED)
     return out
 
 
@@ -190,16 +293,20 @@ def _inverse(fisher):
     """(eigenvalues, eigenvectors, covariance) of a Fisher information (P, P): a direction the
     data do not see (eigenvalue <= 0) gets a huge variance, never a pseudo-inverse's zero."""
     w, v = np.linalg.eigh(0.5 * (fisher + fisher.T))
-    floor = max(1e-30 * float(w.max()), 1e-300)
+    floor = max(1e-30 * float(np.abs(w).max()), 1e-300)
     return w, v, (v / np.maximum(w, floor)) @ v.T
 
 
-def _result(space, theta, w, v, cov, birge, member_psi, **rest) -> Uncertainty:
+def _result(space, theta, w, v, cov, birge, member_psi, se=(None, None), **rest) -> Uncertainty:
     """The parts both estimates share: sigma from the covariance ``cov`` (Birge-scaled by
-    ``birge``), the classification, and the per-member values of the psi ``member_psi``."""
+    ``birge``), the classification from the coefficients' information 1 / C_ii and ``se``
+    (standard errors of (directions, coefficients), or None), and the per-member values of the
+    psi ``member_psi``."""
     sigma_data = np.sqrt(np.diag(cov))
     sigma = sigma_data * np.sqrt(birge)
     log = np.asarray([c.transform == "log" for c in space.coefficients])
+    info = 1.0 / np.diag(cov)
+    box = space.psi(np.full(len(theta), 50.0)) - space.psi(np.full(len(theta), -50.0))
     return Uncertainty(
         names=space.names,
         values=space.values(theta),
@@ -208,26 +315,71 @@ def _result(space, theta, w, v, cov, birge, member_psi, **rest) -> Uncertainty:
         covariance=cov * birge,
         eigenvalues=w,
         eigenvectors=v,
-        identifiability=classify(sigma, 1.0 / (1.0 + np.exp(-theta))),
+        identifiability=classify(info, se[1], sigma, box, 1.0 / (1.0 + np.exp(-theta))),
         member_values=np.where(log, np.exp(member_psi), member_psi),
         spread_psi=member_psi.std(axis=0, ddof=1) if len(member_psi) > 1 else np.zeros(len(theta)),
         birge=birge,
+        information_se=se[0],
+        coefficient_information=info,
+        coefficient_information_se=se[1],
+        is_log=log,
+        box_psi=box,
         **rest,
+    )
+
+
+JACKKNIFE_GROUPS = 8
+"""Blocks of packings left out in turn for the information's standard error."""
+
+
+def jackknife_se(replicate, m: int, groups: int = JACKKNIFE_GROUPS, keep_at_least: int = 3):
+    """Delete-a-group jackknife over M packings: ``replicate(keep)`` -> statistics (a tuple of
+    arrays) computed without the block left out; returns their standard errors (variance
+    (G - 1) / G x the sum of the squared deviations of the G replicates), or None when a
+    replicate would keep fewer than ``keep_at_least`` packings."""
+    blocks = np.array_split(np.arange(m), min(groups, m))
+    if m < 2 or m - max(len(b) for b in blocks) < keep_at_least:
+        return None
+    reps = [replicate(np.setdiff1d(np.arange(m), block)) for block in blocks]
+    g = len(blocks)
+    out = []
+    for part in zip(*reps, strict=True):
+        part = np.asarray(part)
+        out.append(np.sqrt((g - 1) / g * np.sum((part - part.mean(0)) ** 2, 0)))
+    return tuple(out)
+
+
+def _informations(fisher_or_cov, vectors, is_cov=False):
+    """(v^T F v per column of ``vectors``, 1 / C_ii per coefficient) of an information F (or,
+    ``is_cov``, of a covariance C, F its inverse on the directions it sees)."""
+    if is_cov:
+        w, v = np.linalg.eigh(0.5 * (fisher_or_cov + fisher_or_cov.T))
+        big = w > 1e-30 * max(float(w.max()), 1e-300)
+        fisher = (v[:, big] / w[big]) @ v[:, big].T
+        cov = fisher_or_cov
+    else:
+        fisher = fisher_or_cov
+        cov = _inverse(fisher)[2]
+    return np.einsum("pd,pq,qd->d", vectors, fisher, vectors), 1.0 / np.diag(cov)
+
+
+def members_mean(problem, members, b: int, keep) -> np.ndarray:
+    """Residuals (R,) of the mean of members ``keep`` at candidate b (``members``: per
+    experiment (B, K, R_e))."""
+    return np.concatenate(
+        [exp.residuals(m[b, keep]) for exp, m in zip(problem.experiments, members, strict=True)]
     )
 
 
 def member_alone(problem, members, b: int, k: int) -> np.ndarray:
     """Residuals (R,) of member k alone at candidate b (``members``: per experiment (B, K, R_e))."""
-    return np.concatenate(
-        [
-            exp.residuals(m[b, k : k + 1])
-            for exp, m in zip(problem.experiments, members, strict=True)
-        ]
-    )
+    return members_mean(problem, members, b, slice(k, k + 1))
 
 
 def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
-    """Uncertainty at ``theta`` from central differences of step ``step`` (2P evaluations)."""
+    """Uncertainty at ``theta`` from central differences of step ``step`` (2P evaluations);
+    the information's standard error by a delete-one jackknife over the fit's packings (K >= 2:
+    each replicate the Jacobian of the mean of the others)."""
     theta = np.asarray(theta, float)
     p = len(theta)
     eye = np.eye(p) * step
@@ -235,16 +387,29 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
     if any(ev.failed):
         raise RuntimeError(f"a run near the fit failed: {[f for f in ev.failed if f][0]}")
     dpsi = problem.space.dpsi_dtheta(theta)
-    jac = (ev.residuals[1 : 1 + p] - ev.residuals[1 + p :]).T / (2 * step) / dpsi[None]
+
+    def jacobian(res):
+        return (res[1 : 1 + p] - res[1 + p :]).T / (2 * step) / dpsi[None]
+
+    jac = jacobian(ev.residuals)
     w, v, cov = _inverse(jac.T @ jac)
     r = ev.residuals[0]
     dof = max(len(r) - p, 1)
     birge = max(1.0, float(r @ r) / dof)
+    k_fit = min(e.members for e in problem.experiments)
+
+    def replicate(keep):
+        jk = jacobian(
+            np.stack([members_mean(problem, ev.members, b, keep) for b in range(1 + 2 * p)])
+        )
+        return _informations(jk.T @ jk, v)
+
+    se = jackknife_se(replicate, k_fit, keep_at_least=1)
     # the same differences, member by member: one Gauss-Newton step per packing
     psi, member_psi = problem.space.psi(theta), []
-    for k in range(min(e.members for e in problem.experiments)):
+    for k in range(k_fit):
         res = [member_alone(problem, ev.members, b, k) for b in range(1 + 2 * p)]
-        jk = (np.stack(res[1 : 1 + p]) - np.stack(res[1 + p :])).T / (2 * step) / dpsi[None]
+        jk = jacobian(np.stack(res))
         delta = -np.linalg.lstsq(jk, res[0], rcond=None)[0]
         member_psi.append(psi + np.clip(delta, -3.0, 3.0))
     return _result(
@@ -255,6 +420,7 @@ def estimate(problem, theta, step: float = 0.1) -> Uncertainty:
         cov,
         birge,
         np.asarray(member_psi),
+        se=(None, None) if se is None else se,
         chi2=float(r @ r),
         dof=dof,
         cost=ev.cost,
@@ -315,28 +481,18 @@ def member_residuals(fresh, theta, step: float, log=None) -> tuple[np.ndarray, f
     return z, sum(ev.cost for ev in evs)
 
 
-JACKKNIFE_GROUPS = 8
-"""Blocks of packings left out in turn for the information's standard error."""
-
-
 def information_se(z, space, theta, fit_members, step, vectors, groups=JACKKNIFE_GROUPS):
-    """Standard error of the information v^T F v along each column v of ``vectors`` (P, D),
-    over the packings: a delete-a-group jackknife, the M members of ``z`` in ``groups`` blocks,
-    each left out once (variance (G - 1) / G * sum of the squared deviations of the G
-    replicates). It says whether M packings suffice: a direction whose information is not
-    several SE above 0 is not established. None when a replicate would keep fewer than 3."""
-    m = z.shape[1]
-    blocks = np.array_split(np.arange(m), min(groups, m))
-    if m - max(len(b) for b in blocks) < 3:
-        return None
-    reps = []
-    for block in blocks:
-        keep = np.setdiff1d(np.arange(m), block)
+    """Standard errors over the packings of the information v^T F v along each column v of
+    ``vectors`` (P, D) and of each coefficient's information 1 / C_ii: :func:`jackknife_se`
+    over the M members of ``z`` in ``groups`` blocks. It says whether M packings suffice: a
+    direction whose information is not :data:`Z_IDENTIFIED` SE above 0 is not established.
+    None when a replicate would keep fewer than 3."""
+
+    def replicate(keep):
         f = from_member_residuals(z[:, keep], space, theta, fit_members, 0.0, step, groups=0)
-        reps.append(np.einsum("pd,pq,qd->d", vectors, f.information, vectors))
-    reps = np.asarray(reps)
-    g = len(blocks)
-    return np.sqrt((g - 1) / g * np.sum((reps - reps.mean(0)) ** 2, 0))
+        return _informations(f.covariance / f.birge, vectors, is_cov=True)
+
+    return jackknife_se(replicate, z.shape[1], groups)
 
 
 def from_member_residuals(
@@ -387,6 +543,7 @@ def from_member_residuals(
     birge = max(1.0, chi2_fresh / dof)
     # one Gauss-Newton step per fresh member from its own residuals: how far one packing moves it
     member_psi = space.psi(theta) - np.clip(z[0] @ (inverse @ jac.T).T, -3.0, 3.0)
+    se = information_se(z, space, theta, fit_members, step, v, groups) if groups else None
     return _result(
         space,
         theta,
@@ -395,13 +552,174 @@ def from_member_residuals(
         cov,
         birge,
         member_psi,
+        se=(None, None) if se is None else se,
         chi2=float(fit_chi2),
         dof=dof,
         cost=0.0,
         method="ensemble",
         chi2_fresh=chi2_fresh,
         member_residuals=z,
-        information_se=information_se(z, space, theta, fit_members, step, v, groups)
-        if groups
-        else None,
     )
+
+
+# --- residual weights from the packings' own spread --------------------------------------------
+
+
+def weigh_by_packing_spread(problem, theta) -> dict:
+    """Divide each residual by sqrt(sigma_instrument^2 + (1 + 1/K) s^2), s^2 the variance of
+    the K packings of its experiment at ``theta`` (one evaluation, K member runs), and keep
+    those weights for the whole fit (a fixed weighted least squares: every estimator and the
+    uncertainty see the same loss). Experiments of one packing keep the instrument sigma.
+    Returns, per experiment, the share of points where the model's spread exceeds the
+    instrument sigma and the largest ratio of the two, and the cost."""
+    ev = problem.evaluate(np.asarray(theta, float)[None])
+    out = {"cost_forward_runs": ev.cost, "experiments": {}}
+    for exp, pred in zip(problem.experiments, ev.members, strict=True):
+        instrument = getattr(exp, "instrument_sigma", exp.target.sigma)
+        k = pred.shape[1]
+        spread = pred[0].std(0, ddof=1) if k > 1 else np.zeros_like(instrument)
+        exp.instrument_sigma = instrument
+        sigma = np.sqrt(instrument**2 + (1.0 + 1.0 / k) * spread**2)
+        exp.target = dataclasses.replace(exp.target, sigma=sigma)
+        out["experiments"][exp.name] = {
+            "packings": k,
+            "spread_exceeds_instrument": float(np.mean(spread > instrument)),
+            "max_spread_over_instrument": float(np.max(spread / instrument)),
+        }
+    return out
+
+
+def copy_weights(fresh, problem):
+    """Give ``fresh`` (the same experiments on other packings) ``problem``'s residual weights."""
+    for mine, theirs in zip(fresh.experiments, problem.experiments, strict=True):
+        mine.instrument_sigma = getattr(theirs, "instrument_sigma", theirs.target.sigma)
+        mine.target = dataclasses.replace(mine.target, sigma=theirs.target.sigma)
+
+
+# --- the valley: where else the data are as happy ------------------------------------------------
+
+
+def valley_threshold(birge: float) -> float:
+    """chi^2 above the minimum still within the noise: chi2_1(VALLEY_LEVEL) x the Birge ratio."""
+    return float(scipy.stats.chi2.ppf(VALLEY_LEVEL, 1)) * max(birge, 1.0)
+
+
+def scan_thetas(unc, theta) -> tuple[np.ndarray, list]:
+    """The scan points (B, P) along each coefficient that is not identified, towards both ends
+    of the box (:data:`SCAN_FRACTIONS` of the way to u = AT_BOUND), and (coefficient, side)
+    of each ("lower" / "upper")."""
+    theta = np.asarray(theta, float)
+    edge = float(np.log((1 - AT_BOUND) / AT_BOUND))
+    points, where = [], []
+    for i in range(len(theta)):
+        if unc.identified(i):
+            continue
+        for side, end in (("lower", -edge), ("upper", edge)):
+            if (side == "lower" and theta[i] <= end) or (side == "upper" and theta[i] >= end):
+                continue
+            for f in SCAN_FRACTIONS:
+                t = theta.copy()
+                t[i] = theta[i] + f * (end - theta[i])
+                points.append(t)
+                where.append((i, side))
+    return np.asarray(points).reshape(-1, len(theta)), where
+
+
+def scan(problem, theta, unc) -> dict:
+    """Evaluate :func:`scan_thetas` on the fit's own packings (one batch) and mark the
+    coefficients it bounds on one side only (:func:`one_sided`, into ``unc.bounds`` and
+    ``unc.identifiability``). Returns the points (theta, chi2, where) and the cost."""
+    thetas, where = scan_thetas(unc, theta)
+    if not len(thetas):
+        return {"theta": thetas, "chi2": np.zeros(0), "where": [], "cost_forward_runs": 0.0}
+    ev = problem.evaluate(np.concatenate([np.asarray(theta, float)[None], thetas]))
+    chi2 = np.where([bool(f) for f in ev.failed], np.inf, np.sum(ev.residuals**2, 1))
+    one_sided(unc, problem.space, chi2[0], thetas, chi2[1:], where)
+    return {"theta": thetas, "chi2": chi2[1:], "where": where, "cost_forward_runs": ev.cost}
+
+
+def one_sided(unc, space, chi2_fit, thetas, chi2, where):
+    """Mark a coefficient that is not identified as bounded on one side: every scan point on
+    one side within the noise of the fit (:func:`valley_threshold`), up to the box's end, and
+    on the other side a point outside it; the bound is the innermost such point's value (the
+    data exclude the values beyond it). A failed run (chi2 inf) counts as outside."""
+    level = chi2_fit + valley_threshold(unc.birge)
+    for i in sorted({w[0] for w in where}):
+        inside, first_out = {}, {}
+        for side in ("lower", "upper"):
+            rows = [n for n, w in enumerate(where) if w == (i, side)]
+            outside = [n for n in rows if chi2[n] > level]
+            inside[side] = not outside
+            if outside:  # rows run from the fit outwards
+                first_out[side] = float(space.values(thetas[outside[0]])[i])
+        if inside["lower"] and "upper" in first_out:
+            unc.bounds[i] = ("upper", first_out["upper"])
+            unc.identifiability[i] = "bounded above"
+        elif inside["upper"] and "lower" in first_out:
+            unc.bounds[i] = ("lower", first_out["lower"])
+            unc.identifiability[i] = "bounded below"
+
+
+def valley(unc, space, theta, chi2_fit, thetas, chi2) -> dict:
+    """The flat-valley report of a fit at ``theta`` (chi^2 ``chi2_fit``) from evaluated points
+    ``thetas`` (B, P) with their ``chi2`` (B,) on the fit's packings.
+
+    Keys: ``threshold_chi2`` (the noise, :func:`valley_threshold`); ``best`` (the lowest point:
+    values, chi2); ``prefers_other_point`` (a point below the fit's chi^2 that is not the fit);
+    ``coefficients``: {name: [lo, hi]} the values spanned by the points within the noise of the
+    lowest, with the fit; ``directions``: per eigen-direction (most informative first) the
+    half-width in psi from the information (sqrt(threshold / information); None: flat) and the
+    range of the combination, relative to the fit, spanned by the points within the noise;
+    ``message``: one line for the report."""
+    theta = np.asarray(theta, float)
+    thetas = np.concatenate([theta[None], np.asarray(thetas, float).reshape(-1, len(theta))])
+    chi2 = np.concatenate([[chi2_fit], np.asarray(chi2, float)])
+    finite = np.isfinite(chi2)
+    thetas, chi2 = thetas[finite], chi2[finite]
+    level = valley_threshold(unc.birge)
+    best = int(np.argmin(chi2))
+    inside = chi2 <= chi2[best] + level
+    space_values = space.values(thetas)  # (B, P)
+    psi = np.where(unc.is_log, np.log(space_values), space_values)
+    lo, hi = space_values[inside].min(0), space_values[inside].max(0)
+    prefers = bool(chi2[best] < chi2_fit and not np.allclose(thetas[best], theta))
+    dirs = []
+    for j in np.argsort(unc.eigenvalues)[::-1]:
+        v = unc.eigenvectors[:, j]
+        v = v * np.sign(v[np.argmax(np.abs(v))])
+        along = (psi[inside] - psi[0]) @ v
+        w = float(unc.eigenvalues[j])
+        dirs.append(
+            {
+                "combination": {n: float(c) for n, c in zip(unc.names, v, strict=True)},
+                "half_width_information": float(np.sqrt(level / w)) if w > 0 else None,
+                "evaluated": [float(along.min()), float(along.max())],
+            }
+        )
+    wide = [f"{n} {a:.3g}-{b:.3g}" for n, a, b in zip(unc.names, lo, hi, strict=True) if b > a]
+    message = (
+        f"the data prefer another point: chi2 {chi2[best]:.4g} at "
+        + ", ".join(f"{n}={v:.4g}" for n, v in zip(unc.names, space_values[best], strict=True))
+        + f" against {chi2_fit:.4g} at the fit"
+        if prefers
+        else f"no evaluated point is lower than the fit (chi2 {chi2_fit:.4g})"
+    )
+    if wide:
+        message += f"; within the noise (delta chi2 <= {level:.3g}) the valley spans " + ", ".join(
+            wide
+        )
+    return {
+        "threshold_chi2": level,
+        "best": {
+            "values": dict(zip(unc.names, map(float, space_values[best]), strict=True)),
+            "chi2": float(chi2[best]),
+        },
+        "prefers_other_point": prefers,
+        "points": int(len(chi2)),
+        "points_within_noise": int(inside.sum()),
+        "coefficients": {
+            n: [float(a), float(b)] for n, a, b in zip(unc.names, lo, hi, strict=True)
+        },
+        "directions": dirs,
+        "message": message,
+    }
