@@ -33,10 +33,11 @@ import operator
 import os
 import textwrap
 from pathlib import Path
-from typing import NamedTuple
 
 import h5py
 import numpy as np
+
+from jdem.observe import OBSERVABLES, Observable  # noqa: F401  (re-exported)
 
 FORMAT = "jdem-measured-data"
 FORMAT_VERSION = 1
@@ -45,37 +46,6 @@ FORMAT_VERSION = 1
 class DataError(ValueError):
     """A measured-data file, CSV or value is invalid: the message names where, the value and why."""
 
-
-class Observable(NamedTuple):
-    """What a series measures, and which capture profile of jdem.observe it compares with."""
-
-    units: str
-    """stored (SI) units of the value and sigma"""
-    coordinate_name: str
-    """"time" or "x" """
-    profile: str
-    """the key of jdem.observe.make_profiles_fn's output (and of the run file's profiles/)"""
-    component: int | None
-    """the component of that profile (0: x of the (3,) dam force), or None"""
-    doc: str
-
-
-OBSERVABLES = {
-    "captured_fraction": Observable(
-        "1", "time", "captured_fraction", None, "gravel volume fraction upstream of the dam line"
-    ),
-    "outflow_volume": Observable(
-        "m^3", "time", "outflow_volume", None, "water volume downstream of the dam line"
-    ),
-    "pillar_force_x": Observable(
-        "N", "time", "pillar_force", 0, "x component of the total force on the dam"
-    ),
-    "water_front": Observable("m", "time", "water_front", None, "downstream-most water position"),
-    "deposit_height": Observable(
-        "m", "x", "deposit_height", None, "gravel surface height along x at one time"
-    ),
-}
-"""The observables a series may hold: stored units, coordinate, and the jdem.observe profile."""
 
 COORDINATE_UNITS = {"time": "s", "x": "m"}
 """Stored (SI) units of each coordinate."""

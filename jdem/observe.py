@@ -1,9 +1,16 @@
-"""Capture profiles (MODEL.md §9): what flume experiments on sabo dams measure.
+"""Capture profiles: what flume experiments on sabo dams measure.
 
 Each observable has an exact form and, where the exact one is piecewise constant
 in the particle positions, a smooth form with a length scale ``width`` [m] for
 gradients (``width=None`` gives the exact form). All take one frame's arrays and
 are pure JAX, so they work inside ``jax.grad`` and ``jax.vmap`` over frames.
+
+:data:`OBSERVABLES` is the one registry of what a measured series may hold (the data format
+reads it): the name, stored units, coordinate, the profile it compares with, and, for the
+measurements a lab adds at a place (a gauge, a section, a size class), the parameter that
+place is given by (:data:`LOCATED`, passed to :func:`make_profiles_fn` as ``at``). Profiles
+are recorded once per output interval of the rollout: a series sampled more finely than that
+is refused (:func:`check_sampling`); a 1 kHz force needs ``output_interval <= 1e-3``.
 
 :func:`make_profiles_fn` is the one definition of a scene's profiles (like jax-md's energy
 factories): it returns ``profiles_fn(frame) -> {name: value}`` for one frame (a
@@ -15,6 +22,7 @@ differentiated run stores observables only, never (F, N, 3) positions.
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import h5py
 import jax
@@ -47,24 +55,79 @@ def outflow_volume(position, radius, kind, dam_x, width=None):
     return jnp.sum(v * (1.0 - _upstream_weight(position[:, 0], dam_x, width)))
 
 
+def _in_bins(x, lo, hi, width):
+    """Membership (B, N) of x (N,) in the bins [lo, hi) (B,): exact, or a product of two
+    sigmoids of width ``width``."""
+    lo, hi = lo[:, None], hi[:, None]
+    if width is None:
+        return ((x[None] >= lo) & (x[None] < hi)).astype(x.dtype)
+    return jax.nn.sigmoid((x[None] - lo) / width) * jax.nn.sigmoid((hi - x[None]) / width)
+
+
+def _highest(top, member, width):
+    """Per row of ``member`` (B, N): the largest ``top`` (N,) among the members (0 when none).
+
+    Smooth: a Boltzmann operator over the membership-weighted tops v = member * top and a
+    floor at 0, sum v m e^(v / width) / (1 + sum m e^(v / width)): 0 for an empty row, at
+    most the largest v, and the exact value as ``width`` -> 0. A particle outside the row
+    counts neither its top nor its number."""
+    if width is None:
+        return jnp.max(jnp.where(member > 0, top[None], 0.0), axis=1)
+    v = member * top[None]
+    zero = jnp.zeros_like(v[:, :1])
+    logits = jnp.concatenate([zero, v / width + jnp.log(member + 1e-30)], axis=1)
+    weight = jax.nn.softmax(logits, axis=1)
+    return jnp.sum(weight * jnp.concatenate([zero, v], axis=1), axis=1)
+
+
 def deposit_height(position, radius, kind, bin_edges, width=None):
     """Gravel surface height (top of the highest sphere) in each x bin [m].
 
     Exact: max of z + r over the gravel whose centre lies in the bin (0 when empty).
-    Smooth: a log-sum-exp of z + r with temperature ``width``, weighted by
-    sigmoid bin membership.
+    Smooth: :func:`_highest` of z + r weighted by the sigmoid bin membership (width ``width``).
     """
-    x, top = position[:, 0], position[:, 2] + radius
-    lo, hi = bin_edges[:-1, None], bin_edges[1:, None]
-    gravel = kind == GRAVEL
+    member = _in_bins(position[:, 0], bin_edges[:-1], bin_edges[1:], width)
+    member = jnp.where((kind == GRAVEL)[None], member, 0.0)
+    return _highest(position[:, 2] + radius, member, width)
+
+
+def water_depth(position, radius, kind, gauges, half, width=None):
+    """Water surface height above the bed (z = 0) at each gauge x (G,) [m]: the top z + r of
+    the highest water particle whose centre lies within ``half`` of the gauge (0: dry), or its
+    smooth form (:func:`deposit_height`'s, over the window [x - half, x + half))."""
+    member = _in_bins(position[:, 0], gauges - half, gauges + half, width)
+    member = jnp.where((kind == WATER)[None], member, 0.0)
+    return _highest(position[:, 2] + radius, member, width)
+
+
+def surface_velocity(position, velocity, radius, kind, sections, half, layer, width=None):
+    """Mean x-velocity of the water in the top layer at each section x (S,) [m/s], as PIV
+    sees it through the free surface: the water particles whose centre lies within ``half`` of
+    the section and whose top z + r is within ``layer`` of the section's surface (its highest
+    top, :func:`water_depth`); 0 where the section is dry. Smooth: sigmoid memberships (in x
+    and in depth) of width ``width`` and the smooth surface."""
+    top = position[:, 2] + radius
+    member = _in_bins(position[:, 0], sections - half, sections + half, width)
+    member = jnp.where((kind == WATER)[None], member, 0.0)
+    surface = _highest(top, member, width)
+    depth = top[None] - (surface[:, None] - layer)
     if width is None:
-        member = (x[None] >= lo) & (x[None] < hi) & gravel[None]
-        return jnp.max(jnp.where(member, top[None], 0.0), axis=1)
-    member = jax.nn.sigmoid((x[None] - lo) / width) * jax.nn.sigmoid((hi - x[None]) / width)
-    member = jnp.where(gravel[None], member, 0.0)
-    logits = top[None] / width + jnp.log(member + 1e-30)
-    soft = width * jax.nn.logsumexp(logits, axis=1)
-    return jnp.maximum(soft, 0.0)
+        weight = member * (depth >= 0).astype(top.dtype)
+    else:
+        weight = member * jax.nn.sigmoid(depth / width)
+    total = jnp.sum(weight, axis=1)
+    wet = total > 1e-12  # a dry section: 0, and a finite gradient (no 0 / 0)
+    mean = jnp.sum(weight * velocity[None, :, 0], axis=1) / jnp.where(wet, total, 1.0)
+    return jnp.where(wet, mean, 0.0)
+
+
+def captured_volume(position, radius, kind, dam_x, classes, width=None):
+    """Gravel volume upstream of the dam line in each size class (C, 2) of diameters
+    [d_min, d_max) [m^3] (a particle's class is fixed; only its x is smoothed)."""
+    d = 2.0 * radius
+    in_class = (d[None] >= classes[:, :1]) & (d[None] < classes[:, 1:]) & (kind == GRAVEL)[None]
+    v = jnp.where(in_class, volume(radius)[None], 0.0)
+    return jnp.sum(v * _upstream_weight(position[:, 0], dam_x, width)[None], axis=1)
 
 
 def dam_force(pillar_force):
@@ -106,25 +169,137 @@ PROFILE_UNITS = {
     "pillar_force": "N",
     "water_front": "m",
     "deposit_height": "m",
+    "water_depth": "m",
+    "surface_velocity": "m/s",
+    "captured_volume": "m^3",
 }
 """Every profile :func:`make_profiles_fn` can give, with its units."""
 
+LOCATED = {
+    "water_depth": "gauge positions x [m], (G,)",
+    "surface_velocity": "section positions x [m], (S,)",
+    "captured_volume": "size classes [d_min, d_max) of the gravel diameter [m], (C, 2)",
+}
+"""The profiles given at places a lab chooses: what their ``at`` holds; the profile has one
+value per place."""
 
-def available_profiles(scene) -> tuple[str, ...]:
-    """The profiles that exist for ``scene`` (a dam line for capture, water for the front...)."""
+
+class Observable(NamedTuple):
+    """What a series measures, and which profile of :func:`make_profiles_fn` it compares with."""
+
+    units: str
+    """stored (SI) units of the value and sigma"""
+    coordinate_name: str
+    """"time" or "x" """
+    profile: str
+    """the key of make_profiles_fn's output (and of the run file's profiles/)"""
+    component: int | None
+    """the component of that profile (0: x of the (3,) dam force), or None"""
+    doc: str
+    parameter: str | None = None
+    """the place a located profile is measured at (:data:`LOCATED`), or None"""
+
+
+OBSERVABLES = {
+    "captured_fraction": Observable(
+        "1", "time", "captured_fraction", None, "gravel volume fraction upstream of the dam line"
+    ),
+    "outflow_volume": Observable(
+        "m^3", "time", "outflow_volume", None, "water volume downstream of the dam line"
+    ),
+    "pillar_force_x": Observable(
+        "N",
+        "time",
+        "pillar_force",
+        0,
+        "x component of the total force on the dam, at the run's output interval or coarser",
+    ),
+    "water_front": Observable("m", "time", "water_front", None, "downstream-most water position"),
+    "deposit_height": Observable(
+        "m",
+        "x",
+        "deposit_height",
+        None,
+        "gravel surface height along x at one time (the deposit profile: upstream of the dam, "
+        "give positions x < dam_x)",
+    ),
+    "water_depth": Observable(
+        "m",
+        "time",
+        "water_depth",
+        None,
+        "water surface height above the bed at a gauge",
+        "x [m] of the gauge",
+    ),
+    "surface_velocity": Observable(
+        "m/s",
+        "time",
+        "surface_velocity",
+        None,
+        "mean x-velocity of the water particles in the top layer at a section (as PIV gives)",
+        "x [m] of the section",
+    ),
+    "captured_volume": Observable(
+        "m^3",
+        "time",
+        "captured_volume",
+        None,
+        "gravel volume upstream of the dam line in one size class",
+        "[d_min, d_max) [m] of the class",
+    ),
+}
+"""The observables a series may hold: stored units, coordinate, the profile, its place."""
+
+
+def check_sampling(name: str, times, output_interval: float, tolerance: float = 0.0):
+    """Refuse a series sampled more finely than the run records its profiles (ValueError):
+    the profiles exist once per ``output_interval`` [s] (the frame interval, a whole number of
+    steps: it may differ from the requested one by up to a step, ``tolerance`` [s]), and a
+    finer series would be a linear interpolation between frames, which cuts an impact peak."""
+    gaps = np.diff(np.asarray(times, float))
+    if len(gaps) and gaps.min() < output_interval - tolerance - 1e-12:
+        raise ValueError(
+            f"series {name!r}: sampled every {gaps.min():.4g} s, finer than the run's output "
+            f"interval {output_interval:.4g} s (the profiles are recorded once per output "
+            f"interval); set the scene's output_interval <= {gaps.min():.4g} s or sample "
+            "the data more coarsely"
+        )
+
+
+def _existing(scene) -> dict:
+    """{profile: whether it exists for ``scene``} for every profile of PROFILE_UNITS."""
     ng, nw = scene.system.n_gravel, scene.system.n_water
     dam = dam_line(scene) is not None
-    have = {
+    return {
         "captured_fraction": dam and ng > 0,
         "outflow_volume": dam and nw > 0,
         "pillar_force": bool(scene.system.pillars),
         "water_front": nw > 0,
         "deposit_height": ng > 0,
+        "water_depth": nw > 0,
+        "surface_velocity": nw > 0,
+        "captured_volume": dam and ng > 0,
     }
-    return tuple(name for name, ok in have.items() if ok)
 
 
-def make_profiles_fn(scene, width=None, names=None, edges=None):
+def available_profiles(scene) -> tuple[str, ...]:
+    """The profiles that exist for ``scene`` (a dam line for capture, water for the front...)
+    and need no place (:data:`LOCATED`): those a run file stores."""
+    return tuple(n for n, ok in _existing(scene).items() if ok and n not in LOCATED)
+
+
+def _places(name, value, dtype):
+    """The ``at`` of located profile ``name`` as an array, checked (ValueError naming it)."""
+    arr = np.asarray(value, float)
+    shape_ok = arr.ndim == 2 and arr.shape[1] == 2 if name == "captured_volume" else arr.ndim == 1
+    if not shape_ok or not len(arr) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"at[{name!r}] = {value!r}: expected {LOCATED[name]}")
+    if name == "captured_volume" and np.any(arr[:, 1] <= arr[:, 0]):
+        raise ValueError(f"at[{name!r}] = {value!r}: each class needs d_min < d_max [m]")
+    return jnp.asarray(arr, dtype)
+
+
+def make_profiles_fn(scene, width=None, names=None, edges=None, at=None):
     """Return ``profiles_fn(frame) -> {name: array}``, the capture profiles of one frame.
 
     Args:
@@ -132,27 +307,52 @@ def make_profiles_fn(scene, width=None, names=None, edges=None):
       width: smoothing length [m] of the piecewise-constant profiles, None for exact.
       names: profiles to compute (default :func:`available_profiles`); see PROFILE_UNITS.
       edges: deposit bin edges [m] (default :func:`deposit_edges`).
-    ``frame`` needs ``position`` (N, 3) and, for the dam force, ``pillar_force`` (K, 3);
-    "pillar_force" is the total (3,) force on the dam [N], "deposit_height" one value per bin.
+      at: {located profile: its places} (:data:`LOCATED`), for each located name asked for.
+    ``frame`` needs ``position`` (N, 3), for the dam force ``pillar_force`` (K, 3), for the
+    surface velocity ``velocity`` (N, 3); "pillar_force" is the total (3,) force on the dam
+    [N], "deposit_height" one value per bin, a located profile one value per place. The gauge
+    and section windows are one water diameter wide (the largest water radius either side),
+    the surface layer one water diameter deep.
     """
     names = available_profiles(scene) if names is None else tuple(names)
-    missing = set(names) - set(available_profiles(scene))
+    exists = _existing(scene)
+    missing = [n for n in names if not exists.get(n, False)]
     if missing:
+        have = [n for n, ok in exists.items() if ok]
         raise ValueError(
             f"profiles {sorted(missing)} do not exist for scene {scene.name!r} "
-            f"(available: {', '.join(available_profiles(scene))})"
+            f"(available: {', '.join(have)})"
+        )
+    at = dict(at or {})
+    unplaced = [n for n in names if n in LOCATED and n not in at]
+    if unplaced:
+        raise ValueError(
+            f"profiles {unplaced} need their places: at = {{name: {LOCATED[unplaced[0]]}}}"
         )
     kind = jnp.asarray(scene.kind)
     radius = scene.state.particles.radius
+    dtype = radius.dtype
+    places = {n: _places(n, at[n], dtype) for n in names if n in LOCATED}
+    water_r = np.asarray(radius)[np.asarray(scene.kind) == WATER]
+    half = float(water_r.max()) if len(water_r) else 0.0
     dam_x = dam_line(scene)
     quantile = scene.config["observe"]["front_quantile"]
-    bins = jnp.asarray(deposit_edges(scene) if edges is None else edges, radius.dtype)
+    bins = jnp.asarray(deposit_edges(scene) if edges is None else edges, dtype)
     laws = {
         "captured_fraction": lambda f: captured_fraction(f.position, radius, kind, dam_x, width),
         "outflow_volume": lambda f: outflow_volume(f.position, radius, kind, dam_x, width),
         "pillar_force": lambda f: dam_force(f.pillar_force),
         "water_front": lambda f: water_front(f.position, kind, quantile),
         "deposit_height": lambda f: deposit_height(f.position, radius, kind, bins, width),
+        "water_depth": lambda f: water_depth(
+            f.position, radius, kind, places["water_depth"], half, width
+        ),
+        "surface_velocity": lambda f: surface_velocity(
+            f.position, f.velocity, radius, kind, places["surface_velocity"], half, 2 * half, width
+        ),
+        "captured_volume": lambda f: captured_volume(
+            f.position, radius, kind, dam_x, places["captured_volume"], width
+        ),
     }
 
     def profiles_fn(frame) -> dict:

@@ -118,6 +118,9 @@ class Experiment:
         if not self.series:
             raise ValueError(f"experiment {name!r}: no measured point within the horizon")
         self.frame_dt = self.system.stride * self.scene.dt
+        for sid, s in self.series.items():  # the profiles exist once per frame only
+            if s.coordinate_name == "time":
+                observe.check_sampling(sid, s.coordinate, self.frame_dt, self.scene.dt)
         t_last = max(_last_time(s) for s in self.series.values())
         self.n_frames = max(1, math.ceil(t_last / self.frame_dt - 1e-9))
         self.target = _flatten(self.series)
