@@ -266,7 +266,7 @@ def parse_fit(text: str, folder=".") -> FitSpec:
         raise FitError(
             'method.smoothed_trials = true: needs estimator = "smoothed" (or "auto") and '
             'optimizer = "levenberg-marquardt" '
-            f'(got {method["estimator"]!r}, {method["optimizer"]!r})'
+            f"(got {method['estimator']!r}, {method['optimizer']!r})"
         )
     if method["optimizer"] == "levenberg-marquardt" and method["estimator"] == "reverse":
         raise FitError(
