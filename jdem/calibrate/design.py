@@ -1,0 +1,392 @@
+"""Experiment design: what a fit's data can tell, and which added measurement would tell the rest.
+
+For a fit's experiments (a :class:`~jdem.calibrate.problem.Problem`: scenes, K packings each,
+the parameter space) and a list of :class:`Candidate` measurements (any observable of
+:data:`jdem.observe.OBSERVABLES` at chosen times, places and instrument sigma), at theta:
+
+- **sensitivities** d y / d psi (psi = log value) of each candidate series, by the estimator the
+  trust check picks for each sample (:func:`sensitivities`): forward mode (``jax.jacfwd``
+  through the rollout, the mean over the packings) for the samples inside the experiment's
+  trust horizon, central differences of the packing mean (step ``step`` in theta, common
+  packings) beyond it, where a tangent describes grain-scale events;
+- **noise**: the instrument's sigma^2 on the diagonal plus (1 + 1/K) x the covariance over the
+  packings of the series at theta (the measured run is one realisation, the fit's prediction
+  a mean of K), over time and across the series of one experiment. With a few dozen packings
+  that sample covariance is rank-deficient for long or finely sampled series: it is shrunk
+  (:func:`shrunk_covariance`, Ledoit & Wolf 2004, applied to the correlation matrix, toward the
+  identity: the variances are kept, the correlations shrunk by the optimal intensity).
+  Experiments run on different packings: their noise is independent;
+- **expected information** F = S^T Sigma^-1 S (P x P, in psi) of any set of series; a
+  coefficient is identified by a set when its profiled information 1 / (F^-1)_ii gives a 95 %
+  interval narrower than its box (the criterion of :func:`jdem.calibrate.uncertainty.
+  established`; a design has no packing jackknife of its own, so it gives the expected
+  information, not its standard error);
+- :func:`smallest_set`: the current data's information, then greedily the candidate that
+  identifies the most coefficients (ties: the largest sum of log information), until all are
+  identified or no candidate adds any, then every chosen one whose removal keeps the count
+  dropped again. When even all candidates together leave a coefficient unidentified, it says so,
+  with that coefficient's information from all of them.
+
+Cost, in forward-run equivalents: the sensitivities cost K forward-mode member runs (P
+tangents each) and 2 P K forward member runs per experiment, whatever the number of candidates:
+every candidate of an experiment is recorded by the same runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jdem import neighbors, observe
+from jdem.calibrate.experiment import deposit_edges_at
+from jdem.integrate import ENSEMBLE_AXIS, make_rollout
+from jdem.members import over_members
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    """One measurement: ``observable`` (a key of OBSERVABLES) of experiment ``experiment``.
+
+    times: sampling times [s] (a deposit profile: its one time); sigma: the instrument's one
+    standard deviation [the observable's units], a scalar or one per sample; place: a located
+    observable's place (a gauge or section x [m], or a size class (d_min, d_max) [m]); for a
+    deposit profile its positions x [m]. ``label``: for the table (default built from these).
+    """
+
+    experiment: str
+    observable: str
+    times: tuple
+    sigma: float | tuple
+    place: float | tuple | None = None
+    label: str = ""
+
+    def __post_init__(self):
+        obs = observe.OBSERVABLES.get(self.observable)
+        if obs is None:
+            raise ValueError(
+                f"candidate observable = {self.observable!r}: unknown; known: "
+                f"{', '.join(observe.OBSERVABLES)}"
+            )
+        times = np.atleast_1d(np.asarray(self.times, float))
+        if not len(times) or np.any(np.diff(times) <= 0) or np.any(times < 0):
+            raise ValueError(f"candidate {self.name}: times = {self.times!r}: increasing, >= 0")
+        if obs.coordinate_name == "x" and len(times) != 1:
+            raise ValueError(f"candidate {self.name}: a profile along x is measured at one time")
+        sigma = np.asarray(self.sigma, float)
+        if np.any(~np.isfinite(sigma)) or np.any(sigma <= 0):
+            raise ValueError(f"candidate {self.name}: sigma = {self.sigma!r}: must be > 0")
+        needs_place = obs.profile in observe.LOCATED or obs.coordinate_name == "x"
+        if needs_place and self.place is None:
+            what = observe.LOCATED.get(obs.profile, "positions x [m]")
+            raise ValueError(f"candidate {self.name}: place = None: give its {what}")
+
+    @property
+    def name(self) -> str:
+        if self.label:
+            return self.label
+        where = "" if self.place is None else f" at {self.place}"
+        return f"{self.experiment}:{self.observable}{where}"
+
+    @property
+    def profile(self) -> str:
+        return observe.OBSERVABLES[self.observable].profile
+
+    def size(self) -> int:
+        """Samples in the series."""
+        if observe.OBSERVABLES[self.observable].coordinate_name == "x":
+            return len(np.atleast_1d(self.place))
+        return len(np.atleast_1d(self.times))
+
+    def sigmas(self) -> np.ndarray:
+        return np.broadcast_to(np.asarray(self.sigma, float), (self.size(),)).copy()
+
+
+def candidates_of(problem) -> list[Candidate]:
+    """The fit's own series as candidates: the information of the current data."""
+    out = []
+    for exp in problem.experiments:
+        for sid, s in exp.series.items():
+            along_x = s.coordinate_name == "x"
+            out.append(
+                Candidate(
+                    exp.name,
+                    s.observable,
+                    (float(s.time),) if along_x else tuple(np.asarray(s.coordinate, float)),
+                    tuple(np.asarray(s.sigma, float)),
+                    tuple(np.asarray(s.coordinate, float)) if along_x else None,
+                    label=f"{exp.name}:{sid}",
+                )
+            )
+    return out
+
+
+def _profile_fn(scene, width, cand: Candidate):
+    """frame -> {profile: value} of the candidate at its place (one place: a (1,) profile)."""
+    if cand.profile == "deposit_height":
+        edges = deposit_edges_at(np.atleast_1d(cand.place))
+        return observe.make_profiles_fn(scene, width, ["deposit_height"], edges=edges)
+    at = None
+    if cand.profile == "captured_volume":
+        at = {cand.profile: np.asarray(cand.place, float).reshape(1, 2)}
+    elif cand.profile in observe.LOCATED:
+        at = {cand.profile: np.asarray([float(cand.place)])}
+    return observe.make_profiles_fn(scene, width, [cand.profile], at=at)
+
+
+def _member_prediction(exp, cands, n_frames):
+    """(state, theta) -> ([series (T_c,) per candidate], overflowed) of one member."""
+    fns = [_profile_fn(exp.scene, exp.width, c) for c in cands]
+    comps = [observe.OBSERVABLES[c.observable].component for c in cands]
+
+    def record(state, params=None):
+        return [fn(state)[c.profile] for fn, c in zip(fns, cands, strict=True)]
+
+    rollout = make_rollout(exp.system, n_frames, record=record, axis_name=ENSEMBLE_AXIS)
+    frame_times = jnp.arange(n_frames + 1) * exp.frame_dt
+
+    def predict(state, theta):
+        params = exp.space.to_params(theta, exp.base_params)
+        final, rec = rollout(state, params)
+        start = record(state)
+        out = []
+        for c, comp, r0, r in zip(cands, comps, start, rec, strict=True):
+            series = jnp.concatenate([r0[None], r])  # (F + 1, ...)
+            at = jnp.asarray(np.atleast_1d(c.times), frame_times.dtype)
+            if observe.OBSERVABLES[c.observable].coordinate_name == "x":
+                out.append(
+                    jax.vmap(lambda col, at=at: jnp.interp(at, frame_times, col)[0], 1)(series)
+                )
+                continue
+            col = series if series.ndim == 1 else series[:, 0 if comp is None else comp]
+            out.append(jnp.interp(at, frame_times, col))
+        return out, neighbors.overflowed(final.nbrs)
+
+    return predict
+
+
+def sensitivities(problem, theta, cands, trust_horizon, step=0.1):
+    """Per candidate: (S (T, P) d y / d psi, member series (K, T)) at ``theta``, and the cost
+    in forward-run equivalents. ``trust_horizon``: {experiment: s}; samples at or before it
+    take the forward-mode derivative, later ones central differences (see the module doc)."""
+    theta = np.asarray(theta, float)
+    p = len(theta)
+    dpsi = problem.space.dpsi_dtheta(theta)
+    by_exp = {e.name: e for e in problem.experiments}
+    unknown = sorted({c.experiment for c in cands} - set(by_exp))
+    if unknown:
+        raise ValueError(f"candidates of unknown experiments {unknown} (have {sorted(by_exp)})")
+    problem.evaluate(theta[None])  # sizes the contact lists at theta
+    out, seconds = {}, 0.0
+    for name, exp in by_exp.items():
+        mine = [c for c in cands if c.experiment == name]
+        if not mine:
+            continue
+        for c in mine:
+            if observe.OBSERVABLES[c.observable].coordinate_name == "time":
+                observe.check_sampling(c.name, c.times, exp.frame_dt, exp.scene.dt)
+        t_last = max(float(np.max(c.times)) for c in mine)
+        n_frames = max(1, math.ceil(t_last / exp.frame_dt - 1e-9))
+        predict = _member_prediction(exp, mine, n_frames)
+
+        def tangents(state, th, predict=predict):
+            return jax.jacfwd(lambda t: predict(state, t)[0])(th)
+
+        dtype = exp.base_params.dt.dtype
+        arg = jnp.asarray(theta, dtype)
+        forward, jac_fn = (  # compiled apart from the timed runs
+            jax.jit(over_members(fn, (0, None), ENSEMBLE_AXIS)).lower(exp.states, arg).compile()
+            for fn in (predict, tangents)
+        )
+        t0 = time.perf_counter()
+        base, over = forward(exp.states, arg)
+        shifted = [
+            forward(exp.states, jnp.asarray(theta + sign * step * np.eye(p)[q], dtype))
+            for q in range(p)
+            for sign in (1.0, -1.0)
+        ]
+        jac = jax.block_until_ready(jac_fn(exp.states, arg))
+        seconds += time.perf_counter() - t0
+        flags = [over] + [s[1] for s in shifted]
+        if any(bool(np.any(f)) for f in flags):
+            raise RuntimeError(f"experiment {name!r}: a contact list overflowed near theta")
+        horizon = trust_horizon.get(name, exp.horizon) if trust_horizon else exp.horizon
+        for i, c in enumerate(mine):
+            members = np.asarray(base[i], float)  # (K, T)
+            up = np.stack([np.asarray(shifted[2 * q][0][i], float).mean(0) for q in range(p)], 1)
+            down = np.stack(
+                [np.asarray(shifted[2 * q + 1][0][i], float).mean(0) for q in range(p)], 1
+            )
+            central = (up - down) / (2 * step) / dpsi[None]
+            tangent = np.asarray(jac[i], float).mean(0) / dpsi[None]  # (T, P)
+            times = np.broadcast_to(np.atleast_1d(np.asarray(c.times, float)), (c.size(),))
+            trusted = times <= horizon + 1e-12
+            out[c.name] = (np.where(trusted[:, None], tangent, central), members)
+    unit = problem.unit_seconds
+    return out, (seconds / unit if unit else float("nan"))
+
+
+def shrunk_covariance(samples) -> np.ndarray:
+    """Covariance (T, T) of ``samples`` (K, T): the sample correlation matrix shrunk toward the
+    identity with the Ledoit-Wolf (2004) intensity, rescaled by the sample variances (a point
+    with no spread keeps none). Full rank for K <= T; K < 2: zeros."""
+    x = np.asarray(samples, float)
+    k, t = x.shape
+    if k < 2:
+        return np.zeros((t, t))
+    sd = x.std(0, ddof=1)
+    live = sd > 0
+    z = np.zeros_like(x)
+    z[:, live] = (x[:, live] - x[:, live].mean(0)) / sd[live]
+    s = z.T @ z / k  # the Ledoit-Wolf estimator works with 1 / K
+    mu = np.trace(s) / t
+    target = mu * np.diag(live.astype(float))
+    delta2 = np.sum((s - target) ** 2) / t
+    beta2 = sum(np.sum((np.outer(r, r) - s) ** 2) for r in z) / (k * k * t)
+    shrink = 1.0 if delta2 <= 0 else min(beta2, delta2) / delta2
+    corr = shrink * target + (1.0 - shrink) * s
+    corr *= k / (k - 1)  # back to the unbiased variances (1 on the diagonal of live points)
+    return corr * np.outer(sd, sd)
+
+
+def information(blocks, fit_members: int) -> np.ndarray:
+    """Expected information (P, P) in psi of a set of series.
+
+    ``blocks``: per series (experiment name, S (T, P), member series (K, T), instrument
+    sigma (T,)); the series of one experiment share one shrunk covariance over the packings
+    (:func:`shrunk_covariance`), experiments are independent. ``fit_members``: the K the fit
+    averages (noise (1 + 1/K) x the packing covariance)."""
+    p = blocks[0][1].shape[1]
+    total = np.zeros((p, p))
+    for name in dict.fromkeys(b[0] for b in blocks):
+        mine = [b for b in blocks if b[0] == name]
+        s = np.concatenate([b[1] for b in mine])
+        y = np.concatenate([b[2] for b in mine], 1)
+        sigma = np.concatenate([b[3] for b in mine])
+        cov = np.diag(sigma**2) + (1.0 + 1.0 / fit_members) * shrunk_covariance(y)
+        total += s.T @ np.linalg.solve(cov, s)
+    return total
+
+
+def profiled(fisher) -> np.ndarray:
+    """Each coefficient's information with the others profiled out, 1 / (F^-1)_ii (a direction
+    with no information makes it ~0)."""
+    w, v = np.linalg.eigh(0.5 * (fisher + fisher.T))
+    floor = max(1e-12 * float(np.abs(w).max()), 1e-300)
+    return 1.0 / np.sum(v**2 / np.maximum(w, floor)[None], axis=1)
+
+
+def identified(fisher, box) -> np.ndarray:
+    """(P,) bool: the 95 % interval from the profiled information narrower than the box (psi)."""
+    return 2 * 1.96 / np.sqrt(profiled(fisher)) < np.asarray(box)
+
+
+def smallest_set(current, candidates, box, fit_members: int) -> dict:
+    """The smallest added set of ``candidates`` (greedy, then pruned; see the module doc).
+
+    ``current``, ``candidates``: {name: block} as :func:`information` takes them (``current``
+    may be empty); ``box``: each coefficient's box width in psi. Returns chosen (names in the
+    order added), identified_before / identified_after (P,) bools, and unreachable: the
+    coefficients that no set of these candidates identifies."""
+    p = len(box)
+
+    def info(names):
+        blocks = [current[n] for n in current] + [candidates[n] for n in names]
+        return information(blocks, fit_members) if blocks else np.zeros((p, p))
+
+    def score(names):
+        f = info(names)
+        return int(identified(f, box).sum()), float(np.sum(np.log(profiled(f) + 1e-300)))
+
+    every = identified(info(list(candidates)), box)
+    chosen, best = [], score([])
+    while best[0] < int(every.sum()):
+        options = [(score(chosen + [n]), n) for n in candidates if n not in chosen]
+        if not options:
+            break
+        top, name = max(options)
+        if top <= best:
+            break
+        chosen.append(name)
+        best = top
+    for name in list(chosen):  # a later choice may make an earlier one unnecessary
+        rest = [n for n in chosen if n != name]
+        if score(rest)[0] >= best[0]:
+            chosen = rest
+    return {
+        "chosen": chosen,
+        "identified_before": identified(info([]), box),
+        "identified_after": identified(info(chosen), box),
+        "unreachable": ~every,
+        "information_all": profiled(info(list(candidates))),
+    }
+
+
+def design(problem, theta, candidates, trust_horizon=None, step=0.1) -> dict:
+    """The design report for ``problem`` at ``theta`` and the list ``candidates``.
+
+    Returns a JSON-ready dict: per candidate its information about each coefficient alone
+    (the diagonal of its F, others known) and profiled; the current data's identified and flat
+    directions; the smallest added set, or why there is none; the cost in forward-run
+    equivalents. ``trust_horizon``: {experiment: s} (default: the whole run trusted)."""
+    space = problem.space
+    names = list(space.names)
+    box = space.psi(np.full(space.size, 50.0)) - space.psi(np.full(space.size, -50.0))
+    k_fit = min(e.members for e in problem.experiments)
+    own = candidates_of(problem)
+    sens, cost = sensitivities(problem, theta, own + list(candidates), trust_horizon, step)
+
+    def block(c):
+        s, members = sens[c.name]
+        return (c.experiment, s, members, c.sigmas())
+
+    current = {c.name: block(c) for c in own}
+    added = {c.name: block(c) for c in candidates}
+    table = {}
+    for name, b in added.items():
+        f = information([b], k_fit)
+        table[name] = {
+            "information": dict(zip(names, map(float, np.diag(f)), strict=True)),
+            "profiled": dict(zip(names, map(float, profiled(f)), strict=True)),
+        }
+    f0 = information(list(current.values()), k_fit) if current else np.zeros((len(names),) * 2)
+    w, v = np.linalg.eigh(0.5 * (f0 + f0.T))
+    result = smallest_set(current, added, box, k_fit)
+    unreachable = [n for n, u in zip(names, result["unreachable"], strict=True) if u]
+    statement = (
+        "every coefficient is identified with the chosen set"
+        if not unreachable
+        else "none of the candidates identifies "
+        + ", ".join(
+            f"{n} (its information from all of them together {result['information_all'][i]:.3g}: "
+            f"95 % interval {2 * 1.96 / math.sqrt(max(result['information_all'][i], 1e-300)):.3g}"
+            f" in log against a box of {box[i]:.3g})"
+            for i, n in enumerate(names)
+            if result["unreachable"][i]
+        )
+    )
+    return {
+        "coefficients": names,
+        "candidates": table,
+        "current": {
+            "identified": dict(zip(names, map(bool, result["identified_before"]), strict=True)),
+            "directions": [
+                {
+                    "combination": dict(zip(names, map(float, v[:, j]), strict=True)),
+                    "information": float(w[j]),
+                    "flat": bool(2 * 1.96 / math.sqrt(max(w[j], 1e-300)) >= np.abs(v[:, j]) @ box),
+                }
+                for j in np.argsort(w)[::-1]
+            ],
+        },
+        "chosen": result["chosen"],
+        "identified_after": dict(zip(names, map(bool, result["identified_after"]), strict=True)),
+        "statement": statement,
+        "noise": "instrument sigma^2 + (1 + 1/K) x the packings' covariance, its correlation "
+        "shrunk toward the identity (Ledoit-Wolf)",
+        "cost_forward_runs": cost,
+    }
