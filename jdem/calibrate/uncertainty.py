@@ -11,8 +11,10 @@ psi = log(value):
   direction, or a coefficient (its information profiled over the others, 1 / C_ii), is
   *identified* only when its information is established against its own standard error over
   the packings (a jackknife, :func:`jackknife_se`): at least :data:`Z_IDENTIFIED` = 2 standard
-  errors above zero. Otherwise it is *not identified by these data* and gets no interval; the
-  flat directions are reported (a flat direction is a result, not a failure). Intervals are
+  errors above zero, and its 95 % interval narrower than the box along it (data that bound a
+  value no better than its box tell nothing about it). Otherwise it is *not identified by
+  these data* and gets no interval; the flat directions are reported (a flat direction is a
+  result, not a failure). Intervals are
   given per identified eigen-direction (:func:`directions`), and per coefficient only where the
   coefficient itself is identified, so that a flat direction never inflates them. With one
   packing no standard error can be measured: the information is then taken as it is, and the
