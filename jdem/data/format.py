@@ -38,17 +38,19 @@ FORMAT_VERSION = 1
 
 
 class Observable(NamedTuple):
-    """What a series measures, and which capture profile of jdem.observe it compares with."""
+    """What a series measures, and the profile of :func:`jdem.observe.make_profiles_fn` it matches."""
 
     units: str
     """stored (SI) units of the value and sigma"""
     coordinate_name: str
     """"time" or "x" """
     profile: str
-    """the key of jdem.observe.make_profiles_fn's output (and of the run file's profiles/)"""
+    """the key of make_profiles_fn's output (and of the run file's profiles/)"""
     component: int | None
     """the component of that profile (0: x of the (3,) dam force), or None"""
     doc: str
+    parameter: str | None = None
+    """the place a located profile is measured at (:data:`jdem.observe.LOCATED`), or None"""
 
 
 OBSERVABLES = {
@@ -59,14 +61,47 @@ OBSERVABLES = {
         "m^3", "time", "outflow_volume", None, "water volume downstream of the dam line"
     ),
     "pillar_force_x": Observable(
-        "N", "time", "pillar_force", 0, "x component of the total force on the dam"
+        "N",
+        "time",
+        "pillar_force",
+        0,
+        "x component of the total force on the dam, at the run's output interval or coarser",
     ),
     "water_front": Observable("m", "time", "water_front", None, "downstream-most water position"),
     "deposit_height": Observable(
-        "m", "x", "deposit_height", None, "gravel surface height along x at one time"
+        "m",
+        "x",
+        "deposit_height",
+        None,
+        "gravel surface height along x at one time (the deposit profile: upstream of the dam, "
+        "give positions x < dam_x)",
+    ),
+    "water_depth": Observable(
+        "m",
+        "time",
+        "water_depth",
+        None,
+        "water surface height above the bed at a gauge",
+        "x [m] of the gauge",
+    ),
+    "surface_velocity": Observable(
+        "m/s",
+        "time",
+        "surface_velocity",
+        None,
+        "mean x-velocity of the water particles in the top layer at a section (as PIV gives)",
+        "x [m] of the section",
+    ),
+    "captured_volume": Observable(
+        "m^3",
+        "time",
+        "captured_volume",
+        None,
+        "gravel volume upstream of the dam line in one size class",
+        "[d_min, d_max) [m] of the class",
     ),
 }
-"""The observables a series may hold: stored units, coordinate, and the jdem.observe profile."""
+"""The observables a series may hold: stored units, coordinate, the profile, its place."""
 
 COORDINATE_UNITS = {"time": "s", "x": "m"}
 """Stored (SI) units of each coordinate."""
