@@ -38,7 +38,7 @@ FORMAT_VERSION = 1
 
 
 class Observable(NamedTuple):
-    """What a series measures, and the profile of :func:`jdem.observe.make_profiles_fn` it matches."""
+    """What a series measures, and the :func:`jdem.observe.make_profiles_fn` profile it matches."""
 
     units: str
     """stored (SI) units of the value and sigma"""
