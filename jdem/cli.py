@@ -348,7 +348,9 @@ def _calibrate(args):
     if args.trust:
         return _trust(spec, out)
     try:
-        results = run_fit(spec, out, resume=args.resume, report_only=args.report)
+        results = run_fit(
+            spec, out, resume=args.resume, report_only=args.report, max_time=args.max_time
+        )
     except KeyboardInterrupt as err:
         again = "--report" if args.report else "--resume"
         print(
@@ -450,6 +452,13 @@ def _add_calibration_commands(sub):
         action="store_true",
         help="do not optimise: redo the uncertainty, profiles, JSON and figure at the last "
         "iteration stored in the fit file",
+    )
+    p.add_argument(
+        "--max-time",
+        type=positive(float),
+        metavar="SECONDS",
+        help="wall-time budget of the fit, earlier sessions included: no iteration starts "
+        "after it (beside method.budget)",
     )
     p.add_argument(
         "--trust",

@@ -23,7 +23,7 @@ from jdem.members import over_members
 from jdem.pytree import pytree_dataclass
 from jdem.state import ESCAPED, NOT_FINITE, OVERFLOW, State
 from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
-from jdem.validate import Checked
+from jdem.validate import Checked, ParamsError
 
 
 @pytree_dataclass
@@ -307,13 +307,48 @@ def compiled_step(system: System):
 
 
 @functools.lru_cache(maxsize=64)
-def compiled_rollout(system: System, n_frames: int, checkpoint: bool = True):
-    """The jitted rollout for a scene, cached so loops never recompile.
+def _compiled_rollout(system: System, n_frames: int, checkpoint: bool):
+    return Checked(jax.jit(make_rollout(system, n_frames, checkpoint)), system)
+
+
+class _StableDt:
+    """A rollout that refuses a concrete ``params.dt`` above a scene's stable limit."""
+
+    def __init__(self, rollout, limit):
+        self._rollout, self._limit = rollout, limit
+
+    def __getattr__(self, name):
+        return getattr(self._rollout, name)
+
+    def __call__(self, state, params):
+        dt, lim = params.dt, self._limit
+        if not isinstance(dt, jax.core.Tracer) and float(dt) > lim.dt:
+            raise ParamsError(
+                f"params.dt = {float(dt)!r}: above the stable limit {lim.dt:.4g} s of the "
+                f"{lim.term} contact ({lim.detail}) at the scene's coefficients; use dt <= "
+                f"{lim.dt:.4g}"
+            )
+        return self._rollout(state, params)
+
+
+def compiled_rollout(scene, n_frames: int, checkpoint: bool = True):
+    """The jitted rollout of ``scene`` (a Scene, or its System), cached so loops never
+    recompile.
 
     Concrete ``params`` are checked first (:func:`jdem.validate.validate_params`: structure,
     dtype, shape, finite, sign); under tracing the call goes straight to the jitted function.
+    Given the Scene, a concrete ``params.dt`` above its stable limit (``scene.limit``) is
+    refused as ``jdem run`` refuses it (unless the scene sets ``dt_check = false``); a System
+    alone carries no limit to check against.
     """
-    return Checked(jax.jit(make_rollout(system, n_frames, checkpoint)), system)
+    rollout = _compiled_rollout(getattr(scene, "system", scene), n_frames, checkpoint)
+    limit = getattr(scene, "limit", None)
+    if limit is None or not scene.config.get("dt_check", True):
+        return rollout
+    return _StableDt(rollout, limit)
+
+
+compiled_rollout.cache_clear = _compiled_rollout.cache_clear
 
 
 @functools.lru_cache(maxsize=64)

@@ -30,6 +30,11 @@ class Deferral:
 
     def __init__(self):
         self.signum: int | None = None
+        # what the first signal's message says the command waits for
+        self.message = (
+            "stopping at the next safe point (after the current compile or chunk); the run "
+            "file stays resumable"
+        )
 
     def handler(self, signum, _frame):
         again = self.signum is not None
@@ -41,8 +46,7 @@ class Deferral:
                 b"\njdem: still stopping: a compile or chunk cannot be cut safely; wait for it "
                 b"(kill -9 would leave the file at its last chunk, still resumable)\n"
                 if again
-                else b"\njdem: interrupt: stopping at the next safe point (after the current "
-                b"compile or chunk); the run file stays resumable\n"
+                else f"\njdem: interrupt: {self.message}\n".encode()
             ),
         )
 

@@ -190,8 +190,12 @@ def test_cma_es_and_adam_approach_the_optimum(linear):
     )
     assert np.max(np.abs(theta - best)) < 1e-2
     # each generation is one batch of the default population 4 + floor(3 ln 3) = 7 candidates
-    # (generation 0, the start, costs nothing)
-    assert log[0]["cost"] == 0 and log[-1]["cost"] == 7 * (len(log) - 1)
+    # (generation 0 evaluates the start: one run)
+    assert log[0]["cost"] == 1 and log[-1]["cost"] == 1 + 7 * (len(log) - 1)
+    # every logged loss is the loss evaluated at the logged point (none is NaN; alone rather
+    # than in its batch, the matrix product may round the last bit differently)
+    for rec in log:
+        assert rec["loss"] == pytest.approx(problem.evaluate(rec["theta"][None]).loss[0], 1e-12)
     theta = optimizers.Adam(estimators.ForwardMode(), 0.1, max_iterations=300).run(
         problem, np.zeros(3), 1e9, lambda r: None
     )

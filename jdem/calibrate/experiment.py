@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jdem import checked, neighbors, observe
+from jdem.calibrate.spec import FitError
 from jdem.integrate import ENSEMBLE_AXIS, make_rollout
 from jdem.measured import OBSERVABLES
 from jdem.members import over_members
@@ -111,13 +112,26 @@ class Experiment:
         self.base_params = self.scene.params
         self.states = checked.stack([s.state for s in scenes], self.system)
         self.members = len(scenes)
-        self.series = _within(series, horizon)
-        unknown = set(self.offsets) - set(self.series)
+        unknown = sorted(set(self.offsets) - set(series))
         if unknown:
-            raise ValueError(f"experiment {name!r}: offsets for unknown series {sorted(unknown)}")
+            raise FitError(
+                f"experiment {name!r}: offset.{unknown[0]}: no such series (the fitted series "
+                f"are {', '.join(series)})"
+            )
+        self.series = _within(series, horizon)
         if not self.series:
-            raise ValueError(f"experiment {name!r}: no measured point within the horizon")
+            first = min(_first_time(s) for s in series.values())
+            raise FitError(
+                f"experiment {name!r}: horizon = {horizon!r} s is before every measured point "
+                f"(the first is at t = {first:.4g} s)"
+            )
+        cannot = unavailable(self.scene, self.series)
+        if cannot:
+            raise FitError(f"experiment {name!r}: {cannot}")
         self.frame_dt = self.system.stride * self.scene.dt
+        coarse = coarser_than_data(self.frame_dt, self.series)
+        if coarse:
+            raise FitError(f"experiment {name!r}: {coarse}")
         t_last = max(_last_time(s) for s in self.series.values())
         self.n_frames = max(1, math.ceil(t_last / self.frame_dt - 1e-9))
         self.target = _flatten(self.series)
@@ -250,6 +264,47 @@ class Experiment:
         return jax.tree_util.tree_map(
             lambda a: jnp.tile(a, (copies,) + (1,) * (a.ndim - 1)), self.states
         )
+
+
+def unavailable(scene, series: dict) -> str:
+    """Why ``scene`` cannot produce the observable of one of ``series`` ("" if it can)."""
+    have = observe.available_profiles(scene)
+    for sid, s in series.items():
+        if OBSERVABLES[s.observable].profile not in have:
+            return (
+                f"series {sid!r} measures {s.observable!r}, which scene {scene.name!r} cannot "
+                f"produce (it gives: {', '.join(have) or 'nothing'}; captured_fraction and "
+                "outflow_volume need a dam line, pillar_force_x pillars, water_front water, "
+                "deposit_height gravel)"
+            )
+    return ""
+
+
+FRAME_ROUNDING = 1.01
+"""The output frames sample a series when they are no coarser than its spacing, up to the
+rounding of the output interval to whole steps."""
+
+
+def coarser_than_data(frame_dt: float, series: dict) -> str:
+    """Why frames ``frame_dt`` [s] apart are too coarse for a time series ("" if they are not):
+    the model between two frames would be interpolated, not simulated."""
+    for sid, s in series.items():
+        t = np.asarray(s.coordinate, float)
+        if s.observable == "deposit_height" or len(t) < 2:
+            continue
+        spacing = float(np.min(np.diff(t)))
+        if frame_dt > FRAME_ROUNDING * spacing:
+            return (
+                f"the scene's output frames are {frame_dt:.4g} s apart, coarser than the "
+                f"{spacing:.4g} s spacing of series {sid!r}: the model would be interpolated "
+                f"between frames; set output_interval <= {spacing:.4g} in the experiment's "
+                "`set` table (or the scene)"
+            )
+    return ""
+
+
+def _first_time(s) -> float:
+    return float(s.time) if s.observable == "deposit_height" else float(np.min(s.coordinate))
 
 
 def _last_time(s) -> float:

@@ -14,10 +14,19 @@ under their dotted names with sigma, the loss and the cost) and ``fit.png``.
 Fit file layout (HDF5)::
 
   /            attrs: format = "jdem-fit", jdem_version, title, spec (TOML text), names (JSON),
-                      dt (JSON {experiment: dt}), dt_corner (JSON), unit_seconds, status
+                      dt (JSON {experiment: dt}), dt_corner (JSON), unit_seconds, status,
+                      inputs (JSON {input: sha256}: the spec text, each data file, each scene
+                      text), costs (JSON: the measured cost units), wall_seconds
   history/     iteration, theta (I,P), values (I,P), loss, cost, runs, failed (one row per
-               iteration); optimiser-specific columns (accepted, lam, sigma, ...)
-  state/       the optimiser's resumable state after the last iteration
+               iteration); optimiser-specific columns (accepted, lam, mean, sigma, ...)
+  state/       the optimiser's resumable state after the last iteration: plain numbers and
+               arrays (CMA-ES: the seed, every generation's candidates and the values told),
+               attrs sha256 (a digest of them all)
+
+Numeric datasets carry Fletcher-32 checksums. ``--resume`` and ``--report`` first read every
+object back, check the state's digest and that it matches the last history row, and compare
+the input fingerprints and the spec with the current ones; any difference is refused before
+anything is compiled. No file is unpickled or evaluated: the state is numbers, replayed.
   result/      theta, values, sigma_log, covariance_log, eigenvalues, chi2, member_values;
                ensemble uncertainty: chi2_fresh, uncertainty_step, member_residuals
                (1 + 2P, M, R): each fresh member's residuals at the fit, then at +step and
@@ -31,6 +40,7 @@ Fit file layout (HDF5)::
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -47,7 +57,7 @@ from jdem.calibrate.problem import Problem
 from jdem.calibrate.spec import FitError, resume_differences
 from jdem.measured import DataError, read_measured
 from jdem.params import SCENE_KEYS, ParamPathError, get_leaf
-from jdem.scene import load_scene
+from jdem.scene import load_scene, read_scene_text
 
 FORMAT = "jdem-fit"
 
@@ -56,6 +66,37 @@ PROGRESS = "uncertainty_progress"
 UNCERTAINTY_CHUNK = 4
 """Fresh packings run per batch by the ensemble uncertainty: smaller batches rebuild less often
 (every member's lists are rebuilt when any one needs it) and an interrupt loses at most one."""
+FIGURE_EVERY = 30.0
+"""Wall seconds between two drawings of the fit figure while the fit runs."""
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def input_fingerprints(spec) -> dict:
+    """{input: sha256} of everything a fit reads: its spec text, and per experiment the data
+    file's bytes and the scene file's text (a resumed fit must see the same inputs)."""
+    out = {"fit specification": _sha256(spec.text.encode())}
+    for i, e in enumerate(spec.experiments):
+        where = f"experiments[{i}]"
+        try:
+            out[f"{where}.data ({e.data})"] = _sha256(Path(e.data).read_bytes())
+        except OSError as err:
+            raise FitError(f"{where}.data = {e.data!r}: {err.strerror or err}") from err
+        _, text = read_scene_text(e.scene)
+        out[f"{where}.scene ({e.scene})"] = _sha256(text.encode())
+    return out
+
+
+def state_digest(state: dict) -> str:
+    """sha256 of an optimiser state (keys, dtypes, shapes and bytes, in key order)."""
+    h = hashlib.sha256()
+    for key in sorted(state):
+        a = np.ascontiguousarray(np.asarray(state[key]))
+        h.update(f"{key}:{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def scene_overrides(values: dict) -> dict:
@@ -114,6 +155,14 @@ def check_names(exp_spec, space):
             raise FitError(f"parameters.{name} (experiment {exp_spec.name!r}): {err}") from err
 
 
+def fitted_horizon(exp_spec):
+    """The last fitted time [s]: ``horizon``, and a ``set.duration`` ends it too (a run of
+    that duration cannot predict later data)."""
+    times = [exp_spec.horizon, exp_spec.overrides.get("duration")]
+    times = [t for t in times if t is not None]
+    return min(times) if times else None
+
+
 def build_problem(spec, log=print, members=None, first=0):
     """(Problem, details) for a FitSpec; details: dt per experiment, its corner, the data.
 
@@ -125,6 +174,7 @@ def build_problem(spec, log=print, members=None, first=0):
     for e in spec.experiments:
         series, data = _series(e)
         check_names(e, space)
+        horizon = fitted_horizon(e)
         dt, corner = fit_dt(e.scene, e.overrides, space)
         details["dt"][e.name], details["dt_corner"][e.name] = dt, corner
         details["data"][e.name] = data
@@ -138,9 +188,7 @@ def build_problem(spec, log=print, members=None, first=0):
             f"{', '.join(f'{k}={v:g}' for k, v in corner.items())})"
         )
         experiments.append(
-            Experiment(
-                e.name, scenes, series, space, method["width"], e.weight, e.horizon, e.offset
-            )
+            Experiment(e.name, scenes, series, space, method["width"], e.weight, horizon, e.offset)
         )
     return Problem(experiments, space), details
 
@@ -168,6 +216,16 @@ def make_optimizer(method, size: int):
     )
 
 
+def _column(value):
+    return np.asarray(value if not isinstance(value, str) else value.encode())
+
+
+def _checksummed(value) -> dict:
+    """Fletcher-32 for numeric arrays (HDF5 filters need chunked, non-empty data)."""
+    value = np.asarray(value)
+    return {"fletcher32": value.dtype.kind in "biuf" and value.ndim > 0 and value.size > 0}
+
+
 class FitFile:
     """Append-only fit file: every iteration flushed (see the module doc)."""
 
@@ -183,10 +241,13 @@ class FitFile:
                 names=json.dumps(list(spec.space.names)),
                 dt=json.dumps(details["dt"]),
                 dt_corner=json.dumps(details["dt_corner"]),
+                inputs=json.dumps(details["inputs"]),
+                wall_seconds=0.0,
                 status="running",
             )
             self.file.create_group("history")
         self.file.attrs["unit_seconds"] = problem.unit_seconds
+        self.file.attrs["costs"] = json.dumps(problem.cost_units())
         self.file.flush()
 
     def history(self) -> dict:
@@ -198,16 +259,21 @@ class FitFile:
         g = self.file["state"]
         return {k: (g[k][()] if g[k].shape else g[k][()].item()) for k in g}
 
-    def append(self, record: dict):
+    def append(self, record: dict, problem, wall_seconds: float):
         h = self.file["history"]
         for key, value in record.items():
             if key == "state":
                 continue
-            value = np.asarray(value if not isinstance(value, str) else value.encode())
+            value = _column(value)
             if key not in h:
-                dtype = h5py.string_dtype() if value.dtype.kind in "SU" else value.dtype
+                numeric = value.dtype.kind in "biuf"
                 h.create_dataset(
-                    key, shape=(0,) + value.shape, maxshape=(None,) + value.shape, dtype=dtype
+                    key,
+                    shape=(0,) + value.shape,
+                    maxshape=(None,) + value.shape,
+                    dtype=value.dtype if numeric else h5py.string_dtype(),
+                    chunks=(16,) + value.shape if numeric else None,
+                    fletcher32=numeric,
                 )
             ds = h[key]
             ds.resize(ds.shape[0] + 1, axis=0)
@@ -215,8 +281,12 @@ class FitFile:
         if "state" in self.file:
             del self.file["state"]
         g = self.file.create_group("state")
-        for key, value in record["state"].items():
-            g.create_dataset(key, data=np.asarray(value))
+        state = {key: np.asarray(value) for key, value in record["state"].items()}
+        for key, value in state.items():
+            g.create_dataset(key, data=value, **_checksummed(value))
+        g.attrs["sha256"] = state_digest(state)
+        self.file.attrs["costs"] = json.dumps(problem.cost_units())
+        self.file.attrs["wall_seconds"] = wall_seconds
         self.file.flush()
 
     def write_group(self, name, data: dict):
@@ -224,11 +294,11 @@ class FitFile:
             del self.file[name]
         g = self.file.create_group(name)
         for key, value in data.items():
-            if isinstance(value, dict):
-                for sub, arr in value.items():
-                    g.create_dataset(f"{key}/{sub}", data=np.asarray(arr))
-            else:
-                g.create_dataset(key, data=np.asarray(value))
+            items = value.items() if isinstance(value, dict) else [(None, value)]
+            for sub, arr in items:
+                arr = np.bytes_(arr.encode()) if isinstance(arr, str) else np.asarray(arr)
+                path = key if sub is None else f"{key}/{sub}"
+                g.create_dataset(path, data=arr, **_checksummed(arr))
         self.file.flush()
 
     def member_residuals(self, theta, step):
@@ -278,31 +348,52 @@ def profiles_at(problem, theta, theta0) -> dict:
                 "start": start.mean(0),
                 "start_band_low": start.min(0),
                 "start_band_high": start.max(0),
+                "observable": s.observable,
+                "units": s.units,
+                "coordinate_units": s.coordinate_units,
             }
     return out
 
 
-def run_fit(spec, out, resume=False, log=print, report_only=False) -> dict:
+def run_fit(spec, out, resume=False, log=print, report_only=False, max_time=None) -> dict:
     """Run the fit ``spec`` to its budget, writing ``out`` (HDF5), ``.json`` and ``.png``.
 
     Returns the results dict that is written to JSON. Ctrl-C / SIGTERM are deferred to the end
     of the current iteration (:mod:`jdem.interrupts`): the fit file is then marked interrupted
     and ``resume=True`` continues from it. ``report_only``: do not optimise; recompute the
     uncertainty, profiles, JSON and figure at the last stored iteration of ``out``.
+    ``max_time``: wall seconds the fit may take, earlier sessions of a resumed fit included (no
+    iteration starts after it), beside the method's budget of forward-run equivalents.
     """
+    if max_time is not None and not (isinstance(max_time, int | float) and max_time > 0):
+        raise FitError(f"--max-time = {max_time!r}: expected a positive number of seconds")
     with interrupts.deferred() as stop:
-        return _run_fit(spec, out, resume or report_only, log, stop, report_only)
+        stop.message = (
+            "stopping once the current iteration (for CMA-ES the whole generation) or chunk of "
+            f"uncertainty packings is written to {out}, which can take as long as one "
+            "iteration; the fit stays resumable"
+        )
+        return _run_fit(spec, out, resume or report_only, log, stop, report_only, max_time)
 
 
-def check_resume(spec, out):
-    """Refuse, before anything is compiled, to resume ``out`` with another specification."""
+def check_resume(spec, out) -> dict:
+    """Refuse, before anything is compiled, to resume ``out`` with another specification or
+    other inputs, or when it is damaged (checksums, the state's digest); returns its root
+    attributes."""
     try:
         with h5py.File(out, "r") as f:
-            fmt, stored = f.attrs.get("format"), f.attrs.get("spec")
+            attrs = dict(f.attrs)
+            damaged = _damage(f)
     except OSError as err:
         raise FitError(f"--resume {out}: not a readable fit file ({err})") from err
+    fmt, stored = attrs.get("format"), attrs.get("spec")
     if fmt != FORMAT or stored is None:
         raise FitError(f"--resume {out}: not a jdem fit file (format {fmt!r}, expected {FORMAT!r})")
+    if damaged:
+        raise FitError(
+            f"--resume {out}: the fit file is damaged: {damaged}; it cannot be trusted: start "
+            "a new fit file with -o"
+        )
     changed = resume_differences(stored, spec.text)
     if changed:
         raise FitError(
@@ -311,22 +402,131 @@ def check_resume(spec, out):
             "method.max_iterations and the method.uncertainty settings may change on resume: "
             "start a new fit file with -o"
         )
+    if "inputs" not in attrs:
+        raise FitError(
+            f"--resume {out}: the file holds no fingerprints of its inputs (written by an older "
+            "jdem), so a changed data or scene file would go unnoticed: start a new fit file"
+        )
+    old, new = json.loads(attrs["inputs"]), input_fingerprints(spec)
+    changed = [k for k in old if k != "fit specification" and old.get(k) != new.get(k)]
+    changed += [k for k in new if k not in old]
+    if changed:
+        raise FitError(
+            f"--resume {out}: {', '.join(sorted(set(changed)))} changed since the fit was "
+            "started (its content hash differs): the stored iterations belong to other inputs; "
+            "start a new fit file with -o"
+        )
+    return attrs
 
 
-def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
-    if resume:
-        check_resume(spec, out)
+def _damage(f) -> str:
+    """What in an open fit file cannot be trusted ("" if nothing): an object that cannot be
+    read back (a checksum fails), a state whose digest or cost does not match."""
+    bad = []
+
+    def visit(name, obj):
+        if not bad and isinstance(obj, h5py.Dataset):
+            try:
+                obj[()]
+            except (OSError, RuntimeError, ValueError, TypeError) as err:
+                bad.append(f"{name} cannot be read back ({err})")
+
+    f.visititems(visit)
+    if bad or "state" not in f:
+        return bad[0] if bad else ""
+    g = f["state"]
+    state = {k: np.asarray(g[k][()]) for k in g}
+    if g.attrs.get("sha256") != state_digest(state):
+        return "state/ does not match its sha256 digest (altered after it was written)"
+    cost = f["history/cost"][()] if "history" in f and "cost" in f["history"] else []
+    if not len(cost) or float(cost[-1]) != float(state.get("cost", np.nan)):
+        return "state/cost does not match the last history row"
+    return ""
+
+
+def _duration(seconds: float) -> str:
+    seconds = max(0.0, float(seconds))
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+class Progress:
+    """Progress lines of a fit: the clock time, the elapsed wall time and the time left,
+    estimated from this session's seconds per forward-run equivalent (capped by the wall-time
+    budget)."""
+
+    def __init__(self, log, budget: optimizers.Budget, cost: float):
+        self.log, self.budget, self.cost = log, budget, cost
+        self.session_cost, self.t0 = 0.0, time.perf_counter()
+
+    def left(self) -> float | None:
+        if self.session_cost <= 0:
+            return None
+        rate = (time.perf_counter() - self.t0) / self.session_cost
+        left = max(0.0, self.budget.cost - self.cost) * rate
+        if self.budget.seconds is not None:
+            left = min(left, max(0.0, self.budget.seconds - self.budget.elapsed()))
+        return left
+
+    def stamp(self) -> str:
+        left = self.left()
+        tail = "" if left is None else f", about {_duration(left)} left"
+        return f"[{time.strftime('%H:%M:%S')}, {_duration(self.budget.elapsed())} elapsed{tail}]"
+
+    def evaluated(self, what: str, seconds: float, cost: float):
+        """One evaluation of the problem is done (Problem.progress)."""
+        if np.isfinite(cost):
+            self.cost, self.session_cost = self.cost + cost, self.session_cost + cost
+        self.log(f"jdem: {self.stamp()} {what} in {seconds:.3g} s")
+
+    def recorded(self, cost: float):
+        """An iteration is stored, with the cost the optimiser counted."""
+        self.cost = cost
+
+
+def plan_line(spec, problem, details, budget) -> str:
+    """What the fit will cost, before it starts: the unit, the dt the bounds force, the budget
+    in minutes, and the uncertainty's member runs."""
+    unit, method, p = problem.unit_seconds, spec.method, spec.space.size
+    dts = ", ".join(f"{k}: {v:.4g} s" for k, v in details["dt"].items())
+    minutes = budget.cost * unit / 60
+    line = (
+        f"jdem: plan: one forward run (all experiments, one packing) takes {unit:.3g} s "
+        f"(compile {problem.compile_seconds:.1f} s); dt forced by the bounds: {dts}; the budget "
+        f"of {budget.cost:g} forward-run equivalents is about {minutes:.1f} min"
+    )
+    if budget.seconds is not None:
+        line += f", capped by --max-time at {budget.seconds / 60:.1f} min"
+    if method["uncertainty"] == "ensemble":
+        runs = method["uncertainty_members"] * (1 + 2 * p)
+        line += (
+            f"; then the ensemble uncertainty, {runs} member runs (about "
+            f"{runs * unit / 60:.1f} min)"
+        )
+    return line
+
+
+def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
+    stored = check_resume(spec, out) if resume else {}
     problem, details = build_problem(spec, log)
+    details["inputs"] = input_fingerprints(spec)
     opt = make_optimizer(spec.method, spec.space.size)
     theta0 = spec.space.theta0
-    t0 = time.perf_counter()
-    unit = problem.measure_unit(theta0)
-    log(
-        f"jdem: one forward run (all experiments, one packing) takes {unit:.3g} s; "
-        f"compile {problem.compile_seconds:.1f} s"
+    budget = optimizers.Budget(
+        spec.method["budget"], max_time, float(stored.get("wall_seconds", 0.0))
     )
+    if "costs" in stored:  # the unit the stored costs were counted in: no timing run
+        problem.restore_cost_units(json.loads(stored["costs"]))
+        log(f"jdem: one forward run costs {problem.unit_seconds:.3g} s (stored in {out})")
+    else:
+        problem.measure_unit(theta0)
+        log(plan_line(spec, problem, details, budget))
     stop.check()
     fit_file = FitFile(out, spec, details, problem, resume=resume)
+    status = stored.get("status", "running")
     state = fit_file.state() if resume else None
     if resume and state is None:
         if report_only:
@@ -334,30 +534,52 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
             raise FitError(f"--report: {out} holds no iteration yet")
         log("jdem: no iteration stored yet; starting the fit from the beginning")
     names = spec.space.names
+    progress = Progress(log, budget, float(state["cost"]) if state else 0.0)
+    png = Path(out).with_suffix(".png")
+    drawn = [-math.inf]
 
     def record(rec):
-        fit_file.append(rec)
+        fit_file.append(rec, problem, budget.elapsed())
+        progress.recorded(rec["cost"])
         vals = ", ".join(f"{n}={v:.4g}" for n, v in zip(names, rec["values"], strict=True))
         note = f" [{rec['failed']}]" if rec.get("failed") else ""
         log(
-            f"jdem: {opt.name} iteration {rec['iteration']}: loss {rec['loss']:.5g}, {vals}; "
-            f"cost {rec['cost']:.1f} forward runs{note}"
+            f"jdem: {progress.stamp()} {opt.name} iteration {rec['iteration']}: loss "
+            f"{rec['loss']:.5g} at {vals}; cost {rec['cost']:.1f} of {budget.cost:g} forward "
+            f"runs{note}"
         )
+        if time.perf_counter() - drawn[0] >= FIGURE_EVERY:
+            _figure(fit_file, spec, png, None)
+            drawn[0] = time.perf_counter()
         stop.check()  # a safe point: this iteration is on disk
 
     try:
         if report_only:
-            theta = np.asarray(fit_file.history()["theta"][-1], float)
+            theta = optimizers.fitted_theta(fit_file.history())
         else:
-            theta = opt.run(problem, theta0, spec.method["budget"], record, state)
+            problem.progress = progress.evaluated
+            try:
+                theta = opt.run(problem, theta0, budget, record, state)
+            except optimizers.ReplayError as err:
+                raise FitError(f"--resume {out}: {err}") from err
+            finally:
+                problem.progress = None
+            if not budget.left(0.0):
+                log(f"jdem: the wall-time budget (--max-time {max_time:g} s) is spent")
         step = spec.method["uncertainty_step"]
-        stored = fit_file.member_residuals(theta, step)
+        residuals = fit_file.member_residuals(theta, step)
 
         def save(z):
             fit_file.save_member_residuals(theta, step, z)
             stop.check()  # a safe point: these packings are on disk
 
-        unc = estimate_uncertainty(spec, problem, theta, log, stored, save)
+        try:
+            unc = estimate_uncertainty(spec, problem, theta, log, residuals, save)
+        except RuntimeError as err:  # a run at theta +- step blew up
+            raise FitError(
+                f"the uncertainty at the fit: {err}; the iterations are stored in {out}: try "
+                f"a smaller method.uncertainty_step (now {step:g}) with --report"
+            ) from err
         fit_file.write_group(
             "result",
             {
@@ -377,8 +599,8 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
                         "chi2_fresh": unc.chi2_fresh,
                         # a report on fewer members keeps the runs of the others
                         "member_residuals": unc.member_residuals
-                        if stored is None or stored.shape[1] <= unc.member_residuals.shape[1]
-                        else stored,
+                        if residuals is None or residuals.shape[1] <= unc.member_residuals.shape[1]
+                        else residuals,
                         "uncertainty_step": spec.method["uncertainty_step"],
                     }
                 ),
@@ -389,27 +611,43 @@ def _run_fit(spec, out, resume, log, stop, report_only) -> dict:
         prof = profiles_at(problem, theta, theta0)
         fit_file.write_group("profiles", prof)
         hist = fit_file.history()
-        results = results_dict(spec, details, problem, unc, hist, time.perf_counter() - t0)
+        wall = budget.elapsed()
+        if not report_only:
+            fit_file.file.attrs["wall_seconds"] = wall
+        results = results_dict(spec, details, problem, unc, hist, wall)
         fit_file.set_status("complete")
     except KeyboardInterrupt:
+        if not report_only:
+            fit_file.file.attrs["wall_seconds"] = budget.elapsed()
         fit_file.set_status(
             f"interrupted; continue with {'--report' if report_only else '--resume'}"
         )
         raise
     except Exception as err:
-        fit_file.set_status(f"failed: {err}")
+        # a failed report leaves the fit as it was (a complete fit stays complete)
+        fit_file.set_status(status if report_only else f"failed: {err}")
         raise
     finally:
         fit_file.close()
-    json_path = Path(out).with_suffix(".json")
-    if report_only and json_path.is_file():  # the fit's own wall time, not the report's
-        results["report_wall_seconds"] = results["wall_seconds"]
-        results["wall_seconds"] = json.loads(json_path.read_text()).get("wall_seconds")
-    json_path.write_text(json.dumps(results, indent=1) + "\n")
+    if report_only:  # the fit's own wall time, not the report's
+        results["report_wall_seconds"] = budget.elapsed() - budget.spent_seconds
+        results["wall_seconds"] = budget.spent_seconds
+    Path(out).with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
+    _figure(None, spec, png, (prof, hist, results))
+    return results
+
+
+def _figure(fit_file, spec, png, final):
+    """Draw the fit figure: while the fit runs, its history so far (``fit_file``); at the end,
+    ``final`` = (profiles, history, results)."""
     from jdem.calibrate.figures import fit_figure
 
-    fit_figure(prof, hist, names, Path(out).with_suffix(".png"), truth=results.get("truth"))
-    return results
+    if final is None:
+        fit_figure({}, fit_file.history(), spec.space, png)
+        return
+    prof, hist, results = final
+    intervals = {n: p["interval_95"] for n, p in results["parameters"].items()}
+    fit_figure(prof, hist, spec.space, png, truth=results.get("truth"), intervals=intervals)
 
 
 def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None):

@@ -3,9 +3,11 @@
 Each optimiser runs ``problem`` from theta0 until its budget (forward-run equivalents) is
 spent or it converges, calling ``log(record)`` after every iteration with a plain dict
 (iteration, theta, loss, cost and runs so far, what happened) and keeping a resumable
-``state`` (plain arrays and numbers, or bytes for CMA-ES) in the record, so that an
-interrupted fit continues where it stopped (:func:`jdem.calibrate.fit.run_fit`). A
-candidate whose run blows up gets an infinite loss and is logged, never raised.
+``state`` of plain arrays and numbers in the record, so that an interrupted fit continues
+where it stopped (:func:`jdem.calibrate.fit.run_fit`), to the bit: the resumed fit logs and
+returns exactly what the uninterrupted one would. A candidate whose run blows up gets an
+infinite loss and is logged, never raised. The logged theta is a point that was evaluated and
+its loss the loss evaluated there.
 
 - :class:`LevenbergMarquardt`: Gauss-Newton steps on the residual Jacobian of any estimator
   that gives one (forward mode, windowed, smoothed), damped as in Nielsen (1999); each trial
@@ -13,7 +15,11 @@ candidate whose run blows up gets an infinite loss and is logged, never raised.
   points.
 - :class:`Adam`: optax's Adam on the gradient of any estimator.
 - :class:`CMAES`: the ``cma`` package's CMA-ES (the gradient-free baseline DEM users use), its
-  population evaluated as one batch.
+  population evaluated as one batch. Its state is every generation's candidates and the losses
+  told, replayed into a fresh optimiser on resume (nothing is pickled).
+
+``budget`` is a :class:`Budget` (forward-run equivalents, and optionally wall seconds) or a
+plain number of forward-run equivalents.
 
 The optimisers live on the host (not in one jitted ``optimistix``/``optax`` solve) because a
 DEM fit must be able to widen the contact lists between evaluations (a new shape), reject a
@@ -23,9 +29,36 @@ blown-up candidate, log, and resume; the steps themselves are a few P x P operat
 from __future__ import annotations
 
 import dataclasses
-import pickle
+import time
 
 import numpy as np
+
+
+class ReplayError(ValueError):
+    """A stored optimiser state that cannot be continued (altered, or from another fit)."""
+
+
+@dataclasses.dataclass
+class Budget:
+    """What a fit may spend: ``cost`` forward-run equivalents and, if given, ``seconds`` of
+    wall time, of which ``spent_seconds`` were spent by earlier sessions of the same fit."""
+
+    cost: float
+    seconds: float | None = None
+    spent_seconds: float = 0.0
+    started: float = dataclasses.field(default_factory=time.perf_counter)
+
+    def elapsed(self) -> float:
+        """Wall seconds of the fit so far [s], earlier sessions included."""
+        return self.spent_seconds + time.perf_counter() - self.started
+
+    def left(self, cost: float) -> bool:
+        """Whether an iteration may start after ``cost`` forward-run equivalents."""
+        return cost < self.cost and (self.seconds is None or self.elapsed() < self.seconds)
+
+
+def as_budget(budget) -> Budget:
+    return budget if isinstance(budget, Budget) else Budget(float(budget))
 
 
 @dataclasses.dataclass
@@ -85,32 +118,53 @@ class LevenbergMarquardt:
     name: str = "levenberg-marquardt"
 
     def run(self, problem, theta0, budget, log, state=None):
+        """Iterate from ``theta0`` (or the stored ``state``) until converged or out of budget.
+
+        The state holds the current point and damping, the iteration whose estimate is current
+        (``est_it``), whether that estimate was already paid for and whether the fit converged,
+        so that a resumed fit recomputes the same estimate without charging it twice and
+        spends its budget exactly as the uninterrupted fit does."""
         if not getattr(self.estimator, "gives_jacobian", False):
             raise ValueError(f"{self.estimator.name}: Levenberg-Marquardt needs a Jacobian")
+        budget = as_budget(budget)
         s = state or {"theta": np.asarray(theta0, float), "lam": self.lam, "nu": 2.0, "it": 0}
         tally = Tally(s.get("cost", 0.0), s.get("runs", 0))
-        theta, lam, nu, it = s["theta"], s["lam"], s["nu"], s["it"]
-        est = self.estimator(problem, theta, it)
-        tally.add(est.cost, est.runs)
+        theta, lam, nu, it = np.asarray(s["theta"], float), s["lam"], s["nu"], int(s["it"])
+        est_it, paid = int(s.get("est_it", it)), bool(s.get("est_paid", True))
+
+        def save(rec):
+            rec["state"] = tally.state(
+                theta=theta, lam=lam, nu=nu, it=it, est_it=est_it, est_paid=paid, converged=done
+            )
+            log(rec)
+
+        done = bool(s.get("converged", False))
+        more = it < self.max_iterations and budget.left(tally.cost)
+        if done or (state is not None and not more):
+            return theta
+        est = self.estimator(problem, theta, est_it)
+        if state is None or not paid:
+            tally.add(est.cost, est.runs)
+        paid = True
         if est.failed:
             raise RuntimeError(f"the start point failed: {est.failed}")
         if state is None:  # iteration 0: the start, so that every curve begins there
-            rec = _record(
-                0,
-                theta,
-                est.loss,
-                tally,
-                problem,
-                accepted=True,
-                lam=lam,
-                rho=np.nan,
-                trial_loss=est.loss,
-                failed="",
-                step=0.0,
+            save(
+                _record(
+                    0,
+                    theta,
+                    est.loss,
+                    tally,
+                    problem,
+                    accepted=True,
+                    lam=lam,
+                    rho=np.nan,
+                    trial_loss=est.loss,
+                    failed="",
+                    step=0.0,
+                )
             )
-            rec["state"] = tally.state(theta=theta, lam=lam, nu=nu, it=it)
-            log(rec)
-        while it < self.max_iterations and tally.cost < budget:
+        while it < self.max_iterations and budget.left(tally.cost):
             it += 1
             j, r = est.jacobian, est.residuals
             jtj, g = j.T @ j, j.T @ r
@@ -152,18 +206,20 @@ class LevenbergMarquardt:
             gain = (est.loss - new_loss) / max(est.loss, 1e-300)
             small = float(np.max(np.abs(step))) < self.xtol or (accepted and gain < self.ftol)
             # a rejected step whose model gain is below ftol: the model sees nothing left
-            small = (
+            done = (
                 small or lam > self.max_lam or (not accepted and predicted < self.ftol * est.loss)
             )
             if accepted and self.trials_by_estimator:
-                est = trial_est
-            elif accepted and not small and tally.cost < budget:
-                est = self.estimator(problem, theta, it)
-                tally.add(est.cost, est.runs)
-                rec.update(cost=tally.cost, runs=tally.runs)
-            rec["state"] = tally.state(theta=theta, lam=lam, nu=nu, it=it)
-            log(rec)
-            if small:
+                est, est_it = trial_est, it
+            elif accepted:
+                est_it, paid = it, False
+                if not done and budget.left(tally.cost):
+                    est = self.estimator(problem, theta, it)
+                    tally.add(est.cost, est.runs)
+                    paid = True
+                    rec.update(cost=tally.cost, runs=tally.runs)
+            save(rec)
+            if done:
                 break
         return theta
 
@@ -181,6 +237,7 @@ class Adam:
         import jax.numpy as jnp
         import optax
 
+        budget = as_budget(budget)
         opt = optax.adam(self.learning_rate)
         s = state or {"theta": np.asarray(theta0, float), "it": 0}
         tally = Tally(s.get("cost", 0.0), s.get("runs", 0))
@@ -194,7 +251,7 @@ class Adam:
                 opt_state[1],
             )
         best = (s.get("best_loss", np.inf), np.asarray(s.get("best", theta), float))
-        while it < self.max_iterations and tally.cost < budget:
+        while it < self.max_iterations and budget.left(tally.cost):
             est = self.estimator(problem, theta, it)
             tally.add(est.cost, est.runs)
             it += 1
@@ -224,8 +281,16 @@ class Adam:
 class CMAES:
     """CMA-ES (``cma.CMAEvolutionStrategy``) in theta, population evaluated as one batch.
 
-    The estimate reported after each generation is the distribution mean (``xfavorite``),
-    the usual choice for a noisy objective; a failed candidate gets an infinite loss.
+    Generation 0 evaluates the start; each generation's record is its best candidate, with
+    the loss evaluated there, and the distribution ``mean`` (``xfavorite``, never evaluated by
+    CMA-ES itself) beside it; the fit's result is the last mean, the usual choice for a noisy
+    objective. A failed candidate is told 10 x the worst finite loss + 1.
+
+    The state is the seed and, per generation, the candidates asked (G, lambda, P) and the
+    values told (G, lambda). A resume builds a fresh optimiser with the same seed and options
+    and replays them: ``cma`` samples from NumPy's global generator, seeded at construction,
+    so each replayed ask() draws the stored candidates bit for bit (checked: a state whose
+    replay differs is refused) and the resumed fit continues exactly as the uninterrupted one.
     """
 
     sigma0: float = 1.0
@@ -234,57 +299,96 @@ class CMAES:
     max_iterations: int = 100
     name: str = "cma-es"
 
-    def run(self, problem, theta0, budget, log, state=None):
+    def _fresh(self, theta0):
         import cma
 
-        if state and "pickle" in state:
-            es = pickle.loads(bytes(state["pickle"]))
+        opts = {"seed": self.seed, "verbose": -9}
+        if self.popsize:
+            opts["popsize"] = self.popsize
+        return cma.CMAEvolutionStrategy(np.asarray(theta0, float), self.sigma0, opts)
+
+    def _replay(self, es, state):
+        """Replay the stored generations into the fresh ``es`` (ReplayError if they differ)."""
+        if "candidates" not in state or int(state.get("seed", self.seed)) != self.seed:
+            raise ReplayError(
+                "the stored CMA-ES state holds no replayable generations of this seed (a fit "
+                "file written by an older jdem stored a pickle, which jdem never loads): its "
+                "results stand and --report works, but it cannot be resumed; start a new fit"
+            )
+        candidates, told = np.asarray(state["candidates"]), np.asarray(state["told"])
+        for g, (xs, values) in enumerate(zip(candidates, told, strict=True)):
+            asked = np.asarray(es.ask())
+            if asked.shape != xs.shape or not np.array_equal(asked, xs):
+                raise ReplayError(
+                    f"the stored CMA-ES generation {g + 1} differs from its replay (the file "
+                    "was altered, or written with another cma version): it cannot be resumed "
+                    "bit-identically; start a new fit"
+                )
+            es.tell(list(xs), list(values))
+        return list(candidates), list(told)
+
+    def run(self, problem, theta0, budget, log, state=None):
+        budget = as_budget(budget)
+        es = self._fresh(theta0)
+        if state:
+            candidates, told = self._replay(es, state)
             tally = Tally(state["cost"], state["runs"])
         else:
-            opts = {"seed": self.seed, "verbose": -9}
-            if self.popsize:
-                opts["popsize"] = self.popsize
-            es = cma.CMAEvolutionStrategy(np.asarray(theta0, float), self.sigma0, opts)
-            tally = Tally()
+            candidates, told, tally = [], [], Tally()
+            start = problem.evaluate(np.asarray(theta0, float)[None])
+            tally.add(start.cost, start.runs)
             rec = _record(
                 0,
                 theta0,
-                np.nan,
+                start.loss[0],
                 tally,
                 problem,
-                best_theta=np.asarray(theta0, float),
+                mean=np.asarray(theta0, float),
                 sigma=self.sigma0,
-                failed="",
+                failed=start.failed[0],
             )
-            rec["state"] = {
-                "pickle": np.frombuffer(pickle.dumps(es), np.uint8),
-                "cost": 0.0,
-                "runs": 0,
-            }
-            log(rec)  # generation 0: the start, at no cost
-        while es.countiter < self.max_iterations and tally.cost < budget and not es.stop():
+            rec["state"] = self._state(tally, candidates, told, len(theta0))
+            log(rec)  # generation 0: the start, evaluated
+        while es.countiter < self.max_iterations and budget.left(tally.cost) and not es.stop():
             xs = np.asarray(es.ask())
             ev = problem.evaluate(xs)
             tally.add(ev.cost, ev.runs)
             losses = ev.loss
             finite = losses[np.isfinite(losses)]
             worst = float(finite.max()) if len(finite) else 1e30
-            es.tell(list(xs), list(np.where(np.isfinite(losses), losses, 10.0 * worst + 1.0)))
-            mean = np.asarray(es.result.xfavorite, float)
+            values = np.where(np.isfinite(losses), losses, 10.0 * worst + 1.0)
+            es.tell(list(xs), list(values))
+            candidates.append(xs)
+            told.append(values)
+            best = int(np.argmin(losses))
             rec = _record(
                 es.countiter,
-                mean,
-                float(np.min(losses)),
+                xs[best],
+                float(losses[best]),
                 tally,
                 problem,
-                best_theta=np.asarray(xs[int(np.argmin(losses))]),
+                mean=np.asarray(es.result.xfavorite, float),
                 sigma=float(es.sigma),
                 failed="; ".join(f for f in ev.failed if f),
             )
-            rec["state"] = tally.state(pickle=np.frombuffer(pickle.dumps(es), np.uint8))
+            rec["state"] = self._state(tally, candidates, told, xs.shape[1])
             log(rec)
         return np.asarray(es.result.xfavorite, float)
+
+    def _state(self, tally, candidates, told, size):
+        shape = (0, 0, size)
+        return tally.state(
+            seed=self.seed,
+            candidates=np.asarray(candidates, float) if candidates else np.zeros(shape),
+            told=np.asarray(told, float) if told else np.zeros((0, 0)),
+        )
 
 
 OPTIMIZERS = {"levenberg-marquardt": LevenbergMarquardt, "adam": Adam, "cma-es": CMAES}
 """Optimisers by the name a fit specification uses."""
+
+
+def fitted_theta(history: dict) -> np.ndarray:
+    """The theta an optimiser returns after the last stored iteration of ``history`` (the
+    CMA-ES mean, else the last logged point)."""
+    return np.asarray(history["mean" if "mean" in history else "theta"][-1], float)

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jdem import checked, neighbors
+from jdem.calibrate.spec import FitError
 from jdem.state import HEALTH_REASONS
 
 
@@ -80,6 +81,7 @@ class Problem:
         self._unit_share = {}  # id(experiment): its member run's share of the unit
         self._tangent_factor = {}  # (id(experiment), kind, window): derivative / forward run
         self._sized_at = None  # the theta whose forward run last sized the contact lists
+        self.progress = None  # progress(what, seconds, cost) after every evaluation, if set
 
     @property
     def size(self) -> int:
@@ -114,9 +116,25 @@ class Problem:
             exp.states = jax.tree_util.tree_map(lambda a: a[: exp.members], used)
         return out, seconds
 
+    def _checked_theta(self, theta) -> np.ndarray:
+        """``theta`` as floats, refused (ValueError) unless its last axis has one value per
+        fitted coefficient."""
+        theta = np.asarray(theta, float)
+        if theta.ndim == 0 or theta.shape[-1] != self.space.size:
+            length = theta.shape[-1] if theta.ndim else "no axis"
+            raise ValueError(
+                f"theta has length {length}, the fit space has {self.space.size} coefficients "
+                f"({', '.join(self.space.names)})"
+            )
+        return theta
+
+    def _report(self, what, seconds, cost):
+        if self.progress is not None:
+            self.progress(what, seconds, cost)
+
     def evaluate(self, thetas) -> Evaluation:
         """Residuals of every theta in ``thetas`` (B, P), all members of all experiments."""
-        thetas = np.atleast_2d(np.asarray(thetas, float))
+        thetas = np.atleast_2d(self._checked_theta(thetas))
         b = len(thetas)
         self._sized_at = thetas[0].tobytes() if b == 1 else None
         residuals, members, failed, seconds, runs, cost = [], [], [""] * b, 0.0, 0, 0.0
@@ -132,6 +150,7 @@ class Problem:
                 failed[i] = failed[i] or _failure(exp, pred[i], health[i])
             members.append(pred)
             residuals.append(np.stack([exp.residuals(p) for p in pred]))
+        self._report(f"{b} candidate{'s' if b > 1 else ''} evaluated", seconds, cost)
         return Evaluation(np.concatenate(residuals, 1), members, failed, seconds, runs, cost)
 
     def linearise(self, theta, window_s=None, mode="forward") -> Linearisation:
@@ -145,7 +164,9 @@ class Problem:
         ``mode`` "forward": the Jacobian by ``jax.jacfwd`` (P tangents through the scan);
         "reverse": the gradient of L by ``jax.grad`` through the checkpointed scan.
         """
-        theta = np.asarray(theta, float)
+        theta = self._checked_theta(theta)
+        if theta.ndim != 1:
+            raise ValueError(f"theta has shape {theta.shape}: linearise takes one theta (P,)")
         res, jacs, grads, member_jacs, members = [], [], [], [], []
         failed, seconds, runs, cost = "", 0.0, 0, 0.0
         if theta.tobytes() != self._sized_at:  # a forward dry run sizes the lists first
@@ -174,6 +195,7 @@ class Problem:
             else:
                 grads.append(np.asarray(out[2], float))
         r = np.concatenate(res)
+        self._report(f"{mode}-mode derivative", seconds, cost)
         if mode == "forward":
             jac = np.concatenate(jacs)
             lin = (r, jac, jac.T @ r, member_jacs)
@@ -191,7 +213,12 @@ class Problem:
     def measure_unit(self, theta):
         """Time one forward run of one member of every experiment (after compiling): the unit
         of :meth:`cost`, measured on a forward batch of each experiment's K members."""
-        self.evaluate(theta[None])  # compile
+        start = self.evaluate(np.asarray(theta, float)[None])  # compile
+        if start.failed[0]:
+            raise StartError(
+                f"the start point {self.space.as_dict(theta)} fails: {start.failed[0]}; choose "
+                "other starts (parameters.NAME.start) or a smaller dt"
+            )
         for exp in self.experiments:
             arg = jnp.asarray(np.repeat(theta[None], exp.members, 0), exp.base_params.dt.dtype)
             _, sec = self._run(exp, "forward", None, exp.states, arg)
@@ -200,6 +227,26 @@ class Problem:
         self._unit_share = {k: v / unit for k, v in self._unit_of.items()}
         self.unit_seconds = unit
         return unit
+
+    def cost_units(self) -> dict:
+        """The measured cost units, by experiment index (JSON-ready): one member's forward run
+        of each experiment [s] and the derivative factors measured so far."""
+        index = {id(e): i for i, e in enumerate(self.experiments)}
+        return {
+            "unit_of": [self._unit_of.get(id(e)) for e in self.experiments],
+            "factors": [[index[k[0]], k[1], k[2], v] for k, v in self._tangent_factor.items()],
+        }
+
+    def restore_cost_units(self, units: dict):
+        """Count costs in stored :meth:`cost_units` (a resumed fit counts as its first session
+        did, so that it spends its budget exactly as an uninterrupted fit would)."""
+        exps = self.experiments
+        self._unit_of = {id(e): float(u) for e, u in zip(exps, units["unit_of"], strict=True)}
+        unit = sum(self._unit_of.values())
+        self._unit_share = {k: v / unit for k, v in self._unit_of.items()}
+        self.unit_seconds = unit
+        for i, kind, window, factor in units["factors"]:
+            self._tangent_factor[(id(exps[i]), kind, window)] = factor
 
     def count_in_unit_of(self, other):
         """Count costs in ``other``'s unit (the same experiments, on other packings)."""
@@ -213,6 +260,10 @@ class Problem:
         if self.unit_seconds is None:
             raise RuntimeError("call measure_unit first")
         return seconds / self.unit_seconds
+
+
+class StartError(FitError):
+    """The start point of a fit fails (blows up): nothing could be fitted from it."""
 
 
 def _failure(exp, pred, health) -> str:

@@ -20,7 +20,7 @@
     name = "ko"
     scene = "dam_break_ko"            # shipped name or path (relative to this file)
     data = "data/koshizuka_oka_1996.h5"
-    set = { duration = 0.18 }         # scene overrides
+    set = { duration = 0.18 }         # scene overrides; a duration ends the fitted time
     scale = { L = 0.062, g = 9.81 }   # symbols of dimensionless data
     offset = { water_front = 0.003 }  # added to the prediction of a series [its units]
 
@@ -35,6 +35,7 @@ import math
 import tomllib
 from pathlib import Path
 
+from jdem.calibrate.optimizers import OPTIMIZERS
 from jdem.calibrate.space import TRANSFORMS, Coefficient, ParameterSpace, SpaceError
 from jdem.schema import REQUIRED, Field, SceneError, check_table
 
@@ -52,9 +53,7 @@ COEFFICIENT = {
 METHOD = {
     "estimator": Field("str", "forward", choices=("forward", "reverse", "smoothed")),
     "window": Field("float", None, positive=True, doc="derivative window [s]"),
-    "optimizer": Field(
-        "str", "levenberg-marquardt", choices=("levenberg-marquardt", "adam", "cma-es")
-    ),
+    "optimizer": Field("str", "levenberg-marquardt", choices=tuple(OPTIMIZERS)),
     "members": Field("int", 4, positive=True, doc="packings per experiment"),
     "budget": Field("float", 200.0, positive=True, doc="forward-run equivalents"),
     "width": Field("float", 1e-3, positive=True, doc="profile smoothing length [m]"),
@@ -68,7 +67,7 @@ METHOD = {
         "mean loss over its 2 pairs + 1 runs, not by one run",
     ),
     "learning_rate": Field("float", 0.2, positive=True, doc="adam"),
-    "popsize": Field("int", None, positive=True, doc="cma-es population"),
+    "popsize": Field("int", None, positive=True, doc="cma-es population (>= 2)"),
     "sigma0": Field("float", 1.0, positive=True, doc="cma-es initial step in theta"),
     "seed": Field("int", 1, doc="smoothed directions / cma-es sampling"),
     "uncertainty": Field(
@@ -194,6 +193,12 @@ def _parameters(table) -> ParameterSpace:
         )
     out = []
     for name, entry in table.items():
+        if name == "dt" or name.endswith(".dt"):
+            raise FitError(
+                f"parameters.{name}: dt cannot be fitted: the fit runs every candidate at one "
+                "fixed dt (the smallest stable step over the parameter box), so that the loss "
+                "is a smooth function of the coefficients and every candidate is stable"
+            )
         if not isinstance(entry, dict):
             raise SceneError(f"parameters.{name} = {entry!r}: expected {{lower, upper, start}}")
         c = check_table(f"parameters.{name}", entry, COEFFICIENT)
@@ -233,6 +238,11 @@ def parse_fit(text: str, folder=".") -> FitSpec:
         if e["name"] in names:
             raise FitError(f"{where}.name = {e['name']!r}: used twice")
         names.add(e["name"])
+        if "dt" in e["set"]:
+            raise FitError(
+                f"{where}.set.dt = {e['set']['dt']!r}: a fit sets dt itself (the smallest "
+                "stable step over the parameter box, the same for every candidate); remove it"
+            )
         experiments.append(
             ExperimentSpec(
                 name=e["name"],
@@ -247,6 +257,11 @@ def parse_fit(text: str, folder=".") -> FitSpec:
             )
         )
     method = dict(cfg["method"])
+    if method["popsize"] is not None and method["popsize"] < 2:
+        raise FitError(
+            f"method.popsize = {method['popsize']}: CMA-ES needs at least 2 candidates per "
+            "generation to rank them (default 4 + 3 ln P)"
+        )
     if method["uncertainty_step"] is None:
         method["uncertainty_step"] = 0.3 if method["uncertainty"] == "ensemble" else 0.1
     if method["uncertainty"] == "ensemble" and method["uncertainty_members"] < 3:

@@ -16,13 +16,15 @@ the water arrives). The truth is stored in the file, and the file is marked synt
 
 from __future__ import annotations
 
+import difflib
+
 import numpy as np
 
 from jdem import observe
-from jdem.calibrate.experiment import Experiment, member_scenes
+from jdem.calibrate.experiment import FRAME_ROUNDING, Experiment, member_scenes, unavailable
 from jdem.calibrate.problem import Problem
 from jdem.calibrate.space import ParameterSpace
-from jdem.measured import OBSERVABLES, MeasuredData, Series
+from jdem.measured import OBSERVABLES, DataError, MeasuredData, Series
 from jdem.params import get_leaf, leaf_paths
 
 RESOLUTION = {
@@ -52,11 +54,21 @@ def _blank(name, coordinate, time=None) -> Series:
 def template(scene, observables, every: float, deposit_times=(), deposit_x=None) -> dict:
     """Series to synthesise: time series sampled every ``every`` seconds, deposit profiles at
     ``deposit_times`` on ``deposit_x`` [m] (default: the scene's deposit bins)."""
+    for name in observables:
+        if name not in OBSERVABLES:
+            close = difflib.get_close_matches(name, list(OBSERVABLES), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise DataError(f"observable {name!r}: unknown{hint}; known: {', '.join(OBSERVABLES)}")
+    frame_dt = scene.system.stride * scene.dt
+    if frame_dt > FRAME_ROUNDING * every and any(n != "deposit_height" for n in observables):
+        raise DataError(
+            f"every = {every:g} s: finer than the scene's output frames ({frame_dt:.4g} s "
+            f"apart), between which the model would be interpolated; set output_interval <= "
+            f"{every:g} (--set output_interval={every:g})"
+        )
     times = np.arange(every, scene.config["duration"] + 1e-3 * every, every)
     out = {}
     for name in observables:
-        if name not in OBSERVABLES:
-            raise ValueError(f"observable {name!r}: one of {', '.join(OBSERVABLES)}")
         if name != "deposit_height":
             out[name] = _blank(name, times)
             continue
@@ -65,6 +77,9 @@ def template(scene, observables, every: float, deposit_times=(), deposit_x=None)
             deposit_x = 0.5 * (edges[1:] + edges[:-1])
         for t in deposit_times:
             out[f"deposit_height_t{t:.2f}"] = _blank(name, deposit_x, float(t))
+    cannot = unavailable(scene, out)
+    if cannot:
+        raise DataError(cannot)
     return out
 
 
@@ -84,6 +99,8 @@ def synthesize(
     Returns MeasuredData with value = packing ``first`` (+ noise), sigma as in the module
     doc, ``truth`` = every water coefficient and every coefficient set in ``overrides``.
     """
+    if not (np.isfinite(noise) and noise >= 0):
+        raise DataError(f"noise = {noise!r}: a relative measurement error, >= 0")
     scenes = member_scenes(source, overrides, members, first)
     space = ParameterSpace(())
     exp = Experiment("synth", scenes, series, space, width=None)
