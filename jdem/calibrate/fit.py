@@ -376,7 +376,7 @@ def run_fit(spec, out, resume=False, log=print, report_only=False, max_time=None
         return _run_fit(spec, out, resume or report_only, log, stop, report_only, max_time)
 
 
-def check_resume(spec, out) -> dict:
+def check_resume(spec, out, report_only=False) -> dict:
     """Refuse, before anything is compiled, to resume ``out`` with another specification or
     other inputs, or when it is damaged (checksums, the state's digest); returns its root
     attributes."""
@@ -384,6 +384,7 @@ def check_resume(spec, out) -> dict:
         with h5py.File(out, "r") as f:
             attrs = dict(f.attrs)
             damaged = _damage(f)
+            state = set(f["state"]) if "state" in f else set()
     except OSError as err:
         raise FitError(f"--resume {out}: not a readable fit file ({err})") from err
     fmt, stored = attrs.get("format"), attrs.get("spec")
@@ -402,6 +403,9 @@ def check_resume(spec, out) -> dict:
             "method.max_iterations and the method.uncertainty settings may change on resume: "
             "start a new fit file with -o"
         )
+    cma = spec.method["optimizer"] == "cma-es"
+    if not report_only and cma and state and "candidates" not in state:
+        raise FitError(f"--resume {out}: {optimizers.NOT_REPLAYABLE}")
     if "inputs" not in attrs:
         raise FitError(
             f"--resume {out}: the file holds no fingerprints of its inputs (written by an older "
@@ -510,7 +514,7 @@ def plan_line(spec, problem, details, budget) -> str:
 
 
 def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
-    stored = check_resume(spec, out) if resume else {}
+    stored = check_resume(spec, out, report_only) if resume else {}
     problem, details = build_problem(spec, log)
     details["inputs"] = input_fingerprints(spec)
     opt = make_optimizer(spec.method, spec.space.size)

@@ -38,6 +38,13 @@ class ReplayError(ValueError):
     """A stored optimiser state that cannot be continued (altered, or from another fit)."""
 
 
+NOT_REPLAYABLE = (
+    "the stored CMA-ES state holds no replayable generations of this seed (fit files of older "
+    "jdem versions stored a pickle, which jdem never loads): the fit's results stand and "
+    "--report works, but it cannot be resumed; start a new fit file"
+)
+
+
 @dataclasses.dataclass
 class Budget:
     """What a fit may spend: ``cost`` forward-run equivalents and, if given, ``seconds`` of
@@ -310,11 +317,7 @@ class CMAES:
     def _replay(self, es, state):
         """Replay the stored generations into the fresh ``es`` (ReplayError if they differ)."""
         if "candidates" not in state or int(state.get("seed", self.seed)) != self.seed:
-            raise ReplayError(
-                "the stored CMA-ES state holds no replayable generations of this seed (a fit "
-                "file written by an older jdem stored a pickle, which jdem never loads): its "
-                "results stand and --report works, but it cannot be resumed; start a new fit"
-            )
+            raise ReplayError(NOT_REPLAYABLE)
         candidates, told = np.asarray(state["candidates"]), np.asarray(state["told"])
         for g, (xs, values) in enumerate(zip(candidates, told, strict=True)):
             asked = np.asarray(es.ask())
