@@ -100,6 +100,9 @@ data = "x.h5"
         (("[method]", '[method]\nestimator = "smoothed"\nwindow = 0.1'), "has no window"),
         (("[method]", "[method]\nsmoothed_trials = true"), "smoothed_trials = true: needs"),
         (("title", "title = = "), "not valid TOML"),
+        (('"water.eta_w"', '"dt"'), "parameters.dt: dt cannot be fitted: the fit runs every"),
+        (('optimizer = "levenberg-marquardt"', 'optimizer = "cma-es"\npopsize = 1'), "popsize"),
+        (('data = "x.h5"', 'data = "x.h5"\nset = { dt = 1e-5 }'), "set.dt = 1e-05: a fit sets"),
     ],
 )
 def test_fit_specification_errors_name_the_key(edit, message):

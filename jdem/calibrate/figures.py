@@ -63,9 +63,18 @@ def _coefficient_panel(ax, cost, values, c, truth, interval):
 
 
 def fit_figure(profiles: dict, history: dict, space, path, truth=None, intervals=None):
-    """Write ``path`` (PNG): a panel per fitted series (none for a series measured as zero
+    """Write ``path`` (PNG): the figure :func:`draw` makes."""
+    fig = draw(profiles, history, space, truth, intervals)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def draw(profiles: dict, history: dict, space, truth=None, intervals=None):
+    """The fit figure: a panel per fitted series (none for a series measured as zero
     throughout), then the loss and each coefficient of ``space`` against the cost, with the
-    bounds, the ``truth`` {name: value} and the 95 % ``intervals`` {name: (lo, hi)} if given."""
+    bounds, the ``truth`` {name: value} and the 95 % ``intervals`` {name: (lo, hi)} if given;
+    one legend below the panels, clear of the data."""
     shown = _drawn(profiles)
     n = len(shown) + 1 + space.size
     cols = min(3, n)
@@ -104,6 +113,4 @@ def fit_figure(profiles: dict, history: dict, space, path, truth=None, intervals
         handles.values(), handles.keys(), loc="lower center", ncol=min(4, len(handles)), fontsize=8
     )
     fig.tight_layout(rect=(0, 0.08 if rows < 2 else 0.05, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
