@@ -4,9 +4,12 @@ ensemble batch sharded over two (host) devices."""
 
 import json
 import os
+import re
+import shutil
 import subprocess
 import sys
 import textwrap
+import types
 
 import h5py
 import numpy as np
@@ -14,6 +17,7 @@ import pytest
 
 from jdem import cli
 from jdem.calibrate import fit
+from jdem.calibrate import problem as problem_module
 from jdem.calibrate.spec import load_fit
 
 COLUMN = """
@@ -278,3 +282,174 @@ def test_a_population_spread_over_two_devices_gives_the_same_result(folder):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "same" in proc.stdout
+
+
+# --- a fit interrupted and resumed against the same fit uninterrupted --------------------------
+
+
+@pytest.fixture(scope="module")
+def resumed(folder):
+    """The same fit under a binding budget three ways: uninterrupted, and interrupted after
+    iteration 1 then resumed. A derivative run's cost is fixed (it is timed otherwise, and
+    two separate fits would time it differently; a resumed fit reuses the stored one)."""
+    (folder / "safe.toml").write_text(FIT.format(budget=12, iterations=20))
+    spec = load_fit(folder / "safe.toml")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(problem_module.Problem, "_factor", lambda self, key, seconds: 2.5)
+        whole = fit.run_fit(spec, folder / "whole.h5", log=lambda line: None)
+        first, second = [], []
+
+        def interrupted(line):
+            first.append(line)
+            if "iteration 1:" in line:
+                raise KeyboardInterrupt
+
+        with pytest.raises(KeyboardInterrupt):
+            fit.run_fit(spec, folder / "safe.h5", log=interrupted)
+        with h5py.File(folder / "safe.h5") as f:
+            stopped = dict(f.attrs)
+        result = fit.run_fit(spec, folder / "safe.h5", resume=True, log=second.append)
+    return types.SimpleNamespace(
+        whole=whole, result=result, first=first, second=second, stopped=stopped, spec=spec
+    )
+
+
+def test_a_resumed_fit_ends_exactly_where_the_uninterrupted_fit_ends(folder, resumed):
+    with h5py.File(folder / "whole.h5") as a, h5py.File(folder / "safe.h5") as b:
+        assert a.attrs["status"] == b.attrs["status"] == "complete"
+        assert a["history/cost"][-1] >= 12  # the budget binds
+        for key in ("iteration", "theta", "loss", "cost", "lam", "accepted", "trial_loss"):
+            np.testing.assert_array_equal(a[f"history/{key}"][()], b[f"history/{key}"][()])
+        np.testing.assert_array_equal(a["result/theta"][()], b["result/theta"][()])
+        assert b.attrs["costs"] == resumed.stopped["costs"]  # the first session's unit
+    assert resumed.result["parameters"] == resumed.whole["parameters"]
+
+
+def test_a_fit_plans_reports_progress_and_counts_its_wall_time(folder, resumed):
+    plan = [line for line in resumed.first if "plan:" in line]
+    assert len(plan) == 1 and "dt forced by the bounds: column: " in plan[0]
+    assert re.search(r"budget of 12 forward-run equivalents is about [\d.]+ min", plan[0])
+    stamp = r"\[\d\d:\d\d:\d\d, [\d.]+ (s|min) elapsed(, about [\d.]+ (s|min) left)?\]"
+    evaluated = [line for line in resumed.first if "candidate evaluated in" in line]
+    assert evaluated and all(re.search(stamp, line) for line in evaluated)
+    assert any("left]" in line for line in evaluated)
+    iteration = [line for line in resumed.first if "iteration 1:" in line]
+    assert re.search(
+        stamp + r" levenberg-marquardt iteration 1: loss \S+ at water.s_E=", iteration[0]
+    )
+    # the resumed session reuses the stored unit: no plan, no timing run
+    assert not any("plan:" in line for line in resumed.second)
+    assert any("(stored in" in line for line in resumed.second)
+    # the wall time of both sessions
+    with h5py.File(folder / "safe.h5") as f:
+        total = float(f.attrs["wall_seconds"])
+    assert 0 < resumed.stopped["wall_seconds"] < total == resumed.result["wall_seconds"]
+    assert (folder / "safe.png").stat().st_size > 10_000
+
+
+def _copy_fit(folder, tmp_path):
+    for name in ("column.toml", "column.h5", "safe.toml", "safe.h5"):
+        shutil.copy(folder / name, tmp_path / name)
+    return tmp_path / "safe.h5"
+
+
+@pytest.mark.parametrize(
+    "tamper, message",
+    [
+        ("state", "state/ does not match its sha256 digest"),
+        ("data", "experiments[0].data ("),
+        ("scene", "experiments[0].scene ("),
+    ],
+)
+def test_resume_refuses_a_tampered_fit_file_or_changed_inputs(
+    folder, resumed, tmp_path, capsys, tamper, message
+):
+    out = _copy_fit(folder, tmp_path)
+    if tamper == "state":
+        with h5py.File(out, "a") as f:
+            f["state/theta"][...] = 0.0
+    elif tamper == "data":
+        with h5py.File(tmp_path / "column.h5", "a") as f:
+            f["series/water_front/value"][0] += 1e-6
+    else:
+        (tmp_path / "column.toml").write_text(COLUMN.replace("eta_g = 1.0", "eta_g = 1.1"))
+    before = out.read_bytes()
+    args = ["calibrate", str(tmp_path / "safe.toml"), "-o", str(out), "--resume"]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert out.read_bytes() == before  # refused before the file is opened for writing
+
+
+def test_a_failed_report_leaves_the_complete_fit_complete(
+    folder, resumed, tmp_path, monkeypatch, capsys
+):
+    out = _copy_fit(folder, tmp_path)
+
+    def no_timing(self, theta):
+        raise AssertionError("--report times a forward run again")
+
+    def blows_up(*args, **kwargs):
+        raise RuntimeError("a run near the fit failed: column: member 0 stopped at step 9")
+
+    monkeypatch.setattr(problem_module.Problem, "measure_unit", no_timing)
+    monkeypatch.setattr(fit, "estimate_uncertainty", blows_up)
+    args = ["calibrate", str(tmp_path / "safe.toml"), "-o", str(out), "--report"]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert "the uncertainty at the fit: a run near the fit failed" in err
+    assert "smaller method.uncertainty_step" in err and "Traceback" not in err
+    with h5py.File(out) as f:
+        assert f.attrs["status"] == "complete"
+
+
+def test_a_set_duration_ends_the_fitted_data(folder):
+    text = FIT.format(budget=10, iterations=1).replace(
+        'data = "column.h5"', 'data = "column.h5"\nset = { duration = 0.015 }'
+    )
+    (folder / "short.toml").write_text(text)
+    problem, _ = fit.build_problem(load_fit(folder / "short.toml"), log=lambda line: None)
+    (exp,) = problem.experiments
+    assert exp.series["water_front"].coordinate.max() <= 0.015 + 1e-12
+    assert exp.horizon <= 0.015 + exp.frame_dt
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (('data = "column.h5"', 'data = "column.h5"\nhorizon = 0.001'), "before every measured"),
+        (('data = "column.h5"', 'data = "column.h5"\noffset = { front = 0.003 }'), "offset.front"),
+        (
+            ('data = "column.h5"', 'data = "column.h5"\nset = { output_interval = 0.01 }'),
+            "coarser than the 0.003 s spacing",
+        ),
+        (('"water.s_E"', '"dt"'), "dt cannot be fitted"),
+        (('optimizer = "levenberg-marquardt"', 'optimizer = "cma-es"\npopsize = 1'), "popsize"),
+    ],
+)
+def test_bad_set_ups_end_in_a_message_before_any_compile(
+    folder, capsys, edit, message, monkeypatch
+):
+    def no_compile(*args, **kwargs):
+        raise AssertionError("compiled before the set-up was checked")
+
+    monkeypatch.setattr(problem_module.Problem, "measure_unit", no_compile)
+    (folder / "bad.toml").write_text(FIT.format(budget=10, iterations=1).replace(*edit))
+    assert cli.main(["calibrate", str(folder / "bad.toml"), "-o", str(folder / "bad.h5")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--noise", "-1", "--observables", "water_front"], "noise = -1.0: a relative"),
+        (["--observables", "water_frnt"], "did you mean 'water_front'"),
+    ],
+)
+def test_synth_refuses_bad_options_with_a_message(folder, capsys, extra, message):
+    args = ["synth", str(folder / "column.toml"), "-o", str(folder / "never.h5"), *extra]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not (folder / "never.h5").exists()

@@ -81,12 +81,21 @@ def input_fingerprints(spec) -> dict:
     for i, e in enumerate(spec.experiments):
         where = f"experiments[{i}]"
         try:
-            out[f"{where}.data ({e.data})"] = _sha256(Path(e.data).read_bytes())
+            out[f"{where}.data"] = _sha256(Path(e.data).read_bytes())
         except OSError as err:
             raise FitError(f"{where}.data = {e.data!r}: {err.strerror or err}") from err
         _, text = read_scene_text(e.scene)
-        out[f"{where}.scene ({e.scene})"] = _sha256(text.encode())
+        out[f"{where}.scene"] = _sha256(text.encode())
     return out
+
+
+def _input_path(spec, key: str) -> str:
+    """The file behind an :func:`input_fingerprints` key (``experiments[0].data``)."""
+    head, _, field = key.partition(".")
+    if not head.startswith("experiments["):
+        return key
+    e = spec.experiments[int(head[len("experiments[") : -1])]
+    return f"{key} ({getattr(e, field)})"
 
 
 def state_digest(state: dict) -> str:
@@ -412,11 +421,11 @@ def check_resume(spec, out, report_only=False) -> dict:
             "jdem), so a changed data or scene file would go unnoticed: start a new fit file"
         )
     old, new = json.loads(attrs["inputs"]), input_fingerprints(spec)
-    changed = [k for k in old if k != "fit specification" and old.get(k) != new.get(k)]
-    changed += [k for k in new if k not in old]
+    changed = sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
+    changed = [_input_path(spec, k) for k in changed if k != "fit specification"]
     if changed:
         raise FitError(
-            f"--resume {out}: {', '.join(sorted(set(changed)))} changed since the fit was "
+            f"--resume {out}: {', '.join(changed)} changed since the fit was "
             "started (its content hash differs): the stored iterations belong to other inputs; "
             "start a new fit file with -o"
         )
