@@ -6,6 +6,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -308,9 +309,10 @@ def resumed(folder):
             fit.run_fit(spec, folder / "safe.h5", log=interrupted)
         with h5py.File(folder / "safe.h5") as f:
             stopped = dict(f.attrs)
+        drawn = (folder / "safe.png").stat().st_size  # while the fit ran
         result = fit.run_fit(spec, folder / "safe.h5", resume=True, log=second.append)
     return types.SimpleNamespace(
-        whole=whole, result=result, first=first, second=second, stopped=stopped, spec=spec
+        whole=whole, result=result, first=first, second=second, stopped=stopped, drawn=drawn
     )
 
 
@@ -344,7 +346,21 @@ def test_a_fit_plans_reports_progress_and_counts_its_wall_time(folder, resumed):
     with h5py.File(folder / "safe.h5") as f:
         total = float(f.attrs["wall_seconds"])
     assert 0 < resumed.stopped["wall_seconds"] < total == resumed.result["wall_seconds"]
-    assert (folder / "safe.png").stat().st_size > 10_000
+    assert resumed.drawn > 10_000 and (folder / "safe.png").stat().st_size > 10_000
+
+
+def test_an_interrupt_in_a_fit_says_what_it_waits_for(folder, capfd):
+    (folder / "stop.toml").write_text(FIT.format(budget=10, iterations=1))
+
+    def interrupt(line):  # Ctrl-C once the fit has planned its cost
+        if "plan:" in line:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(KeyboardInterrupt):
+        fit.run_fit(load_fit(folder / "stop.toml"), folder / "stop.h5", log=interrupt)
+    err = capfd.readouterr().err
+    assert "jdem: interrupt: stopping once the current iteration (for CMA-ES the whole " in err
+    assert not (folder / "stop.h5").exists()  # stopped before the fit file was started
 
 
 def _copy_fit(folder, tmp_path):
