@@ -165,6 +165,22 @@ def test_a_levenberg_marquardt_resume_under_a_binding_budget_ends_where_the_fit_
         _assert_same_records(resumed, full, ("theta", "loss", "lam", "cost", "runs", "accepted"))
 
 
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: optimizers.CMAES(sigma0=0.5, popsize=5, max_iterations=4),
+        lambda: optimizers.Adam(estimators.ForwardMode(), 0.3, max_iterations=6),
+        lambda: optimizers.LevenbergMarquardt(estimators.ForwardMode(), max_iterations=4),
+    ],
+    ids=["cma-es", "adam", "levenberg-marquardt"],
+)
+def test_a_report_continues_from_the_theta_the_optimiser_returned(curved, make):
+    log = []
+    theta = make().run(curved, np.zeros(3), 1e9, log.append)
+    history = {k: np.stack([np.asarray(r[k]) for r in log]) for k in log[-1] if k != "state"}
+    assert np.array_equal(optimizers.fitted_theta(history), theta)
+
+
 def test_a_wall_time_budget_stops_before_the_next_iteration(curved):
     log = []
     budget = optimizers.Budget(1e9, seconds=1e-9)

@@ -264,7 +264,7 @@ class Adam:
             it += 1
             if est.loss < best[0]:
                 best = (est.loss, theta)
-            rec = _record(it, theta, est.loss, tally, problem, failed=est.failed)
+            rec = _record(it, theta, est.loss, tally, problem, best=best[1], failed=est.failed)
             if est.failed:
                 theta = best[1]  # step back from a blown-up point
             else:
@@ -392,6 +392,7 @@ OPTIMIZERS = {"levenberg-marquardt": LevenbergMarquardt, "adam": Adam, "cma-es":
 
 
 def fitted_theta(history: dict) -> np.ndarray:
-    """The theta an optimiser returns after the last stored iteration of ``history`` (the
-    CMA-ES mean, else the last logged point)."""
-    return np.asarray(history["mean" if "mean" in history else "theta"][-1], float)
+    """The theta an optimiser returns after the last stored iteration of ``history``: the
+    CMA-ES mean, Adam's best point, else (Levenberg-Marquardt) the last logged point."""
+    key = next((k for k in ("mean", "best") if k in history), "theta")
+    return np.asarray(history[key][-1], float)
