@@ -330,7 +330,7 @@ def test_a_resumed_fit_ends_exactly_where_the_uninterrupted_fit_ends(folder, res
 def test_a_fit_plans_reports_progress_and_counts_its_wall_time(folder, resumed):
     plan = [line for line in resumed.first if "plan:" in line]
     assert len(plan) == 1 and "dt forced by the bounds: column: " in plan[0]
-    assert re.search(r"budget of 12 forward-run equivalents is about [\d.]+ min", plan[0])
+    assert re.search(r"budget of 12 forward-run equivalents is about [\d.]+ (s|min)", plan[0])
     stamp = r"\[\d\d:\d\d:\d\d, [\d.]+ (s|min) elapsed(, about [\d.]+ (s|min) left)?\]"
     evaluated = [line for line in resumed.first if "candidate evaluated in" in line]
     assert evaluated and all(re.search(stamp, line) for line in evaluated)

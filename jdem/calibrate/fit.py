@@ -505,19 +505,17 @@ def plan_line(spec, problem, details, budget) -> str:
     in minutes, and the uncertainty's member runs."""
     unit, method, p = problem.unit_seconds, spec.method, spec.space.size
     dts = ", ".join(f"{k}: {v:.4g} s" for k, v in details["dt"].items())
-    minutes = budget.cost * unit / 60
     line = (
         f"jdem: plan: one forward run (all experiments, one packing) takes {unit:.3g} s "
         f"(compile {problem.compile_seconds:.1f} s); dt forced by the bounds: {dts}; the budget "
-        f"of {budget.cost:g} forward-run equivalents is about {minutes:.1f} min"
+        f"of {budget.cost:g} forward-run equivalents is about {_duration(budget.cost * unit)}"
     )
     if budget.seconds is not None:
-        line += f", capped by --max-time at {budget.seconds / 60:.1f} min"
+        line += f", capped by --max-time at {_duration(budget.seconds)}"
     if method["uncertainty"] == "ensemble":
         runs = method["uncertainty_members"] * (1 + 2 * p)
         line += (
-            f"; then the ensemble uncertainty, {runs} member runs (about "
-            f"{runs * unit / 60:.1f} min)"
+            f"; then the ensemble uncertainty, {runs} member runs (about {_duration(runs * unit)})"
         )
     return line
 
@@ -556,8 +554,9 @@ def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
         progress.recorded(rec["cost"])
         vals = ", ".join(f"{n}={v:.4g}" for n, v in zip(names, rec["values"], strict=True))
         note = f" [{rec['failed']}]" if rec.get("failed") else ""
+        best = "best candidate's " if "mean" in rec and rec["iteration"] else ""
         log(
-            f"jdem: {progress.stamp()} {opt.name} iteration {rec['iteration']}: loss "
+            f"jdem: {progress.stamp()} {opt.name} iteration {rec['iteration']}: {best}loss "
             f"{rec['loss']:.5g} at {vals}; cost {rec['cost']:.1f} of {budget.cost:g} forward "
             f"runs{note}"
         )
