@@ -19,7 +19,7 @@ import pytest
 from jdem import cli
 from jdem.calibrate import fit
 from jdem.calibrate import problem as problem_module
-from jdem.calibrate.spec import load_fit
+from jdem.calibrate.spec import FitError, load_fit
 
 COLUMN = """
 precision = "float64"
@@ -469,3 +469,12 @@ def test_synth_refuses_bad_options_with_a_message(folder, capsys, extra, message
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not (folder / "never.h5").exists()
+
+
+def test_a_wall_time_budget_not_above_zero_is_refused(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["calibrate", "no-such-fit.toml", "--max-time", "0"])
+    assert exit_.value.code == 2
+    assert "argument --max-time: 0: must be > 0" in capsys.readouterr().err
+    with pytest.raises(FitError, match=r"--max-time = -1: expected a positive number"):
+        fit.run_fit(None, "never.h5", max_time=-1)
