@@ -349,18 +349,31 @@ def test_a_fit_plans_reports_progress_and_counts_its_wall_time(folder, resumed):
     assert resumed.drawn > 10_000 and (folder / "safe.png").stat().st_size > 10_000
 
 
-def test_an_interrupt_in_a_fit_says_what_it_waits_for(folder, capfd):
+@pytest.mark.parametrize(
+    "at, waits_for",
+    [
+        ("plan:", "the set-up: loading the scenes, one compile and one timed forward run"),
+        ("iteration 0:", "the current iteration (for CMA-ES its whole generation) or chunk"),
+    ],
+)
+def test_an_interrupt_in_a_fit_says_what_it_waits_for(folder, capfd, at, waits_for):
     (folder / "stop.toml").write_text(FIT.format(budget=10, iterations=1))
+    out = folder / f"stop{len(at)}.h5"
 
-    def interrupt(line):  # Ctrl-C once the fit has planned its cost
-        if "plan:" in line:
+    def interrupt(line):  # Ctrl-C as the fit reaches ``at``
+        if at in line:
             os.kill(os.getpid(), signal.SIGINT)
 
     with pytest.raises(KeyboardInterrupt):
-        fit.run_fit(load_fit(folder / "stop.toml"), folder / "stop.h5", log=interrupt)
+        fit.run_fit(load_fit(folder / "stop.toml"), out, log=interrupt)
     err = capfd.readouterr().err
-    assert "jdem: interrupt: stopping once the current iteration (for CMA-ES the whole " in err
-    assert not (folder / "stop.h5").exists()  # stopped before the fit file was started
+    assert f"jdem: interrupt: stopping at the next safe point (after {waits_for}" in err
+    if at == "plan:":
+        assert not out.exists()  # stopped before the fit file was started
+    else:
+        with h5py.File(out) as f:
+            assert f.attrs["status"] == "interrupted; continue with --resume"
+            assert list(f["history/iteration"]) == [0]
 
 
 def _copy_fit(folder, tmp_path):
@@ -456,18 +469,14 @@ def test_bad_set_ups_end_in_a_message_before_any_compile(
     assert message in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize(
-    "extra, message",
-    [
-        (["--noise", "-1", "--observables", "water_front"], "noise = -1.0: a relative"),
-        (["--observables", "water_frnt"], "did you mean 'water_front'"),
-    ],
-)
-def test_synth_refuses_bad_options_with_a_message(folder, capsys, extra, message):
-    args = ["synth", str(folder / "column.toml"), "-o", str(folder / "never.h5"), *extra]
-    assert cli.main(args) == 2
+def test_synth_refuses_bad_options_with_a_message(folder, capsys):
+    args = ["synth", str(folder / "column.toml"), "-o", str(folder / "never.h5")]
+    assert cli.main([*args, "--observables", "water_frnt"]) == 2
     err = capsys.readouterr().err
-    assert message in err and "Traceback" not in err
+    assert "did you mean 'water_front'" in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as exit_:
+        cli.main([*args, "--observables", "water_front", "--noise", "-1"])
+    assert exit_.value.code == 2 and "argument --noise: -1: must be >= 0" in capsys.readouterr().err
     assert not (folder / "never.h5").exists()
 
 

@@ -50,7 +50,7 @@ import h5py
 import jax
 import numpy as np
 
-from jdem import __version__, interrupts
+from jdem import __version__, interrupts, outputs
 from jdem.calibrate import estimators, optimizers, uncertainty
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
@@ -240,7 +240,7 @@ class FitFile:
 
     def __init__(self, path, spec, details, problem, resume=False):
         self.path = Path(path)
-        self.file = h5py.File(self.path, "a" if resume else "w")
+        self.file = outputs.H5File(self.path, resume=resume)  # locked, atomic, flushed
         if not resume:
             self.file.attrs.update(
                 format=FORMAT,
@@ -377,11 +377,7 @@ def run_fit(spec, out, resume=False, log=print, report_only=False, max_time=None
     if max_time is not None and not (isinstance(max_time, int | float) and max_time > 0):
         raise FitError(f"--max-time = {max_time!r}: expected a positive number of seconds")
     with interrupts.deferred() as stop:
-        stop.message = (
-            "stopping once the current iteration (for CMA-ES the whole generation) or chunk of "
-            f"uncertainty packings is written to {out}, which can take as long as one "
-            "iteration; the fit stays resumable"
-        )
+        stop.at("the set-up: loading the scenes, one compile and one timed forward run")
         return _run_fit(spec, out, resume or report_only, log, stop, report_only, max_time)
 
 
@@ -537,6 +533,10 @@ def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
         log(plan_line(spec, problem, details, budget))
     stop.check()
     fit_file = FitFile(out, spec, details, problem, resume=resume)
+    stop.at(
+        "the current iteration (for CMA-ES its whole generation) or chunk of uncertainty "
+        "packings is written, which can take as long as one iteration"
+    )
     status = stored.get("status", "running")
     state = fit_file.state() if resume else None
     if resume and state is None:
