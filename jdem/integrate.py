@@ -294,16 +294,21 @@ def make_ensemble_rollout(
 
 
 @functools.lru_cache(maxsize=64)
-def compiled_step(system: System):
-    """The jitted ``step(state, params) -> state`` of a scene, cached per System.
-
-    Like a rollout, it first primes the forces when ``state.step == 0``, so stepping a
-    scene's initial state directly uses the right first half-kick. Concrete ``params`` are
-    checked first, as in :func:`compiled_rollout`.
-    """
+def _compiled_step(system: System):
     step = make_step(system)
     jitted = jax.jit(lambda state, params: step(prime_at_start(state, params, system), params))
     return Checked(jitted, system)
+
+
+def compiled_step(scene):
+    """The jitted ``step(state, params) -> state`` of ``scene`` (a Scene, or its System),
+    cached per System.
+
+    Like a rollout, it first primes the forces when ``state.step == 0``, so stepping a
+    scene's initial state directly uses the right first half-kick. Concrete ``params`` are
+    checked first, and given the Scene their dt too, as in :func:`compiled_rollout`.
+    """
+    return _stable_dt(_compiled_step(getattr(scene, "system", scene)), scene)
 
 
 @functools.lru_cache(maxsize=64)
@@ -312,13 +317,13 @@ def _compiled_rollout(system: System, n_frames: int, checkpoint: bool):
 
 
 class _StableDt:
-    """A rollout that refuses a concrete ``params.dt`` above a scene's stable limit."""
+    """A rollout or step that refuses a concrete ``params.dt`` above a scene's stable limit."""
 
-    def __init__(self, rollout, limit):
-        self._rollout, self._limit = rollout, limit
+    def __init__(self, fn, limit):
+        self._fn, self._limit = fn, limit
 
     def __getattr__(self, name):
-        return getattr(self._rollout, name)
+        return getattr(self._fn, name)
 
     def __call__(self, state, params):
         dt, lim = params.dt, self._limit
@@ -328,7 +333,7 @@ class _StableDt:
                 f"{lim.term} contact ({lim.detail}) at the scene's coefficients; use dt <= "
                 f"{lim.dt:.4g}"
             )
-        return self._rollout(state, params)
+        return self._fn(state, params)
 
 
 def compiled_rollout(scene, n_frames: int, checkpoint: bool = True):
@@ -341,11 +346,17 @@ def compiled_rollout(scene, n_frames: int, checkpoint: bool = True):
     refused as ``jdem run`` refuses it (unless the scene sets ``dt_check = false``); a System
     alone carries no limit to check against.
     """
-    rollout = _compiled_rollout(getattr(scene, "system", scene), n_frames, checkpoint)
+    return _stable_dt(
+        _compiled_rollout(getattr(scene, "system", scene), n_frames, checkpoint), scene
+    )
+
+
+def _stable_dt(fn, scene):
+    """``fn`` with the dt check of ``scene``'s stable limit, if it is a Scene that checks dt."""
     limit = getattr(scene, "limit", None)
     if limit is None or not scene.config.get("dt_check", True):
-        return rollout
-    return _StableDt(rollout, limit)
+        return fn
+    return _StableDt(fn, limit)
 
 
 compiled_rollout.cache_clear = _compiled_rollout.cache_clear

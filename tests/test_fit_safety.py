@@ -320,12 +320,12 @@ def test_synth_refuses_a_misspelled_observable_and_negative_noise(column):
         synth.synthesize(COLUMN, {}, series, noise=-1)
 
 
-def test_a_rollout_of_a_scene_refuses_a_dt_above_its_stable_limit(column):
-    roll = jdem.compiled_rollout(column, 1)
+@pytest.mark.parametrize("make", [lambda s: jdem.compiled_rollout(s, 1), jdem.compiled_step])
+def test_a_rollout_of_a_scene_refuses_a_dt_above_its_stable_limit(column, make):
     too_long = dataclasses.replace(column.params, dt=np.asarray(1.0, column.params.dt.dtype))
-    with pytest.raises(jdem.ParamsError, match=r"params.dt = 1.0: above the stable limit \S+ s"):
-        roll(column.state, too_long)
-    assert column.limit.term in str(pytest.raises(jdem.ParamsError, roll, column.state, too_long))
+    limit = f"above the stable limit {column.limit.dt:.4g} s of the {column.limit.term} contact"
+    with pytest.raises(jdem.ParamsError, match=re.escape(f"params.dt = 1.0: {limit}")):
+        make(column)(column.state, too_long)
 
 
 # --- what jdem reads is never executed ----------------------------------------------------------
