@@ -385,35 +385,36 @@ def check_resume(spec, out, report_only=False) -> dict:
     """Refuse, before anything is compiled, to resume ``out`` with another specification or
     other inputs, or when it is damaged (checksums, the state's digest); returns its root
     attributes."""
+    how = "--report" if report_only else "--resume"
     try:
         with h5py.File(out, "r") as f:
             attrs = dict(f.attrs)
             damaged = _damage(f)
             state = set(f["state"]) if "state" in f else set()
     except OSError as err:
-        raise FitError(f"--resume {out}: not a readable fit file ({err})") from err
+        raise FitError(f"{how} {out}: not a readable fit file ({err})") from err
     fmt, stored = attrs.get("format"), attrs.get("spec")
     if fmt != FORMAT or stored is None:
-        raise FitError(f"--resume {out}: not a jdem fit file (format {fmt!r}, expected {FORMAT!r})")
+        raise FitError(f"{how} {out}: not a jdem fit file (format {fmt!r}, expected {FORMAT!r})")
     if damaged:
         raise FitError(
-            f"--resume {out}: the fit file is damaged: {damaged}; it cannot be trusted: start "
+            f"{how} {out}: the fit file is damaged: {damaged}; it cannot be trusted: start "
             "a new fit file with -o"
         )
     changed = resume_differences(stored, spec.text)
     if changed:
         raise FitError(
-            f"--resume {out}: the fit specification differs from the one the file was started "
+            f"{how} {out}: the fit specification differs from the one the file was started "
             f"with ({'; '.join(changed)}); only the title, method.budget, "
             "method.max_iterations and the method.uncertainty settings may change on resume: "
             "start a new fit file with -o"
         )
     cma = spec.method["optimizer"] == "cma-es"
     if not report_only and cma and state and "candidates" not in state:
-        raise FitError(f"--resume {out}: {optimizers.NOT_REPLAYABLE}")
+        raise FitError(f"{how} {out}: {optimizers.NOT_REPLAYABLE}")
     if "inputs" not in attrs:
         raise FitError(
-            f"--resume {out}: the file holds no fingerprints of its inputs (written by an older "
+            f"{how} {out}: the file holds no fingerprints of its inputs (written by an older "
             "jdem), so a changed data or scene file would go unnoticed: start a new fit file"
         )
     old, new = json.loads(attrs["inputs"]), input_fingerprints(spec)
@@ -421,7 +422,7 @@ def check_resume(spec, out, report_only=False) -> dict:
     changed = [_input_path(spec, k) for k in changed if k != "fit specification"]
     if changed:
         raise FitError(
-            f"--resume {out}: {', '.join(changed)} changed since the fit was "
+            f"{how} {out}: {', '.join(changed)} changed since the fit was "
             "started (its content hash differs): the stored iterations belong to other inputs; "
             "start a new fit file with -o"
         )
