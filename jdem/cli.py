@@ -609,7 +609,9 @@ def _calibrate(args):
     interrupts.watch_compiles()
     try:
         with outputs.lock(out):  # from the resume check to the last write
-            results = run_fit(spec, out, resume=args.resume, report_only=args.report)
+            results = run_fit(
+                spec, out, resume=args.resume, report_only=args.report, max_time=args.max_time
+            )
     except KeyboardInterrupt as err:
         resumable = bool(args.stop.output) or continuing
         kept = "the iterations (and packings of the uncertainty) so far"
@@ -722,6 +724,13 @@ def _add_calibration_commands(sub):
         action="store_true",
         help="do not optimise: redo the uncertainty, profiles, JSON and figure at the last "
         "iteration stored in the fit file",
+    )
+    p.add_argument(
+        "--max-time",
+        type=positive(float),
+        metavar="SECONDS",
+        help="wall-time budget of the fit, earlier sessions included: no iteration starts "
+        "after it (beside method.budget)",
     )
     p.add_argument(
         "--trust",

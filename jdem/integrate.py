@@ -23,7 +23,7 @@ from jdem.members import over_members
 from jdem.pytree import pytree_dataclass
 from jdem.state import ESCAPED, NOT_FINITE, OVERFLOW, State
 from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
-from jdem.validate import Checked
+from jdem.validate import Checked, ParamsError
 
 
 @pytree_dataclass
@@ -294,26 +294,72 @@ def make_ensemble_rollout(
 
 
 @functools.lru_cache(maxsize=64)
-def compiled_step(system: System):
-    """The jitted ``step(state, params) -> state`` of a scene, cached per System.
-
-    Like a rollout, it first primes the forces when ``state.step == 0``, so stepping a
-    scene's initial state directly uses the right first half-kick. Concrete ``params`` are
-    checked first, as in :func:`compiled_rollout`.
-    """
+def _compiled_step(system: System):
     step = make_step(system)
     jitted = jax.jit(lambda state, params: step(prime_at_start(state, params, system), params))
     return Checked(jitted, system)
 
 
+def compiled_step(scene):
+    """The jitted ``step(state, params) -> state`` of ``scene`` (a Scene, or its System),
+    cached per System.
+
+    Like a rollout, it first primes the forces when ``state.step == 0``, so stepping a
+    scene's initial state directly uses the right first half-kick. Concrete ``params`` are
+    checked first, and given the Scene their dt too, as in :func:`compiled_rollout`.
+    """
+    return _stable_dt(_compiled_step(getattr(scene, "system", scene)), scene)
+
+
 @functools.lru_cache(maxsize=64)
-def compiled_rollout(system: System, n_frames: int, checkpoint: bool = True):
-    """The jitted rollout for a scene, cached so loops never recompile.
+def _compiled_rollout(system: System, n_frames: int, checkpoint: bool):
+    return Checked(jax.jit(make_rollout(system, n_frames, checkpoint)), system)
+
+
+class _StableDt:
+    """A rollout or step that refuses a concrete ``params.dt`` above a scene's stable limit."""
+
+    def __init__(self, fn, limit):
+        self._fn, self._limit = fn, limit
+
+    def __getattr__(self, name):
+        return getattr(self._fn, name)
+
+    def __call__(self, state, params):
+        dt, lim = params.dt, self._limit
+        if not isinstance(dt, jax.core.Tracer) and float(dt) > lim.dt:
+            raise ParamsError(
+                f"params.dt = {float(dt)!r}: above the stable limit {lim.dt:.4g} s of the "
+                f"{lim.term} contact ({lim.detail}) at the scene's coefficients; use dt <= "
+                f"{lim.dt:.4g}"
+            )
+        return self._fn(state, params)
+
+
+def compiled_rollout(scene, n_frames: int, checkpoint: bool = True):
+    """The jitted rollout of ``scene`` (a Scene, or its System), cached so loops never
+    recompile.
 
     Concrete ``params`` are checked first (:func:`jdem.validate.validate_params`: structure,
     dtype, shape, finite, sign); under tracing the call goes straight to the jitted function.
+    Given the Scene, a concrete ``params.dt`` above its stable limit (``scene.limit``) is
+    refused as ``jdem run`` refuses it (unless the scene sets ``dt_check = false``); a System
+    alone carries no limit to check against.
     """
-    return Checked(jax.jit(make_rollout(system, n_frames, checkpoint)), system)
+    return _stable_dt(
+        _compiled_rollout(getattr(scene, "system", scene), n_frames, checkpoint), scene
+    )
+
+
+def _stable_dt(fn, scene):
+    """``fn`` with the dt check of ``scene``'s stable limit, if it is a Scene that checks dt."""
+    limit = getattr(scene, "limit", None)
+    if limit is None or not scene.config.get("dt_check", True):
+        return fn
+    return _StableDt(fn, limit)
+
+
+compiled_rollout.cache_clear = _compiled_rollout.cache_clear
 
 
 @functools.lru_cache(maxsize=64)

@@ -10,7 +10,7 @@ the name, stored units, coordinate, the profile here it compares with, and, for 
 measurements a lab adds at a place (a gauge, a section, a size class), the parameter that
 place is given by (:data:`LOCATED`, passed to :func:`make_profiles_fn` as ``at``). Profiles
 are recorded once per output interval of the rollout: a series sampled more finely than that
-is refused (:func:`check_sampling`); a 1 kHz force needs ``output_interval <= 1e-3``.
+is refused (:func:`sampling_problem`); a 1 kHz force needs ``output_interval <= 1e-3``.
 
 :func:`make_profiles_fn` is the one definition of a scene's profiles (like jax-md's energy
 factories): it returns ``profiles_fn(frame) -> {name: value}`` for one frame (a
@@ -183,19 +183,21 @@ LOCATED = {
 value per place."""
 
 
-def check_sampling(name: str, times, output_interval: float, tolerance: float = 0.0):
-    """Refuse a series sampled more finely than the run records its profiles (ValueError):
-    the profiles exist once per ``output_interval`` [s] (the frame interval, a whole number of
-    steps: it may differ from the requested one by up to a step, ``tolerance`` [s]), and a
-    finer series would be a linear interpolation between frames, which cuts an impact peak."""
+def sampling_problem(name: str, times, output_interval: float, tolerance: float = 0.0) -> str:
+    """Why a time series is sampled more finely than a run records its profiles ("" if it is
+    not): the profiles exist once per ``output_interval`` [s] (the frame interval, a whole
+    number of steps: it may differ from the requested one by up to a step, ``tolerance`` [s]),
+    and a finer series would compare with a linear interpolation between frames, not with the
+    simulated model (which cuts an impact peak)."""
     gaps = np.diff(np.asarray(times, float))
-    if len(gaps) and gaps.min() < output_interval - tolerance - 1e-12:
-        raise ValueError(
-            f"series {name!r}: sampled every {gaps.min():.4g} s, finer than the run's output "
-            f"interval {output_interval:.4g} s (the profiles are recorded once per output "
-            f"interval); set the scene's output_interval <= {gaps.min():.4g} s or sample "
-            "the data more coarsely"
-        )
+    if not len(gaps) or gaps.min() >= output_interval - tolerance - 1e-12:
+        return ""
+    return (
+        f"the scene's output frames are {output_interval:.4g} s apart, coarser than the "
+        f"{gaps.min():.4g} s spacing of series {name!r}: the model would be interpolated "
+        f"between frames; set output_interval <= {gaps.min():.4g} in the experiment's `set` "
+        "table (or the scene), or sample the data more coarsely"
+    )
 
 
 def _existing(scene) -> dict:

@@ -236,7 +236,8 @@ def test_a_misspelled_observable_is_a_message_not_a_traceback(tmp_path, capsys):
     argv = ["synth", str(COLUMN), "-o", str(tmp_path / "s.h5"), "--observables", "water_frnt"]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
-    assert "jdem: error: observable 'water_frnt': one of" in err and "Traceback" not in err
+    assert "jdem: data error: observable 'water_frnt': unknown (did you mean 'water_front'?)" in err
+    assert "Traceback" not in err
     assert not (tmp_path / "s.h5").exists()
 
 

@@ -154,7 +154,7 @@ def test_a_series_finer_than_the_output_interval_is_refused():
     """A 1 kHz force needs frames every 1 ms: with 5 ms frames it is refused, naming the
     series and the interval; frames of a whole number of steps within one step pass."""
     times = np.arange(0.0, 0.05, 1e-3)
-    with pytest.raises(ValueError, match="'impact'.*finer than the run's output interval 0.005"):
-        observe.check_sampling("impact", times, 5e-3)
-    observe.check_sampling("impact", times, 1e-3)
-    observe.check_sampling("impact", times, 1.0004e-3, tolerance=5e-7)
+    problem = observe.sampling_problem("impact", times, 5e-3)
+    assert "0.005 s apart, coarser than the 0.001 s spacing of series 'impact'" in problem
+    assert not observe.sampling_problem("impact", times, 1e-3)
+    assert not observe.sampling_problem("impact", times, 1.0004e-3, tolerance=5e-7)

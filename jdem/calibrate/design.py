@@ -189,7 +189,9 @@ def sensitivities(problem, theta, cands, trust_horizon, step=0.1):
             continue
         for c in mine:
             if OBSERVABLES[c.observable].coordinate_name == "time":
-                observe.check_sampling(c.name, c.times, exp.frame_dt, exp.scene.dt)
+                problem = observe.sampling_problem(c.name, c.times, exp.frame_dt, exp.scene.dt)
+                if problem:
+                    raise ValueError(f"candidate {c.name!r}: {problem}")
         t_last = max(float(np.max(c.times)) for c in mine)
         n_frames = max(1, math.ceil(t_last / exp.frame_dt - 1e-9))
         predict = _member_prediction(exp, mine, n_frames)

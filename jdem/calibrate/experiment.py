@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jdem import checked, neighbors, observe
+from jdem.calibrate.spec import FitError
 from jdem.data import OBSERVABLES
 from jdem.integrate import ENSEMBLE_AXIS, make_rollout
 from jdem.members import over_members
@@ -111,16 +112,29 @@ class Experiment:
         self.base_params = self.scene.params
         self.states = checked.stack([s.state for s in scenes], self.system)
         self.members = len(scenes)
-        self.series = _within(series, horizon)
-        unknown = set(self.offsets) - set(self.series)
+        unknown = sorted(set(self.offsets) - set(series))
         if unknown:
-            raise ValueError(f"experiment {name!r}: offsets for unknown series {sorted(unknown)}")
+            raise FitError(
+                f"experiment {name!r}: offset.{unknown[0]}: no such series (the fitted series "
+                f"are {', '.join(series)})"
+            )
+        self.series = _within(series, horizon)
         if not self.series:
-            raise ValueError(f"experiment {name!r}: no measured point within the horizon")
+            first = min(_first_time(s) for s in series.values())
+            raise FitError(
+                f"experiment {name!r}: horizon = {horizon!r} s is before every measured point "
+                f"(the first is at t = {first:.4g} s)"
+            )
+        cannot = unavailable(self.scene, self.series)
+        if cannot:
+            raise FitError(f"experiment {name!r}: {cannot}")
         self.frame_dt = self.system.stride * self.scene.dt
         for sid, s in self.series.items():  # the profiles exist once per frame only
-            if s.coordinate_name == "time":
-                observe.check_sampling(sid, s.coordinate, self.frame_dt, self.scene.dt)
+            coarse = s.coordinate_name == "time" and observe.sampling_problem(
+                sid, s.coordinate, self.frame_dt, self.scene.dt
+            )
+            if coarse:
+                raise FitError(f"experiment {name!r}: {coarse}")
         t_last = max(_last_time(s) for s in self.series.values())
         self.n_frames = max(1, math.ceil(t_last / self.frame_dt - 1e-9))
         self.target = _flatten(self.series)
@@ -253,6 +267,24 @@ class Experiment:
         return jax.tree_util.tree_map(
             lambda a: jnp.tile(a, (copies,) + (1,) * (a.ndim - 1)), self.states
         )
+
+
+def unavailable(scene, series: dict) -> str:
+    """Why ``scene`` cannot produce the observable of one of ``series`` ("" if it can)."""
+    have = observe.available_profiles(scene)
+    for sid, s in series.items():
+        if OBSERVABLES[s.observable].profile not in have:
+            return (
+                f"series {sid!r} measures {s.observable!r}, which scene {scene.name!r} cannot "
+                f"produce (it gives: {', '.join(have) or 'nothing'}; captured_fraction and "
+                "outflow_volume need a dam line, pillar_force_x pillars, water_front water, "
+                "deposit_height gravel)"
+            )
+    return ""
+
+
+def _first_time(s) -> float:
+    return float(s.time) if s.observable == "deposit_height" else float(np.min(s.coordinate))
 
 
 def _last_time(s) -> float:
