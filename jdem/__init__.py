@@ -7,53 +7,61 @@ Typical use::
     rollout = jdem.compiled_rollout(scene.system, n_frames=10)
     final, frames = rollout(scene.state, scene.params)     # pure, differentiable
     jdem.run(scene, "run.h5")                              # chunked, checked, written to HDF5
+
+``import jdem`` does not import JAX: each public name loads its module on first use (PEP 562),
+so commands that need no JAX start without it.
 """
 
-__version__ = "0.1.0"
+import os
 
-from jdem import xla_cpu  # noqa: E402  (before anything creates the JAX CPU backend)
+from jdem import (
+    compile_cache,  # noqa: F401  (jdem.compile_cache.enable(); no JAX)
+    xla_cpu,
+)
+from jdem._version import __version__
 
-xla_cpu.apply()
+xla_cpu.apply()  # before anything creates the JAX CPU backend
 
-from jdem import members  # noqa: E402
+if os.environ.get("JDEM_CPU_DEVICES", "").strip():  # jdem.members.ENV; JAX only when it is set
+    from jdem import members
 
-members.use_environment()  # JDEM_CPU_DEVICES, before JAX's first computation
+    members.use_environment()  # before JAX's first computation
 
-from jdem import compile_cache  # noqa: E402, F401  (jdem.compile_cache.enable())
-from jdem.integrate import Frames, compiled_rollout, compiled_step, make_rollout, make_step  # noqa: E402
-from jdem.io import RunFileError  # noqa: E402
-from jdem.measured import DataError, MeasuredData, Series, read_measured, write_measured  # noqa: E402
-from jdem.params import ContactParams, Params, WaterParams  # noqa: E402
-from jdem.runner import SimulationError, run  # noqa: E402
-from jdem.scene import Scene, load_scene, shipped_scenes  # noqa: E402
-from jdem.schema import SceneError  # noqa: E402
-from jdem.state import State  # noqa: E402
-from jdem.system import System  # noqa: E402
-from jdem.validate import ParamsError, validate_params  # noqa: E402
+_PUBLIC = {
+    "jdem.integrate": (
+        "Frames",
+        "compiled_rollout",
+        "compiled_step",
+        "make_ensemble_rollout",
+        "make_rollout",
+        "make_step",
+    ),
+    "jdem.io": ("RunFileError",),
+    "jdem.measured": ("DataError", "MeasuredData", "Series", "read_measured", "write_measured"),
+    "jdem.params": ("ContactParams", "Params", "WaterParams"),
+    "jdem.runner": ("SimulationError", "run"),
+    "jdem.scene": ("Scene", "load_scene", "shipped_scenes"),
+    "jdem.schema": ("SceneError",),
+    "jdem.state": ("State",),
+    "jdem.system": ("System",),
+    "jdem.validate": ("ParamsError", "validate_params"),
+}
+_HOME = {name: module for module, names in _PUBLIC.items() for name in names}
 
-__all__ = [
-    "DataError",
-    "MeasuredData",
-    "Series",
-    "read_measured",
-    "write_measured",
-    "SimulationError",
-    "run",
-    "ContactParams",
-    "Frames",
-    "Params",
-    "ParamsError",
-    "RunFileError",
-    "Scene",
-    "SceneError",
-    "State",
-    "System",
-    "WaterParams",
-    "compiled_rollout",
-    "compiled_step",
-    "load_scene",
-    "make_rollout",
-    "make_step",
-    "shipped_scenes",
-    "validate_params",
-]
+__all__ = sorted(_HOME) + ["__version__"]
+
+
+def __getattr__(name: str):
+    """Import a public name's module on first access and cache the name here."""
+    module = _HOME.get(name)
+    if module is None:
+        raise AttributeError(f"module 'jdem' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_HOME))

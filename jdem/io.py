@@ -27,7 +27,8 @@ import h5py
 import jax.numpy as jnp
 import numpy as np
 
-from jdem import __version__, neighbors
+from jdem import neighbors
+from jdem._version import __version__
 from jdem.params import to_dict
 from jdem.state import State
 from jdem.system import KIND_NAMES

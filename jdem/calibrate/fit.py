@@ -40,7 +40,8 @@ import h5py
 import jax
 import numpy as np
 
-from jdem import __version__, interrupts
+from jdem import interrupts
+from jdem._version import __version__
 from jdem.calibrate import estimators, optimizers, uncertainty
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
