@@ -391,9 +391,9 @@ def _trust(spec, out):
     theta = spec.space.theta0
     problem.measure_unit(theta)
     if spec.method["estimator"] == "smoothed" or spec.method["optimizer"] == "cma-es":
-        from jdem.calibrate.estimators import ForwardMode
+        from jdem.calibrate.estimators import AutoDiff
 
-        estimator = ForwardMode(spec.method["window"])
+        estimator = AutoDiff("forward", spec.method["window"])
     else:
         estimator = make_estimator(spec.method, spec.space.size)
     report = trust.trust_check(problem, theta, estimator)

@@ -62,7 +62,7 @@ def test_synthetic_data_record_their_truth_and_spread(problem):
 def test_forward_mode_jacobian_equals_central_differences(problem):
     prob, _ = problem
     theta = SPACE.theta0
-    est = estimators.ForwardMode()(prob, theta)
+    est = estimators.AutoDiff()(prob, theta)
     assert not est.failed and est.jacobian.shape == (prob.size, 2)
     h = 1e-5
     ev = prob.evaluate(np.stack([theta + [h, 0], theta - [h, 0], theta + [0, h], theta - [0, h]]))
@@ -78,8 +78,8 @@ def test_forward_mode_jacobian_equals_central_differences(problem):
 
 def test_reverse_mode_equals_forward_mode(problem):
     prob, _ = problem
-    fwd = estimators.ForwardMode()(prob, SPACE.theta0)
-    rev = estimators.ReverseMode()(prob, SPACE.theta0)
+    fwd = estimators.AutoDiff()(prob, SPACE.theta0)
+    rev = estimators.AutoDiff("reverse")(prob, SPACE.theta0)
     np.testing.assert_allclose(rev.gradient, fwd.gradient, rtol=1e-8)
     assert rev.loss == pytest.approx(fwd.loss, rel=1e-12)
 
@@ -87,11 +87,11 @@ def test_reverse_mode_equals_forward_mode(problem):
 def test_a_window_cuts_the_derivative_but_not_the_values(problem):
     prob, _ = problem
     exp = prob.experiments[0]
-    full = estimators.ForwardMode()(prob, SPACE.theta0)
-    whole = estimators.ForwardMode(window=exp.horizon)(prob, SPACE.theta0)
+    full = estimators.AutoDiff()(prob, SPACE.theta0)
+    whole = estimators.AutoDiff(window=exp.horizon)(prob, SPACE.theta0)
     np.testing.assert_allclose(whole.jacobian, full.jacobian, rtol=1e-10, atol=1e-14)
     w = 3 * exp.frame_dt
-    cut = estimators.ForwardMode(window=w)(prob, SPACE.theta0)
+    cut = estimators.AutoDiff(window=w)(prob, SPACE.theta0)
     np.testing.assert_allclose(cut.residuals, full.residuals, rtol=1e-12)
     times = np.asarray(exp.series["water_front"].coordinate)
     before = times <= w + 1e-12  # data in the first window: nothing cut yet
@@ -103,7 +103,7 @@ def test_a_window_cuts_the_derivative_but_not_the_values(problem):
 
 def test_smoothed_estimate_with_small_steps_is_the_jacobian(problem):
     prob, _ = problem
-    full = estimators.ForwardMode()(prob, SPACE.theta0)
+    full = estimators.AutoDiff()(prob, SPACE.theta0)
     # along two orthogonal directions of norm sqrt(2), sigma 1e-5: a rotated central difference
     # (the front, a quantile of positions, has kinks 1e-4 apart in theta: see the FD test)
     sm = estimators.Smoothed(sigma=1e-5, pairs=2, seed=3)(prob, SPACE.theta0)
@@ -159,7 +159,7 @@ def test_twin_recovery_of_eta_w_and_s_e(problem):
 
     prob, data = problem
     log = []
-    opt = optimizers.LevenbergMarquardt(estimators.ForwardMode(), max_iterations=12)
+    opt = optimizers.LevenbergMarquardt(estimators.AutoDiff(), max_iterations=12)
     theta = opt.run(prob, SPACE.theta0, budget=1e9, log=log.append)
     truth = np.array([data.truth["water.eta_w"], data.truth["water.s_E"]])
     ev = prob.evaluate(np.stack([SPACE.theta0, theta, SPACE.theta(truth)]))

@@ -169,13 +169,13 @@ def test_levenberg_marquardt_reaches_the_least_squares_optimum(linear):
     problem, a = linear
     best = np.linalg.lstsq(a, problem.b, rcond=None)[0]
     log = []
-    theta = optimizers.LevenbergMarquardt(estimators.ForwardMode()).run(
+    theta = optimizers.LevenbergMarquardt(estimators.AutoDiff()).run(
         problem, np.zeros(3), 1e9, log.append
     )
     np.testing.assert_allclose(theta, best, atol=1e-6)
     assert len(log) <= 6  # the start, then for a linear problem one step and convergence
     # resuming from the stored state continues, not restarts
-    again = optimizers.LevenbergMarquardt(estimators.ForwardMode()).run(
+    again = optimizers.LevenbergMarquardt(estimators.AutoDiff()).run(
         problem, np.zeros(3), 1e9, log.append, state=log[1]["state"]
     )
     np.testing.assert_allclose(again, best, atol=1e-6)
@@ -192,7 +192,7 @@ def test_cma_es_and_adam_approach_the_optimum(linear):
     # each generation is one batch of the default population 4 + floor(3 ln 3) = 7 candidates
     # (generation 0, the start, costs nothing)
     assert log[0]["cost"] == 0 and log[-1]["cost"] == 7 * (len(log) - 1)
-    theta = optimizers.Adam(estimators.ForwardMode(), 0.1, max_iterations=300).run(
+    theta = optimizers.Adam(estimators.AutoDiff(), 0.1, max_iterations=300).run(
         problem, np.zeros(3), 1e9, lambda r: None
     )
     assert np.max(np.abs(theta - best)) < 2e-2

@@ -6,17 +6,17 @@ Typical use (docs/CALIBRATION.md)::
     spec = calibrate.load_fit("calibration/fits/dam_break_ko.toml")
     problem, details = calibrate.build_problem(spec)
     problem.measure_unit(spec.space.theta0)
-    report = calibrate.trust_check(problem, spec.space.theta0, calibrate.ForwardMode(0.03))
+    report = calibrate.trust_check(problem, spec.space.theta0, calibrate.AutoDiff(window=0.03))
     calibrate.run_fit(spec, "fit.h5")        # what ``jdem calibrate FIT.toml`` does
 
 The pieces: :class:`ParameterSpace` (dotted names, bounds, theta <-> Params), :class:`Experiment`
 (packings x measured series, jitted predictions), :class:`Problem` (checked batched evaluation
-and costs), the estimators (:class:`ForwardMode`, :class:`ReverseMode`, :class:`Smoothed`), the
+and costs), the estimators (:class:`AutoDiff`, :class:`Smoothed`), the
 optimisers (:class:`LevenbergMarquardt`, :class:`Adam`, :class:`CMAES`), :func:`trust_check`,
 :mod:`~jdem.calibrate.uncertainty` and :func:`synthesize`.
 """
 
-from jdem.calibrate.estimators import Estimate, ForwardMode, ReverseMode, Smoothed
+from jdem.calibrate.estimators import AutoDiff, Estimate, Smoothed
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.fit import build_problem, run_fit
 from jdem.calibrate.optimizers import CMAES, Adam, LevenbergMarquardt
@@ -29,15 +29,14 @@ from jdem.calibrate.trust import trust_check
 __all__ = [
     "CMAES",
     "Adam",
+    "AutoDiff",
     "Coefficient",
     "Estimate",
     "Experiment",
     "FitError",
-    "ForwardMode",
     "LevenbergMarquardt",
     "ParameterSpace",
     "Problem",
-    "ReverseMode",
     "Smoothed",
     "SpaceError",
     "build_problem",

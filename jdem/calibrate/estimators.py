@@ -7,11 +7,11 @@ it cost (forward-run equivalents, measured; and member rollouts, counted). All o
 over the experiments' ensembles of packings (the members are the same at every iteration:
 common random numbers).
 
-- :class:`ForwardMode`: ``jax.jacfwd`` through the whole rollout (``window=None``, "full") or
-  cut every ``window`` seconds ("windowed": truncated, each window restarted from the
-  current-theta trajectory with its gradient stopped). Exact for the full run, but a chaotic
-  run's tangents grow exponentially (see :func:`jdem.calibrate.trust.trust_check`).
-- :class:`ReverseMode`: the same derivative by ``jax.grad`` through the checkpointed scan; a
+- :class:`AutoDiff`: mode "forward", ``jax.jacfwd`` through the whole rollout (``window=None``,
+  "full") or cut every ``window`` seconds ("windowed": truncated, each window restarted from
+  the current-theta trajectory with its gradient stopped). Exact for the full run, but a
+  chaotic run's tangents grow exponentially (see :func:`jdem.calibrate.trust.trust_check`).
+  Mode "reverse": the same derivative by ``jax.grad`` through the checkpointed scan; a
   gradient only (no Jacobian), at a cost that does not grow with P.
 - :class:`Smoothed`: the gradient (and Jacobian) of the Gaussian-smoothed ensemble loss,
   E_eps L(theta + sigma eps), from antithetic pairs along random orthogonal directions:
@@ -21,6 +21,7 @@ common random numbers).
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -63,34 +64,37 @@ def _from_linearisation(problem, theta, lin) -> Estimate:
     )
 
 
-@dataclasses.dataclass(frozen=True)
-class ForwardMode:
-    """Forward-mode Jacobian (``jax.jacfwd``), cut every ``window`` seconds (None: full run)."""
-
-    window: float | None = None
-    gives_jacobian = True
-
-    @property
-    def name(self) -> str:
-        return "full-forward" if self.window is None else f"windowed-{self.window:g}s"
-
-    def __call__(self, problem, theta, iteration: int = 0) -> Estimate:
-        return _from_linearisation(problem, theta, problem.linearise(theta, self.window))
+MODES = ("forward", "reverse")
+"""Differentiation modes of :class:`AutoDiff`."""
 
 
 @dataclasses.dataclass(frozen=True)
-class ReverseMode:
-    """Reverse-mode gradient (``jax.grad`` through the checkpointed scan), windowed or full."""
+class AutoDiff:
+    """The derivative of the rollout by automatic differentiation, cut every ``window`` seconds
+    (None: the full run).
 
+    mode "forward": the Jacobian by ``jax.jacfwd`` (P tangents through the scan); "reverse":
+    the gradient only, by ``jax.grad`` through the checkpointed scan.
+    """
+
+    mode: str = "forward"
     window: float | None = None
-    gives_jacobian = False
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"AutoDiff: mode = {self.mode!r}, expected one of {MODES}")
+
+    @property
+    def gives_jacobian(self) -> bool:
+        return self.mode == "forward"
 
     @property
     def name(self) -> str:
-        return "full-reverse" if self.window is None else f"windowed-reverse-{self.window:g}s"
+        kind = "" if self.mode == "forward" else "reverse-"
+        return f"full-{self.mode}" if self.window is None else f"windowed-{kind}{self.window:g}s"
 
     def __call__(self, problem, theta, iteration: int = 0) -> Estimate:
-        lin = problem.linearise(theta, self.window, mode="reverse")
+        lin = problem.linearise(theta, self.window, mode=self.mode)
         return _from_linearisation(problem, theta, lin)
 
 
@@ -155,5 +159,9 @@ class Smoothed:
         )
 
 
-ESTIMATORS = {"forward": ForwardMode, "reverse": ReverseMode, "smoothed": Smoothed}
-"""Estimator kinds by the name a fit specification uses."""
+ESTIMATORS = {
+    "forward": functools.partial(AutoDiff, "forward"),
+    "reverse": functools.partial(AutoDiff, "reverse"),
+    "smoothed": Smoothed,
+}
+"""Estimator kinds by the name a fit specification uses; the AutoDiff ones take the window."""
