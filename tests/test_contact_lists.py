@@ -21,6 +21,8 @@ from jdem.bench.scaled import scaled_scene
 from jdem.forces import ROLL_SUFFIX, _gravel_fixed, _history_of, make_force_fn
 from jdem.geometry import pillar_distance, pillar_grid, plane_distance
 from jdem.integrate import compiled_rollout
+from jdem.neighbors.cells import cell_order, cell_table, count_bits
+from jdem.neighbors.lists import flat_pairs
 from jdem.system import GRAVEL_WALL
 
 
@@ -333,10 +335,10 @@ def test_flat_list_holds_the_listed_slots_in_row_order():
     gives them), empty rows first, last and between, lists short of, at and over their
     capacity."""
     rng = np.random.default_rng(7)
-    assert neighbors.flat_pairs(jnp.asarray([[9, 9], [1, 9], [0, 2]]), 4, 9)[0].tolist() == [
+    assert flat_pairs(jnp.asarray([[9, 9], [1, 9], [0, 2]]), 4, 9)[0].tolist() == [
         [1, 2, 2, 3], [1, 0, 2, 9], [2, 4, 5, 6]
     ]  # fmt: skip
-    flat = jax.jit(neighbors.flat_pairs, static_argnums=(1, 2))
+    flat = jax.jit(flat_pairs, static_argnums=(1, 2))
     seen = set()
     for n_rows, width, pad, capacities in ((7, 5, 11, (4, 17)), (40, 12, 30, (90, 240))):
         for case in range(16):
@@ -381,7 +383,7 @@ def test_the_skin_changes_no_contact_of_the_seed_run():
 @pytest.mark.parametrize("n_cells", [50, 2**31 // 64 + 1])  # the int32 key, argsort's fallback
 def test_cell_order_sorts_stably(n_cells):
     cells = np.random.default_rng(3).integers(0, min(n_cells, 50), 64).astype(np.int32)
-    order, sorted_cells = neighbors.cell_order(jnp.asarray(cells), n_cells)
+    order, sorted_cells = cell_order(jnp.asarray(cells), n_cells)
     np.testing.assert_array_equal(order, np.argsort(cells, kind="stable"))
     np.testing.assert_array_equal(sorted_cells, np.sort(cells))
 
@@ -392,8 +394,8 @@ def test_cell_table_words_hold_each_cells_first_partner_and_count(cap):
     bits its count up to the capacity; empty cells hold 0; the fullest count is uncapped."""
     n_cells = 40  # cells 10-39 left empty, each of the others fuller than every cap
     cells = np.random.default_rng(5).integers(0, 10, 90).astype(np.int32)
-    order, table, fullest = neighbors.cell_table(jnp.asarray(cells), cap, n_cells)
-    bits = neighbors.count_bits(cap)
+    order, table, fullest = cell_table(jnp.asarray(cells), cap, n_cells)
+    bits = count_bits(cap)
     assert (1 << bits) > cap  # the count field holds the capacity
     np.testing.assert_array_equal(order, np.argsort(cells, kind="stable"))
     counts = np.bincount(cells, minlength=n_cells)
@@ -407,4 +409,4 @@ def test_cell_table_words_hold_each_cells_first_partner_and_count(cap):
 
 def test_cell_table_refuses_words_beyond_int32():
     with pytest.raises(ValueError, match="cell capacity 268435456"):
-        neighbors.cell_table(jnp.zeros((10,), jnp.int32), 2**28, 4)
+        cell_table(jnp.zeros((10,), jnp.int32), 2**28, 4)

@@ -6,11 +6,11 @@ import sys
 
 CHILD = """
 import sys
-from jdem import neighbors
+from jdem import jaxmd, neighbors  # noqa: F401 (the contact lists load jax-md)
 assert "jax_md" not in sys.modules, "the namespace stand-in was left behind"
 assert not {"jax_md.rigid_body", "jax_md.energy", "jax_md.nn"} & set(sys.modules)
 import jax_md
-assert jax_md.partition is neighbors.partition and jax_md.space is neighbors.space
+assert jax_md.partition is jaxmd.partition and jax_md.space is jaxmd.space
 assert callable(jax_md.energy.soft_sphere_pair) and callable(jax_md.simulate.nve)
 """
 

@@ -1,0 +1,46 @@
+"""Contact lists (jax-md's ``partition`` in jdem's terms): per species pair, Verlet candidates
+and the size-aware pair rows and flat pair list derived from them.
+
+- :mod:`~jdem.neighbors.lists`: the :class:`ContactList`, the Verlet check and rebuild, the
+  flat pair list the forces run on;
+- :mod:`~jdem.neighbors.species`: which particles each list holds, the neighbour box;
+- :mod:`~jdem.neighbors.search`: the brute-force search (small scenes);
+- :mod:`~jdem.neighbors.cells`: the cell search (large scenes);
+- :mod:`~jdem.neighbors.walls`: the gravel-plane list "gw";
+- :mod:`~jdem.neighbors.history`: contact history carried across a rebuild;
+- :mod:`~jdem.neighbors.allocation`: allocation on the host, growth after an overflow.
+
+This package's names are the interface the engine, the runner and the calibration use.
+"""
+
+from jdem.neighbors.allocation import allocate, grown, neighbor_fns, widen
+from jdem.neighbors.history import remap_history
+from jdem.neighbors.lists import (
+    ContactList,
+    capacities,
+    force_rebuild,
+    overflowed,
+    rebuild,
+    sizes,
+    stale,
+    update,
+)
+from jdem.neighbors.species import WALLS, pad_value
+
+__all__ = [
+    "WALLS",
+    "ContactList",
+    "allocate",
+    "capacities",
+    "force_rebuild",
+    "grown",
+    "neighbor_fns",
+    "overflowed",
+    "pad_value",
+    "rebuild",
+    "remap_history",
+    "sizes",
+    "stale",
+    "update",
+    "widen",
+]
