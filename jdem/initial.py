@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from jdem import neighbors, terms
-from jdem.forces import ROLL_SUFFIX, pillar_grids
+from jdem.contact.gravel import ROLL_SUFFIX
+from jdem.forces import pillar_grids
 from jdem.state import Particles, State, healthy
 from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
 

@@ -1,15 +1,23 @@
-"""The interaction terms of MODEL.md, declared once (DESIGN.md principle 2).
+"""The interaction terms of MODEL.md, declared once: :data:`TERMS`, one row per term.
 
-:data:`TERMS` is the one table of term -> (selector, partner, neighbour list or candidate grid,
-history slots, contact law). It is read by the scene builder (:func:`select_terms`,
-:func:`list_cutoffs`), by the initial state (history slots), by the force assembly (which
-fixed-partner contacts and pillar grids exist), by the step-time profiler
-(``jdem bench speed``) and by the stability estimate (:mod:`jdem.timestep`). Adding a term is
-one row here plus its force function.
+Each row names the term, the condition for its presence in a scene (from the particle counts,
+the geometry and the contact coefficients, decided once on the host) and its implementation:
+a function ``force(term, inputs, totals)`` that adds the term's forces, torques, forces on the
+walls and contact history to :class:`jdem.forces.Totals`. Adding a term is one row and one
+function here. The table is read by the scene builder (:func:`select_terms`,
+:func:`list_cutoffs`), the initial state (history slots), the force assembly
+(:func:`jdem.forces.make_force_fn`, which compiles exactly the scene's terms), the step-time
+profiler and the stability estimate (:mod:`jdem.timestep`).
 
-The choice is made once, on the host, from the particle counts, the geometry and the contact
-coefficients; :class:`jdem.system.System` carries the result and the force assembly compiles
-exactly those terms.
+Laws, and how the assembly runs their terms:
+
+- "gravel-contact" (MODEL.md §2, §6): spring-dashpot contacts with history, first;
+- "water-pressure" (§3-4): two passes over all of them, as a particle's pressure sums its
+  volume loss over every pressure contact: the implementation adds its volume loss and
+  returns the function of the pressures (nw,) [Pa] that adds its forces;
+- "drag" (§5), after the pressure;
+- "modifier": no implementation of its own, it changes the gravel contact law (tangential
+  history, rotation, rolling resistance).
 """
 
 from __future__ import annotations
@@ -17,6 +25,15 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+import jax.numpy as jnp
+
+from jdem.batching import segment_sum
+from jdem.contact import drag, gravel, water
+from jdem.contact.gravel import ContactGeometry, history_of, store_history
+from jdem.contact.pairs import dot, listed_pairs, pair_geometry, slot_gather, slot_scatter
+from jdem.geometry import cross, pillar_distance, plane_arrays, plane_distance
+from jdem.neighbors import WALLS
+from jdem.staging import on_listed, stage
 from jdem.system import (
     GRAVEL_GRAVEL,
     GRAVEL_PILLAR,
@@ -68,11 +85,10 @@ class Term:
     key: the neighbour list ("gg", "ww", "wg"), pillar candidate grid ("gp", "wp", "wd") or
       gravel-plane list ("gw", :func:`jdem.neighbors.wall_search`) it reads; also the key of
       its history slots.
-    law: "gravel-contact" (MODEL.md §2, contact history, stability.gravel_limits),
-      "water-pressure" (§3-4, one two-pass stage: a particle's pressure sums its volume loss
-      over all of them), "drag" (§5), or "modifier".
-    pillar_water: the pillars it acts on by their ``water`` behaviour (None: all).
+    law: "gravel-contact", "water-pressure", "drag" or "modifier" (see the module docstring).
     selected: whether a scene (:class:`SceneFacts`) has it.
+    force: its implementation, ``force(term, inputs, totals)`` (None for a modifier).
+    pillar_water: the pillars it acts on by their ``water`` behaviour (None: all).
     """
 
     name: str
@@ -81,32 +97,287 @@ class Term:
     key: str | None
     law: str
     selected: Callable[[SceneFacts], bool]
+    force: Callable | None
     pillar_water: str | None = None
+
+
+# --------------------------------------------------------------------------- gravel contacts
+
+
+def gravel_gravel(term, c, out):
+    """Gravel-gravel contacts on the flat "gg" list: forces and torques on both partners, the
+    history at each pair's slot."""
+    ng = c.system.n_gravel
+    x, v, w, p = c.x, c.v, c.w, c.p
+    ii, jj, valid, i_raw, j_raw, slot = listed_pairs(c.nbrs, term.key, ng)
+    r, m = p.radius[:ng], p.mass[:ng]
+    xi_hist = history_of(c.history, term.key)
+
+    def law(ii, jj, valid, slot):
+        hist_in = tuple(slot_gather(h, slot) for h in xi_hist)
+        gathered = (x[ii], x[jj], v[ii], v[jj], r[ii], r[jj], m[ii], m[jj])
+        if w is not None:
+            gathered += (w[ii], w[jj])
+        x_i, x_j, v_i, v_j, r_i, r_j, m_i, m_j, *ws = gathered
+        d, n, ok = pair_geometry(x_i, x_j, valid)
+        q = r_i + r_j - d
+        touching = ok & (q > 0)
+        v_rel = v_i - v_j
+        omega_rel = None
+        if ws:
+            w_i, w_j = ws
+            v_rel = v_rel - cross(r_i[..., None] * w_i + r_j[..., None] * w_j, n)
+            omega_rel = w_i - w_j
+        m_eff = m_i * m_j / (m_i + m_j)
+        r_eff = r_i * r_j / (r_i + r_j)
+        geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r_i, r_j)
+        f, t_i, t_j, hist = gravel.gravel_contact(
+            geo, hist_in, c.params.contact[term.name], c.system, c.params.dt
+        )
+        return (f, t_i, t_j), hist
+
+    (f, t_i, t_j), hist = on_listed(law, c.gate, valid, ii, jj, valid, slot, axis_name=c.axis_name)
+    hist = tuple(slot_scatter(new, slot, old) for new, old in zip(hist, xi_hist, strict=True))
+    out.add("force", f, i_raw)
+    out.add("force", -f, j_raw)
+    if t_i is not None:
+        out.add("torque", t_i, i_raw)
+        out.add("torque", t_j, j_raw)
+    store_history(out.history, term.key, hist, c.system)
+
+
+def gravel_wall(term, c, out):
+    """Gravel on planes, on the (particle, plane) entries of the "gw" list (those that can
+    touch before the next rebuild, :func:`jdem.neighbors.walls.wall_search`).
+
+    The history stays dense, (n_gravel, planes, 3), read and written at slot particle x planes
+    + plane (no remap at a rebuild; an entry that left the list is out of contact, so its
+    history is zero). The particles' force on each plane goes to ``out.wall_force`` [N].
+    """
+    x, v, w, p = c.x, c.v, c.w, c.p
+    history = history_of(c.history, term.key)
+    cp = c.params.contact[term.name]
+    k_n = len(c.system.planes)
+    i, k, valid, i_sum, k_sum, slot = listed_pairs(c.nbrs, WALLS, k_n)
+    points, normals = plane_arrays(c.system.planes, x.dtype)
+
+    def law(i, k, valid, slot):
+        n = normals[k]
+        r, m = p.radius[i], p.mass[i]
+        q = r - dot(x[i] - points[k], n)
+        touching = valid & (q > 0)
+        v_rel = v[i]
+        omega_rel = None
+        if w is not None:
+            v_rel = v_rel - cross(r[..., None] * w[i], n)
+            omega_rel = w[i]
+        hist_in = tuple(slot_gather(h, slot) for h in history)
+        geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m, r, r, None)
+        f, torque, _, hist = gravel.gravel_contact(geo, hist_in, cp, c.system, c.params.dt)
+        return (), (f, torque, hist)  # unstaged: staging the wall law was slower
+
+    _, (f, torque, hist) = on_listed(law, None, valid, i, k, valid, slot, axis_name=c.axis_name)
+    hist = tuple(slot_scatter(new, slot, old) for new, old in zip(hist, history, strict=True))
+    out.add("force", f, i_sum)
+    if torque is not None:
+        out.add("torque", torque, i_sum)
+    out.wall_force = out.wall_force + -segment_sum(f, k_sum, k_n)
+    store_history(out.history, term.key, hist, c.system)
+
+
+def gravel_on_fixed(gap, n, x, v, w, p, history, cp, params, system):
+    """Gravel against fixed partners, dense: gap (ng, K) [m] from the surface, n (ng, K, 3).
+
+    Returns force (ng, K, 3) [N], torque (ng, K, 3) [N m] or None, and the new history."""
+    ng = system.n_gravel
+    r, m = p.radius[:ng, None], p.mass[:ng, None]
+    q = r - gap
+    touching = q > 0
+    v_rel = jnp.broadcast_to(v[:ng, None], n.shape)
+    omega_rel = None
+    if w is not None:
+        v_rel = v_rel - cross(r[..., None] * w[:, None], n)
+        omega_rel = jnp.broadcast_to(w[:, None], n.shape)
+    m_eff = jnp.broadcast_to(m, q.shape)
+    r_eff = jnp.broadcast_to(r, q.shape)
+    geo = ContactGeometry(n, q, touching, v_rel, omega_rel, m_eff, r_eff, r, None)
+    f, torque, _, hist = gravel.gravel_contact(geo, history, cp, system, params.dt)
+    return f, torque, hist
+
+
+def gravel_pillar(term, c, out):
+    """Gravel on pillars, on the candidates of the "gp" grid; the force on each pillar goes
+    to ``out.pillar_force`` [N]."""
+    ng = c.system.n_gravel
+    cp = c.params.contact[term.name]
+    cand, gap, n = pillar_distance(c.x[:ng], c.grids[term.key])
+    f, t, hist = gravel_on_fixed(
+        gap, n, c.x, c.v, c.w, c.p, history_of(c.history, term.key), cp, c.params, c.system
+    )
+    out.f_gravel = out.f_gravel + f.sum(1)
+    if t is not None:  # present with rotation: the torque sum exists
+        out.torque = out.torque + t.sum(1)
+    out.pillar_force = out.pillar_force + onto_pillars(f, cand, len(c.system.pillars))
+    store_history(out.history, term.key, hist, c.system)
+
+
+# --------------------------------------------------------------------------- water pressure
+
+
+def water_water(term, c, out):
+    """Water-water pressure contacts on the flat "ww" list: pass 1 adds each pair's volume
+    loss to both partners (eq 5); pass 2 the pressure force (eqs 1-2) and normal damping
+    (second eq 6), staged, to both."""
+    ng, nw = c.system.n_gravel, c.system.n_water
+    ii, jj, valid, i_raw, j_raw, _ = listed_pairs(c.nbrs, term.key, nw)
+    xw, vw, rw = c.water
+    x_i, x_j, v_i, v_j, r_i, r_j = xw[ii], xw[jj], vw[ii], vw[jj], rw[ii], rw[jj]
+    d, n, ok = pair_geometry(x_i, x_j, valid)
+    q, a_i, a_j = water.pair_section(d, r_i, r_j)
+    touching = ok & (q > 0)
+    q, a_i, a_j = (jnp.where(touching, t, 0.0) for t in (q, a_i, a_j))
+    vn = dot(v_i - v_j, n)
+    r_bar = 0.5 * (r_i + r_j)
+    out.volume_loss = out.volume_loss + segment_sum(
+        jnp.concatenate([a_i * q, a_j * q]), jnp.concatenate([i_raw, j_raw]), nw
+    )
+
+    def forces(pressure):
+        p_i, p_j = pressure[ii], pressure[jj]
+        mag = water.pair_pressure_force(a_i, a_j, p_i, p_j)
+        mag = mag + water.damping_force(c.params.water.eta_w, r_bar, vn, touching)
+        (f,) = stage(c.gate, mag[..., None] * n)
+        out.add("force", f, ng + i_raw)
+        out.add("force", -f, ng + j_raw)
+
+    return forces
+
+
+def _water_on_fixed(gap, n, c, out):
+    """A fixed pressure partner of every water particle, dense: gap (nw, K) [m], n (nw, K, 3).
+
+    Pass 1 adds the volume loss; returns pass 2, which adds the pressure and damping force to
+    the water particles and returns it per slot (nw, K, 3) [N]."""
+    _, vw, rw = c.water
+    q, a = water.wall_section(gap, rw[:, None])
+    vn = dot(vw[:, None], n)
+    out.volume_loss = out.volume_loss + jnp.sum(a * q, 1)
+
+    def forces(pressure):
+        mag = a * pressure[:, None] + water.damping_force(
+            c.params.water.eta_w, rw[:, None], vn, q > 0
+        )
+        f = mag[..., None] * n
+        out.f_water = out.f_water + f.sum(1)
+        return f
+
+    return forces
+
+
+def water_wall(term, c, out):
+    """Water on planes (MODEL.md §4: the wall is a partner with delta_i = q); the force on
+    each plane goes to ``out.wall_force`` [N]."""
+    gap, n = plane_distance(c.water[0], c.system.planes)
+    on_water = _water_on_fixed(gap, n, c, out)
+
+    def forces(pressure):
+        out.wall_force = out.wall_force - on_water(pressure).sum(0)
+
+    return forces
+
+
+def water_pillar(term, c, out):
+    """Water on impermeable pillars (a pressure partner, as a wall), on the "wp" grid."""
+    cand, gap, n = pillar_distance(c.water[0], c.grids[term.key])
+    on_water = _water_on_fixed(gap, n, c, out)
+    chosen, _ = pillar_subset(c.system, term.pillar_water)
+
+    def forces(pressure):
+        on = onto_pillars(on_water(pressure), cand, len(chosen))
+        out.pillar_force = out.pillar_force.at[jnp.asarray(chosen, jnp.int32)].add(on)
+
+    return forces
+
+
+# --------------------------------------------------------------------------- drag
+
+
+def water_pillar_drag(term, c, out):
+    """Drag on water from drag-only pillars (eq 7 with the pillar as the partner), "wd" grid."""
+    wp = c.params.water
+    xw, vw, rw = c.water
+    chosen, sel = pillar_subset(c.system, term.pillar_water)
+    cand, gap, n = pillar_distance(xw, c.grids[term.key])
+    r_p = jnp.asarray([pl.radius for pl in sel] + [0.0], xw.dtype)[cand]
+    mag = drag.drag_force(
+        wp.eta_g, wp.rho_w, 0.5 * (rw[:, None] + r_p), dot(vw[:, None], n), gap < rw[:, None]
+    )
+    f = mag[..., None] * n
+    out.f_water = out.f_water + f.sum(1)
+    on = onto_pillars(f, cand, len(sel))
+    out.pillar_force = out.pillar_force.at[jnp.asarray(chosen, jnp.int32)].add(on)
+
+
+def water_gravel_drag(term, c, out):
+    """Drag between water and gravel partners (eq 7) on the flat "wg" list."""
+    ng = c.system.n_gravel
+    x, v, p = c.x, c.v, c.p
+    ii, jj, valid, i_raw, j_raw, _ = listed_pairs(c.nbrs, term.key, ng)
+    xw, vw, rw = c.water
+    wp = c.params.water
+
+    def law(ii, jj, valid):
+        x_i, x_g, v_i, v_g, r_i, r_g = xw[ii], x[jj], vw[ii], v[jj], rw[ii], p.radius[jj]
+        d, n, ok = pair_geometry(x_i, x_g, valid)
+        touching = ok & (r_i + r_g - d > 0)
+        u_n = dot(v_i - v_g, n)
+        f = drag.drag_force(wp.eta_g, wp.rho_w, 0.5 * (r_i + r_g), u_n, touching)[..., None] * n
+        return (f,), ()
+
+    (f,), _ = on_listed(law, c.gate, valid, ii, jj, valid, axis_name=c.axis_name)
+    out.add("force", f, ng + i_raw)
+    out.add("force", -f, j_raw)
+
+
+# --------------------------------------------------------------------------- pillars
+
+
+def pillar_subset(system, behaviour: str | None):
+    """(global indices, pillars) of the pillars with the given water behaviour (None: all)."""
+    chosen = [(i, pl) for i, pl in enumerate(system.pillars) if behaviour in (None, pl.water)]
+    return tuple(i for i, _ in chosen), tuple(pl for _, pl in chosen)
+
+
+def onto_pillars(f, cand, k):
+    """Force of the particles on each of k pillars from per-slot forces f (n, slots, 3) on the
+    particles at candidates ``cand`` (n, slots) (k: empty) [N]."""
+    flat = f.reshape((-1,) + f.shape[2:])
+    return -segment_sum(flat, cand.reshape(-1), k + 1)[:k]
 
 
 TERMS = (
     Term(GRAVEL_GRAVEL, ("gravel", "gravel"), "particle", "gg", "gravel-contact",
-         lambda f: f.n_gravel > 1),
-    Term(GRAVEL_WALL, ("gravel",), "plane", "gw", "gravel-contact",
-         lambda f: f.n_gravel > 0 and bool(f.planes)),
+         lambda f: f.n_gravel > 1, gravel_gravel),
+    Term(GRAVEL_WALL, ("gravel",), "plane", WALLS, "gravel-contact",
+         lambda f: f.n_gravel > 0 and bool(f.planes), gravel_wall),
     Term(GRAVEL_PILLAR, ("gravel",), "pillar", "gp", "gravel-contact",
-         lambda f: f.n_gravel > 0 and bool(f.pillars)),
+         lambda f: f.n_gravel > 0 and bool(f.pillars), gravel_pillar),
     Term(TANGENTIAL, ("gravel",), None, None, "modifier",
-         lambda f: f.n_gravel > 0 and _friction(f)),
+         lambda f: f.n_gravel > 0 and _friction(f), None),
     Term(ROLLING, ("gravel",), None, None, "modifier",
-         lambda f: f.n_gravel > 0 and _rolling(f)),
+         lambda f: f.n_gravel > 0 and _rolling(f), None),
     Term(ROTATION, ("gravel",), None, None, "modifier",
-         lambda f: f.n_gravel > 0 and (_friction(f) or _rolling(f))),
+         lambda f: f.n_gravel > 0 and (_friction(f) or _rolling(f)), None),
     Term(WATER_WATER, ("water", "water"), "particle", "ww", "water-pressure",
-         lambda f: f.n_water > 1),
+         lambda f: f.n_water > 1, water_water),
     Term(WATER_WALL, ("water",), "plane", None, "water-pressure",
-         lambda f: f.n_water > 0 and bool(f.planes)),
+         lambda f: f.n_water > 0 and bool(f.planes), water_wall),
     Term(WATER_PILLAR, ("water",), "pillar", "wp", "water-pressure",
-         lambda f: f.n_water > 0 and _pillars_of("impermeable")(f), "impermeable"),
+         lambda f: f.n_water > 0 and _pillars_of("impermeable")(f), water_pillar, "impermeable"),
     Term(WATER_PILLAR_DRAG, ("water",), "pillar", "wd", "drag",
-         lambda f: f.n_water > 0 and _pillars_of("drag")(f), "drag"),
+         lambda f: f.n_water > 0 and _pillars_of("drag")(f), water_pillar_drag, "drag"),
     Term(WATER_GRAVEL, ("water", "gravel"), "particle", "wg", "drag",
-         lambda f: f.n_water > 0 and f.n_gravel > 0),
+         lambda f: f.n_water > 0 and f.n_gravel > 0, water_gravel_drag),
 )  # fmt: skip
 BY_NAME = {t.name: t for t in TERMS}
 MODIFIERS = frozenset(t.name for t in TERMS if t.law == "modifier")

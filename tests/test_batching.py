@@ -21,7 +21,7 @@ def batch():
     set_precision("float64")
     rng = np.random.default_rng(3)
     values = jnp.asarray(rng.normal(size=(MEMBERS, ROWS, 3)), jnp.float64)
-    # indices below 0 and at or above N_SEG (padding, jdem.forces.DROPPED) are dropped
+    # indices below 0 and at or above N_SEG (padding, jdem.contact.pairs.DROPPED) are dropped
     idx = rng.integers(-2, N_SEG + 2, size=(MEMBERS, ROWS)).astype(np.int32)
     idx[0, 0] = 1 << 30
     return values, jnp.asarray(idx)

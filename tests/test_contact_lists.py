@@ -18,7 +18,8 @@ import pytest
 import jdem
 from jdem import checked, neighbors, terms
 from jdem.bench.scaled import scaled_scene
-from jdem.forces import ROLL_SUFFIX, _gravel_fixed, _history_of, make_force_fn
+from jdem.contact.gravel import ROLL_SUFFIX, history_of
+from jdem.forces import make_force_fn
 from jdem.geometry import pillar_distance, pillar_grid, plane_distance
 from jdem.integrate import compiled_rollout
 from jdem.neighbors.cells import cell_order, cell_table, count_bits
@@ -158,8 +159,8 @@ def test_listed_wall_law_equals_the_dense_law(seed_state):
     gap, n = plane_distance(x[:ng], system.planes)
     touching = int(np.sum(np.asarray(gap) < np.asarray(s.particles.radius[:ng, None])))
     assert touching > 5
-    f, t, hist = _gravel_fixed(
-        gap, n, x, v, w, s.particles, _history_of(history, "gw"),
+    f, t, hist = terms.gravel_on_fixed(
+        gap, n, x, v, w, s.particles, history_of(history, "gw"),
         params.contact[GRAVEL_WALL], params, walls,
     )  # fmt: skip
     want = {"force": f.sum(1), "torque": t.sum(1), "wall_force": -f.sum(0)}

@@ -1,16 +1,24 @@
 """A scene compiles only the interactions it contains (DESIGN.md principle 2).
 
 The strongest form of "a term absent from a scene costs nothing": the step's jaxpr is *identical*
-when the code of the absent terms is replaced by functions that raise, so not one operation of
-them is traced, and the compiled step is the same program as in a build without that code.
+when the code of the absent terms (their implementations in the table of terms, and the laws of
+the other particle kind) is replaced by functions that raise, so not one operation of them is
+traced, and the compiled step is the same program as in a build without that code.
 """
+
+import dataclasses
+import inspect
 
 import jax
 import numpy as np
 import pytest
 
 import jdem
-from jdem import forces, system
+from jdem import system, terms
+from jdem.contact import drag, gravel, water
+
+LAWS = {"water": (water, drag), "gravel": (gravel,)}
+"""The law modules of each particle kind."""
 
 BOX = {"length": 0.05, "width": 0.03, "height": 0.05}
 GRAVEL = {
@@ -34,12 +42,24 @@ def _jaxpr_text(scene):
     return str(jax.make_jaxpr(step)(scene.state, scene.params))
 
 
-def _forbid(monkeypatch, names):
+def _forbid(monkeypatch, kind):
+    """Make every term that couples ``kind`` particles, and every law of that kind, raise."""
+
     def boom(*args, **kwargs):
         raise AssertionError("an absent term was traced")
 
-    for name in names:
-        monkeypatch.setattr(forces, name, boom)
+    rows = tuple(
+        dataclasses.replace(t, force=boom) if kind in t.kinds and t.force else t
+        for t in terms.TERMS
+    )
+    assert rows != terms.TERMS
+    monkeypatch.setattr(terms, "TERMS", rows)
+    if kind == "gravel":
+        monkeypatch.setattr(terms, "gravel_on_fixed", boom)
+    for module in LAWS[kind]:
+        for name, fn in inspect.getmembers(module, inspect.isfunction):
+            if fn.__module__ == module.__name__:
+                monkeypatch.setattr(module, name, boom)
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +91,7 @@ def test_gravel_only_scene_selects_no_water_term(gravel_scene):
 
 def test_gravel_only_step_traces_no_water_code(gravel_scene, monkeypatch):
     before = _jaxpr_text(gravel_scene)
-    _forbid(monkeypatch, ["_water_forces", "_water_pairs", "_water_fixed", "_water_gravel_drag"])
+    _forbid(monkeypatch, "water")
     assert _jaxpr_text(gravel_scene) == before
 
 
@@ -93,7 +113,7 @@ def test_water_only_scene_has_no_rotation_history_or_gravel_term(water_scene):
 
 def test_water_only_step_traces_no_gravel_code(water_scene, monkeypatch):
     before = _jaxpr_text(water_scene)
-    _forbid(monkeypatch, ["_gravel_pairs", "_gravel_fixed", "gravel_contact"])
+    _forbid(monkeypatch, "gravel")
     assert _jaxpr_text(water_scene) == before
 
 

@@ -1,5 +1,6 @@
 """Gravel contact laws (MODEL.md §6): spring-dashpot normal force, tangential
-spring-dashpot-Coulomb slider with history, optional Hertz-Mindlin and rolling resistance.
+spring-dashpot-Coulomb slider with history, optional Hertz-Mindlin and rolling resistance;
+:func:`gravel_contact` applies them to a set of contacts with their history.
 
 All functions broadcast over leading axes; scalar parameters come from
 :class:`jdem.params.ContactParams`. Sign convention: ``n`` is the unit normal
@@ -9,9 +10,16 @@ pointing from the partner to the particle, ``q`` the overlap (> 0 in contact),
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
-from jdem.geometry import safe_norm
+from jdem.contact.pairs import dot
+from jdem.geometry import cross, safe_norm
+from jdem.pytree import pytree_dataclass
+from jdem.system import ROLLING, TANGENTIAL
+
+ROLL_SUFFIX = "_roll"
+"""History key suffix of the rolling angles, beside the tangential displacements."""
 
 
 def hertz_moduli(cp):
@@ -107,3 +115,71 @@ def restitution(zeta):
 def contact_duration(k, m_eff, zeta):
     """Duration of an unclipped linear spring-dashpot contact [s]."""
     return jnp.pi / jnp.sqrt(k / m_eff * (1.0 - zeta**2))
+
+
+@pytree_dataclass
+class ContactGeometry:
+    """A set of gravel contacts (shapes broadcast over leading axes).
+
+    n: unit normal from the partner to i; q: overlap [m] (set to 0 out of contact); touching;
+    v_rel: velocity of i's contact point relative to the partner's [m/s]; omega_rel: relative
+    angular velocity [rad/s] or None without rotation; m_eff, r_eff: effective mass [kg] and
+    radius [m]; r_i, r_j: radii [m], r_j None for a fixed wall or pillar (no partner torque).
+    """
+
+    n: jax.Array
+    q: jax.Array
+    touching: jax.Array
+    v_rel: jax.Array
+    omega_rel: jax.Array | None
+    m_eff: jax.Array
+    r_eff: jax.Array
+    r_i: jax.Array
+    r_j: jax.Array | None
+
+
+def gravel_contact(geo: ContactGeometry, history, cp, system, dt):
+    """Force on i, torques on i and on its partner j, and the new history of a contact set.
+
+    ``history`` is (tangential displacement, rolling angle), either None when its term is
+    absent; ``cp`` the pair's contact parameters; ``dt`` [s]. Everything is zero out of contact.
+    """
+    n, touching, v_rel, omega_rel = geo.n, geo.touching, geo.v_rel, geo.omega_rel
+    m_eff, r_eff, r_i, r_j = geo.m_eff, geo.r_eff, geo.r_i, geo.r_j
+    xi, theta = history
+    vn = dot(v_rel, n)
+    q = jnp.where(touching, geo.q, 0.0)
+    spring, k_n, k_t = stiffness(q, r_eff, cp, system.law)
+    fn = normal_force(q, vn, m_eff, spring, k_n, cp.zeta_n, system.clip_tension)
+    f = fn[..., None] * n
+    torque_i = torque_j = None
+    if system.has(TANGENTIAL):
+        vt = v_rel - vn[..., None] * n
+        ft, xi = tangential_force(rotate_history(xi, n), vt, fn, m_eff, k_t, cp, dt, touching)
+        f = f + ft
+        n_ft = cross(n, ft)  # both contact points: torque -r n x f_t on i and on j
+        torque_i = -r_i[..., None] * n_ft
+        torque_j = None if r_j is None else -r_j[..., None] * n_ft
+    if system.has(ROLLING):
+        omega_roll = omega_rel - dot(omega_rel, n)[..., None] * n  # twisting left free
+        roll, theta = rolling_torque(
+            rotate_history(theta, n), omega_roll, fn, m_eff, r_eff, k_t, cp, dt, touching
+        )
+        torque_i = roll if torque_i is None else torque_i + roll
+        if r_j is not None:
+            torque_j = -roll if torque_j is None else torque_j - roll
+    return f, torque_i, torque_j, (xi, theta)
+
+
+def history_of(history, key):
+    """(tangential displacements, rolling angles) of contact term ``key``, None where absent."""
+    return history.get(key), history.get(key + ROLL_SUFFIX)
+
+
+def store_history(new_history, key, xi_theta, system):
+    """Put contact term ``key``'s new (tangential, rolling) history into ``new_history``."""
+    xi, theta = xi_theta
+    if system.has(TANGENTIAL):
+        new_history[key] = xi
+    if system.has(ROLLING):
+        new_history[key + ROLL_SUFFIX] = theta
