@@ -83,7 +83,7 @@ class Term:
     partner: "particle" (a neighbour list), "plane", "pillar", or None (a modifier of the
       gravel contact law: tangential history, rotation, rolling resistance).
     key: the neighbour list ("gg", "ww", "wg"), pillar candidate grid ("gp", "wp", "wd") or
-      gravel-plane list ("gw", :func:`jdem.neighbors.wall_search`) it reads; also the key of
+      gravel-plane list ("gw", :func:`jdem.neighbors.walls.wall_search`) it reads; also the key of
       its history slots.
     law: "gravel-contact", "water-pressure", "drag" or "modifier" (see the module docstring).
     selected: whether a scene (:class:`SceneFacts`) has it.

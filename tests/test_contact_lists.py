@@ -1,4 +1,4 @@
-"""The pair rows and the pillar grid against brute force (issue 4's speed structures).
+"""The pair rows and the pillar grid against brute force.
 
 The derived structures must not change the physics: every pair that can touch before the next
 rebuild is listed exactly once, and the pillar lookup gives the same gaps and normals as testing
@@ -359,8 +359,8 @@ def test_flat_list_holds_the_listed_slots_in_row_order():
 def test_the_skin_changes_no_contact_of_the_seed_run():
     """The Verlet skin is numerical: with the seed's 0.75 mm and with 1.5 mm the lists differ
     in length and in when they rebuild, but every touching pair is evaluated at every step, in
-    row order (a listed pair out of contact adds an exact zero), so the runs agree bit for bit
-    (docs/PERFORMANCE.md T12). 0.02 s of the dam break: 1,880 steps, both skins rebuild."""
+    row order (a listed pair out of contact adds an exact zero), so the runs agree bit for bit.
+    0.02 s of the dam break: 1,880 steps, both skins rebuild."""
     runs = []
     for skin in (0.75e-3, 1.5e-3):
         scene = jdem.load_scene("sabo_dam_seed", {"duration": 0.02, "neighbor.skin": skin})

@@ -1,4 +1,4 @@
-"""A scene compiles only the interactions it contains (DESIGN.md principle 2).
+"""A scene compiles only the interactions it contains.
 
 The strongest form of "a term absent from a scene costs nothing": the step's jaxpr is *identical*
 when the code of the absent terms (their implementations in the table of terms, and the laws of
