@@ -8,8 +8,8 @@ Typical use::
     final, frames = rollout(scene.state, scene.params)     # pure, differentiable
     jdem.run(scene, "run.h5")                              # chunked, checked, written to HDF5
 
-``import jdem`` does not import JAX: each public name loads its module on first use (PEP 562),
-so commands that need no JAX start without it.
+``import jdem`` does not import JAX: each public name, and each submodule such as
+``jdem.observe``, loads on first use (PEP 562), so commands that need no JAX start without it.
 """
 
 import os
@@ -52,15 +52,18 @@ __all__ = sorted(_HOME) + ["__version__"]
 
 
 def __getattr__(name: str):
-    """Import a public name's module on first access and cache the name here."""
-    module = _HOME.get(name)
-    if module is None:
-        raise AttributeError(f"module 'jdem' has no attribute {name!r}")
+    """A public name, or a submodule (``jdem.observe``), imported on first access."""
     import importlib
+    import importlib.util
 
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+    module = _HOME.get(name)
+    if module is not None:
+        value = getattr(importlib.import_module(module), name)
+        globals()[name] = value
+        return value
+    if not name.startswith("_") and importlib.util.find_spec(f"jdem.{name}") is not None:
+        return importlib.import_module(f"jdem.{name}")
+    raise AttributeError(f"module 'jdem' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:

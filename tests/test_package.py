@@ -1,4 +1,4 @@
-"""The package's interface: ``import jdem`` loads no JAX, and every public name resolves."""
+"""The package interface: `import jdem` loads no JAX; each public name and submodule resolves."""
 
 import subprocess
 import sys
@@ -16,6 +16,7 @@ except AttributeError as err:
     assert "no_such_name" in str(err)
 else:
     raise AssertionError("an unknown name resolved")
+assert callable(jdem.observe.make_profiles_fn)  # a submodule, imported on first access
 """
 
 
