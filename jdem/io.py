@@ -31,7 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jdem import __version__, neighbors, outputs
+from jdem import neighbors, outputs
+from jdem._version import __version__
 from jdem.params import to_dict
 from jdem.state import State
 from jdem.system import KIND_NAMES

@@ -175,13 +175,13 @@ def test_levenberg_marquardt_reaches_the_least_squares_optimum(linear):
     problem, a = linear
     best = np.linalg.lstsq(a, problem.b, rcond=None)[0]
     log = []
-    theta = optimizers.LevenbergMarquardt(estimators.ForwardMode()).run(
+    theta = optimizers.LevenbergMarquardt(estimators.AutoDiff()).run(
         problem, np.zeros(3), 1e9, log.append
     )
     np.testing.assert_allclose(theta, best, atol=1e-6)
     assert len(log) <= 6  # the start, then for a linear problem one step and convergence
     # resuming from the stored state continues, not restarts
-    again = optimizers.LevenbergMarquardt(estimators.ForwardMode()).run(
+    again = optimizers.LevenbergMarquardt(estimators.AutoDiff()).run(
         problem, np.zeros(3), 1e9, log.append, state=log[1]["state"]
     )
     np.testing.assert_allclose(again, best, atol=1e-6)
@@ -202,7 +202,7 @@ def test_cma_es_and_adam_approach_the_optimum(linear):
     # than in its batch, the matrix product may round the last bit differently)
     for rec in log:
         assert rec["loss"] == pytest.approx(problem.evaluate(rec["theta"][None]).loss[0], 1e-12)
-    theta = optimizers.Adam(estimators.ForwardMode(), 0.1, max_iterations=300).run(
+    theta = optimizers.Adam(estimators.AutoDiff(), 0.1, max_iterations=300).run(
         problem, np.zeros(3), 1e9, lambda r: None
     )
     assert np.max(np.abs(theta - best)) < 2e-2

@@ -1,4 +1,4 @@
-"""The pair rows and the pillar grid against brute force (issue 4's speed structures).
+"""The pair rows and the pillar grid against brute force.
 
 The derived structures must not change the physics: every pair that can touch before the next
 rebuild is listed exactly once, and the pillar lookup gives the same gaps and normals as testing
@@ -17,9 +17,12 @@ import pytest
 
 import jdem
 from jdem import checked, neighbors, terms
-from jdem.forces import ROLL_SUFFIX, _gravel_fixed, _history_of, make_force_fn
+from jdem.contact.gravel import ROLL_SUFFIX, history_of
+from jdem.forces import make_force_fn
 from jdem.geometry import pillar_distance, pillar_grid, plane_distance
 from jdem.integrate import compiled_rollout
+from jdem.neighbors.cells import cell_order, cell_table, count_bits
+from jdem.neighbors.lists import flat_pairs
 from jdem.scaling import scaled_scene
 from jdem.system import GRAVEL_WALL
 
@@ -156,8 +159,8 @@ def test_listed_wall_law_equals_the_dense_law(seed_state):
     gap, n = plane_distance(x[:ng], system.planes)
     touching = int(np.sum(np.asarray(gap) < np.asarray(s.particles.radius[:ng, None])))
     assert touching > 5
-    f, t, hist = _gravel_fixed(
-        gap, n, x, v, w, s.particles, _history_of(history, "gw"),
+    f, t, hist = terms.gravel_on_fixed(
+        gap, n, x, v, w, s.particles, history_of(history, "gw"),
         params.contact[GRAVEL_WALL], params, walls,
     )  # fmt: skip
     want = {"force": f.sum(1), "torque": t.sum(1), "wall_force": -f.sum(0)}
@@ -310,10 +313,10 @@ def test_flat_list_holds_the_listed_slots_in_row_order():
     gives them), empty rows first, last and between, lists short of, at and over their
     capacity."""
     rng = np.random.default_rng(7)
-    assert neighbors.flat_pairs(jnp.asarray([[9, 9], [1, 9], [0, 2]]), 4, 9)[0].tolist() == [
+    assert flat_pairs(jnp.asarray([[9, 9], [1, 9], [0, 2]]), 4, 9)[0].tolist() == [
         [1, 2, 2, 3], [1, 0, 2, 9], [2, 4, 5, 6]
     ]  # fmt: skip
-    flat = jax.jit(neighbors.flat_pairs, static_argnums=(1, 2))
+    flat = jax.jit(flat_pairs, static_argnums=(1, 2))
     seen = set()
     for n_rows, width, pad, capacities in ((7, 5, 11, (4, 17)), (40, 12, 30, (90, 240))):
         for case in range(16):
@@ -333,8 +336,8 @@ def test_flat_list_holds_the_listed_slots_in_row_order():
 def test_the_skin_changes_no_contact_of_the_seed_run():
     """The Verlet skin is numerical: with the seed's 0.75 mm and with 1.5 mm the lists differ
     in length and in when they rebuild, but every touching pair is evaluated at every step, in
-    row order (a listed pair out of contact adds an exact zero), so the runs agree bit for bit
-    (docs/PERFORMANCE.md T12). 0.02 s of the dam break: 1,880 steps, both skins rebuild."""
+    row order (a listed pair out of contact adds an exact zero), so the runs agree bit for bit.
+    0.02 s of the dam break: 1,880 steps, both skins rebuild."""
     runs = []
     for skin in (0.75e-3, 1.5e-3):
         scene = jdem.load_scene("sabo_dam_seed", {"duration": 0.02, "neighbor.skin": skin})
@@ -358,7 +361,7 @@ def test_the_skin_changes_no_contact_of_the_seed_run():
 @pytest.mark.parametrize("n_cells", [50, 2**31 // 64 + 1])  # the int32 key, argsort's fallback
 def test_cell_order_sorts_stably(n_cells):
     cells = np.random.default_rng(3).integers(0, min(n_cells, 50), 64).astype(np.int32)
-    order, sorted_cells = neighbors.cell_order(jnp.asarray(cells), n_cells)
+    order, sorted_cells = cell_order(jnp.asarray(cells), n_cells)
     np.testing.assert_array_equal(order, np.argsort(cells, kind="stable"))
     np.testing.assert_array_equal(sorted_cells, np.sort(cells))
 
@@ -369,8 +372,8 @@ def test_cell_table_words_hold_each_cells_first_partner_and_count(cap):
     bits its count up to the capacity; empty cells hold 0; the fullest count is uncapped."""
     n_cells = 40  # cells 10-39 left empty, each of the others fuller than every cap
     cells = np.random.default_rng(5).integers(0, 10, 90).astype(np.int32)
-    order, table, fullest = neighbors.cell_table(jnp.asarray(cells), cap, n_cells)
-    bits = neighbors.count_bits(cap)
+    order, table, fullest = cell_table(jnp.asarray(cells), cap, n_cells)
+    bits = count_bits(cap)
     assert (1 << bits) > cap  # the count field holds the capacity
     np.testing.assert_array_equal(order, np.argsort(cells, kind="stable"))
     counts = np.bincount(cells, minlength=n_cells)
@@ -384,4 +387,4 @@ def test_cell_table_words_hold_each_cells_first_partner_and_count(cap):
 
 def test_cell_table_refuses_words_beyond_int32():
     with pytest.raises(ValueError, match="cell capacity 268435456"):
-        neighbors.cell_table(jnp.zeros((10,), jnp.int32), 2**28, 4)
+        cell_table(jnp.zeros((10,), jnp.int32), 2**28, 4)

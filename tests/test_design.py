@@ -4,12 +4,12 @@ a tiny water column (forward mode against central differences)."""
 
 import numpy as np
 import pytest
-from jdem.measured import Series
 
 from jdem.calibrate import design
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
 from jdem.calibrate.space import Coefficient, ParameterSpace
+from jdem.data import Series
 
 
 def test_the_shrunk_covariance_keeps_the_variances_and_has_full_rank():

@@ -144,7 +144,7 @@ def test_a_cma_es_state_that_does_not_replay_is_refused(curved):
 
 @pytest.mark.parametrize(
     "estimator",
-    [estimators.ForwardMode(), estimators.Smoothed(0.1, 3, 1)],
+    [estimators.AutoDiff(), estimators.Smoothed(0.1, 3, 1)],
     ids=["forward", "smoothed"],
 )
 def test_a_levenberg_marquardt_resume_under_a_binding_budget_ends_where_the_fit_ends(
@@ -169,8 +169,8 @@ def test_a_levenberg_marquardt_resume_under_a_binding_budget_ends_where_the_fit_
     "make",
     [
         lambda: optimizers.CMAES(sigma0=0.5, popsize=5, max_iterations=4),
-        lambda: optimizers.Adam(estimators.ForwardMode(), 0.3, max_iterations=6),
-        lambda: optimizers.LevenbergMarquardt(estimators.ForwardMode(), max_iterations=4),
+        lambda: optimizers.Adam(estimators.AutoDiff(), 0.3, max_iterations=6),
+        lambda: optimizers.LevenbergMarquardt(estimators.AutoDiff(), max_iterations=4),
     ],
     ids=["cma-es", "adam", "levenberg-marquardt"],
 )
@@ -184,7 +184,7 @@ def test_a_report_continues_from_the_theta_the_optimiser_returned(curved, make):
 def test_a_wall_time_budget_stops_before_the_next_iteration(curved):
     log = []
     budget = optimizers.Budget(1e9, seconds=1e-9)
-    optimizers.LevenbergMarquardt(estimators.ForwardMode()).run(
+    optimizers.LevenbergMarquardt(estimators.AutoDiff()).run(
         curved, np.zeros(3), budget, log.append
     )
     assert [r["iteration"] for r in log] == [0]  # the start only
@@ -196,7 +196,7 @@ def test_a_wall_time_budget_stops_before_the_next_iteration(curved):
 def test_a_tampered_fit_state_is_found(curved, tmp_path):
     path = tmp_path / "fit.h5"
     out = _fit_file(path, curved)
-    optimizers.LevenbergMarquardt(estimators.ForwardMode(), max_iterations=2).run(
+    optimizers.LevenbergMarquardt(estimators.AutoDiff(), max_iterations=2).run(
         curved, np.zeros(3), 1e9, lambda rec: out.append(rec, curved, 0.0)
     )
     out.close()

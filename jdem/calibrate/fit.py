@@ -51,7 +51,8 @@ import h5py
 import jax
 import numpy as np
 
-from jdem import __version__, interrupts, outputs
+from jdem import interrupts, outputs
+from jdem._version import __version__
 from jdem.calibrate import estimators, optimizers, trust, uncertainty
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem

@@ -207,7 +207,7 @@ def write_measured(path, data: MeasuredData) -> None:
 
 
 def _write_file(f, data: MeasuredData):
-    from jdem import __version__
+    from jdem._version import __version__
 
     f.attrs.update(
         format=FORMAT,
