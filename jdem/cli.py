@@ -253,6 +253,17 @@ example: two series of three repeat runs, up to 2 s:
 """
 
 
+def _place(text):
+    """argparse type of --at: one number, or two separated by a comma (a size class)."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text}: expected X or D_MIN,D_MAX [m]") from None
+    if len(values) > 2:
+        raise argparse.ArgumentTypeError(f"{text}: expected X or D_MIN,D_MAX [m]")
+    return values[0] if len(values) == 1 else tuple(values)
+
+
 class _SeriesOption(argparse.Action):
     """A series option, kept in ``namespace.series``: [shared options, one dict per --id]."""
 
@@ -390,6 +401,13 @@ def _add_data_commands(sub):
     option("--units", metavar="U", help=f"units of value and sigma: {units}")
     option("--coordinate-units", metavar="U", help="units of the coordinate: s, ms, m, mm, ... 1")
     option("--time", type=float, metavar="T", help="when a deposit profile was measured [s]")
+    option(
+        "--at",
+        type=_place,
+        metavar="X[,X]",
+        help="where a located series was measured: the gauge (water_depth) or section "
+        "(surface_velocity) x [m], or the size class d_min,d_max [m] (captured_volume)",
+    )
     option(
         "--until",
         type=float,

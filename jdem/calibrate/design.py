@@ -119,7 +119,7 @@ def candidates_of(problem) -> list[Candidate]:
                     s.observable,
                     (float(s.time),) if along_x else tuple(np.asarray(s.coordinate, float)),
                     tuple(np.asarray(s.sigma, float)),
-                    tuple(np.asarray(s.coordinate, float)) if along_x else None,
+                    tuple(np.asarray(s.coordinate, float)) if along_x else s.at,
                     label=f"{exp.name}:{sid}",
                 )
             )

@@ -151,15 +151,20 @@ class Experiment:
         return len(self.target.value)
 
     def _make_record(self):
+        """record(state) -> {profile or series id: value}: the shared profiles by name, those
+        of a deposit profile or a located series (its own bins or place) by series id."""
+        own = {sid for sid, s in self.series.items() if _own_record(s)}
         names = sorted({OBSERVABLES[s.observable].profile for s in self.series.values()})
-        plain = [n for n in names if n != "deposit_height"]
+        plain = [n for n in names if n != "deposit_height" and n not in observe.LOCATED]
         fns = {"": observe.make_profiles_fn(self.scene, self.width, plain)} if plain else {}
-        for sid, s in self.series.items():
+        for sid in own:
+            s = self.series[sid]
+            profile = OBSERVABLES[s.observable].profile
             if s.observable == "deposit_height":
                 edges = deposit_edges_at(s.coordinate)
-                fns[sid] = observe.make_profiles_fn(
-                    self.scene, self.width, ["deposit_height"], edges
-                )
+                fns[sid] = observe.make_profiles_fn(self.scene, self.width, [profile], edges)
+            else:
+                fns[sid] = observe.make_profiles_fn(self.scene, self.width, [profile], at=_at(s))
 
         def record(state, params=None):
             out = {}
@@ -181,7 +186,10 @@ class Experiment:
                 at = jnp.asarray(s.time, times.dtype)
                 out.append(jax.vmap(lambda col, at=at: jnp.interp(at, times, col), 1)(rec[sid]))
                 continue
-            values = rec[profile] if comp is None else rec[profile][:, comp]
+            if _own_record(s):  # a located series: its one place
+                values = rec[sid][:, 0]
+            else:
+                values = rec[profile] if comp is None else rec[profile][:, comp]
             at = jnp.asarray(s.coordinate, times.dtype)
             out.append(jnp.interp(at, times, values) + self.offsets.get(sid, 0.0))
         return jnp.concatenate(out)
@@ -273,7 +281,14 @@ def unavailable(scene, series: dict) -> str:
     """Why ``scene`` cannot produce the observable of one of ``series`` ("" if it can)."""
     have = observe.available_profiles(scene)
     for sid, s in series.items():
-        if OBSERVABLES[s.observable].profile not in have:
+        if s.at is not None:
+            try:
+                observe.make_profiles_fn(
+                    scene, names=[OBSERVABLES[s.observable].profile], at=_at(s)
+                )
+            except ValueError as err:
+                return f"series {sid!r}: {err}"
+        elif OBSERVABLES[s.observable].profile not in have:
             return (
                 f"series {sid!r} measures {s.observable!r}, which scene {scene.name!r} cannot "
                 f"produce (it gives: {', '.join(have) or 'nothing'}; captured_fraction and "
@@ -281,6 +296,17 @@ def unavailable(scene, series: dict) -> str:
                 "deposit_height gravel)"
             )
     return ""
+
+
+def _at(s) -> dict:
+    """The ``at`` of :func:`jdem.observe.make_profiles_fn` for located series ``s``: its one
+    place (a (1,) gauge or section x, a (1, 2) size class)."""
+    return {OBSERVABLES[s.observable].profile: np.asarray(s.at, float)[None]}
+
+
+def _own_record(s) -> bool:
+    """Whether series ``s`` needs a record of its own (a deposit profile's bins, a place)."""
+    return s.observable == "deposit_height" or s.at is not None
 
 
 def _first_time(s) -> float:

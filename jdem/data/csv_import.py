@@ -69,6 +69,7 @@ def import_csv(
     sigma_column: str | None = None,
     sigma: float | None = None,
     time: float | None = None,
+    at: float | tuple | None = None,
     source: str = "",
     value_scale: str | None = None,
     coordinate_scale: str | None = None,
@@ -83,7 +84,9 @@ def import_csv(
     from :data:`UNITS` ("mm", "ms", "L", "%", ...), converted to the stored SI units; "1" keeps
     a dimensionless column, which then needs its scale formula (``value_scale``,
     ``coordinate_scale``). The uncertainty is a column (``sigma_column``) or one ``sigma`` for
-    every point, in ``units``. ``time`` [s]: when a deposit profile was measured. ``until``: keep
+    every point, in ``units``. ``time`` [s]: when a deposit profile was measured. ``at``: where a
+    located observable was measured (a gauge or section x [m], or a size class (d_min, d_max)
+    [m]: :attr:`jdem.data.format.Series.at`). ``until``: keep
     only the points of a time series at times <= until [s] (in the stored units when the
     coordinate is dimensionless); every row is checked all the same.
     """
@@ -138,6 +141,7 @@ def import_csv(
             units=value_units,
             coordinate_units=coord_units,
             time=time,
+            at=at,
             source=source,
             value_scale=value_scale,
             coordinate_scale=coordinate_scale,

@@ -6,8 +6,9 @@ One file holds the measurements of one experiment (docs/DATA.md)::
                             synthetic (bool), truth (JSON; synthetic data only), scene (optional),
                             notes, jdem_version
   series/<id>/       attrs: observable, coordinate_name ("time" or "x"), time [s] (deposit
-                            profiles only), source (optional), value_scale, coordinate_scale
-                            (optional: dimensionless series)
+                            profiles only), at (located observables only: a gauge or section
+                            x [m], or a size class [d_min, d_max) [m]), source (optional),
+                            value_scale, coordinate_scale (optional: dimensionless series)
       coordinate     (n,)  s or m (or 1)   strictly increasing
       value          (n,)  the observable's units (or 1)
       sigma          (n,)  as value; finite, > 0: one standard deviation of each value
@@ -210,6 +211,39 @@ def _profile_time(coordinate_name, time):
     return float(time)
 
 
+def _place(observable, obs: Observable, at):
+    """The place of a located series (a float x [m], or a (d_min, d_max) class [m]); None for
+    one that is not located (:attr:`Observable.parameter`)."""
+    if obs.parameter is None:
+        if at is not None:
+            raise FieldError(
+                "at",
+                at,
+                f"{observable} is not measured at a place; only "
+                + ", ".join(k for k, o in OBSERVABLES.items() if o.parameter)
+                + " have one",
+            )
+        return None
+    if at is None:
+        raise FieldError("at", at, f"{observable} needs its place: the {obs.parameter}")
+    pair = obs.profile == "captured_volume"  # a size class; the others are one x
+    try:
+        a = np.array(at, dtype=np.float64)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.shape != ((2,) if pair else ()) or isinstance(at, bool):
+        raise FieldError(
+            "at", at, f"expected the {obs.parameter}: {'two numbers' if pair else 'one number'}"
+        )
+    if not np.all(np.isfinite(a)):
+        raise FieldError("at", at, "must be finite")
+    if pair:
+        if not 0 <= a[0] < a[1]:
+            raise FieldError("at", at, "a size class needs 0 <= d_min < d_max [m]")
+        return (float(a[0]), float(a[1]))
+    return float(a)
+
+
 @dataclasses.dataclass(frozen=True, eq=False, kw_only=True)
 class Series:
     """One measured series: ``value`` ± ``sigma`` against ``coordinate``.
@@ -225,6 +259,9 @@ class Series:
       coordinate_units: "s" for time, "m" for x, or "1" with ``coordinate_scale``.
       coordinate_name: "time" or "x"; default the observable's (deposit_height: "x").
       time: when a deposit profile was measured [s]; only for coordinate_name "x".
+      at: where a located observable (its :attr:`Observable.parameter`) was measured: the gauge
+        or section x [m] (a float), or the size class (d_min, d_max) [m] of captured_volume;
+        required for those observables, None for every other.
       source: where this series comes from, if not from the file's source ("" otherwise).
       value_scale, coordinate_scale: scale formulas of a dimensionless series, e.g. "L" and
         "sqrt(L/(2*g))": the factor [SI units per stored unit]; see :meth:`dimensional`.
@@ -238,6 +275,7 @@ class Series:
     coordinate_units: str
     coordinate_name: str | None = None
     time: float | None = None
+    at: float | tuple | None = None
     source: str = ""
     value_scale: str | None = None
     coordinate_scale: str | None = None
@@ -274,6 +312,7 @@ class Series:
         _text("source", self.source)
         checked = dict(coordinate_name=name, coordinate=coordinate, value=value, sigma=sigma)
         checked["time"] = _profile_time(name, self.time)
+        checked["at"] = _place(self.observable, obs, self.at)
         for key, v in checked.items():
             object.__setattr__(self, key, v)
 

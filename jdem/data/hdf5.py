@@ -30,6 +30,7 @@ _SERIES_ATTRS = (
     "observable",
     "coordinate_name",
     "time",
+    "at",
     "source",
     "value_scale",
     "coordinate_scale",
@@ -65,6 +66,17 @@ def _attr(obj, name, path, place, required=True, default=None):
     return v
 
 
+def _place_attr(g, path, place):
+    """The ``at`` attribute of a series group: one number, or two (a size class); None if
+    absent. Its meaning is checked by :class:`Series`."""
+    if "at" not in g.attrs:
+        return None
+    v = g.attrs["at"]
+    if isinstance(v, np.ndarray) and v.dtype.kind in "fiu" and v.shape == (2,):
+        return tuple(float(x) for x in v)
+    return _attr(g, "at", path, place)
+
+
 def _member(group, name, path, place):
     """``group[name]`` if it is stored in this file, None if absent; DataError for a link."""
     link = group.get(name, getlink=True)
@@ -95,7 +107,11 @@ def _read_series(f, key, path):
     fields = {}
     for name in _SERIES_ATTRS:
         required = name in ("observable", "coordinate_name")
-        fields[name] = _attr(g, name, path, place, required=required, default=None)
+        fields[name] = (
+            _place_attr(g, path, place)
+            if name == "at"
+            else _attr(g, name, path, place, required=required, default=None)
+        )
     fields["source"] = fields["source"] or ""
     units = {}
     for name in ("coordinate", "value", "sigma"):
@@ -228,7 +244,7 @@ def _write_file(f, data: MeasuredData):
         for name in _SERIES_ATTRS:
             value = getattr(s, name)
             if value is not None and value != "":
-                g.attrs[name] = value
+                g.attrs[name] = np.asarray(value, float) if name == "at" else value
         units = {"coordinate": s.coordinate_units, "value": s.units, "sigma": s.units}
         for name, u in units.items():
             g.create_dataset(name, data=getattr(s, name)).attrs["units"] = u

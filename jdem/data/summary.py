@@ -34,6 +34,10 @@ def summary(data: MeasuredData, values: bool = False) -> str:
     lines.append(f"series ({len(data.series)}):")
     for key, s in data.series.items():
         at = f" at t = {s.time:g} s" if s.time is not None else ""
+        if s.at is not None:
+            place = OBSERVABLES[s.observable].parameter
+            value = f"{s.at:g}" if isinstance(s.at, float) else "[{:g}, {:g})".format(*s.at)
+            at += f", at {value} m ({place})"
         lines.append(f"  {key}: {s.observable} against {s.coordinate_name}{at}, {len(s)} points")
         si_units = OBSERVABLES[s.observable].units
         for label, arr, units, scale, si in (
