@@ -1,4 +1,4 @@
-"""Command line: ``jdem run | plot | export | scenes | data | synth | calibrate``.
+"""Command line: ``jdem run | plot | export | scenes | data | synth | calibrate | design``.
 
 Exit status, the same for every command:
 
@@ -12,7 +12,7 @@ Exit status, the same for every command:
          whether a resumable file was left and how to continue it
 
 No user input ends in a traceback (:func:`_guarded`). Commands that compile (run, synth,
-calibrate) and export (which writes into the run file) defer Ctrl-C from their first moment
+calibrate, design) and export (which writes into the run file) defer Ctrl-C from their first moment
 (:mod:`jdem.interrupts`); the others stop at once. Every output is checked, locked and written
 through :mod:`jdem.outputs`.
 """
@@ -695,6 +695,69 @@ def _trust(spec, out):
     return 0
 
 
+def _design(args):
+    from jdem import outputs
+
+    _use_devices(args)
+    from jdem.calibrate.spec import load_fit
+
+    spec = load_fit(args.fit)
+    out = Path(args.output or Path("runs") / (Path(args.fit).stem + ".design.json"))
+    inputs = _inputs(fit_file=args.fit, candidates_file=args.candidates)
+    for e in spec.experiments:
+        inputs[f"data file of experiment {e.name!r}"] = e.data
+        if isinstance(e.scene, (str, Path)):
+            inputs[f"scene file of experiment {e.name!r}"] = e.scene
+    png = out.with_suffix(".png")
+    for path in (out, png):
+        outputs.check_output(path, inputs=inputs, force=args.force, continue_with=None)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with outputs.lock(out):
+        return _write_design(args, spec, out, png)
+
+
+def _write_design(args, spec, out, png):
+    import json
+
+    from jdem import interrupts, outputs
+    from jdem.calibrate import design, trust
+    from jdem.calibrate.fit import build_problem
+
+    if args.candidates:
+        try:
+            text = Path(args.candidates).read_text()
+        except (OSError, UnicodeDecodeError) as err:
+            raise ValueError(f"--candidates {args.candidates}: cannot read ({err})") from None
+        candidates = design.parse_candidates(text)
+    else:
+        candidates = None
+    problem, _ = build_problem(spec)
+    if candidates is None:
+        candidates = design.default_candidates(problem)
+    design.check(problem, candidates)  # before anything is compiled
+    print(f"jdem: {len(candidates)} candidate measurements beside the fit's own series")
+    args.stop.check()
+    interrupts.watch_compiles()
+    args.stop.at("the current compile or run (nothing is written before the end)")
+    theta = spec.space.theta0
+    problem.measure_unit(theta)
+    horizons = {e.name: float(trust.tangent_growth(e, theta)[3]) for e in problem.experiments}
+    for name, h in horizons.items():
+        print(f"jdem: experiment {name!r}: forward-mode sensitivities trusted up to {h:.3g} s")
+    report = design.design(problem, theta, candidates, horizons)
+    report["trust_horizon"] = horizons
+    report["theta"] = dict(zip(spec.space.names, map(float, spec.space.values(theta)), strict=True))
+    args.stop.check()  # a safe point: before anything is written
+    args.stop.at(f"the write of {out}")
+    text = json.dumps(report, indent=1) + "\n"
+    outputs.replace_atomically(out, lambda tmp: Path(tmp).write_text(text))
+    outputs.replace_atomically(png, lambda tmp: design.figure(report, tmp))
+    interrupts.note_output(out)
+    print(design.table(report))
+    print(f"jdem: wrote {out}, {png}")
+    return 0
+
+
 def _devices_option(p):
     p.add_argument(
         "--devices",
@@ -759,6 +822,21 @@ def _add_calibration_commands(sub):
     _force_option(p, "replace an existing fit file (start the fit afresh)")
     _devices_option(p)
     p.set_defaults(fn=_calibrate, defer=True)
+    p = sub.add_parser(
+        "design",
+        help="which added measurement would identify the coefficients a fit's data leave flat",
+    )
+    p.add_argument("fit", help="fit specification (docs/FIT.md): experiments and coefficients")
+    p.add_argument(
+        "--candidates",
+        metavar="CANDIDATES.toml",
+        help="[[candidate]] tables of measurements to consider (docs/FIT.md); default: the "
+        "fit's own series and a set of lab measurements (docs/HOWTO_CALIBRATE.md)",
+    )
+    p.add_argument("-o", "--output", help="design report (JSON; default runs/FIT.design.json)")
+    _force_option(p, "replace an existing design report and figure")
+    _devices_option(p)
+    p.set_defaults(fn=_design, defer=True)
 
 
 if __name__ == "__main__":

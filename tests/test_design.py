@@ -5,7 +5,7 @@ a tiny water column (forward mode against central differences)."""
 import numpy as np
 import pytest
 
-from jdem.calibrate import design
+from jdem.calibrate import design, trust
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
 from jdem.calibrate.space import Coefficient, ParameterSpace
@@ -158,5 +158,103 @@ def test_candidates_are_checked_before_any_run(column):
     with pytest.raises(ValueError, match="sigma"):
         design.Candidate("column", "water_front", tuple(times), 0.0)
     fast = design.Candidate("column", "water_front", tuple(np.arange(1, 30) * 1e-3), 1e-3)
-    with pytest.raises(ValueError, match="finer than the run's output interval"):
+    with pytest.raises(ValueError, match="coarser than the 0.001 s spacing"):
         design.sensitivities(problem, problem.space.theta0, [fast], None)
+    elsewhere = design.Candidate("flume", "water_front", tuple(times), 1e-3)
+    with pytest.raises(ValueError, match="experiment = 'flume': the fit has no such"):
+        design.check(problem, [elsewhere])
+    with pytest.raises(ValueError, match=r"profiles \['pillar_force'\] do not exist"):
+        design.check(problem, [design.Candidate("column", "pillar_force_x", tuple(times), 1.0)])
+    with pytest.raises(ValueError, match="place = 0.03: water_front is not measured at a place"):
+        design.Candidate("column", "water_front", tuple(times), 1e-3, place=0.03)
+    with pytest.raises(ValueError, match=r"place = \(0.004, 0.002\): .*d_min < d_max"):
+        design.Candidate("column", "captured_volume", tuple(times), 1e-6, place=(0.004, 0.002))
+    with pytest.raises(ValueError, match="one number, or one per sample"):
+        design.Candidate("column", "water_front", tuple(times), (1e-3, 2e-3))
+
+
+SHORT_BOX = ParameterSpace(
+    (
+        Coefficient("water.s_E", 1e-4, 1e-2, 1e-3),
+        Coefficient("water.eta_w", 250.0, 360.0, 300.0),
+    )
+)
+"""s_E over two decades; eta_w asked to within about +-20 %: a 95 % interval of 0.36 in ln."""
+
+
+@pytest.fixture(scope="module")
+def longer(tmp_path_factory):
+    """The column over 90 ms (3 packings): the front at every frame with sigma 1 mm as the
+    current data, and the same packings with the surface velocity at x = 0.04 m added as a
+    measured series (for the finite-difference check of its information)."""
+    path = tmp_path_factory.mktemp("design") / "column.toml"
+    path.write_text(COLUMN.replace("duration = 0.03", "duration = 0.09"))
+    times = np.arange(1, 31) * 0.003
+    front = Series(
+        observable="water_front",
+        coordinate=times,
+        value=np.full(len(times), 0.03),
+        sigma=1e-3,
+        units="m",
+        coordinate_units="s",
+    )
+    gauge = Series(
+        observable="water_depth",
+        coordinate=times,
+        value=np.zeros(len(times)),
+        sigma=1e-3,
+        units="m",
+        coordinate_units="s",
+        at=0.04,
+    )
+    scenes = member_scenes(str(path), {}, 3)
+    current = Problem([Experiment("column", scenes, {"front": front}, SHORT_BOX, 1e-3)], SHORT_BOX)
+    both = {"front": front, "gauge": gauge}
+    measured = Problem([Experiment("column", scenes, both, SHORT_BOX, 1e-3)], SHORT_BOX)
+    current.measure_unit(SHORT_BOX.theta0)
+    return current, measured, times
+
+
+def test_the_design_names_the_measurement_that_identifies_the_rest(longer):
+    """The front (sigma 1 mm) identifies s_E over its two decades but not eta_w to +-20 %. Of
+    a dry gauge (x = 0.11 m, which the water does not reach in 90 ms), a second front sampled
+    every 9 ms and a depth gauge at x = 0.04 m (reached at about 60 ms), the design's smallest
+    added set is the gauge at 0.04 m; with only the first two it says that none identifies
+    eta_w.
+
+    The gauge's information about eta_w, the coefficient it is chosen for, is checked against
+    an independent estimate: central differences (the design's default step, 0.1 in theta) of
+    the fit's own prediction of the same series stored as measured data at its place ``at``,
+    with the same noise model; the two agree within a factor of 1.5 (the design's sensitivities
+    are forward-mode tangents inside the trust horizon). Its information about s_E is not
+    compared: it comes from the water's arrival in the gauge window, and its central
+    differences change by a factor of 5 between steps 0.05 and 0.2 (a response that is not
+    smooth at these scales)."""
+    current, measured, times = longer
+    theta = SHORT_BOX.theta0
+    dry = design.Candidate("column", "water_depth", tuple(times), 1e-3, place=0.11)
+    coarse = design.Candidate("column", "water_front", tuple(times[2::3]), 1e-3, label="front/9ms")
+    gauge = design.Candidate("column", "water_depth", tuple(times), 1e-3, place=0.04)
+    exp = current.experiments[0]
+    trusted = {"column": trust.tangent_growth(exp, theta)[3]}
+    report = design.design(current, theta, [dry, coarse, gauge], trusted)
+    assert report["current"]["identified"] == {"water.s_E": True, "water.eta_w": False}
+    assert report["chosen"] == [gauge.name]
+    assert report["identified_after"] == {"water.s_E": True, "water.eta_w": True}
+    assert report["candidates"][dry.name]["information"]["water.eta_w"] < 1e-6
+    weak = design.design(current, theta, [dry, coarse], trusted)
+    assert weak["identified_after"]["water.eta_w"] is False
+    assert weak["statement"].startswith("none of the candidates identifies water.eta_w")
+
+    # the independent estimate, through the experiment's record of the measured series
+    h = 0.1
+    shifted = np.stack([theta + h * np.eye(2)[1], theta - h * np.eye(2)[1], theta])
+    members = measured.evaluate(shifted).members[0]  # (3, K, R)
+    where = measured.experiments[0].target.slices["gauge"]
+    mean = members[:, :, where].mean(1)
+    s_fd = (mean[0] - mean[1]) / (2 * h) / SHORT_BOX.dpsi_dtheta(theta)[1]
+    noise = np.diag(np.full(len(times), 1e-3**2))
+    noise = noise + (1 + 1 / 3) * design.shrunk_covariance(members[2][:, where])
+    f_fd = s_fd @ np.linalg.solve(noise, s_fd)
+    got = report["candidates"][gauge.name]["information"]["water.eta_w"]
+    assert 1 / 1.5 < got / f_fd < 1.5, (got, f_fd)

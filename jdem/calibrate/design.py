@@ -44,9 +44,11 @@ import numpy as np
 
 from jdem import neighbors, observe
 from jdem.calibrate.experiment import deposit_edges_at
-from jdem.data.format import OBSERVABLES
+from jdem.data.errors import FieldError
+from jdem.data.format import OBSERVABLES, place_of
 from jdem.integrate import ENSEMBLE_AXIS, make_rollout
 from jdem.members import over_members
+from jdem.system import GRAVEL
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,10 +83,25 @@ class Candidate:
         sigma = np.asarray(self.sigma, float)
         if np.any(~np.isfinite(sigma)) or np.any(sigma <= 0):
             raise ValueError(f"candidate {self.name}: sigma = {self.sigma!r}: must be > 0")
-        needs_place = obs.profile in observe.LOCATED or obs.coordinate_name == "x"
-        if needs_place and self.place is None:
-            what = observe.LOCATED.get(obs.profile, "positions x [m]")
-            raise ValueError(f"candidate {self.name}: place = None: give its {what}")
+        if obs.coordinate_name == "x":
+            x = None if self.place is None else np.atleast_1d(np.asarray(self.place, float))
+            if x is None or len(x) < 2 or np.any(np.diff(x) <= 0) or not np.all(np.isfinite(x)):
+                raise ValueError(
+                    f"candidate {self.name}: place = {self.place!r}: give the deposit "
+                    "profile's positions x [m], at least two, increasing"
+                )
+        else:
+            try:
+                place = place_of(self.observable, self.place)
+            except FieldError as err:
+                why = f"place = {err.value!r}: {err.why}"
+                raise ValueError(f"candidate {self.name}: {why}") from None
+            object.__setattr__(self, "place", place)
+        if sigma.ndim > 1 or (sigma.ndim == 1 and len(sigma) != self.size()):
+            raise ValueError(
+                f"candidate {self.name}: sigma = {self.sigma!r}: one number, or one per sample "
+                f"({self.size()})"
+            )
 
     @property
     def name(self) -> str:
@@ -126,6 +143,146 @@ def candidates_of(problem) -> list[Candidate]:
     return out
 
 
+DEFAULT_SIGMA = {
+    "water_depth": 1e-3,
+    "pillar_force_x": 1e-2,
+    "deposit_height": 1e-3,
+    "surface_velocity": 2e-2,
+    "captured_volume": 1e-6,
+}
+"""The instrument sigma of each default lab measurement (:func:`default_candidates`), in the
+observable's units: a depth gauge 1 mm, a load cell 0.01 N, a laser scan of the deposit 1 mm,
+PIV 0.02 m/s, a sieved and weighed size class 1 mL."""
+
+
+def _size_classes(diameters) -> list[tuple]:
+    """[d_min, d_max) classes [m] of the gravel ``diameters``: one per size (edges halfway
+    between sizes) for at most three sizes, else the diameter's terciles."""
+    sizes = np.unique(np.round(np.asarray(diameters, float), 9))
+    if len(sizes) <= 3:
+        inner = list(0.5 * (sizes[1:] + sizes[:-1]))
+    else:
+        inner = list(np.quantile(diameters, [1 / 3, 2 / 3]))
+    edges = [0.0, *inner, 2.0 * float(sizes[-1])]
+    return [(float(a), float(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def default_candidates(problem) -> list[Candidate]:
+    """The lab measurements :command:`jdem design` tries when no candidates are given, per
+    experiment, those its scene can give, every output frame up to its fitted horizon, with the
+    sigma of :data:`DEFAULT_SIGMA`: the water depth at gauges at 1/4, 1/2 and 3/4 of the flume
+    (of the stretch upstream of the dam line, where there is one), the x force on the dam, the
+    surface velocity at the middle gauge, the deposit profile upstream of the dam at the
+    horizon (on the scene's deposit bins), and the captured volume of each gravel size class
+    (:func:`_size_classes`)."""
+    out = []
+    for exp in problem.experiments:
+        scene = exp.scene
+        times = tuple(np.arange(1, exp.n_frames + 1) * exp.frame_dt)
+        dam_x = observe.dam_line(scene)
+        span = float(dam_x if dam_x is not None else scene.config["domain"]["length"])
+        water = bool(scene.system.n_water)
+        gravel = np.asarray(scene.kind) == GRAVEL
+        wanted = []
+        if water:
+            wanted += [("water_depth", times, f * span) for f in (0.25, 0.5, 0.75)]
+            wanted.append(("surface_velocity", times, 0.5 * span))
+        if scene.system.pillars:
+            wanted.append(("pillar_force_x", times, None))
+        if gravel.any():
+            edges = observe.deposit_edges(scene)
+            x = 0.5 * (edges[1:] + edges[:-1])
+            x = x[x < span]
+            if len(x) >= 2:
+                wanted.append(("deposit_height", (exp.n_frames * exp.frame_dt,), tuple(x)))
+            if dam_x is not None:
+                d = 2.0 * np.asarray(scene.state.particles.radius)[gravel]
+                wanted += [("captured_volume", times, c) for c in _size_classes(d)]
+        for observable, t, place in wanted:
+            sigma = DEFAULT_SIGMA[observable]
+            out.append(Candidate(exp.name, observable, t, sigma, place))
+    return out
+
+
+CANDIDATE_KEYS = ("experiment", "observable", "times", "sigma", "place", "at", "label")
+"""The keys of one ``[[candidate]]`` table of a candidates file (docs/FIT.md)."""
+
+
+def _grid(where, value):
+    """Numbers from a number, a list or a ``{start, stop, every}`` table (stop included)."""
+    if isinstance(value, dict):
+        extra = sorted(set(value) - {"start", "stop", "every"})
+        if extra or len(value) != 3:
+            raise ValueError(f"{where} = {value!r}: expected {{start, stop, every}}")
+        start, stop, every = (value[k] for k in ("start", "stop", "every"))
+        numbers = [start, stop, every]
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in numbers):
+            raise ValueError(f"{where} = {value!r}: start, stop and every are numbers")
+        if not (every > 0 and stop >= start):
+            raise ValueError(f"{where} = {value!r}: needs every > 0 and stop >= start")
+        n = int(math.floor((stop - start) / every + 1e-9)) + 1
+        return tuple(float(v) for v in start + every * np.arange(n))
+    items = value if isinstance(value, list) else [value]
+    if not items or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in items):
+        raise ValueError(f"{where} = {value!r}: expected a number, a list of numbers or a table")
+    return tuple(float(v) for v in items) if isinstance(value, list) else float(value)
+
+
+def parse_candidates(text: str) -> list[Candidate]:
+    """The candidates of a candidates file's TOML ``text``: a list of ``[[candidate]]`` tables
+    (keys :data:`CANDIDATE_KEYS`; ``at`` is another name of ``place``). ValueError naming
+    ``candidate[i].key`` and its value."""
+    import tomllib
+
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"candidates file is not valid TOML: {err}") from None
+    extra = sorted(set(raw) - {"candidate"})
+    tables = raw.get("candidate")
+    if extra or not isinstance(tables, list) or not tables:
+        raise ValueError(
+            f"candidates file: expected [[candidate]] tables only (found {sorted(raw)})"
+        )
+    out = []
+    for i, t in enumerate(tables):
+        where = f"candidate[{i}]"
+        unknown = sorted(set(t) - set(CANDIDATE_KEYS))
+        if unknown:
+            raise ValueError(
+                f"{where}.{unknown[0]}: unknown key; known: {', '.join(CANDIDATE_KEYS)}"
+            )
+        if "place" in t and "at" in t:
+            raise ValueError(f"{where}: give place or at (the same key), not both")
+        missing = [k for k in ("experiment", "observable", "times", "sigma") if k not in t]
+        if missing:
+            raise ValueError(f"{where}.{missing[0]}: missing")
+        for key in ("experiment", "observable", "label"):
+            if key in t and not isinstance(t[key], str):
+                raise ValueError(f"{where}.{key} = {t[key]!r}: expected a string")
+        place = t.get("place", t.get("at"))
+        key = "place" if "place" in t else "at"
+        try:
+            out.append(
+                Candidate(
+                    t["experiment"],
+                    t["observable"],
+                    _grid(f"{where}.times", t["times"]),
+                    _grid(f"{where}.sigma", t["sigma"]),
+                    None if place is None else _grid(f"{where}.{key}", place),
+                    t.get("label", ""),
+                )
+            )
+        except ValueError as err:
+            said = str(err)
+            raise ValueError(said if said.startswith(where) else f"{where}: {said}") from None
+    names = [c.name for c in out]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"candidates {twice} are given twice; give each a label of its own")
+    return out
+
+
 def _profile_fn(scene, width, cand: Candidate):
     """frame -> {profile: value} of the candidate at its place (one place: a (1,) profile)."""
     if cand.profile == "deposit_height":
@@ -137,6 +294,28 @@ def _profile_fn(scene, width, cand: Candidate):
     elif cand.profile in observe.LOCATED:
         at = {cand.profile: np.asarray([float(cand.place)])}
     return observe.make_profiles_fn(scene, width, [cand.profile], at=at)
+
+
+def check(problem, cands) -> None:
+    """ValueError naming the first candidate that ``problem`` cannot measure: an unknown
+    experiment, a profile its scene does not give (or a bad place), a series sampled more
+    finely than the scene's output frames. Nothing is compiled."""
+    by_exp = {e.name: e for e in problem.experiments}
+    for c in cands:
+        exp = by_exp.get(c.experiment)
+        if exp is None:
+            raise ValueError(
+                f"candidate {c.name!r}: experiment = {c.experiment!r}: the fit has no such "
+                f"experiment (it has: {', '.join(by_exp)})"
+            )
+        try:
+            _profile_fn(exp.scene, exp.width, c)
+        except ValueError as err:
+            raise ValueError(f"candidate {c.name!r}: {err}") from None
+        if OBSERVABLES[c.observable].coordinate_name == "time":
+            why = observe.sampling_problem(c.name, c.times, exp.frame_dt, exp.scene.dt)
+            if why:
+                raise ValueError(f"candidate {c.name!r}: {why}")
 
 
 def _member_prediction(exp, cands, n_frames):
@@ -178,20 +357,13 @@ def sensitivities(problem, theta, cands, trust_horizon, step=0.1):
     p = len(theta)
     dpsi = problem.space.dpsi_dtheta(theta)
     by_exp = {e.name: e for e in problem.experiments}
-    unknown = sorted({c.experiment for c in cands} - set(by_exp))
-    if unknown:
-        raise ValueError(f"candidates of unknown experiments {unknown} (have {sorted(by_exp)})")
+    check(problem, cands)
     problem.evaluate(theta[None])  # sizes the contact lists at theta
     out, seconds = {}, 0.0
     for name, exp in by_exp.items():
         mine = [c for c in cands if c.experiment == name]
         if not mine:
             continue
-        for c in mine:
-            if OBSERVABLES[c.observable].coordinate_name == "time":
-                problem = observe.sampling_problem(c.name, c.times, exp.frame_dt, exp.scene.dt)
-                if problem:
-                    raise ValueError(f"candidate {c.name!r}: {problem}")
         t_last = max(float(np.max(c.times)) for c in mine)
         n_frames = max(1, math.ceil(t_last / exp.frame_dt - 1e-9))
         predict = _member_prediction(exp, mine, n_frames)
@@ -376,6 +548,8 @@ def design(problem, theta, candidates, trust_horizon=None, step=0.1) -> dict:
         "coefficients": names,
         "candidates": table,
         "current": {
+            "information": dict(zip(names, map(float, np.diag(f0)), strict=True)),
+            "profiled": dict(zip(names, map(float, profiled(f0)), strict=True)),
             "identified": dict(zip(names, map(bool, result["identified_before"]), strict=True)),
             "directions": [
                 {
@@ -393,3 +567,70 @@ def design(problem, theta, candidates, trust_horizon=None, step=0.1) -> dict:
         "shrunk toward the identity (Ledoit-Wolf)",
         "cost_forward_runs": cost,
     }
+
+
+def table(report) -> str:
+    """The design report as text: each candidate's information per coefficient, the current
+    data's identified and flat directions, the smallest added set (or why there is none), the
+    cost."""
+    names = report["coefficients"]
+    rows = {"(current data)": report["current"]["information"]}
+    rows.update({k: v["information"] for k, v in report["candidates"].items()})
+    width = max(len(k) for k in rows) + 2
+    head = "".join(f"{n:>16}" for n in names)
+    lines = [
+        "expected information about each ln(coefficient), the others known (1 / variance):",
+        f"{'candidate':<{width}}{head}",
+    ]
+    lines += [f"{k:<{width}}" + "".join(f"{v[n]:16.3g}" for n in names) for k, v in rows.items()]
+    known = [n for n, ok in report["current"]["identified"].items() if ok]
+    unknown = [n for n in names if n not in known]
+    lines.append(
+        "current data identify: "
+        + (", ".join(known) or "none")
+        + "; not identified by these data: "
+        + (", ".join(unknown) or "none")
+    )
+    for d in report["current"]["directions"]:
+        combo = " ".join(f"{c:+.2f} {n}" for n, c in d["combination"].items())
+        state = "flat" if d["flat"] else "identified"
+        lines.append(f"  direction {combo}: information {d['information']:.3g} ({state})")
+    if report["chosen"]:
+        lines.append("smallest added set: " + "; ".join(report["chosen"]))
+    elif not unknown:
+        lines.append("smallest added set: none needed")
+    else:
+        lines.append("smallest added set: none")
+    lines.append(report["statement"])
+    lines.append(f"cost: {report['cost_forward_runs']:.1f} forward-run equivalents")
+    return "\n".join(lines)
+
+
+def figure(report, png) -> None:
+    """Bar chart of each candidate's information per coefficient (log scale) into ``png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = report["coefficients"]
+    rows = {"(current data)": report["current"]["information"]}
+    rows.update({k: v["information"] for k, v in report["candidates"].items()})
+    values = np.array([[row[n] for n in names] for row in rows.values()])
+    positive = values[values > 0]
+    floor = positive.min() / 10 if len(positive) else 1e-12
+    x = np.arange(len(rows))
+    bar = 0.8 / len(names)
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.6 * len(rows) * len(names) + 2), 4.5))
+    for j, n in enumerate(names):
+        ax.bar(x + (j - (len(names) - 1) / 2) * bar, np.maximum(values[:, j], floor), bar, label=n)
+    ax.set_yscale("log")
+    ax.set_xticks(x, list(rows), rotation=30, ha="right", fontsize=8)
+    ax.set_xlabel("measurement (each alone)")
+    ax.set_ylabel("information about ln(coefficient) [1 / var(ln value)]")
+    chosen = ", ".join(report["chosen"]) or "none"
+    ax.set_title(f"expected information; smallest added set: {chosen}", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)

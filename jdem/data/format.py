@@ -211,9 +211,11 @@ def _profile_time(coordinate_name, time):
     return float(time)
 
 
-def _place(observable, obs: Observable, at):
-    """The place of a located series (a float x [m], or a (d_min, d_max) class [m]); None for
-    one that is not located (:attr:`Observable.parameter`)."""
+def place_of(observable: str, at):
+    """The place of a located series of ``observable`` (a float x [m], or a (d_min, d_max)
+    class [m]), checked; None for an observable that is not located
+    (:attr:`Observable.parameter`). FieldError("at", ...) for a missing, refused or bad one."""
+    obs = OBSERVABLES[observable]
     if obs.parameter is None:
         if at is not None:
             raise FieldError(
@@ -312,7 +314,7 @@ class Series:
         _text("source", self.source)
         checked = dict(coordinate_name=name, coordinate=coordinate, value=value, sigma=sigma)
         checked["time"] = _profile_time(name, self.time)
-        checked["at"] = _place(self.observable, obs, self.at)
+        checked["at"] = place_of(self.observable, self.at)
         for key, v in checked.items():
             object.__setattr__(self, key, v)
 
