@@ -533,7 +533,11 @@ def design(problem, theta, candidates, trust_horizon=None, step=0.1) -> dict:
     result = smallest_set(current, added, box, k_fit)
     unreachable = [n for n, u in zip(names, result["unreachable"], strict=True) if u]
     statement = (
-        "every coefficient is identified with the chosen set"
+        (
+            "every coefficient is identified with the chosen set"
+            if result["chosen"]
+            else "the current data identify every coefficient: nothing needs adding"
+        )
         if not unreachable
         else "none of the candidates identifies "
         + ", ".join(
@@ -595,12 +599,8 @@ def table(report) -> str:
         combo = " ".join(f"{c:+.2f} {n}" for n, c in d["combination"].items())
         state = "flat" if d["flat"] else "identified"
         lines.append(f"  direction {combo}: information {d['information']:.3g} ({state})")
-    if report["chosen"]:
-        lines.append("smallest added set: " + "; ".join(report["chosen"]))
-    elif not unknown:
-        lines.append("smallest added set: none needed")
-    else:
-        lines.append("smallest added set: none")
+    if report["chosen"] or unknown:
+        lines.append("smallest added set: " + ("; ".join(report["chosen"]) or "none"))
     lines.append(report["statement"])
     lines.append(f"cost: {report['cost_forward_runs']:.1f} forward-run equivalents")
     return "\n".join(lines)
