@@ -627,9 +627,13 @@ def figure(report, png) -> None:
     ax.set_yscale("log")
     ax.set_xticks(x, list(rows), rotation=30, ha="right", fontsize=8)
     ax.set_xlabel("measurement (each alone)")
-    ax.set_ylabel("information about ln(coefficient) [1 / var(ln value)]")
+    ax.set_ylabel("information about ln(coefficient) [-]")
     chosen = ", ".join(report["chosen"]) or "none"
-    ax.set_title(f"expected information; smallest added set: {chosen}", fontsize=9)
+    ax.set_title(
+        "expected information (1 / variance of ln value, the others known)\n"
+        f"smallest added set: {chosen}",
+        fontsize=9,
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=120)
