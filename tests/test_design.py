@@ -1,15 +1,19 @@
 """Experiment design: the shrunk packing covariance, the expected information of known
-sensitivities, the smallest added set on a toy whose answer is known, and the sensitivities of
-a tiny water column (forward mode against central differences)."""
+sensitivities, the smallest added set on a toy whose answer is known, the sensitivities of a
+tiny water column (forward mode against central differences), the reduced design check (the
+measurement that identifies the coefficient the front leaves flat, its information against an
+independent finite-difference estimate) and the default lab measurements of the seed scene."""
 
 import numpy as np
 import pytest
 
+from jdem import observe
 from jdem.calibrate import design, trust
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
 from jdem.calibrate.space import Coefficient, ParameterSpace
 from jdem.data import Series
+from jdem.system import GRAVEL
 
 
 def test_the_shrunk_covariance_keeps_the_variances_and_has_full_rank():
@@ -258,3 +262,37 @@ def test_the_design_names_the_measurement_that_identifies_the_rest(longer):
     f_fd = s_fd @ np.linalg.solve(noise, s_fd)
     got = report["candidates"][gauge.name]["information"]["water.eta_w"]
     assert 1 / 1.5 < got / f_fd < 1.5, (got, f_fd)
+
+
+def test_the_default_lab_measurements_of_the_seed_scene():
+    """Gravel, water, a dam and pillars: three depth gauges and a velocity section upstream of
+    the dam line, the dam force, the deposit upstream of the dam at the horizon, and one
+    captured-volume class per gravel size (the classes hold every grain); all measurable.
+    Nothing is compiled."""
+    space = ParameterSpace((Coefficient("water.eta_g", 0.1, 10.0, 1.0),))
+    scenes = member_scenes("sabo_dam_seed", {"duration": 0.1}, 1)
+    front = Series(
+        observable="captured_fraction",
+        coordinate=[0.05, 0.1],
+        value=[0.0, 0.0],
+        sigma=0.01,
+        units="1",
+        coordinate_units="s",
+    )
+    problem = Problem([Experiment("seed", scenes, {"cf": front}, space, 1e-3)], space)
+    cands = design.default_candidates(problem)
+    design.check(problem, cands)
+    kinds = [c.observable for c in cands]
+    assert kinds.count("water_depth") == 3 and kinds.count("surface_velocity") == 1
+    assert kinds.count("pillar_force_x") == 1 and kinds.count("deposit_height") == 1
+    scene = scenes[0]
+    dam_x = observe.dam_line(scene)
+    assert all(0 < c.place < dam_x for c in cands if c.observable == "water_depth")
+    deposit = next(c for c in cands if c.observable == "deposit_height")
+    assert max(deposit.place) < dam_x
+    classes = [c.place for c in cands if c.observable == "captured_volume"]
+    d = 2 * np.asarray(scene.state.particles.radius)[np.asarray(scene.kind) == GRAVEL]
+    sizes = np.unique(np.round(d, 9))
+    assert len(classes) == min(len(sizes), 3)
+    held = sum(((d >= lo) & (d < hi)).sum() for lo, hi in classes)
+    assert held == len(d)

@@ -85,7 +85,7 @@ def test_design_writes_its_report_table_and_figure(folder, capsys):
     assert cli.main(args + ["-o", str(out)]) == 0
     report = json.loads(out.read_text())
     assert report["coefficients"] == ["water.s_E", "water.eta_w"]
-    assert set(report["candidates"]) == {"column:water_depth at 0.02", "PIV at 2 cm"}
+    assert set(report["candidates"]) == {"column:water_depth at x = 0.02 m", "PIV at 2 cm"}
     for entry in report["candidates"].values():
         assert set(entry["information"]) == {"water.s_E", "water.eta_w"}
         assert all(v >= 0 for v in entry["information"].values())
@@ -112,10 +112,10 @@ def test_design_without_candidates_tries_the_default_lab_measurements(folder, ca
     # a water column without gravel or dam: three depth gauges and one velocity section
     names = set(report["candidates"])
     assert names == {
-        "column:water_depth at 0.03",
-        "column:water_depth at 0.06",
-        "column:water_depth at 0.09",
-        "column:surface_velocity at 0.06",
+        "column:water_depth at x = 0.03 m",
+        "column:water_depth at x = 0.06 m",
+        "column:water_depth at x = 0.09 m",
+        "column:surface_velocity at x = 0.06 m",
     }
     assert out.with_suffix(".png").is_file()
 

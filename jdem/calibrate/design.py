@@ -27,6 +27,11 @@ the parameter space) and a list of :class:`Candidate` measurements (any observab
   dropped again. When even all candidates together leave a coefficient unidentified, it says so,
   with that coefficient's information from all of them.
 
+The candidates: :func:`parse_candidates` reads a candidates file (``[[candidate]]`` tables,
+docs/FIT.md), :func:`default_candidates` gives a set of lab measurements for a fit without one,
+and :func:`check` refuses what an experiment cannot measure before anything is compiled.
+:func:`table` and :func:`figure` show a report (``jdem design``).
+
 Cost, in forward-run equivalents: the sensitivities cost K forward-mode member runs (P
 tangents each) and 2 P K forward member runs per experiment, whatever the number of candidates:
 every candidate of an experiment is recorded by the same runs.
@@ -69,6 +74,7 @@ class Candidate:
     label: str = ""
 
     def __post_init__(self):
+        what = self.label or f"{self.experiment}:{self.observable}"  # its place is unchecked
         obs = OBSERVABLES.get(self.observable)
         if obs is None:
             raise ValueError(
@@ -77,29 +83,30 @@ class Candidate:
             )
         times = np.atleast_1d(np.asarray(self.times, float))
         if not len(times) or np.any(np.diff(times) <= 0) or np.any(times < 0):
-            raise ValueError(f"candidate {self.name}: times = {self.times!r}: increasing, >= 0")
+            raise ValueError(f"candidate {what}: times = {self.times!r}: increasing, >= 0")
         if obs.coordinate_name == "x" and len(times) != 1:
-            raise ValueError(f"candidate {self.name}: a profile along x is measured at one time")
+            raise ValueError(f"candidate {what}: a profile along x is measured at one time")
         sigma = np.asarray(self.sigma, float)
         if np.any(~np.isfinite(sigma)) or np.any(sigma <= 0):
-            raise ValueError(f"candidate {self.name}: sigma = {self.sigma!r}: must be > 0")
+            raise ValueError(f"candidate {what}: sigma = {self.sigma!r}: must be > 0")
         if obs.coordinate_name == "x":
             x = None if self.place is None else np.atleast_1d(np.asarray(self.place, float))
             if x is None or len(x) < 2 or np.any(np.diff(x) <= 0) or not np.all(np.isfinite(x)):
                 raise ValueError(
-                    f"candidate {self.name}: place = {self.place!r}: give the deposit "
+                    f"candidate {what}: place = {self.place!r}: give the deposit "
                     "profile's positions x [m], at least two, increasing"
                 )
+            object.__setattr__(self, "place", tuple(float(v) for v in x))
         else:
             try:
                 place = place_of(self.observable, self.place)
             except FieldError as err:
                 why = f"place = {err.value!r}: {err.why}"
-                raise ValueError(f"candidate {self.name}: {why}") from None
+                raise ValueError(f"candidate {what}: {why}") from None
             object.__setattr__(self, "place", place)
         if sigma.ndim > 1 or (sigma.ndim == 1 and len(sigma) != self.size()):
             raise ValueError(
-                f"candidate {self.name}: sigma = {self.sigma!r}: one number, or one per sample "
+                f"candidate {what}: sigma = {self.sigma!r}: one number, or one per sample "
                 f"({self.size()})"
             )
 
@@ -107,7 +114,16 @@ class Candidate:
     def name(self) -> str:
         if self.label:
             return self.label
-        where = "" if self.place is None else f" at {self.place}"
+        place = self.place
+        if place is None:
+            where = ""
+        elif OBSERVABLES[self.observable].coordinate_name == "x":
+            t = float(np.atleast_1d(self.times)[0])
+            where = f" at t = {t:g} s, x = {place[0]:g}..{place[-1]:g} m ({len(place)})"
+        elif isinstance(place, tuple):
+            where = f" in [{place[0]:g}, {place[1]:g}) m"
+        else:
+            where = f" at x = {place:g} m"
         return f"{self.experiment}:{self.observable}{where}"
 
     @property
