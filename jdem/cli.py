@@ -738,7 +738,7 @@ def _write_design(args, spec, out, png):
     print(f"jdem: {len(candidates)} candidate measurements beside the fit's own series")
     args.stop.check()
     interrupts.watch_compiles()
-    args.stop.at("the current compile or run (nothing is written before the end)")
+    args.stop.at("the current compile or member runs")
     theta = spec.space.theta0
     problem.measure_unit(theta)
     horizons = {e.name: float(trust.tangent_growth(e, theta)[3]) for e in problem.experiments}

@@ -3,7 +3,11 @@ candidates file and from the default lab measurements, and the refusals (an exis
 bad candidates) before anything is compiled."""
 
 import json
+import os
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -183,3 +187,27 @@ def test_the_candidates_file_may_give_grids_and_lists():
     twice = CANDIDATES + "[[candidate]]" + CANDIDATES.split("[[candidate]]")[1]
     with pytest.raises(ValueError, match="given twice"):
         design.parse_candidates(twice)
+
+
+def test_ctrl_c_during_the_design_compile_stops_cleanly_and_writes_nothing(folder, tmp_path):
+    """The interrupt policy of the compiling commands: Ctrl-C at the first XLA compile waits
+    for it, then ends with status 130, no traceback and no report."""
+    out = tmp_path / "design.json"
+    argv = ["design", str(folder / "fit.toml"), "-o", str(out)]
+    code = (
+        "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        f"import sys, jdem.cli; sys.exit(jdem.cli.main({argv!r}))"
+    )
+    repo = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "JDEM_SIGNAL_AT": "compile"}
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [repo, env.get("PYTHONPATH")]))
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300
+    )
+    assert proc.returncode == 130, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "stopping at the next safe point (after the current compile or member runs)" in (
+        proc.stderr
+    )
+    assert "interrupted; nothing was written" in proc.stderr
+    assert not out.exists() and not out.with_suffix(".png").exists()
