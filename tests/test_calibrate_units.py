@@ -7,6 +7,7 @@ import zlib
 
 import numpy as np
 import pytest
+from helpers.toy import Identity
 
 import jdem
 from jdem import params as P
@@ -150,16 +151,7 @@ class LinearProblem:
     @property
     def experiments(self):
         """One 'experiment' of one packing whose prediction is the residual itself."""
-        return [_Identity()]
-
-
-@dataclasses.dataclass
-class _Identity:
-    members: int = 1
-
-    @staticmethod
-    def residuals(member_predictions):
-        return np.mean(member_predictions, axis=0)
+        return [Identity()]
 
 
 @pytest.fixture
@@ -281,7 +273,7 @@ class ChaoticLinear:
 
     @property
     def experiments(self):
-        return [_Identity(self.members)]
+        return [Identity(self.members)]
 
 
 def _chaotic(members, amplitude):

@@ -14,6 +14,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from helpers.toy import Identity
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -31,15 +32,6 @@ SPACE = ParameterSpace(tuple(Coefficient(f"water.c{i}", 1e-3, 1e3, 1.0) for i in
 
 
 @dataclasses.dataclass
-class _Identity:
-    members: int = 1
-
-    @staticmethod
-    def residuals(member_predictions):
-        return np.mean(member_predictions, axis=0)
-
-
-@dataclasses.dataclass
 class Curved:
     """r(theta) = A exp(theta / 2) + bump sin(7 theta) - b: smooth, nonlinear and bumpy (so
     that steps get rejected and smoothed estimates depend on their directions). A candidate
@@ -50,7 +42,7 @@ class Curved:
     bump: float = 0.3
     space: ParameterSpace = SPACE
     unit_seconds: float = 1.0
-    experiments: tuple = (_Identity(),)
+    experiments: tuple = (Identity(),)
 
     def _r(self, thetas):
         return np.exp(thetas / 2) @ self.a.T + self.bump * np.sin(7 * thetas).sum(-1, keepdims=True)
