@@ -3,8 +3,8 @@
 Under ``jax.vmap`` (K members stepped as one program,
 :func:`jdem.integrate.make_ensemble_rollout`) ``jax.ops.segment_sum`` becomes a scatter with
 a batch dimension: XLA:CPU then copies the values into a 4-d layout and builds (member,
-index) pairs at every step. In the K = 8 seed step that was 361 of 1,545 µs
-(docs/PERFORMANCE.md T15). The batch rule here offsets member k's indices by k × n instead
+index) pairs at every step. In the K = 8 seed step that was 361 of 1,545 µs on the 2-core
+CPU (benchmarks/ensemble.py). The batch rule here offsets member k's indices by k × n instead
 and sums every member's rows in one flat segment sum, as a single scene of K × n particles
 does. Outside ``vmap`` it is ``jax.ops.segment_sum``. On other backends than the CPU the
 batch rule is JAX's own: nothing was measured there, and a flat sum would hide the members'

@@ -3,10 +3,10 @@
 Every ``jdem`` process compiles its scene's programs afresh (the seed's rollout: 8-10 s, a fit's
 batched rollout and its derivatives: tens of seconds). JAX can keep compiled executables on disk,
 keyed by the program, the XLA flags and the jaxlib version, so a second ``jdem run``, a resumed
-fit or a ``--report`` of the same scene loads them instead (docs/PERFORMANCE.md, T7). The cache
-lives in ``JDEM_COMPILATION_CACHE`` (default ``$XDG_CACHE_HOME/jdem/xla``, i.e.
-``~/.cache/jdem/xla``), holds at most :data:`MAX_BYTES` (least recently used entries go first),
-and is off with ``JDEM_COMPILATION_CACHE=off``. A cache chosen through JAX's own
+fit or a ``--report`` of the same scene loads them instead. The cache lives in
+``JDEM_COMPILATION_CACHE`` (default ``$XDG_CACHE_HOME/jdem/xla``, i.e. ``~/.cache/jdem/xla``),
+holds at most :data:`MAX_BYTES` (least recently used entries go first), and is off with
+``JDEM_COMPILATION_CACHE=off``. A cache chosen through JAX's own
 ``JAX_COMPILATION_CACHE_DIR`` is left as it is. Library users opt in by calling :func:`enable`.
 """
 

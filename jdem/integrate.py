@@ -243,7 +243,7 @@ def make_chunk(system: System, n_frames: int, record=None):
     serves every chunk length of a run (the host loop's last, shorter chunk included).
     A state at step 0 is primed by a zero-length pass of the step (``prime``), not by
     :func:`make_prime`: the program then holds the force evaluation once (1.2 s less
-    compile for the seed scene; docs/PERFORMANCE.md T11), with the same frames.
+    compile for the seed scene), with the same frames.
     """
     step = make_step(system)
     record = _frame if record is None else record

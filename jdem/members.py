@@ -2,7 +2,7 @@
 on the CPU its members one after the other).
 
 On the 2-core CPU a ``vmap`` of K seed members on one device costs what K runs one after the
-other cost (docs/PERFORMANCE.md T3, T15): the batch does the same work per member, and a
+other cost (docs/PERFORMANCE.md, 'Ensembles'): the batch does the same work per member, and a
 570-particle step leaves the second core mostly idle. Members on separate devices run
 concurrently, so :func:`over_members` splits the member axis over the devices JAX has
 (``jax.shard_map`` over a one-axis mesh) and steps each device's share. On the CPU the
@@ -129,7 +129,7 @@ def over_members(fn, in_axes, axis_name: str, devices=None):
     the devices to use (default ``jax.devices()``); with one device this is the plain vmap.
     On several CPU devices each device steps its members one after the other, each with its
     own reductions over ``axis_name``: 1.12-1.26 x faster per member than one batch per device
-    with 2-4 members per device (docs/PERFORMANCE.md T18), where on one device the batch is
+    with 2-4 members per device (benchmarks/ensemble.py), where on one device the batch is
     faster. On other devices (GPUs) each device's share is one batch.
     """
     batched = jax.vmap(fn, in_axes=in_axes, axis_name=axis_name)

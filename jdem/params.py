@@ -16,12 +16,12 @@ import jax.numpy as jnp
 from jdem.pytree import pytree_dataclass
 
 WATER_BULK_MODULUS = 2.25e9
-"""E_w of MODEL.md eq 4 at s_E = 1 [Pa]."""
+"""E_w of docs/MODEL.md eq 4 at s_E = 1 [Pa]."""
 
 
 @pytree_dataclass
 class ContactParams:
-    """Gravel contact coefficients for one pair of material kinds (MODEL.md §6).
+    """Gravel contact coefficients for one pair of material kinds (docs/MODEL.md §6).
 
     Attributes:
       kn: normal spring stiffness [N/m] (linear law).
@@ -46,7 +46,7 @@ class ContactParams:
 
 @pytree_dataclass
 class WaterParams:
-    """Water-particle coefficients (MODEL.md §3-5).
+    """Water-particle coefficients (docs/MODEL.md §3-5).
 
     Attributes:
       eta_w: water-water normal damping coefficient eta_w [N s/m^3].

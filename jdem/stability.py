@@ -25,7 +25,7 @@ ROTATION_MASS_FACTOR = 2.0 / 7.0
 """Effective tangential mass of a solid sphere with rotation, m_t = (2/7) m* [-]."""
 
 PRESSURE_FORCE_COEFF = 0.9675 * 0.7256 * np.pi
-"""f = C E q^3 / r for an equal water pair (MODEL.md §3: C ~ 2.2) [-]."""
+"""f = C E q^3 / r for an equal water pair (docs/MODEL.md §3: C ~ 2.2) [-]."""
 
 
 @dataclasses.dataclass(frozen=True)

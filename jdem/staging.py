@@ -36,7 +36,7 @@ def stage(gate, *arrays):
 
 WHOLE = 4096
 """Lists of at most this many entries are evaluated whole by :func:`on_listed` (a shorter
-threshold cost the mixed dam at N = 5,000, T16)."""
+threshold cost the mixed dam at N = 5,000; benchmarks/speed.py)."""
 
 PREFIXES = 4
 """Prefix lengths :func:`on_listed` chooses among: 1/8, 1/4, 1/2 and all of the list."""
@@ -49,8 +49,8 @@ def on_listed(fn, gate, valid, *args, axis_name=None):
     The listed entries (``valid``) come first and ``fn`` gives zeros for padding entries. On a
     list of more than :data:`WHOLE` entries ``fn`` runs on the shortest prefix of P / 8, P / 4,
     P / 2 or P entries that holds every listed one, chosen by one ``lax.switch`` (the rest
-    are zeros): the work follows the listed entries, not the allocation (docs/PERFORMANCE.md
-    T16); the switch materialises everything. A list of at most :data:`WHOLE` entries is
+    are zeros): the work follows the listed entries, not the allocation (benchmarks/speed.py
+    --profile); the switch materialises everything. A list of at most :data:`WHOLE` entries is
     :func:`stage`d with ``gate``. ``axis_name``: an ensemble's vmap axis, over which the
     listed count is reduced (the largest member's), so that the switch stays a switch under
     ``vmap``.

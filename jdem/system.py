@@ -1,7 +1,7 @@
 """Static description of a scene: what the compiled step contains.
 
 A :class:`System` is frozen and hashable. It fixes the element counts, the wall
-and pillar geometry, which interaction terms exist (MODEL.md §3-6), the contact
+and pillar geometry, which interaction terms exist (docs/MODEL.md §3-6), the contact
 law variants and the neighbour-list settings. Changing any of it recompiles;
 everything a user differentiates lives in :class:`jdem.params.Params`.
 """
@@ -10,14 +10,15 @@ from __future__ import annotations
 
 import dataclasses
 
-# Interaction terms a scene may select (DESIGN.md principle 2); jdem.terms.TERMS declares each.
+# Interaction terms a scene may select (docs/ARCHITECTURE.md, principle 2); jdem.terms.TERMS
+# declares each.
 GRAVEL_GRAVEL = "gravel-gravel"
 GRAVEL_WALL = "gravel-wall"
 GRAVEL_PILLAR = "gravel-pillar"
 WATER_WATER = "water-water"
 WATER_WALL = "water-wall"
-WATER_PILLAR = "water-pillar"  # impermeable pillars: pressure partner (MODEL.md §4)
-WATER_PILLAR_DRAG = "water-pillar-drag"  # drag-only pillars (MODEL.md §4-5)
+WATER_PILLAR = "water-pillar"  # impermeable pillars: pressure partner (docs/MODEL.md §4)
+WATER_PILLAR_DRAG = "water-pillar-drag"  # drag-only pillars (docs/MODEL.md §4-5)
 WATER_GRAVEL = "water-gravel-drag"
 TANGENTIAL = "tangential"  # tangential spring-dashpot-slider with contact history
 ROTATION = "rotation"
@@ -40,7 +41,7 @@ class Plane:
 class Pillar:
     """A fixed cylinder normal to the bed (capsule-capped), axis from z0 to z1 at (x, y) [m].
 
-    ``water`` is "impermeable" (pressure partner, MODEL.md §4) or "drag" (drag-only, §5).
+    ``water`` is "impermeable" (pressure partner, docs/MODEL.md §4) or "drag" (drag-only, §5).
     """
 
     x: float

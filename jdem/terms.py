@@ -1,4 +1,4 @@
-"""The interaction terms of MODEL.md, declared once: :data:`TERMS`, one row per term.
+"""The interaction terms of docs/MODEL.md, declared once: :data:`TERMS`, one row per term.
 
 Each row names the term, the condition for its presence in a scene (from the particle counts,
 the geometry and the contact coefficients, decided once on the host) and its implementation:
@@ -11,7 +11,7 @@ profiler (``benchmarks/speed.py --profile``) and the stability estimate (:mod:`j
 
 Laws, and how the assembly runs their terms:
 
-- "gravel-contact" (MODEL.md §2, §6): spring-dashpot contacts with history, first;
+- "gravel-contact" (docs/MODEL.md §2, §6): spring-dashpot contacts with history, first;
 - "water-pressure" (§3-4): two passes over all of them, as a particle's pressure sums its
   volume loss over every pressure contact: the implementation adds its volume loss and
   returns the function of the pressures (nw,) [Pa] that adds its forces;
@@ -275,7 +275,7 @@ def _water_on_fixed(gap, n, c, out):
 
 
 def water_wall(term, c, out):
-    """Water on planes (MODEL.md §4: the wall is a partner with delta_i = q); the force on
+    """Water on planes (docs/MODEL.md §4: the wall is a partner with delta_i = q); the force on
     each plane goes to ``out.wall_force`` [N]."""
     gap, n = plane_distance(c.water[0], c.system.planes)
     on_water = _water_on_fixed(gap, n, c, out)

@@ -3,7 +3,7 @@
 The helpers are exposed as fixtures (``make_gravel``, ``restart_at``, ``with_contact``) so that
 test modules never import each other. They only build scene dicts and states through the
 public API; nothing here changes the physics' JAX settings (precision is chosen per scene,
-MODEL.md and DESIGN.md: one documented switch). The session shares one fresh XLA compilation
+one documented switch, jdem/precision.py). The session shares one fresh XLA compilation
 cache between its processes, and schedules whole files (or single notebooks) on the workers.
 """
 

@@ -1,4 +1,4 @@
-"""Gradients of a gravel rollout w.r.t. contact parameters (DESIGN.md principle 5).
+"""Gradients of a gravel rollout w.r.t. contact parameters (docs/ARCHITECTURE.md, principle 5).
 
 Four spheres slide on the bed (gravity on), collide with each other obliquely and with the
 downstream wall, for 400 steps in float64. The objective is the mean x of the gravel at the

@@ -1,4 +1,4 @@
-"""Gravel contact laws against closed-form results (MODEL.md §6-7).
+"""Gravel contact laws against closed-form results (docs/MODEL.md §6-7).
 
 Covers: normal impacts of two spheres and of a sphere on a wall (restitution and contact
 duration of the linear spring-dashpot, unclipped and with the no-tension clip), tangential
@@ -66,7 +66,7 @@ def test_closed_forms_and_jdem_helpers():
     # The clipped model never pulls, so it loses less energy than the unclipped one, its force
     # ends before pi/omega and (leaving faster, unbraked by tension) its overlap closes sooner
     # than the unclipped one's; both tend to e = 1, t = pi/omega0 without damping. jdem's
-    # helpers follow MODEL.md §6.
+    # helpers follow docs/MODEL.md §6.
     for zeta in ZETAS:
         e, tc = analytic_unclipped(zeta)
         e_clip, t_end, t_sep = analytic_clipped(zeta)
@@ -177,7 +177,7 @@ def run_impact(scene, restart_at, with_contact, target, zeta, steps_per_contact)
 @pytest.mark.parametrize("target", ["pair", "wall"])
 @pytest.mark.parametrize("zeta", ZETAS)
 def test_unclipped_restitution_and_duration(impact, target, zeta):
-    """no_tension = false: the classical linear spring-dashpot results (MODEL.md §6).
+    """no_tension = false: the classical linear spring-dashpot results (docs/MODEL.md §6).
 
     Tolerances: velocity Verlet evaluates the dashpot with the half-step velocity, an O(dt)
     error of relative size ~ zeta * omega0 * dt in the damping rate; at dt = t_c/400 that moves

@@ -1,4 +1,4 @@
-"""Gravel dynamics against closed-form mechanics (MODEL.md §6-7).
+"""Gravel dynamics against closed-form mechanics (docs/MODEL.md §6-7).
 
 A sphere rolling and sliding down an incline, a sphere held by static friction, rolling
 resistance, conservation laws of an isolated cluster and of an undamped gas in a box, and the

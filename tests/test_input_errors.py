@@ -74,7 +74,6 @@ CASES = [
         {"pillars": [{"diameter": 0.01, "x": 0.02, "y": [0.005]}]},
         r"particle \d+ .* overlaps pillar 0",
     ),
-    # issue 10, case 5
     ({"particles": []}, r"particles = \[\]: a scene needs at least one \[\[particles\]\] block"),
     (
         {"pillars": [{"diameter": 0.01, "x": 0.9, "y": [0.02]}]},

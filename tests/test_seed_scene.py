@@ -1,4 +1,4 @@
-"""The shipped seed scene ``sabo_dam_seed`` (MODEL.md §8), reduced, against the paper's
+"""The shipped seed scene ``sabo_dam_seed`` (docs/MODEL.md §8), reduced, against the paper's
 qualitative Fig. 3 events: the 14 mm gravel is captured upstream of the dam, water
 mixes into the gravel body, and water reaches the downstream side through the gaps.
 
@@ -114,7 +114,7 @@ def test_big_gravel_captured(seed):
 def test_water_mixes_into_gravel(seed):
     """Water centres inside gravel spheres (centre distance < the gravel radius).
 
-    The paper's property 1 (MODEL.md §1, §5): nothing pushes water out of gravel.
+    The paper's property 1 (docs/MODEL.md §1, §5): nothing pushes water out of gravel.
     None at t = 0 (separate blocks); threshold at the end 10 % of the water
     (45 particles): measured 222 (49 %) at 0.5 s; without water-gravel mixing
     (e.g. a pressure contact that expels water) it would be ~0.

@@ -1,6 +1,6 @@
-"""Water-particle laws of MODEL.md §3-5 against hand-computed numbers.
+"""Water-particle laws of docs/MODEL.md §3-5 against hand-computed numbers.
 
-Every expected value is computed here from the MODEL.md formulas with explicit
+Every expected value is computed here from the docs/MODEL.md formulas with explicit
 numbers (never by calling the jdem function under test). Force checks go through
 ``make_force_fn`` in float64, so the whole assembly (gathers, two-pass pressure,
 normals, signs, wall and pillar bookkeeping) is exercised, not only the helpers.
@@ -27,7 +27,7 @@ from jdem.contact import drag, water
 from jdem.forces import make_force_fn
 
 RTOL = 1e-10
-E_W = 2.25e9  # [Pa] MODEL.md eq 4 at s_E = 1
+E_W = 2.25e9  # [Pa] docs/MODEL.md eq 4 at s_E = 1
 PI = math.pi
 
 
@@ -160,7 +160,7 @@ def pair_scene():
 
 
 def _pair_expected(d, r, s_e, eta_w, n, v0, v1):
-    """Force on particle 0 (n from 1 to 0) for an equal pair, by hand from MODEL.md §3."""
+    """Force on particle 0 (n from 1 to 0) for an equal pair, by hand from docs/MODEL.md §3."""
     q = 2 * r - d
     x = (q / 2) / r
     a = PI * r * r * (1.935 * x - 0.935 * x * x)
@@ -281,7 +281,7 @@ def test_wall_contact_on_bed():
     np.testing.assert_allclose(out.pressure, [p], rtol=RTOL)
     np.testing.assert_allclose(out.force[0], [0.0, 0.0, f_z], rtol=RTOL, atol=1e-18)
     np.testing.assert_allclose(out.wall_force[0], [0.0, 0.0, -f_z], rtol=RTOL, atol=1e-18)
-    # no tangential force from the wall, ever (MODEL.md §2): x and y are exactly zero
+    # no tangential force from the wall, ever (docs/MODEL.md §2): x and y are exactly zero
     assert out.force[0, 0] == 0.0 and out.force[0, 1] == 0.0
 
 
@@ -344,7 +344,7 @@ def test_drag_sign_and_magnitude(drag_scene, u):
     # slip (0.3, 0.6, 0) contributes nothing)
     assert np.dot(out.force[1], n) * u < 0
     np.testing.assert_array_equal(out.force[2], 0.0)
-    # a gravel contact adds nothing to the volume loss (MODEL.md §5)
+    # a gravel contact adds nothing to the volume loss (docs/MODEL.md §5)
     np.testing.assert_array_equal(out.pressure, 0.0)
 
 

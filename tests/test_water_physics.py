@@ -1,4 +1,4 @@
-"""Physical consequences of the water-particle model (MODEL.md §3-5), from short runs.
+"""Physical consequences of the water-particle model (docs/MODEL.md §3-5), from short runs.
 
 Every run here is small (2 to 150 particles, float64, <= 0.1 s simulated) and
 every test checks that the run's neighbour lists did not overflow: a rollout
@@ -159,7 +159,7 @@ def collision():
 
 
 def _q_max_energy(s_e, v_rel):
-    """Peak overlap from 1/2 m* v^2 = int_0^q f dq with f = E A^2 q / V0 (MODEL.md §3):
+    """Peak overlap from 1/2 m* v^2 = int_0^q f dq with f = E A^2 q / V0 (docs/MODEL.md §3):
     A = pi r^2 (1.935 x - 0.935 x^2), x = q / 2r, p_i = p_j = E A q / V0, f = A p."""
     e = s_e * E_W
     v0 = 4.0 / 3.0 * math.pi * R_W**3
@@ -180,7 +180,7 @@ def _q_max_energy(s_e, v_rel):
 
 
 def test_elastic_without_eta_w(collision):
-    """eta_w = 0: the collision returns all kinetic energy (MODEL.md §3).
+    """eta_w = 0: the collision returns all kinetic energy (docs/MODEL.md §3).
 
     Tolerance (omega dt)^2: velocity Verlet conserves a shadow energy that differs
     from the true one by O((omega dt)^2) while the contact is stiffest, with
@@ -204,7 +204,7 @@ def test_elastic_without_eta_w(collision):
 
 
 def test_peak_overlap_scaling(collision):
-    """q_max ~ s_E^(-1/4) v^(1/2) (MODEL.md §3), and its value from the energy balance.
+    """q_max ~ s_E^(-1/4) v^(1/2) (docs/MODEL.md §3), and its value from the energy balance.
 
     The power law is exact for f ~ q^3; the quadratic term of A_w makes f grow a
     little slower, so at these overlaps (x = q/2r ~ 0.03-0.07) the ratio comes out
@@ -313,7 +313,7 @@ def test_tank_pressure_grows_with_depth(tanks, s_e):
 
     Note (lead's observation with the shipped cubic-start tank, reproduced: layer
     means 17.5, 18.6, 18.6, 13.9, ... kPa at 0.6 s): a particle on the bed counts
-    the wall as a partner with delta_i = q (MODEL.md §4), so for the same section
+    the wall as a partner with delta_i = q (docs/MODEL.md §4), so for the same section
     A_w(delta) it loses only half the volume of a water pair (q = delta, not 2 delta),
     which lowers the bed layer's pressure. That is the model as specified, not a
     code bug. From this fcc start the bed layer is still the highest (the effect
@@ -441,7 +441,7 @@ def test_water_drains_through_gravel_layer(pours):
     """Most water ends below the gravel layer (centre below its bottom surface).
 
     Threshold 80 % (measured 92 % at 0.06 s; 54 % at 0.03 s, 75 % at 0.04 s): the
-    water-gravel contact is a drag, not a pressure (MODEL.md §5), so nothing stops
+    water-gravel contact is a drag, not a pressure (docs/MODEL.md §5), so nothing stops
     the water; the quadratic drag removes speed as exp(-(c/m) s) over the overlap
     path s, c/m = 0.5 eta_g rho_w pi r_bar^2 / m = 347 /m (r_bar = 5 mm): a particle
     aimed at a sphere's centre (s = 20 mm) keeps only 0.1 % of its speed and is

@@ -1,4 +1,4 @@
-"""Water-gravel drag (MODEL.md §5, paper eq 7)."""
+"""Water-gravel drag (docs/MODEL.md §5, paper eq 7)."""
 
 from __future__ import annotations
 

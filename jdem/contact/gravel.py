@@ -1,4 +1,4 @@
-"""Gravel contact laws (MODEL.md §6): spring-dashpot normal force, tangential
+"""Gravel contact laws (docs/MODEL.md §6): spring-dashpot normal force, tangential
 spring-dashpot-Coulomb slider with history, optional Hertz-Mindlin and rolling resistance;
 :func:`gravel_contact` applies them to a set of contacts with their history.
 

@@ -1,4 +1,4 @@
-"""Water-particle pressure model (MODEL.md §3-4, paper eqs 1-6).
+"""Water-particle pressure model (docs/MODEL.md §3-4, paper eqs 1-6).
 
 A water particle's internal pressure comes from its total volume loss over all
 of its pressure contacts (water neighbours, walls, impermeable pillars); pair
@@ -15,7 +15,7 @@ SECTION_QUADRATIC = 0.935
 
 
 def cap_height(d, r_i, r_j):
-    """Penetration of sphere i into the overlap lens, delta_i [m] (MODEL.md §3).
+    """Penetration of sphere i into the overlap lens, delta_i [m] (docs/MODEL.md §3).
 
     delta_i = r_i - (d^2 + r_i^2 - r_j^2) / (2 d), for centre distance d > 0.
     """
@@ -42,7 +42,7 @@ def pair_section(d, r_i, r_j):
 def wall_section(gap, r):
     """Overlap q [m] and section A [m^2] of a water particle on a wall or pillar.
 
-    The wall is a partner with delta_i = q (MODEL.md §4); ``gap`` is the centre's
+    The wall is a partner with delta_i = q (docs/MODEL.md §4); ``gap`` is the centre's
     distance from the surface.
     """
     q = jnp.maximum(r - gap, 0.0)
