@@ -716,7 +716,7 @@ def _add_calibration_commands(sub):
     _devices_option(p)
     p.set_defaults(fn=_synth, defer=True)
     p = sub.add_parser("calibrate", help="fit coefficients to measured profiles (FIT.toml)")
-    p.add_argument("fit", help="fit specification (docs/CALIBRATION.md)")
+    p.add_argument("fit", help="fit specification (docs/FIT.md)")
     p.add_argument("-o", "--output", help="fit file (HDF5; default runs/FIT.h5)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted fit")
     p.add_argument(

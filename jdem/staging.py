@@ -5,7 +5,7 @@ scatter and three vector components, or a packed mask feeds a population count a
 gather, the whole chain that computes it is then evaluated once per consumer and per
 element of the consumer's output, in element-by-element code. :func:`stage` ends the fusion:
 its arrays leave a ``lax.cond``, across which XLA cannot fuse, so consumers read them from
-memory (measured: a water-water pass 2.4 x faster, docs/PERFORMANCE.md).
+memory (measured: a water-water pass 2.4 x faster, benchmarks/speed.py --profile).
 
 :func:`on_listed` evaluates a contact law on a long flat pair list's listed prefix only (its
 padding comes last), inside a ``lax.switch`` that stages the results as well.

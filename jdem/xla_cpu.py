@@ -4,7 +4,7 @@ jaxlib 0.10 hands reductions to YNNPACK library fusions on the CPU. On the conta
 laws' short reductions (3-vector dot products and norms over (rows, slots, 3) arrays)
 those fusions are slow: one of them took 0.83 ms of a 2.4 ms gravel-gravel force
 evaluation at N = 5,000, and turning them off (``--xla_cpu_experimental_ynn_fusion_type=``,
-an empty list of YNN fusion types) made the step 1.3-2 x faster (docs/PERFORMANCE.md).
+an empty list of YNN fusion types) made the step 1.3-2 x faster (benchmarks/speed.py).
 
 The flag is added to ``XLA_FLAGS`` only for the jaxlib versions it was measured on (an
 unknown flag aborts XLA), only if ``XLA_FLAGS`` does not set it already, and not when

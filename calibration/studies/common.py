@@ -1,4 +1,4 @@
-"""Shared set-up of the calibration studies on the paper's seed scene (docs/CALIBRATION.md).
+"""Shared set-up of the calibration studies on the paper's seed scene (docs/VALIDATION.md).
 
 Bounds, truths and starts of the twin experiments, the synthetic data sets, and a resumable
 piece cache: every costly piece of a study is stored under ``calibration/studies/cache/`` as

@@ -1,4 +1,4 @@
-"""Gradient quality against horizon on the seed scene (docs/CALIBRATION.md, "Gradient quality").
+"""Gradient quality against horizon on the seed scene (docs/VALIDATION.md, §3).
 
 At the start theta0 of twin experiment "a", for the loss of the synthetic capture profiles of
 truth "a" restricted to t <= horizon (0.05 ... 1.2 s), the gradient of every estimator is
@@ -31,7 +31,7 @@ FD_STEP = 0.1
 WINDOWS = [0.05, 0.1]
 FULL_HORIZON = 0.4
 """The full (uncut) forward-mode derivative is run over 0.4 s only: it has exploded by 0.2 s
-(docs/PERFORMANCE.md "Gradient cost"); its longer horizons are reported as not computed."""
+(docs/VALIDATION.md, §3); its longer horizons are reported as not computed."""
 SMOOTH = estimators.Smoothed(sigma=0.1, pairs=3, seed=7)
 WIDTH = 1e-3
 

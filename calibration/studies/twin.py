@@ -1,4 +1,4 @@
-"""Twin experiments on the seed scene: the gradient path against CMA-ES (docs/CALIBRATION.md).
+"""Twin experiments on the seed scene: the gradient path against CMA-ES (docs/VALIDATION.md, §4).
 
 For a truth (a, b, c of common.TRUTHS) and a horizon, synthetic capture profiles (a packing no
 fit uses, noise at the level of the packing-to-packing spread: common.synthetic_data) are fitted

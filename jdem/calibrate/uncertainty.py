@@ -28,7 +28,7 @@ psi = log(value):
   matches the data better than their sigma allows: the sigma is overestimated, or, on a chaotic
   scene, the optimiser found a trajectory realisation that happens to match the measured one.
   Either way the Gauss-Newton sigma is not trustworthy, and :attr:`Uncertainty.warning` says so
-  (docs/CALIBRATION.md, twin experiments: the fits of truths a and c);
+  (docs/VALIDATION.md, §4, twin experiments: the fits of truths a and c);
 - the spread over packings: for each member k a Gauss-Newton step from the fit with that
   member's own residuals and Jacobian, psi_k = psi* - (J_k^T J_k)^-1 J_k^T r_k; their standard
   deviation says how much one flume run (one packing) would move the fit.
