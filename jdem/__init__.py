@@ -4,7 +4,7 @@ Typical use::
 
     import jdem
     scene = jdem.load_scene("sabo_dam_seed", duration=0.05)
-    rollout = jdem.compiled_rollout(scene.system, n_frames=10)
+    rollout = jdem.compiled_rollout(scene, n_frames=10)  # checks dt against scene.limit
     final, frames = rollout(scene.state, scene.params)     # pure, differentiable
     jdem.run(scene, "run.h5")                              # chunked, checked, written to HDF5
 

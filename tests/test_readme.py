@@ -4,13 +4,9 @@ The ```python blocks run with their 0.05 s duration shortened; the calibration w
 its shell commands (all but the fit itself) and checks its fit file with the fit-file reader.
 """
 
-import contextlib
-import io
 import re
 import shlex
 from pathlib import Path
-
-import pytest
 
 from jdem import cli
 from jdem.calibrate.spec import parse_fit
@@ -33,13 +29,6 @@ def commands(block: str) -> list[list[str]]:
     return [shlex.split(line)[1:] for line in lines if line.startswith("jdem ")]
 
 
-def _has_copy() -> bool:
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
-        cli.main(["scenes", "--help"])
-    return "--copy" in out.getvalue()
-
-
 def test_python_blocks_run(tmp_path, monkeypatch):
     code = blocks("python")
     assert code and all(FULL in c for c in code), "the snippet's duration is what we shorten"
@@ -49,7 +38,6 @@ def test_python_blocks_run(tmp_path, monkeypatch):
     assert (tmp_path / "run.h5").is_file()
 
 
-@pytest.mark.xfail(not _has_copy(), reason="`jdem scenes --copy` is not in this build", strict=True)
 def test_calibration_walkthrough(tmp_path, monkeypatch):
     (shell,) = [b for b in blocks("sh") if "jdem calibrate" in b]
     steps = commands(shell)
