@@ -154,7 +154,7 @@ def test_twin_recovery_of_eta_w_and_s_e(problem):
     """A reduced twin experiment: Levenberg-Marquardt on the forward-mode Jacobian, from a start
     3 x off the truth, fits the synthetic front (of a packing it never ran) at least as well
     as the truth does, recovers the identified coefficient, and reports an uncertainty that
-    covers the truth. 40 ms of front barely see eta_w: the check says so (weakly identified)."""
+    covers the truth. 40 ms of front barely see eta_w: the check says so (not identified)."""
     from jdem.calibrate import optimizers, uncertainty
 
     prob, data = problem

@@ -22,12 +22,8 @@ Fit file layout (HDF5)::
   state/       the optimiser's resumable state after the last iteration: plain numbers and
                arrays (CMA-ES: the seed, every generation's candidates and the values told),
                attrs sha256 (a digest of them all)
-
-Numeric datasets carry Fletcher-32 checksums. ``--resume`` and ``--report`` first read every
-object back, check the state's digest and that it matches the last history row, and compare
-the input fingerprints and the spec with the current ones; any difference is refused before
-anything is compiled. No file is unpickled or evaluated: the state is numbers, replayed.
-  result/      theta, values, sigma_log, covariance_log, eigenvalues, chi2, member_values;
+  result/      theta, values, sigma_log, sigma_log_data, covariance_log, eigenvalues,
+               eigenvectors, chi2, member_values;
                ensemble uncertainty: chi2_fresh, uncertainty_step, member_residuals
                (1 + 2P, M, R): each fresh member's residuals at the fit, then at +step and
                -step in each coefficient (``--report`` reuses them at the same theta and step)
@@ -36,6 +32,11 @@ anything is compiled. No file is unpickled or evaluated: the state is numbers, r
                uncertainty continues from them)
   profiles/<experiment>/<series>/  coordinate, measured, sigma, start, fitted, band_low,
                band_high (member min / max at the fit), start_band_low/high
+
+Numeric datasets carry Fletcher-32 checksums. ``--resume`` and ``--report`` first read every
+object back, check the state's digest and that it matches the last history row, and compare
+the input fingerprints and the spec with the current ones; any difference is refused before
+anything is compiled. No file is unpickled or evaluated: the state is numbers, replayed.
 """
 
 from __future__ import annotations
