@@ -262,6 +262,10 @@ def test_the_design_names_the_measurement_that_identifies_the_rest(longer):
     f_fd = s_fd @ np.linalg.solve(noise, s_fd)
     got = report["candidates"][gauge.name]["information"]["water.eta_w"]
     assert 1 / 1.5 < got / f_fd < 1.5, (got, f_fd)
+    # a fit records the measured series at its place: the design's series of that gauge
+    sens, _ = design.sensitivities(current, theta, [gauge], trusted)
+    np.testing.assert_allclose(members[2][:, where], sens[gauge.name][1], rtol=1e-9, atol=1e-12)
+    assert np.ptp(members[2][:, where]) > 1e-3  # the water reaches the gauge
 
 
 def test_the_default_lab_measurements_of_the_seed_scene():
