@@ -12,8 +12,8 @@ Exit status, the same for every command:
          whether a resumable file was left and how to continue it
 
 No user input ends in a traceback (:func:`_guarded`). Commands that compile (run, synth,
-calibrate, design) and export (which writes into the run file) defer Ctrl-C from their first moment
-(:mod:`jdem.interrupts`); the others stop at once. Every output is checked, locked and written
+calibrate, design) and export (which writes into the run file) defer Ctrl-C from their first
+moment (:mod:`jdem.interrupts`); the others stop at once. Every output is checked, locked and written
 through :mod:`jdem.outputs`.
 """
 
