@@ -13,8 +13,8 @@ Exit status, the same for every command:
 
 No user input ends in a traceback (:func:`_guarded`). Commands that compile (run, synth,
 calibrate, design) and export (which writes into the run file) defer Ctrl-C from their first
-moment (:mod:`jdem.interrupts`); the others stop at once. Every output is checked, locked and written
-through :mod:`jdem.outputs`.
+moment (:mod:`jdem.interrupts`); the others stop at once. Every output is checked, locked and
+written through :mod:`jdem.outputs`.
 """
 
 from __future__ import annotations
