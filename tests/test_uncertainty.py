@@ -233,3 +233,36 @@ def test_defaults_follow_the_trust_horizon():
     cma = {**METHOD, "optimizer": "cma-es", "uncertainty": "ensemble"}
     assert not trust.needs_tangents(cma)
     assert trust.choose(cma, None, [0.4]).method["estimator"] == "none"
+
+
+def _ensemble_residuals(space, theta, rng, m=16, step=0.1, gain=0.3):
+    """z (1 + 2P, M, R) of M packings of a toy where only psi_0 + psi_1 acts (the flat
+    directions psi_0 - psi_1 and psi_2, the first not along an axis): member k's residuals
+    (1 + g_k) a_0 x (s - s fit) + e_k, s = psi_0 + psi_1, at theta and theta +- step e_j."""
+    p = len(theta)
+    g = gain * rng.standard_normal(m)
+    e = rng.standard_normal((m, R))
+    fit = space.psi(theta)[:2].sum()
+    thetas = np.concatenate([theta[None], theta + step * np.eye(p), theta - step * np.eye(p)])
+    return np.stack(
+        [(1 + g)[:, None] * 4.0 * X * (space.psi(t)[:2].sum() - fit) + e for t in thetas]
+    )
+
+
+def test_the_ensemble_information_standard_error_is_the_spread_over_packings():
+    """With flat directions beside it (one not along an axis, whose huge variance must not
+    swamp the others in round-off), the jackknife standard error of the identified direction's
+    information matches the spread of that information over independent sets of
+    16 packings (within a factor 2: a jackknife of 8 blocks is itself uncertain by ~25 %)."""
+    space = _space()
+    theta = space.theta(FIT)
+    rng = np.random.default_rng(5)
+    info, se = [], []
+    for _ in range(200):
+        z = _ensemble_residuals(space, theta, rng)
+        unc = uncertainty.from_member_residuals(z, space, theta, 4, 0.0, 0.1)
+        top = int(np.argmax(unc.eigenvalues))
+        info.append(unc.eigenvalues[top])
+        se.append(unc.information_se[top])
+    ratio = np.mean(se) / np.std(info, ddof=1)
+    assert 0.5 < ratio < 2.0, ratio

@@ -351,18 +351,9 @@ def jackknife_se(replicate, m: int, groups: int = JACKKNIFE_GROUPS, keep_at_leas
     return tuple(out)
 
 
-def _informations(fisher_or_cov, vectors, is_cov=False):
-    """(v^T F v per column of ``vectors``, 1 / C_ii per coefficient) of an information F (or,
-    ``is_cov``, of a covariance C, F its inverse on the directions it sees)."""
-    if is_cov:
-        w, v = np.linalg.eigh(0.5 * (fisher_or_cov + fisher_or_cov.T))
-        big = w > 1e-30 * max(float(w.max()), 1e-300)
-        fisher = (v[:, big] / w[big]) @ v[:, big].T
-        cov = fisher_or_cov
-    else:
-        fisher = fisher_or_cov
-        cov = _inverse(fisher)[2]
-    return np.einsum("pd,pq,qd->d", vectors, fisher, vectors), 1.0 / np.diag(cov)
+def _informations(fisher, vectors):
+    """(v^T F v per column of ``vectors``, 1 / C_ii per coefficient) of an information F."""
+    return np.einsum("pd,pq,qd->d", vectors, fisher, vectors), 1.0 / np.diag(_inverse(fisher)[2])
 
 
 def members_mean(problem, members, b: int, keep) -> np.ndarray:
@@ -490,9 +481,10 @@ def information_se(z, space, theta, fit_members, step, vectors, groups=JACKKNIFE
     direction whose information is not :data:`Z_IDENTIFIED` SE above 0 is not established.
     None when a replicate would keep fewer than 3."""
 
-    def replicate(keep):
+    def replicate(keep):  # from the replicate's information, never from inverting its
+        # covariance, whose flat directions' huge variances swamp the others in round-off
         f = from_member_residuals(z[:, keep], space, theta, fit_members, 0.0, step, groups=0)
-        return _informations(f.covariance / f.birge, vectors, is_cov=True)
+        return np.einsum("pd,pq,qd->d", vectors, f.information, vectors), f.coefficient_information
 
     return jackknife_se(replicate, z.shape[1], groups)
 
