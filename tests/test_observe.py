@@ -135,7 +135,8 @@ def test_located_profiles_need_their_places_and_existing_material():
 
 
 def test_the_one_registry_names_the_profiles_of_located_observables():
-    for name in ("water_depth", "surface_velocity", "captured_volume"):
+    places = {"water_depth": 0.04, "surface_velocity": 0.04, "captured_volume": (1e-3, 2e-3)}
+    for name, at in places.items():
         obs = OBSERVABLES[name]
         assert obs.parameter and obs.profile in observe.LOCATED
         assert obs.units == observe.PROFILE_UNITS[obs.profile]
@@ -146,6 +147,7 @@ def test_the_one_registry_names_the_profiles_of_located_observables():
             sigma=0.1,
             units=obs.units,
             coordinate_units="s",
+            at=at,
         )
         assert series.coordinate_name == "time"
 
