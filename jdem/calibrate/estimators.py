@@ -16,6 +16,9 @@ common random numbers).
 - :class:`Smoothed`: the gradient (and Jacobian) of the Gaussian-smoothed ensemble loss,
   E_eps L(theta + sigma eps), from antithetic pairs along random orthogonal directions:
   unbiased for the smoothed objective whatever the chaos, at 2 x pairs + 1 ensemble runs.
+- :class:`Hybrid`: the two combined per coefficient (the alpha-order estimator of Suh et al.
+  2022), weighted by their variances over the packings, the first-order part dropped where
+  it disagrees with the smoothed one beyond their combined standard error (its bias).
 """
 
 from __future__ import annotations
@@ -159,9 +162,133 @@ class Smoothed:
         )
 
 
+@dataclasses.dataclass(frozen=True)
+class Hybrid:
+    """Forward mode (cut every ``window`` seconds) and the smoothed estimate, combined per
+    coefficient p: g_p = alpha_p g1_p + (1 - alpha_p) g0_p, the Jacobian column alike.
+
+    Each part is a mean over the K packings of per-packing terms (the first-order gradient
+    J_k^T r, the smoothed one the antithetic differences of packing k against the mean
+    residuals), so their variances v1, v0 (of the mean: the spread over packings / K) are
+    measured at every call. alpha_p = v0_p / (v0_p + v1_p), the variance-optimal weight of two
+    independent unbiased estimates, unless the **bias guard** fires: |g1_p - g0_p| >
+    ``bias_threshold`` sqrt(v1_p + v0_p), then alpha_p = 0 (the first-order derivative of a
+    chaotic or discontinuous run is biased, and its small variance would otherwise win).
+
+    The smoothed part uses ``pairs`` antithetic pairs of scale ``sigma`` (directions from
+    (seed, iteration), as :class:`Smoothed`); its centre run is the forward-mode run at theta
+    (shared). Cost: the forward-mode run (K member runs with P tangents, plus a forward run at
+    theta unless the last evaluation was there) and 2 x pairs x K forward runs. Needs K >= 2.
+    """
+
+    window: float | None = None
+    sigma: float = 0.1
+    pairs: int = 3
+    seed: int = 0
+    bias_threshold: float = 2.0
+    gives_jacobian = True
+
+    def __post_init__(self):
+        if not 0 < self.bias_threshold < np.inf:
+            raise ValueError(
+                f"Hybrid: bias_threshold = {self.bias_threshold!r}, expected a finite number > 0"
+            )
+
+    @property
+    def name(self) -> str:
+        cut = "full" if self.window is None else f"{self.window:g}s"
+        return f"hybrid-{cut}-s{self.sigma:g}-m{self.pairs}"
+
+    def __call__(self, problem, theta, iteration: int = 0) -> Estimate:
+        theta = np.asarray(theta, float)
+        few = [e.members for e in problem.experiments if e.members < 2]
+        if few:
+            raise ValueError(
+                f"Hybrid: an experiment has {few[0]} packing; the variances that weight the "
+                "two parts need at least 2 (method.members)"
+            )
+        lin = problem.linearise(theta, self.window, mode="forward")
+        rng = np.random.default_rng([self.seed, iteration])
+        eps = orthogonal_directions(self.pairs, len(theta), rng)
+        ev = problem.evaluate(np.concatenate([theta + self.sigma * eps, theta - self.sigma * eps]))
+        g1, j1 = _first_order_terms(problem, lin)
+        g0, j0 = _smoothed_terms(problem, ev, eps, self.sigma)
+        alpha, _ = hybrid_weights(g1, g0, self.bias_threshold)
+        bad = [f for f in [lin.failed, *ev.failed] if f]
+        r = lin.residuals
+        return Estimate(
+            theta=theta,
+            loss=np.inf if lin.failed else 0.5 * float(r @ r),
+            gradient=alpha * g1.mean(0) + (1 - alpha) * g0.mean(0),
+            residuals=r,
+            jacobian=alpha * lin.jacobian + (1 - alpha) * j0,
+            members=lin.members,
+            member_jacobians=lin.member_jacobians,
+            cost=lin.cost + ev.cost,
+            runs=lin.runs + ev.runs,
+            failed=bad[0] if bad else "",
+        )
+
+
+def hybrid_weights(g1, g0, bias_threshold: float = 2.0):
+    """alpha (P,) of the first-order part, and whether the bias guard fired (P,), from the
+    per-packing terms g1, g0 (K, P) whose means are the two gradients (see :class:`Hybrid`).
+    With no spread in either part (v0 + v1 = 0) alpha is 0 unless the two agree exactly."""
+    g1, g0 = np.asarray(g1, float), np.asarray(g0, float)
+    k = len(g1)
+    v1, v0 = g1.var(0, ddof=1) / k, g0.var(0, ddof=1) / k
+    gap = np.abs(g1.mean(0) - g0.mean(0))
+    biased = ~(gap <= bias_threshold * np.sqrt(v1 + v0))
+    total = v0 + v1
+    alpha = np.divide(v0, total, out=np.zeros_like(total), where=total > 0)
+    return np.where(biased, 0.0, alpha), biased
+
+
+def _linear_residuals(exp, x):
+    """The residual of each packing's row in x (K, R_e) alone, less the offset: the linear
+    part of ``exp.residuals`` per packing, whose mean over the packings it is."""
+    zero = exp.residuals(np.zeros_like(x[:1]))
+    return np.stack([exp.residuals(row[None]) - zero for row in x])
+
+
+def _first_order_terms(problem, lin):
+    """Per-packing first-order gradients J_k^T r (K, P), and the mean Jacobian (R, P)."""
+    terms = []
+    rows = _rows(lin.members)
+    for exp, jk, (lo, hi) in zip(problem.experiments, lin.member_jacobians, rows, strict=True):
+        per = np.stack([_linear_residuals(exp, jk[..., p]) for p in range(jk.shape[-1])], -1)
+        terms.append(np.einsum("krp,r->kp", per, lin.residuals[lo:hi]))
+    return np.sum(terms, axis=0), lin.jacobian
+
+
+def _smoothed_terms(problem, ev, eps, sigma):
+    """Per-packing smoothed gradients (K, P) and the smoothed Jacobian (R, P) from the runs at
+    theta + sigma eps (first half of ``ev``) and theta - sigma eps (second half).
+
+    The smoothed gradient sum_m (L(+) - L(-)) eps_m / (2 sigma M) is exactly the mean over
+    packings k of sum_m ((r+_k - r-_k) . (r+ + r-) / 2) eps_m / (2 sigma M)."""
+    m, scale = len(eps), 1.0 / (2 * sigma * len(eps))
+    up, down = ev.residuals[:m], ev.residuals[m:]
+    terms = []
+    rows = _rows([pred[0] for pred in ev.members])
+    for exp, pred, (lo, hi) in zip(problem.experiments, ev.members, rows, strict=True):
+        diff = np.stack([_linear_residuals(exp, pred[i] - pred[m + i]) for i in range(m)], 1)
+        half = 0.5 * (up[:, lo:hi] + down[:, lo:hi])  # (M, R_e)
+        terms.append(scale * np.einsum("kmr,mr,mp->kp", diff, half, eps))
+    return np.sum(terms, axis=0), scale * np.einsum("mr,mp->rp", up - down, eps)
+
+
+def _rows(members):
+    """(start, stop) of each experiment's rows in the stacked residuals, from its (K, R_e)
+    member predictions."""
+    sizes = np.array([m.shape[-1] for m in members])
+    return list(zip(np.cumsum(sizes) - sizes, np.cumsum(sizes), strict=True))
+
+
 ESTIMATORS = {
     "forward": functools.partial(AutoDiff, "forward"),
     "reverse": functools.partial(AutoDiff, "reverse"),
     "smoothed": Smoothed,
+    "hybrid": Hybrid,
 }
 """Estimator kinds by the name a fit specification uses; the AutoDiff ones take the window."""

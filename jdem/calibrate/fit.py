@@ -211,6 +211,14 @@ def make_estimator(method, size: int):
         return estimators.Smoothed(
             method["sigma"], method["pairs"] or size, method["seed"], method["smoothed_trials"]
         )
+    if kind == "hybrid":
+        return estimators.Hybrid(
+            method["window"],
+            method["sigma"],
+            method["pairs"] or size,
+            method["seed"],
+            method["bias_threshold"],
+        )
     return estimators.ESTIMATORS[kind](method["window"])
 
 

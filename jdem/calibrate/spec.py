@@ -10,6 +10,7 @@
 
     [method]
     estimator = "auto"                # auto (by the trust check) | forward | reverse | smoothed
+                                      # | hybrid (forward + smoothed, bias-guarded)
     window = 0.02                     # [s] derivative window (forward / reverse); none: full run
     optimizer = "levenberg-marquardt" # levenberg-marquardt | adam | cma-es
     members = 4                       # packings per experiment (ensemble)
@@ -51,7 +52,7 @@ COEFFICIENT = {
     "transform": Field("str", "log", choices=TRANSFORMS),
 }
 METHOD = {
-    "estimator": Field("str", "auto", choices=("auto", "forward", "reverse", "smoothed")),
+    "estimator": Field("str", "auto", choices=("auto", "forward", "reverse", "smoothed", "hybrid")),
     "window": Field("float", None, positive=True, doc="derivative window [s]"),
     "optimizer": Field("str", "levenberg-marquardt", choices=tuple(OPTIMIZERS)),
     "members": Field("int", 4, positive=True, doc="packings per experiment"),
@@ -60,6 +61,9 @@ METHOD = {
     "max_iterations": Field("int", None, positive=True),
     "sigma": Field("float", 0.1, positive=True, doc="smoothed: scale in theta"),
     "pairs": Field("int", None, positive=True, doc="smoothed: antithetic pairs (default P)"),
+    "bias_threshold": Field(
+        "float", 2.0, positive=True, doc="hybrid: bias guard, in combined standard errors"
+    ),
     "smoothed_trials": Field(
         "bool",
         False,
@@ -274,6 +278,11 @@ def parse_fit(text: str, folder=".") -> FitSpec:
         )
     if method["estimator"] == "smoothed" and method["window"] is not None:
         raise FitError("method.window: the smoothed estimator has no window (it runs no tangents)")
+    if method["estimator"] == "hybrid" and method["members"] < 2:
+        raise FitError(
+            f"method.members = {method['members']}: the hybrid estimator weights its parts by "
+            "their variances over the packings, which needs at least 2"
+        )
     if method["smoothed_trials"] and (
         method["estimator"] not in ("smoothed", "auto")
         or method["optimizer"] != "levenberg-marquardt"

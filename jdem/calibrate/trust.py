@@ -197,9 +197,11 @@ class MethodChoice:
 
 def needs_tangents(method) -> bool:
     """Whether :func:`choose` needs the trust horizons for ``method``: to resolve an "auto",
-    or to check an explicit forward-mode estimator or Gauss-Newton uncertainty."""
+    or to check an explicit forward-mode estimator or Gauss-Newton uncertainty, or to give a
+    hybrid estimator without a ``window`` its window."""
     gradient = method["optimizer"] != "cma-es"
-    return (gradient and method["estimator"] in ("auto", "forward")) or method["uncertainty"] in (
+    tangents = ("auto", "forward") + (("hybrid",) if method["window"] is None else ())
+    return (gradient and method["estimator"] in tangents) or method["uncertainty"] in (
         "auto",
         "gauss-newton",
     )
@@ -213,7 +215,8 @@ def choose(method: dict, trust_horizon, fit_horizon) -> MethodChoice:
     allowed only when nothing needs it). Estimator: forward mode when it stays inside the
     trusted horizon (the whole run on a smooth scene; a ``window`` no longer than every trust
     horizon), else the smoothed estimator. Uncertainty: Gauss-Newton on a smooth scene, else
-    the ensemble. An explicit forward estimator beyond the trusted horizon, or Gauss-Newton on
+    the ensemble. A hybrid estimator without a ``window`` gets the shortest trust horizon as
+    its window. An explicit forward estimator beyond the trusted horizon, or Gauss-Newton on
     a chaotic scene, is kept with a warning. The default ``uncertainty_step``: 0.3 for the
     ensemble, 0.1 for Gauss-Newton."""
     out = dict(method)
@@ -248,6 +251,12 @@ def choose(method: dict, trust_horizon, fit_horizon) -> MethodChoice:
                 f"estimator: smoothed, since the trust horizon ({short}) is shorter than "
                 + ("the fit" if window is None else f"the window {window:g} s")
             )
+    elif out["estimator"] == "hybrid" and window is None and trust_horizon is not None:
+        out["window"] = min(trust_horizon)
+        reasons.append(
+            f"window: {out['window']:.3g} s for the hybrid's forward part, the shortest trust "
+            f"horizon ({short})"
+        )
     elif out["estimator"] == "forward" and not inside:
         warnings.append(
             f'estimator = "forward" beyond the trust horizon ({short}): its derivative '
