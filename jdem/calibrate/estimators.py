@@ -169,11 +169,12 @@ class Hybrid:
 
     Each part is a mean over the K packings of per-packing terms (the first-order gradient
     J_k^T r, the smoothed one the antithetic differences of packing k against the mean
-    residuals), so their variances v1, v0 (of the mean: the spread over packings / K) are
-    measured at every call. alpha_p = v0_p / (v0_p + v1_p), the variance-optimal weight of two
-    independent unbiased estimates, unless the **bias guard** fires: |g1_p - g0_p| >
-    ``bias_threshold`` sqrt(v1_p + v0_p), then alpha_p = 0 (the first-order derivative of a
-    chaotic or discontinuous run is biased, and its small variance would otherwise win).
+    residuals), so their variances v1, v0 and covariance c (of the means: the spread over
+    packings / K) are measured at every call. alpha_p = (v0 - c) / (v1 + v0 - 2c), clipped to
+    [0, 1], the variance-optimal weight of two unbiased estimates, unless the **bias guard**
+    fires: |g1_p - g0_p| > ``bias_threshold`` sqrt(v1 + v0 - 2c) (the standard error of the
+    difference), then alpha_p = 0 (the first-order derivative of a chaotic or discontinuous
+    run is biased, and its small variance would otherwise win).
 
     The smoothed part uses ``pairs`` antithetic pairs of scale ``sigma`` (directions from
     (seed, iteration), as :class:`Smoothed`); its centre run is the forward-mode run at theta
@@ -211,8 +212,8 @@ class Hybrid:
         rng = np.random.default_rng([self.seed, iteration])
         eps = orthogonal_directions(self.pairs, len(theta), rng)
         ev = problem.evaluate(np.concatenate([theta + self.sigma * eps, theta - self.sigma * eps]))
-        g1, j1 = _first_order_terms(problem, lin)
-        g0, j0 = _smoothed_terms(problem, ev, eps, self.sigma)
+        g1, j1 = first_order_terms(problem, lin)
+        g0, j0 = smoothed_terms(problem, ev, eps, self.sigma)
         alpha, _ = hybrid_weights(g1, g0, self.bias_threshold)
         bad = [f for f in [lin.failed, *ev.failed] if f]
         r = lin.residuals
@@ -233,15 +234,20 @@ class Hybrid:
 def hybrid_weights(g1, g0, bias_threshold: float = 2.0):
     """alpha (P,) of the first-order part, and whether the bias guard fired (P,), from the
     per-packing terms g1, g0 (K, P) whose means are the two gradients (see :class:`Hybrid`).
-    With no spread in either part (v0 + v1 = 0) alpha is 0 unless the two agree exactly."""
+
+    The two are computed on the same packings, so their covariance c enters both the weight,
+    alpha = (v0 - c) / (v1 + v0 - 2c) clipped to [0, 1] (the variance-optimal one), and the
+    standard error of their difference, sqrt(v1 + v0 - 2c) (the variance of the mean of the
+    per-packing differences). With no spread in the difference alpha is 0."""
     g1, g0 = np.asarray(g1, float), np.asarray(g0, float)
     k = len(g1)
-    v1, v0 = g1.var(0, ddof=1) / k, g0.var(0, ddof=1) / k
+    d1, d0 = g1 - g1.mean(0), g0 - g0.mean(0)
+    v0, c = np.sum(d0 * d0, 0) / (k * (k - 1)), np.sum(d1 * d0, 0) / (k * (k - 1))
+    v_gap = (g1 - g0).var(0, ddof=1) / k  # v1 + v0 - 2c
     gap = np.abs(g1.mean(0) - g0.mean(0))
-    biased = ~(gap <= bias_threshold * np.sqrt(v1 + v0))
-    total = v0 + v1
-    alpha = np.divide(v0, total, out=np.zeros_like(total), where=total > 0)
-    return np.where(biased, 0.0, alpha), biased
+    biased = ~(gap <= bias_threshold * np.sqrt(v_gap))
+    alpha = np.divide(v0 - c, v_gap, out=np.zeros_like(v_gap), where=v_gap > 0)
+    return np.where(biased, 0.0, np.clip(alpha, 0.0, 1.0)), biased
 
 
 def _linear_residuals(exp, x):
@@ -251,7 +257,7 @@ def _linear_residuals(exp, x):
     return np.stack([exp.residuals(row[None]) - zero for row in x])
 
 
-def _first_order_terms(problem, lin):
+def first_order_terms(problem, lin):
     """Per-packing first-order gradients J_k^T r (K, P), and the mean Jacobian (R, P)."""
     terms = []
     rows = _rows(lin.members)
@@ -261,7 +267,7 @@ def _first_order_terms(problem, lin):
     return np.sum(terms, axis=0), lin.jacobian
 
 
-def _smoothed_terms(problem, ev, eps, sigma):
+def smoothed_terms(problem, ev, eps, sigma):
     """Per-packing smoothed gradients (K, P) and the smoothed Jacobian (R, P) from the runs at
     theta + sigma eps (first half of ``ev``) and theta - sigma eps (second half).
 
