@@ -163,8 +163,8 @@ def report(prob, pieces, extra, hybrid, m_eq, tr, run, p5):
     )  # (2 m_eq, K, R): + directions, then - directions
     eps_all = _directions(m_eq, p)
     cost_h = float(fwd["cost"]) + float(pieces["pairs"]["cost"])
-    cost_eq = cost_h - float(fwd["cost"]) + K + float(extra["cost"])  # its centre: one forward run
-    cost_3 = float(pieces["pairs"]["cost"]) + K
+    m_below = max(hybrid.pairs, m_eq - 1)  # the largest smoothed estimate below the hybrid's cost
+    variants = sorted({hybrid.pairs, m_below, m_eq})
     rows = []
     for h in [h for h in HORIZONS if h <= run + 1e-9]:
         mask = (times <= h + 1e-9).astype(float)
@@ -174,23 +174,28 @@ def report(prob, pieces, extra, hybrid, m_eq, tr, run, p5):
         lin = Linearisation(r0, None, None, [fwd["jacobians"]], [fwd["members"]], "", 0, 0, 0)
         g1, _ = estimators.first_order_terms(prob, lin)
         est = {}
-        for label, m, cost in [
-            (f"smoothed-m{m_eq}-equal-cost", m_eq, cost_eq),
-            (f"smoothed-m{hybrid.pairs}", hybrid.pairs, cost_3),
-        ]:
+        for m in variants:  # its centre run: one forward run of K packings
             sub = np.concatenate([both[:m], both[m_eq : m_eq + m]])
             res = np.stack([_loss(exp, s, mask)[1] for s in sub])
             ev = Evaluation(res, [sub], [""] * len(sub), 0.0, 0, 0.0)
             g0, _ = estimators.smoothed_terms(prob, ev, eps_all[:m], hybrid.sigma)
-            est[label] = _compare(g0.mean(0), g_ref, cost)
+            est[f"smoothed-m{m}"] = _compare(g0.mean(0), g_ref, float((2 * m + 1) * K))
             if m == hybrid.pairs:
                 alpha, biased = estimators.hybrid_weights(g1, g0, hybrid.bias_threshold)
                 g = alpha * g1.mean(0) + (1 - alpha) * g0.mean(0)
                 est["hybrid"] = _compare(g, g_ref, cost_h)
                 est["hybrid"].update(alpha=alpha.tolist(), bias_guard=biased.tolist())
         est[f"windowed-{hybrid.window:.3g}s"] = _compare(g1.mean(0), g_ref, float(fwd["cost"]))
+        cos = {k: v["cosine"] for k, v in est.items()}
         rows.append(
-            {"horizon": h, "rows": int(mask.sum()), "reference": g_ref.tolist(), "estimators": est}
+            {
+                "horizon": h,
+                "rows": int(mask.sum()),
+                "reference": g_ref.tolist(),
+                "estimators": est,
+                "hybrid_higher_cosine_than_equal_cost": cos["hybrid"] > cos[f"smoothed-m{m_eq}"],
+                "hybrid_higher_cosine_than_below_cost": cos["hybrid"] > cos[f"smoothed-m{m_below}"],
+            }
         )
         print(
             f"horizon {h:.2f} s: "
@@ -203,6 +208,10 @@ def report(prob, pieces, extra, hybrid, m_eq, tr, run, p5):
         "what": "cosine and magnitude ratio to central differences (step "
         f"{FD_STEP} in theta) of the loss of {K_REF} packings, at theta0 of twin a, of the "
         f"hybrid estimator and of the smoothed estimator alone at equal cost, on {K} packings",
+        "hybrid_higher_cosine_on": [
+            sum(r[f"hybrid_higher_cosine_than_{c}_cost"] for r in rows) for c in ("equal", "below")
+        ],
+        "of_horizons": len(rows),
         "run": run,
         "theta0": exp.space.as_dict(exp.space.theta0),
         "members": K,
@@ -219,13 +228,15 @@ def report(prob, pieces, extra, hybrid, m_eq, tr, run, p5):
         "the hybrid's forward part is a forward run at theta0 (K runs, also the smoothed "
         "part's centre) and the forward-mode run (K member runs x its measured factor); the "
         "equal-cost smoothed estimate gets pairs until (2 pairs + 1) K reaches the hybrid's "
-        "cost; the trust check's tangent run (one member, once per fit) is not charged",
+        "cost (equal_cost_pairs), the one with a pair less stays below it (below_cost_pairs); "
+        "the trust check's tangent run (one member, once per fit) is not charged",
+        "equal_cost_pairs": m_eq,
+        "below_cost_pairs": m_below,
         "costs": {
             "reference": float(pieces["reference"]["cost"]),
             "hybrid": cost_h,
             "hybrid_forward_part": float(fwd["cost"]),
-            f"smoothed-m{m_eq}-equal-cost": cost_eq,
-            f"smoothed-m{hybrid.pairs}": cost_3,
+            **{f"smoothed-m{m}": float((2 * m + 1) * K) for m in variants},
         },
         "cost_at_p5": cost_at_p5(float(p5["factor"]), (float(fwd["cost"]) - K) / K),
         "unit_seconds": prob.unit_seconds,
