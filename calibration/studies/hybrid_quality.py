@@ -10,7 +10,8 @@ packings. The estimators run on the first K = 4 of those packings:
   their variances over the packings, the bias guard at 2 combined standard errors
   (:class:`jdem.calibrate.estimators.Hybrid`, its defaults);
 - **smoothed, equal cost**: the smoothed estimator with as many pairs as the hybrid's cost buys
-  (rounded up: it never gets less), the same directions first;
+  (rounded up: it never gets less; and the one with a pair less, just below the hybrid's cost),
+  the same directions first;
 - **smoothed, 3 pairs**: the hybrid's own smoothed part alone (cheaper).
 
 One run to ``--run`` seconds gives every horizon up to it (the loss at h sums the residuals at
@@ -18,8 +19,11 @@ t <= h; the hybrid's weights and guard are recomputed per horizon from the store
 Costs are forward-run equivalents of one member run to ``--run`` seconds. Pieces are cached
 (calibration/studies/cache), so the study resumes where it stopped. Run:
 
-    .venv/bin/python calibration/studies/hybrid_quality.py --run 0.2   # horizons 0.05-0.2 s
+    .venv/bin/python calibration/studies/hybrid_quality.py --run 0.4   # horizons 0.05-0.4 s
     .venv/bin/python calibration/studies/hybrid_quality.py             # the full 1.2 s
+
+It also times the forward-mode run at P = 5 (the three coefficients and two friction
+coefficients), for the cost per call at P = 5.
 
 Writes calibration/results/hybrid_quality.json.
 """
