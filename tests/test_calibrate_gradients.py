@@ -118,6 +118,35 @@ def test_smoothed_estimate_with_small_steps_is_the_jacobian(problem):
     np.testing.assert_allclose(sm.gradient, full.gradient, rtol=1e-3)
 
 
+def test_the_hybrid_on_a_simulation_combines_its_two_parts(problem):
+    """On a real experiment (residuals scaled by sqrt(w) / sigma): the hybrid's per-packing
+    terms average to the windowed forward-mode and the smoothed gradients, its gradient and
+    Jacobian are their alpha-combination, and it costs the forward-mode call (a dry run at
+    theta after a batch, then the tangent runs) plus 2 pairs x 2 members forward runs."""
+    prob, _ = problem
+    theta, w = SPACE.theta0, 3 * prob.experiments[0].frame_dt
+    fwd = estimators.AutoDiff(window=w)(prob, theta)
+    sm = estimators.Smoothed(sigma=0.1, pairs=2, seed=3)(prob, theta)
+    hyb = estimators.Hybrid(window=w, sigma=0.1, pairs=2, seed=3)(prob, theta)
+    lin = prob.linearise(theta, w)  # after the hybrid's batch: with its dry run again
+    assert hyb.runs == 2 + 2 + 2 * 2 * 2 and hyb.cost == pytest.approx(lin.cost + 8)
+    g1, _ = estimators.first_order_terms(prob, lin)
+    np.testing.assert_allclose(g1.mean(0), fwd.gradient, rtol=1e-10)
+    eps = estimators.orthogonal_directions(2, 2, np.random.default_rng([3, 0]))
+    ev = prob.evaluate(np.concatenate([theta + 0.1 * eps, theta - 0.1 * eps]))
+    g0, _ = estimators.smoothed_terms(prob, ev, eps, 0.1)
+    np.testing.assert_allclose(g0.mean(0), sm.gradient, rtol=1e-8)
+    alpha, _ = estimators.hybrid_weights(g1, g0)
+    assert np.all((alpha >= 0) & (alpha <= 1))
+    np.testing.assert_allclose(
+        hyb.gradient, alpha * fwd.gradient + (1 - alpha) * sm.gradient, rtol=1e-8
+    )
+    scale = np.abs(sm.jacobian).max()
+    np.testing.assert_allclose(
+        hyb.jacobian, alpha * fwd.jacobian + (1 - alpha) * sm.jacobian, atol=1e-8 * scale
+    )
+
+
 def test_the_ensemble_residual_is_the_mean_over_packings(problem):
     prob, _ = problem
     exp = prob.experiments[0]
