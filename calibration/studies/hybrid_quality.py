@@ -45,11 +45,11 @@ from jdem.calibrate.problem import Evaluation, Linearisation, Problem
 from jdem.calibrate.space import Coefficient, ParameterSpace
 
 HYBRID = estimators.Hybrid(window=None, sigma=0.1, pairs=3, seed=7)
-"""The hybrid's settings; its window is the measured trust horizon. Seed 7: the directions of
-the gradient-quality table's smoothed estimate."""
+"""The hybrid's settings; its window is the measured trust horizon. Seed 7 (the default of
+``--seeds``): the directions of the gradient-quality table's smoothed estimate."""
 
 
-def main(run: float):
+def main(run: float, seeds):
     dt = fit_dt()
     data = synthetic_data("a", 1.2, dt)
     sp = space("a")
@@ -90,9 +90,9 @@ def main(run: float):
             "runs": centre.runs + lin.runs,
         }
 
-    def pairs_piece(first, last):
+    def pairs_piece(first, last, seed):
         def compute():
-            eps = _directions(last, p)[first:last]
+            eps = _directions(last, p, seed)[first:last]
             step = hybrid.sigma * eps
             ev = prob.evaluate(np.concatenate([theta0 + step, theta0 - step]))
             return {"members": ev.members[0], "cost": ev.cost, "runs": ev.runs}
@@ -100,30 +100,26 @@ def main(run: float):
         return compute
 
     pieces = {}
-    for name, fn in [
-        ("reference", reference),
-        ("forward", forward),
-        ("pairs", pairs_piece(0, hybrid.pairs)),
+    for name, fn, key in [
+        ("reference", reference, f"{tag}_reference"),
+        ("forward", forward, f"{tag}_forward_w{window:g}"),
     ]:
         print(f"piece {name} ...", flush=True)
-        pieces[name] = cached(
-            f"{tag}_{name}_w{window:g}" if name == "forward" else f"{tag}_{name}", fn
-        )
+        pieces[name] = cached(key, fn)
         print(f"  done: cost {float(pieces[name]['cost']):.1f}", flush=True)
-    hybrid_cost = float(pieces["forward"]["cost"]) + float(pieces["pairs"]["cost"])
     # the equal-cost smoothed estimate: (2 m + 1) K >= the hybrid's cost
+    hybrid_cost = float(pieces["forward"]["cost"]) + 2 * hybrid.pairs * K
     m_eq = max(hybrid.pairs, math.ceil((hybrid_cost / K - 1) / 2))
-    if m_eq == hybrid.pairs:
-        empty = np.zeros((0, *pieces["pairs"]["members"].shape[1:]))
-        extra = {"members": empty, "cost": 0.0, "runs": 0}
-    else:
-        print(f"piece pairs {hybrid.pairs + 1}..{m_eq} ...", flush=True)
-        extra = cached(f"{tag}_pairs_{hybrid.pairs}_{m_eq}", pairs_piece(hybrid.pairs, m_eq))
+    by_seed = {}
+    for seed in seeds:  # the smoothing directions: the pairs of the hybrid, then the extra ones
+        print(f"piece pairs 1..{m_eq}, directions seed {seed} ...", flush=True)
+        pairs = cached(f"{tag}_pairs_{m_eq}_s{seed}", pairs_piece(0, m_eq, seed))
+        by_seed[seed] = compare(prob, pieces, pairs, dataclasses.replace(hybrid, seed=seed), m_eq)
     print("piece tangent factor at P = 5 ...", flush=True)
     p5 = cached(
         f"{tag}_p5_w{window:g}", lambda: tangent_factor_p5(prob, scenes[:K], data, run, window)
     )
-    report(prob, pieces, extra, hybrid, m_eq, tr, run, p5)
+    report(prob, pieces, by_seed, hybrid, m_eq, tr, run, p5)
 
 
 P5 = {"contact.gravel-gravel.mu": (0.2, 1.0, 0.5), "contact.gravel-wall.mu": (0.15, 1.0, 0.4)}
@@ -144,10 +140,10 @@ def tangent_factor_p5(prob, scenes, data, run, window):
     return {"factor": lin.cost / exp.members, "cost": lin.cost, "runs": lin.runs}
 
 
-def _directions(pairs, p):
-    """The smoothed directions of iteration 0: those of :class:`Smoothed` with HYBRID's seed
-    (the first pairs of a longer set are the shorter set)."""
-    return estimators.orthogonal_directions(pairs, p, np.random.default_rng([HYBRID.seed, 0]))
+def _directions(pairs, p, seed):
+    """The smoothed directions of iteration 0: those of :class:`Smoothed` with ``seed`` (the
+    first pairs of a longer set are the shorter set)."""
+    return estimators.orthogonal_directions(pairs, p, np.random.default_rng([seed, 0]))
 
 
 def _loss(exp, members, mask):
@@ -155,22 +151,20 @@ def _loss(exp, members, mask):
     return 0.5 * float(r @ r), r
 
 
-def report(prob, pieces, extra, hybrid, m_eq, tr, run, p5):
+def compare(prob, pieces, pairs, hybrid, m_eq):
+    """Per horizon: cosine and magnitude ratio of the hybrid, the smoothed estimates at the
+    hybrid's pairs, just below and at or above its cost, and its windowed part."""
     exp = prob.experiments[0]
     p = exp.space.size
     times = np.concatenate([_times(s) for s in exp.series.values()])
     ref = pieces["reference"]["members"]  # (2P + 1, K_REF, R)
-    fwd, pairs = pieces["forward"], pieces["pairs"]["members"]
-    both = np.concatenate(
-        [pairs[: hybrid.pairs], extra["members"][: m_eq - hybrid.pairs]]
-        + [pairs[hybrid.pairs :], extra["members"][m_eq - hybrid.pairs :]]
-    )  # (2 m_eq, K, R): + directions, then - directions
-    eps_all = _directions(m_eq, p)
-    cost_h = float(fwd["cost"]) + float(pieces["pairs"]["cost"])
+    fwd, both = pieces["forward"], pairs["members"]  # both: (2 m_eq, K, R), + then -
+    eps_all = _directions(m_eq, p, hybrid.seed)
+    cost_h = float(fwd["cost"]) + 2 * hybrid.pairs * K
     m_below = max(hybrid.pairs, m_eq - 1)  # the largest smoothed estimate below the hybrid's cost
     variants = sorted({hybrid.pairs, m_below, m_eq})
     rows = []
-    for h in [h for h in HORIZONS if h <= run + 1e-9]:
+    for h in [h for h in HORIZONS if h <= exp.horizon + 1e-9]:
         mask = (times <= h + 1e-9).astype(float)
         loss = np.array([_loss(exp, m, mask)[0] for m in ref])
         g_ref = (loss[1 : 1 + p] - loss[1 + p :]) / (2 * FD_STEP)
@@ -202,20 +196,35 @@ def report(prob, pieces, extra, hybrid, m_eq, tr, run, p5):
             }
         )
         print(
-            f"horizon {h:.2f} s: "
+            f"seed {hybrid.seed}, horizon {h:.2f} s: "
             + ", ".join(
                 f"{k} {v['cosine']:+.3f}/{v['magnitude_ratio']:.3g}" for k, v in est.items()
             ),
             flush=True,
         )
-    payload = {
-        "what": "cosine and magnitude ratio to central differences (step "
-        f"{FD_STEP} in theta) of the loss of {K_REF} packings, at theta0 of twin a, of the "
-        f"hybrid estimator and of the smoothed estimator alone at equal cost, on {K} packings",
+    return {
+        "below_cost_pairs": m_below,
         "hybrid_higher_cosine_on": [
             sum(r[f"hybrid_higher_cosine_than_{c}_cost"] for r in rows) for c in ("equal", "below")
         ],
         "of_horizons": len(rows),
+        "costs": {
+            "hybrid": cost_h,
+            "hybrid_forward_part": float(fwd["cost"]),
+            **{f"smoothed-m{m}": float((2 * m + 1) * K) for m in variants},
+        },
+        "horizons": rows,
+    }
+
+
+def report(prob, pieces, by_seed, hybrid, m_eq, tr, run, p5):
+    exp = prob.experiments[0]
+    fwd = pieces["forward"]
+    payload = {
+        "what": "cosine and magnitude ratio to central differences (step "
+        f"{FD_STEP} in theta) of the loss of {K_REF} packings, at theta0 of twin a, of the "
+        f"hybrid estimator and of the smoothed estimator alone at equal cost, on {K} packings; "
+        "by_seed: one comparison per seed of the smoothing directions",
         "run": run,
         "theta0": exp.space.as_dict(exp.space.theta0),
         "members": K,
@@ -235,16 +244,10 @@ def report(prob, pieces, extra, hybrid, m_eq, tr, run, p5):
         "cost (equal_cost_pairs), the one with a pair less stays below it (below_cost_pairs); "
         "the trust check's tangent run (one member, once per fit) is not charged",
         "equal_cost_pairs": m_eq,
-        "below_cost_pairs": m_below,
-        "costs": {
-            "reference": float(pieces["reference"]["cost"]),
-            "hybrid": cost_h,
-            "hybrid_forward_part": float(fwd["cost"]),
-            **{f"smoothed-m{m}": float((2 * m + 1) * K) for m in variants},
-        },
+        "reference_cost": float(pieces["reference"]["cost"]),
         "cost_at_p5": cost_at_p5(float(p5["factor"]), (float(fwd["cost"]) - K) / K),
         "unit_seconds": prob.unit_seconds,
-        "horizons": rows,
+        "by_seed": {str(k): v for k, v in by_seed.items()},
     }
     write_json(ROOT / "results" / "hybrid_quality.json", payload)
 
@@ -267,4 +270,8 @@ def cost_at_p5(f5, f3):
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", type=float, default=1.2, help="run length [s] (<= 1.2)")
-    main(parser.parse_args().run)
+    parser.add_argument(
+        "--seeds", type=int, nargs="+", default=[HYBRID.seed], help="smoothing-direction seeds"
+    )
+    args = parser.parse_args()
+    main(args.run, args.seeds)
