@@ -19,7 +19,7 @@ t <= h; the hybrid's weights and guard are recomputed per horizon from the store
 Costs are forward-run equivalents of one member run to ``--run`` seconds. Pieces are cached
 (calibration/studies/cache), so the study resumes where it stopped. Run:
 
-    .venv/bin/python calibration/studies/hybrid_quality.py --run 0.4   # horizons 0.05-0.4 s
+    .venv/bin/python calibration/studies/hybrid_quality.py --run 0.4 --seeds 7 8 9  # 0.05-0.4 s
     .venv/bin/python calibration/studies/hybrid_quality.py             # the full 1.2 s
 
 It also times the forward-mode run at P = 5 (the three coefficients and two friction
