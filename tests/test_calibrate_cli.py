@@ -15,36 +15,12 @@ import types
 import h5py
 import numpy as np
 import pytest
+from helpers.columns import COLUMN
 
 from jdem import cli
 from jdem.calibrate import fit
 from jdem.calibrate import problem as problem_module
 from jdem.calibrate.spec import FitError, load_fit
-
-COLUMN = """
-precision = "float64"
-duration = 0.03
-output_interval = 0.003
-[domain]
-length = 0.12
-width = 0.0124
-height = 0.06
-[[particles]]
-kind = "water"
-diameter = 0.006
-count = 40
-region = { min = [0.0, 0.0, 0.0], max = [0.025, 0.0124, 0.040] }
-packing = "fcc"
-spacing = 1.0205
-jitter = 0.005
-seed = 1
-[water]
-eta_w = 300.0
-eta_g = 1.0
-s_E = 1e-3
-[observe]
-front_quantile = 0.9
-"""
 
 FIT = """
 title = "column"

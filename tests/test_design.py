@@ -6,6 +6,7 @@ independent finite-difference estimate) and the default lab measurements of the 
 
 import numpy as np
 import pytest
+from helpers.columns import COLUMN, column_toml
 
 from jdem import observe
 from jdem.calibrate import design, trust
@@ -75,32 +76,6 @@ def test_the_smallest_set_that_identifies_the_rest():
     assert weak["chosen"] == ["A"]
     assert list(weak["unreachable"]) == [False, False, True]
     assert list(weak["identified_after"]) == [True, True, False]
-
-
-COLUMN = """
-precision = "float64"
-duration = 0.03
-output_interval = 0.003
-[domain]
-length = 0.12
-width = 0.0124
-height = 0.06
-[[particles]]
-kind = "water"
-diameter = 0.006
-count = 40
-region = { min = [0.0, 0.0, 0.0], max = [0.025, 0.0124, 0.040] }
-packing = "fcc"
-spacing = 1.0205
-jitter = 0.005
-seed = 1
-[water]
-eta_w = 300.0
-eta_g = 1.0
-s_E = 1e-3
-[observe]
-front_quantile = 0.9
-"""
 
 
 @pytest.fixture(scope="module")
@@ -192,7 +167,7 @@ def longer(tmp_path_factory):
     current data, and the same packings with the surface velocity at x = 0.04 m added as a
     measured series (for the finite-difference check of its information)."""
     path = tmp_path_factory.mktemp("design") / "column.toml"
-    path.write_text(COLUMN.replace("duration = 0.03", "duration = 0.09"))
+    path.write_text(column_toml(0.09))
     times = np.arange(1, 31) * 0.003
     front = Series(
         observable="water_front",

@@ -10,35 +10,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers.columns import column_toml
 
 from jdem import cli
 from jdem.calibrate import design
 from jdem.calibrate import problem as problem_module
 
-COLUMN = """
-precision = "float64"
-duration = 0.045
-output_interval = 0.003
-[domain]
-length = 0.12
-width = 0.0124
-height = 0.06
-[[particles]]
-kind = "water"
-diameter = 0.006
-count = 40
-region = { min = [0.0, 0.0, 0.0], max = [0.025, 0.0124, 0.040] }
-packing = "fcc"
-spacing = 1.0205
-jitter = 0.005
-seed = 1
-[water]
-eta_w = 300.0
-eta_g = 1.0
-s_E = 1e-3
-[observe]
-front_quantile = 0.9
-"""
+COLUMN = column_toml(0.045)
 
 FIT = """
 title = "column"
