@@ -78,6 +78,18 @@ def test_the_smallest_set_that_identifies_the_rest():
     assert list(weak["identified_after"]) == [True, True, False]
 
 
+def _front(times):
+    """A measured water front at ``times`` [s]: 30 mm with sigma 1 mm."""
+    return Series(
+        observable="water_front",
+        coordinate=times,
+        value=np.full(len(times), 0.03),
+        sigma=1e-3,
+        units="m",
+        coordinate_units="s",
+    )
+
+
 @pytest.fixture(scope="module")
 def column(tmp_path_factory):
     path = tmp_path_factory.mktemp("design") / "column.toml"
@@ -89,14 +101,7 @@ def column(tmp_path_factory):
         )
     )
     times = np.arange(1, 10) * 0.003
-    front = Series(
-        observable="water_front",
-        coordinate=times,
-        value=np.full(len(times), 0.03),
-        sigma=1e-3,
-        units="m",
-        coordinate_units="s",
-    )
+    front = _front(times)
     scenes = member_scenes(str(path), {}, 2)
     exp = Experiment("column", scenes, {"front": front}, space, width=1e-3)
     problem = Problem([exp], space)
@@ -169,14 +174,7 @@ def longer(tmp_path_factory):
     path = tmp_path_factory.mktemp("design") / "column.toml"
     path.write_text(column_toml(0.09))
     times = np.arange(1, 31) * 0.003
-    front = Series(
-        observable="water_front",
-        coordinate=times,
-        value=np.full(len(times), 0.03),
-        sigma=1e-3,
-        units="m",
-        coordinate_units="s",
-    )
+    front = _front(times)
     gauge = Series(
         observable="water_depth",
         coordinate=times,
