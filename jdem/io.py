@@ -455,7 +455,8 @@ def check_run_file(path) -> dict:
 
 
 def read_frames(path) -> dict:
-    """All frames of a run file as NumPy arrays, plus particles/geometry under their keys.
+    """All frames of a run file as NumPy arrays, plus particles/geometry under their keys
+    (``pillars``, and ``logs`` with logs: dicts of the groups' datasets).
 
     Raises RunFileError (see :func:`check_run_file`) for a missing or damaged file, or one
     without frames.
@@ -471,6 +472,8 @@ def read_frames(path) -> dict:
             n.decode() if isinstance(n, bytes) else n for n in f["walls/names"][()]
         ]
         out["pillars"] = {key: f["pillars"][key][()] for key in f["pillars"]}
+        if "logs" in f:
+            out["logs"] = {key: f["logs"][key][()] for key in f["logs"]}
         out["attrs"] = dict(f.attrs)
         if "profiles" in f:
             out["profiles"] = {key: f["profiles"][key][()] for key in f["profiles"]}

@@ -9,14 +9,20 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.collections import EllipseCollection  # noqa: E402
+from matplotlib.collections import EllipseCollection, PolyCollection  # noqa: E402
 
 from jdem import outputs  # noqa: E402
+from jdem.export import log_axes, log_half_lengths  # noqa: E402
 from jdem.io import read_frames  # noqa: E402
 from jdem.system import GRAVEL, WATER  # noqa: E402
 
 COLOURS = {GRAVEL: "#8c6d46", WATER: "#3a7bd5"}
 PILLAR_COLOUR = "#444444"
+WOOD_COLOUR, WOOD_EDGE = "#e3b565", "#5b3a14"
+"""Logs: light wood, dark outline (they lie on the brown gravel)."""
+
+CAP_POINTS = 16
+"""Points on each half end face of a log's outline."""
 
 
 def _save(fig, path):
@@ -44,8 +50,57 @@ def _discs(ax, centres, radius, colour, alpha):
     )
 
 
+def log_outlines(centres, axes, half_length, radius, view: str, points: int = CAP_POINTS):
+    """Outlines (n_logs, 2 x points, 2) [m] of cylinders projected onto a view's plane.
+
+    A cylinder's shadow is its axis segment widened by its end face's shadow, an ellipse of
+    semi-axes R (across the projected axis) and R |a_h| (along it, a_h the axis component
+    along the hidden direction): two straight sides and the outer halves of the end
+    ellipses, sampled at ``points`` each. A log seen end-on is a disc of radius R.
+
+    Args:
+      centres, axes: the logs' centres [m] and unit axes (n_logs, 3), flume frame.
+      half_length, radius: L/2 and D/2 (n_logs,) [m].
+      view: "side" (x-z) or "plan" (x-y).
+    """
+    shown, hidden = ((0, 2), 1) if view == "side" else ((0, 1), 2)
+    along = axes[:, shown]
+    size = np.linalg.norm(along, axis=1, keepdims=True)
+    unit = np.where(size > 1e-12, along / np.maximum(size, 1e-12), [1.0, 0.0])
+    across = np.stack([-unit[:, 1], unit[:, 0]], 1)
+    r, flat = radius[:, None, None], np.abs(axes[:, hidden])[:, None, None]
+    phi = np.linspace(-0.5 * np.pi, 0.5 * np.pi, points)[None, :, None]
+    tip = (half_length[:, None] * along)[:, None]
+    centre = centres[:, None, list(shown)]
+
+    def cap(sign):  # the outer half of one end's ellipse, walked counter-clockwise
+        return centre + sign * (
+            tip + r * (flat * np.cos(phi) * unit[:, None] + np.sin(phi) * across[:, None])
+        )
+
+    return np.concatenate([cap(1.0), cap(-1.0)], 1)
+
+
+def _logs(ax, run: dict, frame: int, view: str):
+    """Draw the logs of one frame as cylinders, on top of the particles."""
+    logs = run["logs"]
+    outline = log_outlines(
+        run["log_position"][frame],
+        log_axes(run["log_orientation"][frame]),
+        log_half_lengths(logs["offsets"], logs["radius"]),
+        logs["radius"],
+        view,
+    )
+    ax.add_collection(
+        PolyCollection(
+            outline, facecolors=WOOD_COLOUR, edgecolors=WOOD_EDGE, linewidths=0.6, zorder=2.5
+        )
+    )
+
+
 def draw_view(ax, run: dict, frame: int, view: str):
-    """Draw one frame in "side" (x-z) or "plan" (x-y) view, water over gravel."""
+    """Draw one frame in "side" (x-z) or "plan" (x-y) view, water over gravel, logs over
+    both."""
     axes = (0, 2) if view == "side" else (0, 1)
     x = run["position"][frame]
     kind, radius = run["kind"], run["radius"]
@@ -55,6 +110,8 @@ def draw_view(ax, run: dict, frame: int, view: str):
         sel = np.nonzero(kind == k)[0]
         sel = sel[np.argsort(-x[sel, hidden] if view == "side" else x[sel, hidden])]
         _discs(ax, x[sel][:, axes], radius[sel], COLOURS[k], alpha)
+    if "logs" in run:
+        _logs(ax, run, frame, view)
     pil = run["pillars"]
     for i in range(len(pil.get("x", []))):
         if view == "side":
@@ -85,6 +142,9 @@ def _limits(run):
     dom = tomllib.loads(attrs["scene_text"]).get("domain", {})
     xlim = (min(0.0, x.min() - r), max(dom.get("length", x.max()), x.max() + r))
     zmax = np.percentile(run["position"][..., 2], 99.5) + 3 * r
+    if "logs" in run:  # every log in view
+        half = log_half_lengths(run["logs"]["offsets"], run["logs"]["radius"])
+        zmax = max(zmax, float((run["log_position"][..., 2] + half).max()))
     ylim = (0.0, dom.get("width", run["position"][..., 1].max() + r))
     return xlim, (0.0, zmax), ylim
 

@@ -5,6 +5,8 @@ export is read with meshio's XDMF time-series reader and with ASE's LAMMPS dump 
 compared with the HDF5 frames.
 """
 
+from xml.etree import ElementTree
+
 import h5py
 import numpy as np
 import pytest
@@ -32,6 +34,8 @@ def test_xdmf_export_is_read_back_by_meshio(seed_run):
     path, frames = seed_run
     assert cli.main(["export", str(path), "--format", "xdmf"]) == 0
     xdmf = path.with_suffix(".xdmf")
+    grids = ElementTree.parse(xdmf).getroot().find("Domain").findall("Grid")
+    assert [grid.get("Name") for grid in grids] == ["particles"]  # no logs, no log grids
     with meshio.xdmf.TimeSeriesReader(xdmf) as reader:
         points, cells = reader.read_points_cells()
         assert reader.num_steps == len(frames["time"])
@@ -64,6 +68,8 @@ def test_lammps_dump_export_is_read_back_by_ase(seed_run, tmp_path):
         np.testing.assert_array_equal(atoms.arrays["type"], frames["kind"] + 1)
         cell = np.diag(atoms.cell) / metre
         np.testing.assert_allclose(cell, [0.45, 0.07, 0.30])
+    # a run without logs: the sphere columns only (docs/OUTPUT.md)
+    assert out.read_text().splitlines()[8] == "ITEM: ATOMS id type radius x y z vx vy vz"
     # the radius column (OVITO's Radius property), read as the plain table it is
     rows = np.loadtxt(out, skiprows=9, max_rows=len(frames["radius"]))
     np.testing.assert_allclose(rows[:, 2], frames["radius"], rtol=1e-7)
