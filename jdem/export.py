@@ -100,8 +100,8 @@ def _item(parent, ds, ref: str, dims=None):
     return item
 
 
-def _series(domain, f, file_ref: str, name: str, topology, geometry, attributes):
-    """A temporal collection ``name`` of one uniform grid per frame.
+def _series(domain, f, file_ref: str, name: str, topology, geometry, attributes) -> None:
+    """A temporal collection ``name`` of one uniform grid per frame, added to ``domain``.
 
     Args:
       topology: (XDMF topology type, nodes per element, path of the connectivity dataset).
@@ -133,7 +133,6 @@ def _series(domain, f, file_ref: str, name: str, topology, geometry, attributes)
                 grid, "Attribute", Name=label, AttributeType=attribute_type, Center=centre
             )
             _item(attribute, f[path], f"{file_ref}:{path}")
-    return series
 
 
 def _xdmf_tree(f, file_ref: str, count: int) -> ET.Element:
@@ -148,7 +147,7 @@ def _xdmf_tree(f, file_ref: str, count: int) -> ET.Element:
             file_ref,
             "logs",
             ("Polyline", 2, views["log_connectivity"].name),
-            [views[f"log_ends/{k:06d}"].name for k in range(count)],
+            _names(views, "log_ends", count),
             [
                 ("radius", "Scalar", "Node", views["log_radius"].name),
                 ("orientation", "Matrix", "Cell", _names(views, "log_orientation", count)),
