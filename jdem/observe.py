@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jdem import rigid
 from jdem.system import GRAVEL, WATER
 
 
@@ -54,13 +55,17 @@ def outflow_volume(position, radius, kind, dam_x, width=None):
     return jnp.sum(v * (1.0 - _upstream_weight(position[:, 0], dam_x, width)))
 
 
-def _in_bins(x, lo, hi, width):
-    """Membership (B, N) of x (N,) in the bins [lo, hi) (B,): exact, or a product of two
-    sigmoids of width ``width``."""
-    lo, hi = lo[:, None], hi[:, None]
+def _inside(x, lo, hi, width):
+    """Membership of x in [lo, hi) (broadcast together): exact, or a product of two sigmoids of
+    width ``width``."""
     if width is None:
-        return ((x[None] >= lo) & (x[None] < hi)).astype(x.dtype)
-    return jax.nn.sigmoid((x[None] - lo) / width) * jax.nn.sigmoid((hi - x[None]) / width)
+        return ((x >= lo) & (x < hi)).astype(x.dtype)
+    return jax.nn.sigmoid((x - lo) / width) * jax.nn.sigmoid((hi - x) / width)
+
+
+def _in_bins(x, lo, hi, width):
+    """Membership (B, N) of x (N,) in the bins [lo, hi) (B,) (:func:`_inside`)."""
+    return _inside(x[None], lo[:, None], hi[:, None], width)
 
 
 def _highest(top, member, width):
@@ -160,6 +165,62 @@ def gravel_top(position, radius, kind, width=None):
     return _highest(position[:, 2] + radius, member, width)[0]
 
 
+def captured_logs(log_position, dam_x, width=None):
+    """Number of logs whose centre of mass is upstream of the dam line x = dam_x [-]
+    (:func:`captured_fraction`'s capture; smooth: the sum of the sigmoid weights)."""
+    return jnp.sum(_upstream_weight(log_position[:, 0], dam_x, width))
+
+
+def captured_log_fraction(log_position, log_volume, dam_x, width=None):
+    """Fraction of the log volume (``log_volume`` (L,) [m^3]) whose log has its centre of
+    mass upstream of the dam line [-]."""
+    weight = _upstream_weight(log_position[:, 0], dam_x, width)
+    return jnp.sum(log_volume * weight) / jnp.sum(log_volume)
+
+
+def log_axis(log_orientation):
+    """Unit vectors (L, 3) along the logs' axes (body axis 3) in the flume frame [-]."""
+    e3 = jnp.zeros(log_orientation.shape[:-1] + (3,), log_orientation.dtype).at[..., 2].set(1.0)
+    return rigid.rotate(log_orientation, e3)
+
+
+def log_alignment(log_position, log_orientation, log_length, dam_x, width=None):
+    """How end-on the logs at the dam lie [-]: the mean |cos| of the angle between a log's
+    axis and the flow direction x, 1 end-on (a log that can pass a gap), 0 across the flow (the
+    way a log jams the pillars; an upright log also reads 0).
+
+    A log is at the dam while its centre of mass lies within one of its own lengths
+    ``log_length`` (L,) [m] upstream of the dam line, dam_x - length <= x < dam_x (membership
+    exact, or sigmoid edges of width ``width``). The mean is over at least one log,
+    sum(m |cos|) / max(sum m, 1): the plain mean of the logs at the dam, 0 when none is there
+    (smooth: it falls continuously to 0 as the last log leaves, with finite gradients)."""
+    x = log_position[:, 0]
+    member = _inside(x, dam_x - log_length, dam_x, width)
+    cos = jnp.abs(log_axis(log_orientation)[:, 0])
+    return jnp.sum(member * cos) / jnp.maximum(jnp.sum(member), 1.0)
+
+
+def log_lengths(logs) -> np.ndarray:
+    """Length [m] of each log of :class:`jdem.state.Logs`, end face to end face: the span of
+    its chain's end centres (:func:`jdem.rigid.chain_offsets`) plus one diameter."""
+    offsets, radius = np.asarray(logs.offsets), np.asarray(logs.radius)
+    return 2.0 * np.abs(offsets[..., 2]).max(-1) + 2.0 * radius
+
+
+def log_volumes(logs) -> np.ndarray:
+    """Volume [m^3] of each log's cylinder, pi r^2 L."""
+    return np.pi * np.asarray(logs.radius) ** 2 * log_lengths(logs)
+
+
+def _log_pose(frame):
+    """The logs' centres (L, 3) [m] and orientations (L, 4) of ``frame``: a State (its
+    ``logs``) or a frame of :class:`jdem.Frames` (``log_position``, ``log_orientation``)."""
+    logs = getattr(frame, "logs", None)
+    if logs is not None:
+        return logs.position, logs.orientation
+    return frame.log_position, frame.log_orientation
+
+
 def dam_line(scene) -> float | None:
     """x of the dam line: observe.dam_x, else the mean pillar x, else None."""
     x = scene.config["observe"]["dam_x"]
@@ -193,6 +254,9 @@ PROFILE_UNITS = {
     "captured_volume": "m^3",
     "gravel_front": "m",
     "gravel_top": "m",
+    "captured_logs": "1",
+    "captured_log_fraction": "1",
+    "log_alignment": "1",
 }
 """Every profile :func:`make_profiles_fn` can give, with its units."""
 
@@ -224,7 +288,7 @@ def sampling_problem(name: str, times, output_interval: float, tolerance: float 
 
 def _existing(scene) -> dict:
     """{profile: whether it exists for ``scene``} for every profile of PROFILE_UNITS."""
-    ng, nw = scene.system.n_gravel, scene.system.n_water
+    ng, nw, nl = scene.system.n_gravel, scene.system.n_water, scene.system.n_logs
     dam = dam_line(scene) is not None
     return {
         "captured_fraction": dam and ng > 0,
@@ -237,6 +301,9 @@ def _existing(scene) -> dict:
         "captured_volume": dam and ng > 0,
         "gravel_front": ng > 0,
         "gravel_top": ng > 0,
+        "captured_logs": dam and nl > 0,
+        "captured_log_fraction": dam and nl > 0,
+        "log_alignment": dam and nl > 0,
     }
 
 
@@ -267,7 +334,8 @@ def make_profiles_fn(scene, width=None, names=None, edges=None, at=None):
       edges: deposit bin edges [m] (default :func:`deposit_edges`).
       at: {located profile: its places} (:data:`LOCATED`), for each located name asked for.
     ``frame`` needs ``position`` (N, 3), for the dam force ``pillar_force`` (K, 3), for the
-    surface velocity ``velocity`` (N, 3); "pillar_force" is the total (3,) force on the dam
+    surface velocity ``velocity`` (N, 3), for the log profiles the logs' centres and
+    orientations (:func:`_log_pose`); "pillar_force" is the total (3,) force on the dam
     [N], "deposit_height" one value per bin, a located profile one value per place. The gauge
     and section windows are one water diameter wide (the largest water radius either side),
     the surface layer one water diameter deep.
@@ -296,6 +364,9 @@ def make_profiles_fn(scene, width=None, names=None, edges=None, at=None):
     dam_x = dam_line(scene)
     quantile = scene.config["observe"]["front_quantile"]
     bins = jnp.asarray(deposit_edges(scene) if edges is None else edges, dtype)
+    logs = scene.state.logs if scene.system.n_logs else None
+    log_length = None if logs is None else jnp.asarray(log_lengths(logs), dtype)
+    log_volume = None if logs is None else jnp.asarray(log_volumes(logs), dtype)
     laws = {
         "captured_fraction": lambda f: captured_fraction(f.position, radius, kind, dam_x, width),
         "outflow_volume": lambda f: outflow_volume(f.position, radius, kind, dam_x, width),
@@ -313,6 +384,11 @@ def make_profiles_fn(scene, width=None, names=None, edges=None, at=None):
         ),
         "gravel_front": lambda f: gravel_front(f.position, kind, quantile),
         "gravel_top": lambda f: gravel_top(f.position, radius, kind, width),
+        "captured_logs": lambda f: captured_logs(_log_pose(f)[0], dam_x, width),
+        "captured_log_fraction": lambda f: captured_log_fraction(
+            _log_pose(f)[0], log_volume, dam_x, width
+        ),
+        "log_alignment": lambda f: log_alignment(*_log_pose(f), log_length, dam_x, width),
     }
 
     def profiles_fn(frame) -> dict:
@@ -324,7 +400,8 @@ def make_profiles_fn(scene, width=None, names=None, edges=None, at=None):
 def profiles(scene, frames) -> tuple[dict, dict]:
     """Time series of every capture profile for recorded ``frames`` (NumPy arrays).
 
-    ``frames`` has ``time``, ``position`` and (with pillars) ``pillar_force``; the deposit
+    ``frames`` has ``time``, ``position``, (with pillars) ``pillar_force`` and (with logs)
+    ``log_position`` and ``log_orientation``; the deposit
     profile is given at the scene's ``observe.deposit_times``. Returns (data, units) for the
     HDF5 group ``profiles``.
     """
@@ -332,6 +409,8 @@ def profiles(scene, frames) -> tuple[dict, dict]:
     frame = _FrameArrays(
         position=jnp.asarray(frames["position"]),
         pillar_force=jnp.asarray(frames.get("pillar_force", np.zeros((len(time), 0, 3)))),
+        log_position=_optional(frames, "log_position"),
+        log_orientation=_optional(frames, "log_orientation"),
     )
     names = available_profiles(scene)
     series = jax.vmap(make_profiles_fn(scene, names=[n for n in names if n != "deposit_height"]))
@@ -360,11 +439,18 @@ def profiles(scene, frames) -> tuple[dict, dict]:
     return {k: np.asarray(v) for k, v in data.items()}, units
 
 
+def _optional(frames, key):
+    """``frames[key]`` as a JAX array, None when the frames have none (a scene without logs)."""
+    return jnp.asarray(frames[key]) if key in frames else None
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class _FrameArrays:
     position: jax.Array
     pillar_force: jax.Array
+    log_position: jax.Array | None = None
+    log_orientation: jax.Array | None = None
 
 
 def write_profiles(writer, scene):
@@ -373,7 +459,7 @@ def write_profiles(writer, scene):
     f: h5py.File = writer.file
     frames = {
         key: f["frames"][key][()]
-        for key in ("time", "position", "pillar_force")
+        for key in ("time", "position", "pillar_force", "log_position", "log_orientation")
         if key in f["frames"]
     }
     data, units = profiles(scene, frames)

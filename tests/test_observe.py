@@ -41,7 +41,10 @@ def _scene():
             "domain": {"length": 1.0},
         },
         system=SimpleNamespace(
-            n_gravel=int(np.sum(kind == GRAVEL)), n_water=int(np.sum(kind == WATER)), pillars=[]
+            n_gravel=int(np.sum(kind == GRAVEL)),
+            n_water=int(np.sum(kind == WATER)),
+            n_logs=0,
+            pillars=[],
         ),
     )
 

@@ -40,12 +40,16 @@ RESOLUTION = {
     "captured_volume": 1e-8,
     "gravel_front": 1e-4,
     "gravel_top": 1e-4,
+    "captured_logs": 0.1,
+    "captured_log_fraction": 1e-3,
+    "log_alignment": 0.02,
 }
 """Instrument floor of each observable, in its SI units (0.1 %, 10 mL, 0.1 mN, 0.1 mm, 0.1 mm,
-1 mm/s, 10 mL, 0.1 mm, 0.1 mm)."""
+1 mm/s, 10 mL, 0.1 mm, 0.1 mm; a tenth of a log, 0.1 % of the log volume, and 0.02 in |cos|,
+a log's angle to the flow read to about 1-2 degrees from video)."""
 
 NONNEGATIVE = ("captured_fraction", "outflow_volume", "deposit_height", "water_depth")
-NONNEGATIVE += ("captured_volume",)
+NONNEGATIVE += ("captured_volume", "captured_logs", "captured_log_fraction", "log_alignment")
 """Observables that cannot be negative: their noisy synthetic values are clipped at 0."""
 
 

@@ -111,6 +111,28 @@ OBSERVABLES = {
     "gravel_top": Observable(
         "m", "time", "gravel_top", None, "height of the highest gravel top (a column's height)"
     ),
+    "captured_logs": Observable(
+        "1",
+        "time",
+        "captured_logs",
+        None,
+        "number of logs with their centre upstream of the dam line",
+    ),
+    "captured_log_fraction": Observable(
+        "1",
+        "time",
+        "captured_log_fraction",
+        None,
+        "log volume fraction upstream of the dam line (a log counts where its centre is)",
+    ),
+    "log_alignment": Observable(
+        "1",
+        "time",
+        "log_alignment",
+        None,
+        "mean |cos| of the angle between the flow and the axes of the logs at the dam "
+        "(within one log length upstream of the dam line): 1 end-on, 0 across",
+    ),
 }
 """The observables a series may hold: stored units, coordinate, the profile, its place."""
 
