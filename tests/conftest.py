@@ -50,6 +50,7 @@ LONGEST_FIRST = (
     "02_sensitivity",
     "tests/test_log_buoyancy.py",
     "tests/test_joint_fit.py",
+    "tests/test_driftwood_twin.py",
     "tests/test_contact_lists.py",
     "tests/test_calibrate_cli.py",
     "tests/test_calibrate_gradients.py",

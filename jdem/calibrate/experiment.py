@@ -1,8 +1,9 @@
 """One experiment of a fit: a scene, its packings, its measured series, and their prediction.
 
 An :class:`Experiment` holds K members of one scene that differ only in the packing seeds of
-their particle blocks (the jitter of the lattice and the shuffle of sizes), stacked into one
-batched state, and the measured series it is compared with. It compiles, once per shape:
+their particle blocks (the jitter of the lattice and the shuffle of sizes) and of their blocks
+of logs (where each log lies and points), stacked into one batched state, and the measured
+series it is compared with. It compiles, once per shape:
 
 - ``forward(states, thetas)``: the predicted series of M member rollouts (M = K, or a CMA-ES
   population x K), each with its own theta, as one ``vmap``ped program (spread over the
@@ -43,8 +44,9 @@ SEED_STRIDE = 1000
 def member_scenes(source, overrides: dict, members: int, first: int = 0):
     """``members`` scenes of ``source`` that differ only in their packing seeds.
 
-    Member k (k = first, first + 1, ...) adds k * SEED_STRIDE to every particle block's seed;
-    k = 0 is the scene as given. Members of one scene share the System (one compiled program).
+    Member k (k = first, first + 1, ...) adds k * SEED_STRIDE to the seed of every particle
+    block and every block of logs (where they lie and point); k = 0 is the scene as given.
+    Members of one scene share the System (one compiled program).
     """
     base = load_scene(source, overrides)
     out = []
@@ -53,8 +55,9 @@ def member_scenes(source, overrides: dict, members: int, first: int = 0):
             out.append(base)
             continue
         seeds = {
-            f"particles.{i}.seed": block["seed"] + SEED_STRIDE * k
-            for i, block in enumerate(base.config["particles"])
+            f"{blocks}.{i}.seed": block["seed"] + SEED_STRIDE * k
+            for blocks in ("particles", "logs")
+            for i, block in enumerate(base.config[blocks])
         }
         out.append(load_scene(source, {**overrides, **seeds}))
     return out
@@ -293,7 +296,7 @@ def unavailable(scene, series: dict) -> str:
                 f"series {sid!r} measures {s.observable!r}, which scene {scene.name!r} cannot "
                 f"produce (it gives: {', '.join(have) or 'nothing'}; captured_fraction and "
                 "outflow_volume need a dam line, pillar_force_x pillars, water_front water, "
-                "deposit_height gravel)"
+                "deposit_height gravel, the log profiles logs and a dam line)"
             )
     return ""
 
