@@ -2,13 +2,11 @@
 ``contact.wood-wall.mu``, from the captured log count of the tiny driftwood scene
 (tests/scenes/driftwood_chute.toml: seven logs sliding end-on down a 30 degree chute into two
 pillars; six pass, one stays). Synthetic data made with ``jdem synth`` at mu = 0.2 (every frame
-of 5 ms), and a fit started a factor 2 below the truth, at 0.1, must find it within its 95 %
-interval (Gauss-Newton on the fit's own packing, widened by the reduced chi^2).
-
-The smoothed count (width 3 mm, about a frame of a log's travel) only sees a crossing within a
-few widths of where the data have it: from 0.1 the logs cross 5-10 % early, a few frames, and
-Levenberg-Marquardt gets there in 7 iterations; from 0.4 (45 % late, a = g (sin 30 - mu cos 30)
-halved) each of its steps is a few widths and the fit costs about twice as much."""
+of 5 ms), and a fit started a factor 2 above the truth, at 0.4 (a = g (sin 30 - mu cos 30)
+halved: every log 46 % late at the dam line), must find it within its 95 % interval
+(Gauss-Newton on the fit's own packing, widened by the reduced chi^2). The smoothed count
+(width 3 mm, about a frame of a log's travel) has six steps, staggered in time, so that its
+derivative sees where each crossing lies."""
 
 import json
 import time
@@ -26,7 +24,7 @@ TRUTH = 0.2
 FIT = """
 title = "driftwood twin: wood-bed friction from the captured log count"
 [parameters]
-"contact.wood-wall.mu" = { lower = 0.05, upper = 0.55, start = 0.1 }
+"contact.wood-wall.mu" = { lower = 0.05, upper = 0.55, start = 0.4 }
 [method]
 estimator = "forward"
 optimizer = "levenberg-marquardt"
