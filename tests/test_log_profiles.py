@@ -206,6 +206,12 @@ def test_a_scene_without_logs_gets_no_log_profiles():
         observe.make_profiles_fn(plain, names=["captured_logs"])
     # nor does a scene with logs and no dam line
     assert not set(observe.available_profiles(_scene(observe={}))) & set(LOG_NAMES)
+    # and jdem synth refuses to measure one there, saying what the log profiles need
+    from jdem.calibrate import synth
+    from jdem.data import DataError
+
+    with pytest.raises(DataError, match="cannot produce.*the log profiles logs and a dam line"):
+        synth.template(plain, ["captured_logs"], 0.001)
 
 
 def test_jdem_data_import_reads_the_log_observables(tmp_path, capsys):
