@@ -9,7 +9,6 @@ halved: every log 46 % late at the dam line), must find it within its 95 % inter
 derivative sees where each crossing lies."""
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -52,14 +51,12 @@ def test_each_packing_draws_its_own_logs_where_the_lab_put_them():
 def twin(tmp_path_factory):
     d = tmp_path_factory.mktemp("driftwood")
     (d / "chute.toml").write_text(SCENE.read_text())
-    t0 = time.perf_counter()
     args = ["synth", str(d / "chute.toml"), "-o", str(d / "chute.h5")]
     args += ["--set", f"contact.wood-wall.mu={TRUTH}", "--observables", "captured_logs"]
     args += ["--every", "0.005", "--members", "2", "--packing", "0", "--noise", "0"]
     assert cli.main(args) == 0
     (d / "fit.toml").write_text(FIT)
     assert cli.main(["calibrate", str(d / "fit.toml"), "-o", str(d / "fit.h5")]) == 0
-    print(f"driftwood twin: synth and fit in {time.perf_counter() - t0:.1f} s")
     return d
 
 
@@ -73,7 +70,6 @@ def test_the_synthetic_logs_pass_the_gaps_and_one_stays(twin):
 def test_the_wood_friction_is_recovered_within_its_interval(twin):
     result = json.loads((twin / "fit.json").read_text())
     mu = result["parameters"]["contact.wood-wall.mu"]
-    print(f"fit: {json.dumps(mu)}; {result['cost_forward_runs']:.1f} forward runs")
     assert result["truth"]["contact.wood-wall.mu"] == pytest.approx(TRUTH)
     assert mu["identified"]
     assert result["covered_95"]["contact.wood-wall.mu"]  # the truth within the 95 % interval
