@@ -174,7 +174,8 @@ def snapshots(run: dict, times, path, title=""):
 
 
 def profiles_figure(run: dict, path):
-    """Captured fraction, outflow, pillar force and deposit height curves."""
+    """Captured fractions (gravel, and logs where the run has them), outflow, pillar force
+    and deposit height curves."""
     prof = run.get("profiles")
     if not prof:
         return None
@@ -182,12 +183,15 @@ def profiles_figure(run: dict, path):
     fig, axes = plt.subplots(2, 2, figsize=(11, 7))
     ax = axes[0, 0]
     if "captured_fraction" in prof:
-        ax.plot(t, prof["captured_fraction"], color=COLOURS[GRAVEL])
+        ax.plot(t, prof["captured_fraction"], color=COLOURS[GRAVEL], label="gravel")
+    if "captured_log_fraction" in prof:
+        ax.plot(t, prof["captured_log_fraction"], color=WOOD_EDGE, label="logs")
+        ax.legend()
     ax.set(
         xlabel="t [s]",
-        ylabel="captured gravel fraction [-]",
+        ylabel="captured volume fraction [-]",
         ylim=(-0.02, 1.02),
-        title="gravel volume upstream of the dam line",
+        title="volume upstream of the dam line",
     )
     ax = axes[0, 1]
     if "outflow_volume" in prof:
