@@ -201,7 +201,7 @@ def carried_forces(force_fn, params, k: int):
 
         def body(carry, _):
             x, w, h = carry
-            out = force_fn(x, state.velocity, w, h, state.nbrs, p, params)
+            out = force_fn(x, state.velocity, w, h, state.nbrs, p, params, logs=state.logs)
             if out.torque is not None:
                 w = w + 1e-30 * out.torque
             return (x + 1e-30 * out.force, w, {**h, **out.history}), None
@@ -248,10 +248,11 @@ def profile_pieces(scene, state, params, k: int) -> dict:
             def body(carry, _):
                 x, nb = carry
                 nb = neighbors.force_rebuild(nb) if forced else nb
-                nb = neighbors.update(nb, x, p.radius, system)
+                nb = neighbors.update(nb, x, r, system)
                 return (x + 1e-30 * _first_index(nb, x.dtype), nb), None
 
-            return jax.lax.scan(body, (state.position, state.nbrs), None, length=k)[0]
+            x, r = neighbors.with_log_spheres(state.position, p.radius, state.logs, system)
+            return jax.lax.scan(body, (x, state.nbrs), None, length=k)[0]
 
         return run
 

@@ -46,7 +46,8 @@ def widen_to(state, system, widths: dict):
 
 def _allocate(state, system, widths):
     fns = neighbors.neighbor_fns(system)
-    return neighbors.allocate(fns, state.position, state.particles.radius, system, widths)
+    points = neighbors.with_log_spheres(state.position, state.particles.radius, state.logs, system)
+    return neighbors.allocate(fns, *points, system, widths)
 
 
 def _onto(state, wide: dict, system):

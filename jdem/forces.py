@@ -28,6 +28,7 @@ from jdem.batching import segment_sum
 from jdem.contact import water
 from jdem.geometry import capsule_distance, cross, pillar_grid
 from jdem.pytree import pytree_dataclass
+from jdem.staging import stage
 from jdem.system import KIND_NAMES, ROTATION, System
 
 
@@ -132,7 +133,8 @@ class Inputs:
             self.water[0], self.logs.tip_a, self.logs.tip_b, b.radius
         )
         lever = on_axis + b.radius[None, :, None] * n - b.position[None]
-        return gap, n, lever, b.velocity[None] + cross(b.omega[None], lever)
+        # staged: fused into each consumer, the segment distance ran once per use (5 x the step)
+        return stage(self.gate, gap, n, lever, b.velocity[None] + cross(b.omega[None], lever))
 
 
 class Totals:
@@ -218,8 +220,8 @@ def make_force_fn(system: System, axis_name=None):
 
     def force_fn(x, v, w, history, nbrs, p, params, gate=None, logs=None) -> Forces:
         dtype = x.dtype
-        if gate is None:
-            gate = x[0, 0] == x[0, 0]
+        if gate is None:  # a scene of logs alone has no particle to make it from
+            gate = x[0, 0] == x[0, 0] if x.shape[0] else params.dt == params.dt
         spheres = log_spheres(logs) if system.n_logs else None
         c = Inputs(x, v, w, history, nbrs, p, params, system, gate, axis_name, grids, spheres)
         out = Totals(system, dtype)

@@ -11,20 +11,13 @@ from jdem.system import ROLLING, ROTATION, TANGENTIAL, System
 
 def _history_shape(term, system: System, nbrs, grids) -> tuple[int, ...]:
     """(rows, slots) of a contact term's history: a gravel particle's or a log's chain
-    sphere's slots, by the term's partner; (pairs,) for the logs' chain-sphere pairs."""
-    if term.kinds == ("wood", "wood"):  # one slot per chain-sphere pair of two logs
-        return (len(terms.log_sphere_pairs(system)[0]),)
-    if term.kinds[0] == "wood":
-        rows = system.n_logs * system.log_spheres
-        partner = system.n_gravel if term.partner == "dense" else None
-    else:
-        rows, partner = system.n_gravel, None
-    if partner is None:
-        partner = {
-            "particle": lambda: nbrs[term.key].idx.shape[1],
-            "plane": lambda: len(system.planes),
-            "pillar": lambda: grids[term.key].width,
-        }[term.partner]()
+    sphere's slots, by the term's partner."""
+    rows = system.n_spheres if term.kinds[0] == "wood" else system.n_gravel
+    partner = {
+        "particle": lambda: nbrs[term.key].idx.shape[1],
+        "plane": lambda: len(system.planes),
+        "pillar": lambda: grids[term.key].width,
+    }[term.partner]()
     return rows, partner
 
 
@@ -62,8 +55,10 @@ def initial_state(system: System, centre, velocity, radius, mass, dtype, logs=No
 
     ng = system.n_gravel
     x = jnp.asarray(centre, dtype)
+    bodies = None if logs is None else initial_logs(logs, dtype)
     fns = neighbors.neighbor_fns(system)
-    nbrs = neighbors.allocate(fns, x, jnp.asarray(radius, dtype), system)
+    points = neighbors.with_log_spheres(x, jnp.asarray(radius, dtype), bodies, system)
+    nbrs = neighbors.allocate(fns, *points, system)
     grids = pillar_grids(system)
     suffixes = [s for s, term in (("", TANGENTIAL), (ROLL_SUFFIX, ROLLING)) if system.has(term)]
     history = {
@@ -92,5 +87,5 @@ def initial_state(system: System, centre, velocity, radius, mass, dtype, logs=No
         step=jnp.asarray(0, jnp.int32),
         health=healthy(),
         particles=particles,
-        logs=None if logs is None else initial_logs(logs, dtype),
+        logs=bodies,
     )

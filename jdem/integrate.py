@@ -51,29 +51,26 @@ class Frames:
     log_omega: jax.Array | None = None
 
 
-def _update_lists(nbrs, history, x, radius, system: System, axis_name=None, gate=None):
-    """Rebuild the contact lists if stale and carry the pair histories over.
+def _update_lists(nbrs, history, x, radius, system: System, axis_name=None, gate=None, logs=None):
+    """Rebuild the contact lists if stale and carry the per-slot histories over.
 
     One ``lax.cond`` around the whole rebuild: steps without a rebuild pay only for the
     Verlet displacement check. Under ``jax.vmap(..., axis_name=axis_name)`` (an ensemble) the
     predicate is reduced over the batch, so the cond stays a cond: every member is rebuilt
     when any needs it (a rebuild changes no force), instead of ``vmap`` turning the cond into
     a select that rebuilds every member at every step. ``gate``: the step's staging gate
-    (:func:`_gate`), which the rebuild's own staging uses too.
+    (:func:`_gate`), which the rebuild's own staging uses too. ``logs``: the logs at the
+    step's positions (scenes with logs), whose chain spheres the logs' lists hold.
     """
-    keys = [k for k in history if k.startswith("gg")]
+    points, reach = neighbors.with_log_spheres(x, radius, logs, system)
 
     def rebuild(args):
         old, h = args
-        new = neighbors.rebuild(old, x, radius, system, gate)
-        remapped = {
-            k: neighbors.remap_history(h[k], old["gg"].idx, new["gg"].idx, system.n_gravel)
-            for k in keys
-        }
-        return new, {**h, **remapped}
+        new = neighbors.rebuild(old, points, reach, system, gate)
+        return new, neighbors.carry_history(h, old, new, system)
 
-    x = jax.lax.stop_gradient(x)  # the lists are integer structure: no tangent through them
-    stale = _across(neighbors.stale(nbrs, x, system), axis_name)
+    points = jax.lax.stop_gradient(points)  # the lists are integer structure: no tangent
+    stale = _across(neighbors.stale(nbrs, points, system), axis_name)
     return jax.lax.cond(stale, rebuild, lambda args: args, (nbrs, history))
 
 
@@ -171,7 +168,7 @@ def make_step(system: System, axis_name=None):
         logs = _logs_drift(state.logs, dt, moved) if system.n_logs else None
         gate = _gate(state, axis_name)
         nbrs, history = _update_lists(
-            state.nbrs, state.history, x, p.radius, system, axis_name, gate
+            state.nbrs, state.history, x, p.radius, system, axis_name, gate, logs
         )
         out = force_fn(x, v_half, w_half, history, nbrs, p, params, gate, logs)
         if system.n_logs:

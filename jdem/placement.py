@@ -88,8 +88,10 @@ def block_count(block) -> int:
 
 def check_counts(cfg):
     """SceneError for an empty scene or absurd counts, before anything is allocated."""
-    if not cfg["particles"]:
-        raise SceneError("particles = []: a scene needs at least one [[particles]] block")
+    if not cfg["particles"] and not cfg["logs"]:
+        raise SceneError(
+            "particles = [], logs = []: a scene needs at least one [[particles]] or [[logs]] block"
+        )
     total = 0
     for i, block in enumerate(cfg["particles"]):
         n = block_count(block)
@@ -162,7 +164,8 @@ def _fill(block, path, d, lo, hi, rng):
 
 
 def place_blocks(cfg):
-    """Radii [m], kinds, centres [m], velocities [m/s] and densities [kg/m^3], gravel first."""
+    """Radii [m], kinds, centres [m], velocities [m/s] and densities [kg/m^3], gravel first
+    (empty arrays in a scene of logs alone)."""
     blocks = sorted(enumerate(cfg["particles"]), key=lambda ib: ib[1]["kind"] != "gravel")
     radius, kind, centre, velocity, density = [], [], [], [], []
     for i, block in blocks:
@@ -180,6 +183,8 @@ def place_blocks(cfg):
         centre.append(x)
         velocity.append(np.broadcast_to(block["velocity"], x.shape))
         density.append(np.full(len(d), rho))
+    if not blocks:  # a scene of logs alone
+        return np.zeros(0), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
     cat = np.concatenate
     return cat(radius), cat(kind), cat(centre), cat(velocity), cat(density)
 

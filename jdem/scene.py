@@ -160,7 +160,8 @@ def _system(cfg, terms, law, planes, pillars, radius, kind, stride, logs) -> Sys
     nb, dom = cfg["neighbor"], cfg["domain"]
     r_g = float(radius[kind == GRAVEL].max()) if ng else 0.0
     r_w = float(radius[kind == WATER].max()) if nw else 0.0
-    margin = 2 * 2 * float(radius.max())
+    sizes = radius if len(radius) else logs["radius"]  # a scene of logs alone: theirs
+    margin = 2 * 2 * float(sizes.max())
     return System(
         n_gravel=ng,
         n_water=nw,
@@ -171,8 +172,8 @@ def _system(cfg, terms, law, planes, pillars, radius, kind, stride, logs) -> Sys
         clip_tension=cfg["contact"]["no_tension"],
         domain_lo=(-margin, -margin, -margin),
         domain_hi=(dom["length"] + margin, dom["width"] + margin, dom["height"] + margin),
-        cutoffs=list_cutoffs(terms, r_g, r_w),
-        skin=nb["skin"] or 0.25 * 2 * float(radius.min()),
+        cutoffs=list_cutoffs(terms, r_g, r_w, 0.0 if logs is None else float(logs["radius"].max())),
+        skin=nb["skin"] or 0.25 * 2 * float(sizes.min()),
         capacity_multiplier=nb["capacity_multiplier"],
         min_capacity=nb["min_capacity"],
         cell_list={"on": True, "off": False, "auto": ng + nw > 2000}[nb["cell_list"]],
@@ -248,6 +249,16 @@ def _check_sizes(cfg, n: int):
         )
 
 
+def _moving(centre, velocity, logs):
+    """Centres (n, 3) [m] and velocities (n, 3) [m/s] of every particle and log."""
+    if logs is None:
+        return centre, velocity
+    return (
+        np.concatenate([centre, logs["position"]]),
+        np.concatenate([velocity, logs["velocity"]]),
+    )
+
+
 def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
     """Turn a validated config into System, Params and the initial State."""
     placement.check_counts(cfg)
@@ -276,7 +287,7 @@ def build_scene(name: str, text: str, cfg: dict, overrides: dict) -> Scene:
     mass = density * 4.0 / 3.0 * np.pi * radius**3
     _check_particles(radius, mass, cfg["precision"])
 
-    v_scale = timestep.speed_scale(cfg, centre, velocity)
+    v_scale = timestep.speed_scale(cfg, *_moving(centre, velocity, logs))
     limits = timestep.limits(
         cfg, raw_contact, law, radius, kind, mass, centre, v_scale, terms, logs
     )

@@ -114,7 +114,7 @@ TOP = {
     "slope_deg": Field("float", 0.0),
     "domain": Field("table", REQUIRED, spec=DOMAIN),
     "pillars": Field("tables", [], spec=PILLARS),
-    "particles": Field("tables", REQUIRED, spec=BLOCK),
+    "particles": Field("tables", [], spec=BLOCK),
     "logs": Field("tables", [], spec=LOGS),
     "contact": Field(
         "table",

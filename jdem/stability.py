@@ -142,6 +142,29 @@ def drag_limit(eta_g, rho_w, r_bar, u, m, contacts=WATER_CONTACTS):
     return dashpot_limit(contacts * b * u, m)
 
 
+def waters_on_log(radius, axis_length, r_w):
+    """Water particles that can touch a log at once [-]: the surface of the capsule their
+    centres lie on (the log's capsule of radius R, axis length l, grown by r_w) over a water
+    particle's share of it, (2 r_w)^2."""
+    reach = radius + r_w
+    return (2.0 * np.pi * reach * axis_length + 4.0 * np.pi * reach**2) / (2.0 * r_w) ** 2
+
+
+def log_drag_limit(eta_g, rho_w, r_bar, u, m_water, m_log, n_water):
+    """Step bound of the quadratic water-log drag (eq 7, the log's capsule the partner) [s].
+
+    The relative normal velocity u of one water particle and a log changes by dt b u|u| / m
+    per step with 1/m = 1/m_water + n/m_log: the water particle meets the log once (one
+    capsule), the log meets up to ``n_water`` water particles at once (:func:`waters_on_log`),
+    all pulling its centre one way, or, spread along it, rocking it with the same effective
+    mass (I1 ~ m L^2 / 12 against sum of the levers^2 ~ n L^2 / 12); a single contact at an
+    end moves that end as a mass m / 4, hence n >= 4. :func:`drag_limit` on that mass, one
+    contact.
+    """
+    m_eff = 1.0 / (1.0 / m_water + max(n_water, 4.0) / m_log)
+    return drag_limit(eta_g, rho_w, r_bar, u, m_eff, contacts=1)
+
+
 OVERLAP_WARNING = 0.2
 """Peak impact overlap, as a fraction of the radius, above which the scene warns [-]."""
 

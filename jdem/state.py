@@ -79,7 +79,7 @@ class State:
         "gw" (n_gravel, planes, 3) per (particle, plane), "gp" (n_gravel, M, 3) per
         candidate-pillar slot (:class:`jdem.geometry.PillarGrid`); "_roll" keys hold
         rolling angles [rad]; empty without friction.
-      nbrs: dict of :class:`jdem.neighbors.ContactList` ("gg", "ww", "wg", "gw").
+      nbrs: dict of :class:`jdem.neighbors.ContactList` ("gg", "ww", "wg", "gw", "lg", "ll").
       wall_force: (planes, 3) force of the particles on each plane [N].
       pillar_force: (pillars, 3) force of the particles on each pillar [N].
       pressure: (n_water,) water-particle internal pressure [Pa].
@@ -88,8 +88,8 @@ class State:
         pure rollout also records a neighbour-list overflow here (reason OVERFLOW).
       particles: fixed per-particle properties.
       logs: :class:`Logs`, or None in a scene without logs; their contact histories are in
-        ``history`` ("lw", "lg", "lp": one slot per chain sphere and partner; "ll": one per
-        chain-sphere pair of two logs, :func:`jdem.terms.log_sphere_pairs`).
+        ``history``, one row per chain sphere: "lw" per plane, "lp" per candidate-pillar slot,
+        "lg" and "ll" per pair slot of their lists (gravel, other logs' chain spheres).
     """
 
     position: jax.Array

@@ -69,8 +69,8 @@ class System:
       law: gravel normal/tangential law, "linear" or "hertz".
       clip_tension: clip the total normal gravel force at zero (no tension).
       domain_lo, domain_hi: the domain box [m]; a particle leaving it stops the run.
-      cutoffs: largest contact range d of each list ("gg", "ww", "wg") [m]; the candidate
-        lists reach cutoff + skin.
+      cutoffs: largest contact range d of each list ("gg", "ww", "wg"; the logs' "lg", "ll")
+        [m]; the candidate lists reach cutoff + skin.
       skin: Verlet skin [m]; lists rebuild when a particle moved more than skin/2.
       capacity_multiplier: neighbour-list capacity factor at allocation.
       min_capacity: smallest row width allocated.
@@ -110,12 +110,17 @@ class System:
     def n(self) -> int:
         return self.n_gravel + self.n_water
 
+    @property
+    def n_spheres(self) -> int:
+        """Chain spheres of all logs, n_logs x log_spheres (padding included)."""
+        return self.n_logs * self.log_spheres
+
     def has(self, term: str) -> bool:
         return term in self.terms
 
     @property
     def lists(self) -> tuple[str, ...]:
-        """Neighbour lists this scene needs: "gg", "ww", "wg"."""
+        """Neighbour lists this scene needs: "gg", "ww", "wg", "lg", "ll"."""
         return tuple(name for name, _ in self.cutoffs)
 
     def cutoff(self, name: str) -> float:

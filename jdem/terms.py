@@ -26,15 +26,12 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
-import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jdem.batching import segment_sum
 from jdem.contact import drag, gravel, water
 from jdem.contact.gravel import ContactGeometry, history_of, store_history
 from jdem.contact.pairs import (
-    DROPPED,
     dot,
     listed_pairs,
     pair_geometry,
@@ -42,12 +39,10 @@ from jdem.contact.pairs import (
     slot_scatter,
 )
 from jdem.geometry import (
-    capsule_distance,
     cross,
     pillar_distance,
     plane_arrays,
     plane_distance,
-    segment_distance,
 )
 from jdem.neighbors import WALLS
 from jdem.staging import on_listed, stage
@@ -105,12 +100,14 @@ class Term:
 
     name: its name in ``System.terms`` (and, for gravel contacts, in ``[contact]``).
     kinds: the element kinds it couples, "gravel" / "water" / "wood" (the row kind first).
-    partner: "particle" (a neighbour list), "plane", "pillar", "dense" (every chain sphere of
-      the logs against every partner, no list) or None (a modifier of the gravel contact law:
-      tangential history, rotation, rolling resistance).
-    key: the neighbour list ("gg", "ww", "wg"), pillar candidate grid ("gp", "wp", "wd", "lp")
-      or gravel-plane list ("gw", :func:`jdem.neighbors.walls.wall_search`) it reads; also the
-      key of its history slots (the logs' dense terms "lw", "lg", "ll" read no list).
+    partner: "particle" (a pair list: particles', or the logs' chain spheres'), "plane",
+      "pillar", "dense" (every water particle against every log's capsule, no list) or None
+      (a modifier of the gravel contact law: tangential history, rotation, rolling
+      resistance).
+    key: the pair list ("gg", "ww", "wg"; the logs' "lg", "ll"), pillar candidate grid ("gp",
+      "wp", "wd", "lp") or gravel-plane list ("gw", :func:`jdem.neighbors.walls.wall_search`)
+      it reads; also the key of its history slots ("lw", the logs on every plane, reads no
+      list).
     law: "gravel-contact", "water-pressure", "drag" or "modifier" (see the module docstring).
     selected: whether a scene (:class:`SceneFacts`) has it.
     force: its implementation, ``force(term, inputs, totals)`` (None for a modifier).
@@ -334,14 +331,16 @@ def water_wood(term, c, out):
     on_water = _water_on_fixed(gap, n, c, out, v_point)
 
     def forces(pressure):
-        _onto_logs(on_water(pressure), lever, out)
+        _onto_logs(on_water(pressure), lever, out, c.gate)
 
     return forces
 
 
-def _onto_logs(f, lever, out):
+def _onto_logs(f, lever, out, gate):
     """The reaction of per-pair forces f (nw, nl, 3) [N] on water, on the logs at ``lever``
-    (nw, nl, 3) [m] from their centres: force and torque about the centre."""
+    (nw, nl, 3) [m] from their centres: force and torque about the centre. ``f`` is staged
+    (:func:`jdem.staging.stage`): fused into the two sums, its law ran once per use."""
+    (f,) = stage(gate, f)
     out.add_log_bodies(-f.sum(0), cross(lever, -f).sum(0))
 
 
@@ -455,145 +454,58 @@ def _chain(s, index=slice(None)):
     return s.centre[index], s.velocity[index], s.omega[index], s.radius[index], s.mass[index]
 
 
-def _by_reach(index, branches):
-    """``branches[index - 1]()`` for index >= 1, else the zeros of its result without
-    computing anything: the logs' dense terms skipped while no log is within reach of a
-    partner (the contacts and their history are zero then). ``index``: a traced int."""
+def _listed_spheres(term, c, partner, n_partners):
+    """Gravel-law contacts on the flat list of ``term`` (chain-sphere rows); ``partner(jj)``
+    gives the partners ``jj``: ((centre, velocity, angular velocity or None, radius, mass),
+    whether present); ``n_partners``: the list's pad value. Returns the staged per-pair force on the
+    chain sphere (P, 3) [N] and the torques on both (or None), the row and partner indices for
+    segment sums, and the new per-slot history."""
+    s = c.logs
+    ii, jj, valid, i_raw, j_raw, slot = listed_pairs(c.nbrs, term.key, n_partners)
+    history = history_of(c.history, term.key)
 
-    def zeros():
-        return jax.tree_util.tree_map(
-            lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(branches[0])
-        )
+    def law(ii, jj, valid, slot):
+        hist_in = tuple(slot_gather(h, slot) for h in history)
+        spheres, present = partner(jj)
+        valid = valid & s.present[ii] & present
+        f, t_i, t_j, hist = _sphere_contacts(_chain(s, ii), spheres, valid, hist_in, term, c)
+        return (f, t_i, t_j), hist
 
-    return jax.lax.switch(index, [zeros, *branches])
-
-
-GRAVEL_GATHERED_PER_LOG = 8
-"""(log, gravel) pairs within reach per log that wood-gravel gathers before it computes every
-chain sphere against every gravel sphere."""
+    (f, t_i, t_j), hist = on_listed(law, c.gate, valid, ii, jj, valid, slot, axis_name=c.axis_name)
+    hist = tuple(slot_scatter(new, slot, old) for new, old in zip(hist, history, strict=True))
+    return f, t_i, t_j, i_raw, j_raw, hist
 
 
 def wood_gravel(term, c, out):
-    """The chain spheres of the logs against the gravel spheres; the gravel gets the opposite
-    force and its own torque. Only the (log, gravel) pairs with the gravel centre within its
-    radius of the log's capsule are computed: none, up to :data:`GRAVEL_GATHERED_PER_LOG` x
-    n_logs of them gathered (each its S chain spheres), or, past that, every pair densely."""
-    ng, s, system = c.system.n_gravel, c.logs, c.system
-    n_s, n_chain = system.n_logs * system.log_spheres, system.log_spheres
-    w_g = None if c.w is None else c.w[:ng]
-    gravel_spheres = (c.x[:ng], c.v[:ng], w_g, c.p.radius[:ng], c.p.mass[:ng])
-    history = history_of(c.history, term.key)
+    """The logs' chain spheres against gravel on the flat "lg" list (chain-sphere rows, gravel
+    partners, d < r_i + r_j + skin at the last rebuild); the gravel gets the opposite force
+    and its own torque."""
+    ng, n_s = c.system.n_gravel, c.system.n_spheres
+    w = c.w
 
-    def dense():
-        rows = tuple(a[:, None] for a in _chain(s))
-        spheres = tuple(None if a is None else a[None] for a in gravel_spheres)
-        valid = jnp.broadcast_to(s.present[:, None], (n_s, ng))
-        f, t_i, t_j, hist = _sphere_contacts(rows, spheres, valid, history, term, c)
-        return (
-            f.sum(1),
-            f.sum(0),
-            *(None if t is None else t.sum(k) for t, k in ((t_i, 1), (t_j, 0))),
-            hist,
-        )
+    def gravel_spheres(jj):
+        return (c.x[jj], c.v[jj], None if w is None else w[jj], c.p.radius[jj], c.p.mass[jj]), True
 
-    def gathered(pairs):
-        """The chain spheres of the (log, gravel) pairs ``pairs`` (ids l ng + g, pad nl ng)."""
-        listed = jnp.broadcast_to((pairs < system.n_logs * ng)[:, None], (len(pairs), n_chain))
-        sphere = jnp.where(listed, (pairs // ng)[:, None] * n_chain + jnp.arange(n_chain), 0)
-        g = jnp.where(listed, (pairs % ng)[:, None], 0)
-        slots = jnp.where(listed, sphere * ng + g, n_s * ng).reshape(-1)
-        hist_in = tuple(
-            None if h is None else slot_gather(h, slots).reshape(listed.shape + (3,))
-            for h in history
-        )
-        partner = tuple(None if a is None else a[g] for a in gravel_spheres)
-        valid = listed & s.present[sphere]
-        f, t_i, t_j, hist = _sphere_contacts(_chain(s, sphere), partner, valid, hist_in, term, c)
-        rows, cols = (jnp.where(listed, k, DROPPED).reshape(-1) for k in (sphere, g))
-
-        def onto(values, idx, n):
-            return None if values is None else segment_sum(values.reshape(-1, 3), idx, n)
-
-        hist = tuple(
-            None if old is None else slot_scatter(new.reshape(-1, 3), slots, old)
-            for new, old in zip(hist, history, strict=True)
-        )
-        return (
-            onto(f, rows, n_s),
-            onto(f, cols, ng),
-            onto(t_i, rows, n_s),
-            onto(t_j, cols, ng),
-            hist,
-        )
-
-    gap, _, _ = capsule_distance(c.x[:ng], s.tip_a, s.tip_b, s.bodies.radius)
-    near = (gap < c.p.radius[:ng, None]).T.reshape(-1)  # (log, gravel) pairs, l ng + g
-    cap = min(len(near), GRAVEL_GATHERED_PER_LOG * system.n_logs)
-    branches = [lambda: gathered(jnp.nonzero(near, size=cap, fill_value=len(near))[0])]
-    if cap < len(near):
-        branches.append(dense)
-    count = jnp.sum(near)
-    index = jnp.where(count > cap, 2, jnp.minimum(count, 1))
-    on_logs, on_gravel, t_logs, t_gravel, hist = _by_reach(index, branches)
-    out.add_logs(on_logs, t_logs)
-    out.f_gravel = out.f_gravel - on_gravel
-    if t_gravel is not None and out.torque is not None:
-        out.torque = out.torque + t_gravel
+    f, t_i, t_j, i_raw, j_raw, hist = _listed_spheres(term, c, gravel_spheres, ng)
+    out.add_logs(segment_sum(f, i_raw, n_s), None if t_i is None else segment_sum(t_i, i_raw, n_s))
+    out.add("force", -f, j_raw)
+    if t_j is not None and out.torque is not None:
+        out.add("torque", t_j, j_raw)
     store_history(out.history, term.key, hist, c.system)
 
 
-def log_sphere_pairs(system):
-    """(i, j) indices (P,) of the chain-sphere pairs of two different logs, each pair once
-    (log of i < log of j), P = n_logs (n_logs - 1) / 2 x S^2: the wood-wood contact slots."""
-    s = system.log_spheres
-    li, lj = np.triu_indices(system.n_logs, 1)
-    a, b = np.meshgrid(np.arange(s), np.arange(s), indexing="ij")
-    i = (li[:, None, None] * s + a[None]).reshape(-1)
-    j = (lj[:, None, None] * s + b[None]).reshape(-1)
-    return i.astype(np.int32), j.astype(np.int32)
-
-
-LOG_PAIRS_GATHERED = 2
-"""Overlapping log pairs per log that wood-wood gathers before it computes every pair."""
-
-
 def wood_wood(term, c, out):
-    """Chain spheres of two different logs, each pair once (:func:`log_sphere_pairs`), the
-    history one slot per pair. Only the log pairs whose capsules overlap (their axis
-    segments' distance, :func:`jdem.geometry.segment_distance`, against the two radii) are
-    computed: none, up to :data:`LOG_PAIRS_GATHERED` x n_logs of them gathered, or, past
-    that, every pair."""
-    s, system = c.logs, c.system
-    n, per = system.n_logs * system.log_spheres, system.log_spheres**2
-    i_all, j_all = (jnp.asarray(k) for k in log_sphere_pairs(system))
-    li, lj = np.triu_indices(system.n_logs, 1)
-    d, _, _ = segment_distance(s.tip_a[li], s.tip_b[li], s.tip_a[lj], s.tip_b[lj])
-    near = d < s.bodies.radius[li] + s.bodies.radius[lj]
-    history = history_of(c.history, term.key)
+    """Chain spheres of two different logs on the flat "ll" list (each pair once, the log of
+    the partner after the row's, :func:`jdem.neighbors.species.lowest_partner`)."""
+    s, n_s = c.logs, c.system.n_spheres
 
-    def on(log_pairs):
-        """The contacts of the chain-sphere pairs of ``log_pairs`` (ids, pad = len(li))."""
-        slots = (log_pairs[:, None] * per + jnp.arange(per)[None]).reshape(-1)
-        listed = slots < len(li) * per
-        i, j = (k.at[slots].get(mode="fill", fill_value=0) for k in (i_all, j_all))
-        valid = listed & s.present[i] & s.present[j]
-        gathered = tuple(None if h is None else slot_gather(h[:, None], slots) for h in history)
-        f, t_i, t_j, hist = _sphere_contacts(_chain(s, i), _chain(s, j), valid, gathered, term, c)
-        i, j = (jnp.where(listed, k, DROPPED) for k in (i, j))
-        torque = None if t_i is None else segment_sum(t_i, i, n) + segment_sum(t_j, j, n)
-        hist = tuple(
-            None if old is None else slot_scatter(new, slots, old[:, None])[:, 0]
-            for new, old in zip(hist, history, strict=True)
-        )
-        return segment_sum(f, i, n) - segment_sum(f, j, n), torque, hist
+    def partner(jj):
+        return _chain(s, jj), s.present[jj]
 
-    cap = min(len(li), LOG_PAIRS_GATHERED * system.n_logs)
-    branches = [lambda: on(jnp.nonzero(near, size=cap, fill_value=len(li))[0])]
-    if cap < len(li):
-        branches.append(lambda: on(jnp.arange(len(li))))
-    count = jnp.sum(near)
-    force, torque, hist = _by_reach(jnp.where(count > cap, 2, jnp.minimum(count, 1)), branches)
-    out.add_logs(force, torque)
+    f, t_i, t_j, i_raw, j_raw, hist = _listed_spheres(term, c, partner, n_s)
+    both = jnp.concatenate([i_raw, j_raw])
+    torque = None if t_i is None else segment_sum(jnp.concatenate([t_i, t_j]), both, n_s)
+    out.add_logs(segment_sum(jnp.concatenate([f, -f]), both, n_s), torque)
     store_history(out.history, term.key, hist, c.system)
 
 
@@ -607,7 +519,7 @@ def water_wood_drag(term, c, out):
     u_n = dot(vw[:, None] - v_point, n)
     f = drag.drag_force(wp.eta_g, wp.rho_w, r_bar, u_n, gap < rw[:, None])[..., None] * n
     out.f_water = out.f_water + f.sum(1)
-    _onto_logs(f, lever, out)
+    _onto_logs(f, lever, out, c.gate)
 
 
 # --------------------------------------------------------------------------- pillars
@@ -657,9 +569,9 @@ TERMS = (
          lambda f: f.n_logs > 0 and bool(f.planes), wood_wall),
     Term(WOOD_PILLAR, ("wood",), "pillar", "lp", "gravel-contact",
          lambda f: f.n_logs > 0 and bool(f.pillars), wood_pillar),
-    Term(WOOD_GRAVEL, ("wood", "gravel"), "dense", "lg", "gravel-contact",
+    Term(WOOD_GRAVEL, ("wood", "gravel"), "particle", "lg", "gravel-contact",
          lambda f: f.n_logs > 0 and f.n_gravel > 0, wood_gravel),
-    Term(WOOD_WOOD, ("wood", "wood"), "dense", "ll", "gravel-contact",
+    Term(WOOD_WOOD, ("wood", "wood"), "particle", "ll", "gravel-contact",
          lambda f: f.n_logs > 1, wood_wood),
 )  # fmt: skip
 BY_NAME = {t.name: t for t in TERMS}
@@ -688,12 +600,15 @@ def present(system, **match) -> tuple[Term, ...]:
     )
 
 
-def list_cutoffs(terms, r_gravel: float, r_water: float) -> tuple[tuple[str, float], ...]:
-    """Contact range of each particle-particle list the terms need [m]: "gg", "ww", "wg".
+def list_cutoffs(
+    terms, r_gravel: float, r_water: float, r_wood: float = 0.0
+) -> tuple[tuple[str, float], ...]:
+    """Contact range of each pair list the terms need [m]: "gg", "ww", "wg", "lg", "ll".
 
-    ``r_gravel``, ``r_water``: the largest radius of each kind [m] (0 when absent).
+    ``r_gravel``, ``r_water``, ``r_wood``: the largest radius of each kind [m] (0 when
+    absent; the logs': their chain spheres').
     """
-    reach = {"gravel": r_gravel, "water": r_water}
+    reach = {"gravel": r_gravel, "water": r_water, "wood": r_wood}
     return tuple(
         (t.key, sum(reach[k] for k in t.kinds))
         for t in TERMS

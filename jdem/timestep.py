@@ -9,7 +9,7 @@ import numpy as np
 
 from jdem import stability
 from jdem.schema import SceneError
-from jdem.system import GRAVEL, ROTATION
+from jdem.system import GRAVEL, ROTATION, WATER_WOOD_DRAG
 from jdem.terms import BY_NAME
 
 
@@ -39,12 +39,34 @@ def _wood_share(pair: str, logs, gravel_mass) -> tuple[float, float]:
     m = float(np.minimum(logs["mass"] / logs["present"].sum(1), m_end).min())
     r = float(logs["radius"].min())
     partner = BY_NAME[pair].kinds[-1]
-    if partner == "gravel" and BY_NAME[pair].partner == "dense":
+    if partner == "gravel" and BY_NAME[pair].partner == "particle":
         m_g = float(gravel_mass.min())
         return m * m_g / (m + m_g), 0.5 * r
     if partner == "wood":
         return 0.5 * m, 0.5 * r
     return m, r
+
+
+def _log_drag(water, r_water, m_water, logs, v_scale) -> stability.Limit:
+    """The water-log drag's limit (:func:`jdem.stability.log_drag_limit`): the lightest water
+    particle against the log of the smallest mass per water contact, at the largest r_bar
+    and the speed scale."""
+    r_w = float(r_water.max())
+    axis = 2.0 * np.abs(logs["offsets"][..., 2]).max(1)
+    n = stability.waters_on_log(logs["radius"], axis, r_w)
+    k = int(np.argmin(logs["mass"] / np.maximum(n, 4.0)))
+    r_bar = 0.5 * (r_w + float(logs["radius"].max()))
+    m_w = float(m_water.min())
+    dt = stability.log_drag_limit(
+        water["eta_g"], water["rho_w"], r_bar, v_scale, m_w, float(logs["mass"][k]), float(n[k])
+    )
+    return stability.Limit(
+        "water-wood drag",
+        dt,
+        f"eta_g={water['eta_g']:g}, quadratic drag at {v_scale:.3g} m/s, water mass "
+        f"{m_w:.4g} kg against a log of {float(logs['mass'][k]):.4g} kg met by {n[k]:.3g} "
+        f"water particles",
+    )
 
 
 def limits(cfg, raw_contact, law, radius, kind, mass, centre, v_scale, terms, logs=None):
@@ -64,6 +86,8 @@ def limits(cfg, raw_contact, law, radius, kind, mass, centre, v_scale, terms, lo
                 continue
             m_eff, r_eff = m_min * _share(pair), r_min * _share(pair)
             out += stability.gravel_limits(pair, c, law, m_eff, r_eff, v_scale, ROTATION in terms)
+    if WATER_WOOD_DRAG in terms:
+        out.append(_log_drag(cfg["water"], radius[~gravel], mass[~gravel], logs, v_scale))
     if (~gravel).any():
         wet = ~gravel
         depth = float(np.ptp(centre[wet, 2]) + 2 * radius[wet].max())

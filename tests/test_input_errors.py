@@ -74,7 +74,11 @@ CASES = [
         {"pillars": [{"diameter": 0.01, "x": 0.02, "y": [0.005]}]},
         r"particle \d+ .* overlaps pillar 0",
     ),
-    ({"particles": []}, r"particles = \[\]: a scene needs at least one \[\[particles\]\] block"),
+    (
+        {"particles": []},
+        r"particles = \[\], logs = \[\]: a scene needs at least one \[\[particles\]\] or "
+        r"\[\[logs\]\] block",
+    ),
     (
         {"pillars": [{"diameter": 0.01, "x": 0.9, "y": [0.02]}]},
         r"pillars\[0\]\.x = 0\.9: outside the flume length 0\.\.0\.1 m",

@@ -351,6 +351,17 @@ def test_a_log_leaving_the_domain_stops_the_run_by_name(tmp_path):
         jdem.run(scene, str(tmp_path / "away.h5"), progress=False)
 
 
+def _lists_at(scene, position, logs):
+    """The scene's contact lists rebuilt for particles at ``position`` and ``logs``."""
+    from jdem import neighbors
+
+    st, system = scene.state, scene.system
+    points = neighbors.with_log_spheres(jnp.asarray(position), st.particles.radius, logs, system)
+    nbrs = neighbors.rebuild(st.nbrs, *points, system)
+    assert not bool(neighbors.overflowed(nbrs))
+    return nbrs
+
+
 def test_parallel_logs_touch_along_a_line_with_its_torque():
     """Log B lies on log A, both along x, pitched by phi about y: chain sphere i of B (at s_i
     along its axis) presses on sphere i of A with overlap q0 + s_i sin(phi), so the contact
@@ -380,8 +391,9 @@ def test_parallel_logs_touch_along_a_line_with_its_torque():
             [quat_from_axis_angle(y, math.pi / 2), quat_from_axis_angle(y, math.pi / 2 + phi)]
         )
         logs = st.logs.replace(position=centres, orientation=q)
+        nbrs = _lists_at(scene, st.position, logs)
         out = force_fn(
-            st.position, st.velocity, st.omega, st.history, st.nbrs, st.particles, scene.params,
+            st.position, st.velocity, st.omega, st.history, nbrs, st.particles, scene.params,
             logs=logs,
         )  # fmt: skip
         assert float(out.log_force[1, 2]) == pytest.approx(kn * len(s_i) * q0, rel=1e-6)
@@ -390,99 +402,58 @@ def test_parallel_logs_touch_along_a_line_with_its_torque():
         np.testing.assert_allclose(out.log_force[0], -out.log_force[1], atol=1e-12)
 
 
-def test_gathered_log_pairs_equal_every_pair(monkeypatch):
-    """wood-wood computes only the overlapping log pairs (gathered): the same forces,
-    torques and history as computing every pair, the way it runs past the gathered count."""
-    from jdem import terms
-    from jdem.forces import make_force_fn
-    from jdem.rigid import quat_from_axis_angle, quat_multiply
-
-    region = {"min": [0.0, 0.0, 0.0], "max": [0.3, 0.2, 0.2]}
-    scene = _scene(
-        gravity=0.0,
-        domain={"length": 0.3, "width": 0.2, "height": 0.2, "walls": []},
-        logs=[{**_with_log(), "count": 6, "axis": "x", "region": region}],
-    )
-    st = scene.state
-    # three stacks of two crossed logs, each pressing on its partner, with a sliding motion
-    centres, turns = [], []
-    for k in range(3):
-        centres += [[0.05 + 0.08 * k, 0.1, 0.1], [0.05 + 0.08 * k, 0.1, 0.1 + D - 2e-4]]
-        turns += [0.0, 0.3 + 0.2 * k]
-    z = jnp.asarray([0.0, 0.0, 1.0])
-    base = quat_from_axis_angle(jnp.asarray([0.0, 1.0, 0.0]), math.pi / 2)
-    q = jnp.stack([quat_multiply(quat_from_axis_angle(z, a), base) for a in turns])
-    v = jnp.zeros((6, 3)).at[1::2, 0].set(0.05)
-    logs = st.logs.replace(position=jnp.asarray(centres), orientation=q, velocity=v)
-    history = {k: jnp.full_like(h, 1e-6) if k == "ll" else h for k, h in st.history.items()}
-
-    def evaluate():
-        return make_force_fn(scene.system)(
-            st.position, st.velocity, st.omega, history, st.nbrs, st.particles, scene.params,
-            logs=logs,
-        )  # fmt: skip
-
-    gathered = evaluate()
-    monkeypatch.setattr(terms, "LOG_PAIRS_GATHERED", 0)
-    every = evaluate()
-    assert float(jnp.max(jnp.abs(gathered.log_force))) > 1.0  # the stacks do press
-    for a, b in ((gathered.log_force, every.log_force), (gathered.log_torque, every.log_torque)):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(gathered.history["ll"], every.history["ll"], atol=1e-18)
-
-
-def test_gathered_log_gravel_pairs_equal_the_dense_sum(monkeypatch):
-    """wood-gravel computes only the (log, gravel) pairs within reach (gathered): the same
-    forces, torques and history as the dense sum over every chain sphere and gravel sphere,
-    the way it runs past the gathered count."""
-    from jdem import terms
-    from jdem.forces import make_force_fn
-
-    rng = np.random.default_rng(5)
-    gravel = {
-        "kind": "gravel",
-        "diameter": 0.006,
-        "count": 6,
-        "region": {"min": [0.0, 0.0, 0.0], "max": [0.09, 0.09, 0.007]},
-        "spacing": 1.5,
-    }
-    scene = _scene(
-        gravity=0.0,
-        domain={"length": 0.3, "width": 0.2, "height": 0.2, "walls": []},
-        particles=[gravel],
-        logs=[
-            {**_with_log(), "axis": "x", "region": {"min": [0.1, 0.0, 0.0], "max": [0.3, 0.2, 0.2]}}
+def _logs_alone(**top):
+    """Four logs on a 10 degree bed, no [[particles]] block, rolling into three pillars."""
+    d = {
+        "duration": 0.1,
+        "output_interval": 0.02,
+        "slope_deg": 10.0,
+        "domain": {"length": 0.3, "width": 0.07, "height": 0.1},
+        "pillars": [{"diameter": 0.01, "x": 0.2, "count": 3, "gap": 0.01, "height": 0.05}],
+        "logs": [
+            {
+                "count": 4,
+                "diameter": 0.006,
+                "length": 0.03,
+                "axis": "y",
+                "region": {"min": [0.02, 0.0, 0.0], "max": [0.12, 0.07, 0.03]},
+            }
         ],
-    )
-    st = scene.state
-    below = 0.1 - D / 2 - 0.003 + 1e-4  # each gravel sphere 0.1 mm into the log from below
-    x = np.stack(
-        [0.08 + 0.008 * np.arange(6), 0.1 + rng.uniform(-1e-3, 1e-3, 6), np.full(6, below)], 1
-    )
-    v = rng.normal(scale=0.05, size=(6, 3))
-    w = rng.normal(scale=5.0, size=(6, 3))
-    logs = st.logs.replace(
-        position=jnp.asarray([[0.1, 0.1, 0.1]]), velocity=jnp.asarray([[0.02, -0.01, 0.0]]),
-        omega=jnp.asarray([[0.0, 2.0, 1.0]]),
-    )  # fmt: skip
-    history = {k: jnp.full_like(h, 1e-6) if k == "lg" else h for k, h in st.history.items()}
+        "contact": {"wood-wood": {"kn": 1e4, "zeta_n": 0.3, "mu": 0.5}},
+    }
+    d.update(top)
+    return d
 
-    def evaluate():
-        return make_force_fn(scene.system)(
-            jnp.asarray(x), jnp.asarray(v), jnp.asarray(w), history, st.nbrs, st.particles,
-            scene.params, logs=logs,
-        )  # fmt: skip
 
-    gathered = evaluate()
-    monkeypatch.setattr(terms, "GRAVEL_GATHERED_PER_LOG", 0)
-    dense = evaluate()
-    assert float(jnp.max(jnp.abs(gathered.log_force))) > 1.0  # the gravel does press
-    pairs = (
-        (gathered.log_force, dense.log_force),
-        (gathered.log_torque, dense.log_torque),
-        (gathered.force, dense.force),
-        (gathered.torque, dense.torque),
-    )
-    for a, b in pairs:
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(gathered.history["lg"], dense.history["lg"], atol=1e-18)
+def test_a_scene_of_logs_alone_loads_runs_and_writes_its_frames(tmp_path):
+    """No particle at all: the logs fall onto the bed and roll downstream (+x), their frames
+    written and read back."""
+    import h5py
+
+    from jdem import runner
+
+    scene = jdem.load_scene(_logs_alone())
+    assert scene.system.n == 0 and scene.system.n_logs == 4
+    assert {"wood-wall", "wood-pillar", "wood-wood"} <= scene.system.terms
+    path = tmp_path / "logs.h5"
+    result, final = runner.run(scene, str(path), progress=False)
+    assert int(final.health[0]) == -1 and result.frames_written == scene.n_frames
+    with h5py.File(path, "r") as f:
+        x = f["frames/log_position"][()]
+        assert f["frames/log_orientation"].shape == (scene.n_frames, 4, 4)
+    assert x.shape == (scene.n_frames, 4, 3)
+    assert np.all(x[-1, :, 0] > x[0, :, 0] + 1e-3)  # rolled downstream
+    assert np.all(x[-1, :, 2] < 0.006)  # on the bed: centre within a diameter of it
+
+
+@pytest.mark.parametrize(
+    ("top", "message"),
+    [
+        ({"logs": []}, r"particles = \[\], logs = \[\]: a scene needs at least one"),
+        ({"contact": {}}, r"contact\.wood-wood: required for a scene with logs and no gravel"),
+        ({"logs": [{"count": 1, "diameter": 0.006, "length": 0.03}]}, r"logs\[0\]\.region"),
+    ],
+)
+def test_a_scene_of_logs_alone_names_its_bad_field(top, message):
+    with pytest.raises(SceneError, match=message):
+        jdem.load_scene(_logs_alone(**top))

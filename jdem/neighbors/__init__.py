@@ -3,7 +3,8 @@ and the size-aware pair rows and flat pair list derived from them.
 
 - :mod:`~jdem.neighbors.lists`: the :class:`ContactList`, the Verlet check and rebuild, the
   flat pair list the forces run on;
-- :mod:`~jdem.neighbors.species`: which particles each list holds, the neighbour box;
+- :mod:`~jdem.neighbors.species`: which particles (and the logs' chain spheres) each list
+  holds, the neighbour box;
 - :mod:`~jdem.neighbors.search`: the brute-force search (small scenes);
 - :mod:`~jdem.neighbors.cells`: the cell search (large scenes);
 - :mod:`~jdem.neighbors.walls`: the gravel-plane list "gw";
@@ -14,7 +15,7 @@ This package's names are the interface the engine, the runner and the calibratio
 """
 
 from jdem.neighbors.allocation import allocate, grown, neighbor_fns, widen
-from jdem.neighbors.history import remap_history
+from jdem.neighbors.history import carry_history, remap_history, slot_histories
 from jdem.neighbors.lists import (
     ContactList,
     capacities,
@@ -25,13 +26,15 @@ from jdem.neighbors.lists import (
     stale,
     update,
 )
-from jdem.neighbors.species import WALLS, pad_value
+from jdem.neighbors.species import LOG_LISTS, WALLS, pad_value, with_log_spheres
 
 __all__ = [
+    "LOG_LISTS",
     "WALLS",
     "ContactList",
     "allocate",
     "capacities",
+    "carry_history",
     "force_rebuild",
     "grown",
     "neighbor_fns",
@@ -40,7 +43,9 @@ __all__ = [
     "rebuild",
     "remap_history",
     "sizes",
+    "slot_histories",
     "stale",
     "update",
     "widen",
+    "with_log_spheres",
 ]

@@ -13,8 +13,18 @@ import numpy as np
 
 from jdem.jaxmd import partition, space
 from jdem.neighbors.cells import initial_cell_capacity
+from jdem.neighbors.history import slot_histories
 from jdem.neighbors.lists import ContactList, derive_pairs, flat_list, pair_mask, sizes
-from jdem.neighbors.species import WALLS, neighbour_box, pad_value, species_positions
+from jdem.neighbors.search import search_pairs
+from jdem.neighbors.species import (
+    LOG_LISTS,
+    WALLS,
+    neighbour_box,
+    pad_value,
+    reference_only,
+    rows_and_partners,
+    species_positions,
+)
 from jdem.neighbors.walls import wall_candidates, wall_flat_capacity, wall_search
 from jdem.system import GRAVEL_WALL, System
 
@@ -35,7 +45,7 @@ def neighbor_fns(system: System) -> dict:
         return jnp.where(keep, idx, n)
 
     fns = {}
-    for name in system.lists:
+    for name in (n for n in system.lists if n not in LOG_LISTS):
         fns[name] = partition.neighbor_list(
             displacement,
             neighbour_box(system),
@@ -67,6 +77,9 @@ _flat_list = jax.jit(flat_list, static_argnums=(0, 2, 3))
 _wall_search = jax.jit(wall_search, static_argnums=2)
 
 
+_search_pairs = jax.jit(search_pairs, static_argnums=(0, 3, 4))
+
+
 def _pair_width(occupancy: int, system: System) -> int:
     """Pair-row width: capacity_multiplier x occupancy, at least min_capacity.
 
@@ -84,6 +97,24 @@ def _flat_capacity(count: int, n_rows: int, width: int, system: System) -> int:
     return max(1, min(want, n_rows * width))
 
 
+def _log_list(name, position, radius, system: System, want_p: int, want_f: int) -> ContactList:
+    """A logs' list ("lg", "ll") from a brute-force search: pair rows of
+    :func:`_pair_width` x the fullest row, the flat list of :func:`_flat_capacity`, candidates
+    that hold only the chain spheres' reference (one padding column)."""
+    rows, partners = rows_and_partners(name, system)
+    every = partners.stop - partners.start
+    fullest = int(_search_pairs(name, position, radius, max(every, 1), system)[2])
+    width = max(_pair_width(fullest, system), want_p)
+    idx, _, _ = _search_pairs(name, position, radius, width, system)
+    pad = pad_value(name, system)
+    count = int(np.sum(np.asarray(idx) < pad))
+    flat = max(_flat_capacity(count, idx.shape[0], width, system), want_f)
+    pairs, _ = _flat_list(name, idx, min(flat, idx.size), system)
+    reference = species_positions(name, position, system)
+    cand = reference_only(jnp.full((rows.stop - rows.start, 1), pad, jnp.int32), reference)
+    return ContactList(cand, idx, jnp.asarray(False), pairs)
+
+
 def allocate(fns: dict, position, radius, system: System, min_widths: dict | None = None):
     """Build every list from scratch on the host (sets capacities; outside jit).
 
@@ -94,12 +125,17 @@ def allocate(fns: dict, position, radius, system: System, min_widths: dict | Non
     ``min_widths`` {name: (candidate slots, pair slots[, flat pairs[, cell capacity]])} raises
     them (see :func:`grown`). "gw" rows are one slot per plane; its flat list gets
     capacity_multiplier x the entries, or x n_gravel if more (:func:`wall_flat_capacity`).
+    The logs' lists come from a brute-force search (:func:`_log_list`). ``position``,
+    ``radius``: the points of :func:`jdem.neighbors.species.with_log_spheres`.
     """
     out = {}
     for name in system.lists:
         want_c, want_p, want_f, want_l = (
             tuple((min_widths or {}).get(name, (system.min_capacity, 0))) + (0, 0)
         )[:4]
+        if name in LOG_LISTS:
+            out[name] = _log_list(name, position, radius, system, want_p, want_f)
+            continue
         x = species_positions(name, position, system)
         nb = fns[name].allocate(x)
         if nb.idx.shape[1] < want_c:
@@ -158,8 +194,8 @@ def widen(lists_old: dict, lists_wide: dict, history: dict, system: System):
 
     ``lists_wide`` are freshly allocated lists with more capacity. Their candidate and pair
     rows and reference positions are replaced by the old ones (rows padded to the new widths),
-    and the "gg" history is padded the same way: the state's contacts and its next rebuild
-    are those of the old state, only with room to spare.
+    and the per-slot histories ("gg", the logs' "lg", "ll") are padded the same way: the
+    state's contacts and its next rebuild are those of the old state, only with room to spare.
     """
     out, hist = {}, dict(history)
     for name, wide in lists_wide.items():
@@ -179,7 +215,6 @@ def widen(lists_old: dict, lists_wide: dict, history: dict, system: System):
         pairs, _ = _flat_list(name, idx, flat, system)
         cap = max(wide.cell_capacity, old.cell_capacity)
         out[name] = ContactList(cand, idx, jnp.asarray(False), pairs, cap)
-        if name == "gg":
-            for key in [k for k in hist if k.startswith("gg")]:
-                hist[key] = _pad_columns(hist[key], p_width, 0.0)
+    for key, name in slot_histories(hist, out).items():
+        hist[key] = _pad_columns(hist[key], out[name].idx.shape[1], 0.0)
     return out, hist

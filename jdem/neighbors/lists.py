@@ -24,6 +24,11 @@ Each is a :class:`ContactList`:
   pairs, not rows x the fullest row; each pair's force goes to its row particle and, negated,
   to its partner by segment sums, so each pair is computed once and is exactly antisymmetric.
 
+The logs' lists "lg" and "ll" (:data:`jdem.neighbors.species.LOG_LISTS`) have the chain
+spheres as rows and are built the same way, by brute force (chain spheres x gravel, chain
+spheres x chain spheres), on the points of :func:`jdem.neighbors.species.with_log_spheres`;
+their candidates hold only the chain spheres' Verlet reference.
+
 Row entries equal to the list's pad value are empty slots. A row that would need more slots
 than allocated sets ``overflow`` (sticky until the lists are reallocated); the runner then
 replays the chunk on wider lists.
@@ -39,7 +44,13 @@ import jax.numpy as jnp
 from jdem.jaxmd import partition
 from jdem.neighbors.cells import cell_search_pairs
 from jdem.neighbors.search import search_pairs
-from jdem.neighbors.species import WALLS, pad_value, rows_and_partners, species_positions
+from jdem.neighbors.species import (
+    LOG_LISTS,
+    WALLS,
+    pad_value,
+    rows_and_partners,
+    species_positions,
+)
 from jdem.neighbors.walls import wall_pairs, wall_search
 from jdem.pytree import pytree_dataclass, static_field
 from jdem.system import System
@@ -125,15 +136,20 @@ def flat_list(name: str, idx, capacity: int, system: System, gate=None):
 
 
 def _reference_lists(lists: dict) -> list:
-    """Lists whose Verlet references hold every particle once: "wg" (all particles), else
-    one gravel list ("gg", else "gw") and "ww"."""
+    """Lists whose Verlet references hold every particle and chain sphere once: "wg" (all
+    particles), else one gravel list ("gg", else "gw") and "ww"; and one of the logs' lists
+    (their chain spheres)."""
+    spheres = [n for n in LOG_LISTS if n in lists][:1]
     if "wg" in lists:
-        return ["wg"]
-    return [n for n in ("gg", WALLS) if n in lists][:1] + [n for n in ("ww",) if n in lists]
+        return ["wg", *spheres]
+    particles = [n for n in ("gg", WALLS) if n in lists][:1] + [n for n in ("ww",) if n in lists]
+    return particles + spheres
 
 
 def stale(lists: dict, position, system: System):
-    """True when a particle moved more than skin/2 since the last rebuild (Verlet check).
+    """True when a particle or chain sphere moved more than skin/2 since the last rebuild
+    (Verlet check; ``position``: the points of
+    :func:`jdem.neighbors.species.with_log_spheres`).
 
     Every list is rebuilt at once, from the same positions (:func:`rebuild`), so one test
     per particle suffices (:func:`_reference_lists`).
@@ -158,7 +174,9 @@ def rebuild(lists: dict, position, radius, system: System, gate=None) -> dict:
     or an N x N scatter) costs several times more than the searches. "gw" comes from
     :func:`jdem.neighbors.walls.wall_search`. ``gate``: the staging gate
     (:func:`jdem.staging.stage`); an ensemble passes one reduced over its members, without which
-    ``vmap`` drops the staging.
+    ``vmap`` drops the staging. The logs' lists are searched by brute force whatever
+    ``system.cell_list``. ``position``, ``radius``: the points of
+    :func:`jdem.neighbors.species.with_log_spheres`.
     """
     out = {}
     if gate is None:
@@ -169,18 +187,19 @@ def rebuild(lists: dict, position, radius, system: System, gate=None) -> dict:
         cand = dataclasses.replace(cl.candidates, reference_position=x)
         if name == WALLS:
             idx, over = wall_search(position, radius, system), False
-        elif system.cell_list:
+        elif system.cell_list and name not in LOG_LISTS:
             cap = cl.cell_capacity
             idx, over = cell_search_pairs(name, position, radius, width, cap, system, gate)
         else:
-            idx, over = search_pairs(name, position, radius, width, system)
+            idx, over, _ = search_pairs(name, position, radius, width, system)
         pairs, too_many = flat_list(name, idx, cl.pairs.shape[1], system, gate)
         out[name] = ContactList(cand, idx, cl.overflow | over | too_many, pairs, cl.cell_capacity)
     return out
 
 
 def update(lists: dict, position, radius, system: System) -> dict:
-    """Verlet update: rebuild every list if a particle moved more than skin/2."""
+    """Verlet update: rebuild every list if a particle or chain sphere moved more than skin/2
+    (``position``, ``radius``: as :func:`rebuild` takes them)."""
     return jax.lax.cond(
         stale(lists, position, system),
         lambda ls: rebuild(ls, position, radius, system),

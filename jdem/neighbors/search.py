@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jdem.neighbors.species import rows_and_partners
+from jdem.neighbors.species import lowest_partner, rows_and_partners
 from jdem.staging import stage
 from jdem.system import System
 
@@ -71,12 +71,12 @@ def pack_rows(mask):
     return jnp.sum(bits.astype(jnp.uint32) << shifts, -1, dtype=jnp.uint32)
 
 
-def _near_words(xr, rr, xp, rp, skin, half: bool, gate):
+def _near_words(xr, rr, xp, rp, skin, lowest, gate):
     """Packed mask (n_rows, ceil(m / 32)) of the pairs with d < r_i + r_j + skin (and partner
-    index above the row's with ``half``). The test runs as one elementwise kernel on a
-    (rows, words, 32) layout, staged, then packs (a reduction that would otherwise run the
-    test itself element by element)."""
-    n, m = xr.shape[0], xp.shape[0]
+    index above ``lowest`` (n_rows,) of the row, unless None). The test runs as one
+    elementwise kernel on a (rows, words, 32) layout, staged, then packs (a reduction that
+    would otherwise run the test itself element by element)."""
+    m = xp.shape[0]
     per_row = -(-m // WORD)
     extra = per_row * WORD - m
     far = jnp.asarray(np.finfo(np.float32).max / 4, xp.dtype)
@@ -85,9 +85,9 @@ def _near_words(xr, rr, xp, rp, skin, half: bool, gate):
     d2 = sum((xr[:, None, None, k] - xp[None, :, :, k]) ** 2 for k in range(3))
     reach = rr[:, None, None] + rp[None] + skin
     near = d2 < reach * reach
-    if half:
+    if lowest is not None:
         partner = jnp.arange(per_row * WORD).reshape(per_row, WORD)
-        near = near & (partner[None] > jnp.arange(n)[:, None, None])
+        near = near & (partner[None] > jnp.asarray(lowest, jnp.int32)[:, None, None])
     shifts = jnp.arange(WORD, dtype=jnp.uint32)
     (bits,) = stage(gate, near.astype(jnp.uint32) << shifts)
     return jnp.sum(bits, -1, dtype=jnp.uint32)
@@ -96,15 +96,17 @@ def _near_words(xr, rr, xp, rp, skin, half: bool, gate):
 def search_pairs(name, position, radius, width: int, system: System):
     """Pair rows (n_rows, width) of list ``name`` by testing every row against every partner.
 
-    Each kept pair has d < r_i + r_j + skin, partner index above the row's for "gg" and "ww";
-    rows list partners in index order (as :func:`jdem.neighbors.lists.derive_pairs` does from
-    jax-md's brute-force candidates). Returns the rows and an overflow flag (a row with more
-    than ``width``).
+    Each kept pair has d < r_i + r_j + skin, each pair once
+    (:func:`jdem.neighbors.species.lowest_partner`); rows list partners in index order (as
+    :func:`jdem.neighbors.lists.derive_pairs` does from jax-md's brute-force candidates).
+    Returns the rows and an overflow flag (a row with more than ``width``) and the fullest
+    row's count.
     """
     rows, partners = rows_and_partners(name, system)
     xp, rp = position[partners], radius[partners]
     gate = position[0, 0] == position[0, 0]
-    words = _near_words(position[rows], radius[rows], xp, rp, system.skin, name != "wg", gate)
+    lowest = lowest_partner(name, system)
+    words = _near_words(position[rows], radius[rows], xp, rp, system.skin, lowest, gate)
     (words,) = stage(gate, words)  # else fused into each of its consumers
     column, count = select_columns(words, width, xp.shape[0])
-    return column, jnp.any(count > width)
+    return column, jnp.any(count > width), jnp.max(count, initial=0)

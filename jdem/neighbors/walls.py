@@ -8,9 +8,8 @@ import math
 import jax.numpy as jnp
 
 from jdem.geometry import plane_distance
-from jdem.jaxmd import partition
 from jdem.neighbors.search import exclusive_prefix
-from jdem.neighbors.species import WALLS, species_positions
+from jdem.neighbors.species import WALLS, reference_only, species_positions
 from jdem.staging import stage
 from jdem.system import System
 
@@ -52,21 +51,10 @@ def wall_pairs(idx, capacity: int, gate=None):
 
 def wall_candidates(position, system: System):
     """The "gw" candidate list: every plane for every gravel particle, referenced at
-    ``position`` (a jax-md Dense NeighborList built directly: it is never updated, only
-    read for its Verlet reference)."""
+    ``position`` (:func:`jdem.neighbors.species.reference_only`)."""
     k = len(system.planes)
     idx = jnp.broadcast_to(jnp.arange(k, dtype=jnp.int32), (system.n_gravel, k))
-    return partition.NeighborList(
-        idx=idx,
-        reference_position=species_positions(WALLS, position, system),
-        error=partition.PartitionError(jnp.zeros((), jnp.uint8)),
-        cell_list_capacity=None,
-        max_occupancy=k,
-        format=partition.Dense,
-        cell_size=None,
-        cell_list_fn=None,
-        update_fn=None,
-    )
+    return reference_only(idx, species_positions(WALLS, position, system))
 
 
 def wall_flat_capacity(count: int, system: System) -> int:
