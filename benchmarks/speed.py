@@ -17,8 +17,16 @@ the pieces of a step (force evaluation, neighbour-list rebuild, no-rebuild check
 the whole step made to rebuild, whose excess over the plain step is a rebuild's cost in a
 run) and counts rebuilds.
 
+``--files`` times scene files instead (shipped names or paths; ``NAME:no-logs`` is the scene
+without its ``[[logs]]`` blocks), all in one worker process, in turns: each is compiled,
+advanced ``--warm`` simulated seconds (overflows widened and replayed), then timed in
+``--repeat`` rounds of one ``--steps``-step call per scene, each continuing from the last, so
+that every scene sees the same machine load. Reported: microseconds per step (best and median
+call) and the ratio to the first scene.
+
 Examples::
 
+    python benchmarks/speed.py --files sabo_dam_driftwood,sabo_dam_driftwood:no-logs,sabo_dam_seed
     python benchmarks/speed.py --sizes 570,5000 --scenes gravel
     python benchmarks/speed.py                                   # full matrix
     python benchmarks/speed.py --scenes seed --sizes 570 --precisions float32 --profile
@@ -43,6 +51,7 @@ from common import (
     command,
     compiled_memory,
     counted_steps,
+    csv_list,
     device_peak_mb,
     machine,
     maxrss_mb,
@@ -166,6 +175,113 @@ def measure(case: dict) -> dict:
     out["rss_start_mb"] = rss_start
     out["loadavg"] = [load_start[0], os.getloadavg()[0]]  # 1-min load at start and end
     return out
+
+
+# --------------------------------------------------------------------------- scene files
+
+
+def scene_file(name: str) -> dict:
+    """The scene dict of a shipped scene or a scene file; ``NAME:no-logs`` without its logs."""
+    import tomllib
+
+    from jdem.scene import read_scene_text
+
+    base, _, variant = name.partition(":")
+    if variant not in ("", "no-logs"):
+        raise SystemExit(f"--files {name!r}: the only variant is NAME:no-logs")
+    cfg = tomllib.loads(read_scene_text(base)[1])
+    if variant:
+        cfg.pop("logs", None)
+    return cfg
+
+
+def measure_files(case: dict) -> dict:
+    """Compile, warm up and time the scene files of ``case["files"]`` in turns, one process."""
+    import jax
+    import numpy as np
+
+    import jdem
+    from jdem import checked
+
+    runs = []
+    for name in case["files"]:
+        cfg = {**scene_file(name), "output_stride": case["steps"]}
+        cfg.pop("output_interval", None)
+        scene = jdem.load_scene(cfg)
+        roll = jdem.compiled_rollout(scene.system, 1)
+        warm = max(1, round(case["warm"] / (scene.dt * case["steps"])))
+        state, t0 = scene.state, time.perf_counter()
+        for _ in range(warm):
+            (state, _), _, _ = checked.call(
+                lambda s, sc=scene, r=roll: r(s, sc.params), state, scene.system
+            )
+        runs.append(
+            {
+                "scene": name, "n_gravel": scene.system.n_gravel, "n_water": scene.system.n_water,
+                "n_logs": scene.system.n_logs, "dt": scene.dt, "steps": case["steps"],
+                "warm_s": time.perf_counter() - t0, "warm_sim_s": warm * case["steps"] * scene.dt,
+                "times": [], "roll": roll, "params": scene.params, "state": state,
+                "system": scene.system,
+            }
+        )  # fmt: skip
+    for _ in range(case["repeat"]):
+        for r in runs:
+            t0 = time.perf_counter()
+            final, _ = jax.block_until_ready(r["roll"](r["state"], r["params"]))
+            r["times"].append(time.perf_counter() - t0)
+            if checked.overflowed(final):  # widen for the next round; this call is dropped
+                r["times"].pop()
+                final = checked.widen(r["state"], r["system"])
+            r["state"] = final
+    out = []
+    for r in runs:
+        times = sorted(r.pop("times"))
+        for key in ("roll", "params", "state", "system"):
+            r.pop(key)
+        r["healthy"] = True
+        if times:
+            r["us_per_step"] = 1e6 * times[0] / r["steps"]
+            r["us_per_step_median"] = 1e6 * times[len(times) // 2] / r["steps"]
+            r["calls"] = len(times)
+        out.append(r)
+    base = out[0].get("us_per_step")
+    for r in out:
+        if base and r.get("us_per_step"):
+            r["ratio"] = float(np.round(r["us_per_step"] / base, 4))
+    return {**case, "runs": out, "backend": jax.default_backend()}
+
+
+def files_table(result: dict) -> str:
+    """Plain-text table of the --files runs."""
+    head = (
+        f"{'scene':32} {'gravel':>6} {'water':>6} {'logs':>4} {'dt s':>9} {'warm sim s':>10} "
+        f"{'us/step':>8} {'median':>8} {'ratio':>6}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in result.get("runs", []):
+        lines.append(
+            f"{r['scene']:32} {r['n_gravel']:>6} {r['n_water']:>6} {r['n_logs']:>4} "
+            f"{r['dt']:>9.3g} {r['warm_sim_s']:>10.3f} {_fmt(r.get('us_per_step'), '8.0f')} "
+            f"{_fmt(r.get('us_per_step_median'), '8.0f')} {_fmt(r.get('ratio'), '6.2f')}"
+        )
+    return "\n".join(lines)
+
+
+def main_files(args, argv) -> int:
+    """``--files``: one worker process times every scene file (:func:`measure_files`)."""
+    steps = 200 if args.steps == "auto" else int(args.steps)
+    case = {"files": args.files, "steps": steps, "repeat": args.repeat, "warm": args.warm}
+    case["cpus"] = args.cpus
+    result = run_case(case, args.timeout, SCRIPT)
+    print(result.get("error") or files_table(result))
+    metrics = {
+        f"{r['scene']}/us_per_step": r["us_per_step"]
+        for r in result.get("runs", [])
+        if "us_per_step" in r
+    }
+    report = {"machine": machine(), "command": command("speed", argv), "results": [result]}
+    write_results(report, args.out, "speed", metrics)
+    return 1 if result.get("error") else 0
 
 
 def _time(fn, *args, calls=5, budget_s=0.5):
@@ -401,6 +517,18 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--profile-steps", type=positive(int), default=50, help="steps per profiled piece"
     )
+    p.add_argument(
+        "--files",
+        type=csv_list(str),
+        help="time these scene files (shipped names or paths; NAME:no-logs drops the logs) "
+        "in one process, in turns, instead of the scaled scenes; --steps per call (auto: 200)",
+    )
+    p.add_argument(
+        "--warm",
+        type=float,
+        default=0.05,
+        help="with --files: simulated seconds each scene runs before it is timed [default 0.05]",
+    )
     p.add_argument("--worker", help=argparse.SUPPRESS)
     out_argument(p, "speed")
     return p
@@ -424,7 +552,11 @@ def main(argv=None) -> int:
     """Time every case in its own worker process; write the results file; 1 if one failed."""
     args = parser().parse_args(argv)
     if args.worker:
-        return worker(args.worker, measure)
+        return worker(
+            args.worker, lambda case: (measure_files if "files" in case else measure)(case)
+        )
+    if args.files:
+        return main_files(args, argv)
     info = machine()
     print(
         f"speed on {info['cpu_model']} ({info['nproc']} cores, load "

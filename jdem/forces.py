@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +27,8 @@ import jax.numpy as jnp
 from jdem import rigid, terms
 from jdem.batching import segment_sum
 from jdem.contact import water
-from jdem.geometry import capsule_distance, cross, pillar_grid
+from jdem.contact.pairs import listed_pairs
+from jdem.geometry import cross, pillar_grid, segment_distance
 from jdem.pytree import pytree_dataclass
 from jdem.staging import stage
 from jdem.system import KIND_NAMES, ROTATION, System
@@ -123,18 +125,38 @@ class Inputs:
         return self.x[ng:], self.v[ng:], self.p.radius[ng:]
 
     @functools.cached_property
-    def water_logs(self):
-        """Water particles against the logs' capsules (the axis segment between the end
-        spheres' centres, the chain radius): gap (nw, nl) [m], normal (nw, nl, 3) from the log
-        to the water, lever (nw, nl, 3) [m] from the log's centre to the nearest surface point,
-        and that point's velocity (nw, nl, 3) [m/s]."""
-        b = self.logs.bodies
-        gap, n, on_axis = capsule_distance(
-            self.water[0], self.logs.tip_a, self.logs.tip_b, b.radius
-        )
-        lever = on_axis + b.radius[None, :, None] * n - b.position[None]
-        # staged: fused into each consumer, the segment distance ran once per use (5 x the step)
-        return stage(self.gate, gap, n, lever, b.velocity[None] + cross(b.omega[None], lever))
+    def water_logs(self) -> WaterLogPairs:
+        """The water-log pairs of the "wl" list against the logs' capsules (the axis segment
+        between the end spheres' centres, the chain radius), :class:`WaterLogPairs`."""
+        b, s = self.logs.bodies, self.logs
+        i, j, valid, i_sum, j_sum, _ = listed_pairs(self.nbrs, "wl", self.system.n_logs)
+        x, tip_a, tip_b = self.water[0][i], s.tip_a[j], s.tip_b[j]
+        d, _, t = segment_distance(x, x, tip_a, tip_b)
+        on_axis = tip_a + t[..., None] * (tip_b - tip_a)
+        ok = valid & (d > 0)
+        n = (x - on_axis) / jnp.where(ok, d, 1.0)[..., None]
+        gap = jnp.where(ok, d - b.radius[j], 1.0)
+        lever = on_axis + b.radius[j][..., None] * n - b.position[j]
+        v_point = b.velocity[j] + cross(b.omega[j], lever)
+        # staged: fused into each consumer, the segment distance ran once per use
+        staged = stage(self.gate, gap, n, lever, v_point)
+        return WaterLogPairs(i, i_sum, j, j_sum, *staged)
+
+
+class WaterLogPairs(NamedTuple):
+    """Water-log pairs of the "wl" list: water index (gathers) and for segment sums
+    (padding: dropped), log index the same; gap from the capsule's surface (P,) [m] (1 for
+    padding), normal from the log to the water (P, 3), lever from the log's centre to the
+    nearest surface point (P, 3) [m] and that point's velocity (P, 3) [m/s]."""
+
+    i: jax.Array
+    i_sum: jax.Array
+    j: jax.Array
+    j_sum: jax.Array
+    gap: jax.Array
+    n: jax.Array
+    lever: jax.Array
+    v_point: jax.Array
 
 
 class Totals:

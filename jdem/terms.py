@@ -100,14 +100,13 @@ class Term:
 
     name: its name in ``System.terms`` (and, for gravel contacts, in ``[contact]``).
     kinds: the element kinds it couples, "gravel" / "water" / "wood" (the row kind first).
-    partner: "particle" (a pair list: particles', or the logs' chain spheres'), "plane",
-      "pillar", "dense" (every water particle against every log's capsule, no list) or None
-      (a modifier of the gravel contact law: tangential history, rotation, rolling
-      resistance).
-    key: the pair list ("gg", "ww", "wg"; the logs' "lg", "ll"), pillar candidate grid ("gp",
-      "wp", "wd", "lp") or gravel-plane list ("gw", :func:`jdem.neighbors.walls.wall_search`)
-      it reads; also the key of its history slots ("lw", the logs on every plane, reads no
-      list).
+    partner: "particle" (a pair list: of particles, or with the logs' chain spheres or
+      capsules), "plane", "pillar" or None (a modifier of the gravel contact law: tangential
+      history, rotation, rolling resistance).
+    key: the pair list ("gg", "ww", "wg"; the logs' "lg", "ll", "wl"), pillar candidate grid
+      ("gp", "wp", "wd", "lp") or gravel-plane list ("gw",
+      :func:`jdem.neighbors.walls.wall_search`) it reads; also the key of its history slots
+      ("lw", the logs on every plane, reads no list).
     law: "gravel-contact", "water-pressure", "drag" or "modifier" (see the module docstring).
     selected: whether a scene (:class:`SceneFacts`) has it.
     force: its implementation, ``force(term, inputs, totals)`` (None for a modifier).
@@ -276,15 +275,14 @@ def water_water(term, c, out):
     return forces
 
 
-def _water_on_fixed(gap, n, c, out, v_partner=None):
-    """A pressure partner of every water particle, dense: gap (nw, K) [m], n (nw, K, 3); fixed,
-    or moving at ``v_partner`` (nw, K, 3) [m/s] where the surface is nearest (a log).
+def _water_on_fixed(gap, n, c, out):
+    """A fixed pressure partner of every water particle, dense: gap (nw, K) [m], n (nw, K, 3).
 
     Pass 1 adds the volume loss; returns pass 2, which adds the pressure and damping force to
     the water particles and returns it per slot (nw, K, 3) [N]."""
     _, vw, rw = c.water
     q, a = water.wall_section(gap, rw[:, None])
-    vn = dot(vw[:, None] if v_partner is None else vw[:, None] - v_partner, n)
+    vn = dot(vw[:, None], n)
     out.volume_loss = out.volume_loss + jnp.sum(a * q, 1)
 
     def forces(pressure):
@@ -324,24 +322,32 @@ def water_pillar(term, c, out):
 
 
 def water_wood(term, c, out):
-    """Water on impermeable logs (docs/MODEL.md §6b): each log's capsule a pressure partner
-    as a wall is (§4), moving; the reaction acts on the log at the surface point."""
-    gap, n, lever, v_point = c.water_logs
-    gap = jnp.where(c.logs.bodies.impermeable[None], gap, 1.0)  # drag-only logs: out of reach
-    on_water = _water_on_fixed(gap, n, c, out, v_point)
+    """Water on impermeable logs (docs/MODEL.md §6b) on the "wl" list: each log's capsule a
+    pressure partner as a wall is (§4), moving at its nearest surface point's velocity; the
+    reaction acts on the log at that point."""
+    w, (_, vw, rw) = c.water_logs, c.water
+    r = rw[w.i]
+    gap = jnp.where(c.logs.bodies.impermeable[w.j], w.gap, 1.0)  # drag-only logs: out of reach
+    q, a = water.wall_section(gap, r)
+    vn = dot(vw[w.i] - w.v_point, w.n)
+    out.volume_loss = out.volume_loss + segment_sum(a * q, w.i_sum, c.system.n_water)
 
     def forces(pressure):
-        _onto_logs(on_water(pressure), lever, out, c.gate)
+        mag = a * pressure[w.i] + water.damping_force(c.params.water.eta_w, r, vn, q > 0)
+        _water_log_forces(mag, w, c, out)
 
     return forces
 
 
-def _onto_logs(f, lever, out, gate):
-    """The reaction of per-pair forces f (nw, nl, 3) [N] on water, on the logs at ``lever``
-    (nw, nl, 3) [m] from their centres: force and torque about the centre. ``f`` is staged
-    (:func:`jdem.staging.stage`): fused into the two sums, its law ran once per use."""
-    (f,) = stage(gate, f)
-    out.add_log_bodies(-f.sum(0), cross(lever, -f).sum(0))
+def _water_log_forces(mag, w, c, out):
+    """Force magnitudes ``mag`` (P,) [N] along n on the water particles of the water-log
+    pairs ``w`` (:class:`jdem.forces.WaterLogPairs`), the reaction on the logs at the levers:
+    force and torque about the centre. Staged (:func:`jdem.staging.stage`): fused into its
+    sums, the law ran once per use."""
+    (f,) = stage(c.gate, mag[..., None] * w.n)
+    out.add("force", f, c.system.n_gravel + w.i_sum)
+    nl = c.system.n_logs
+    out.add_log_bodies(-segment_sum(f, w.j_sum, nl), -segment_sum(cross(w.lever, f), w.j_sum, nl))
 
 
 # --------------------------------------------------------------------------- drag
@@ -510,16 +516,13 @@ def wood_wood(term, c, out):
 
 
 def water_wood_drag(term, c, out):
-    """Drag between water and every log (eq 7, the log's capsule the partner, r_bar the mean
-    of the two radii), with the surface point's velocity."""
-    wp = c.params.water
-    _, vw, rw = c.water
-    gap, n, lever, v_point = c.water_logs
-    r_bar = 0.5 * (rw[:, None] + c.logs.bodies.radius[None])
-    u_n = dot(vw[:, None] - v_point, n)
-    f = drag.drag_force(wp.eta_g, wp.rho_w, r_bar, u_n, gap < rw[:, None])[..., None] * n
-    out.f_water = out.f_water + f.sum(1)
-    _onto_logs(f, lever, out, c.gate)
+    """Drag between water and the logs (eq 7, the log's capsule the partner, r_bar the mean
+    of the two radii) on the "wl" list, with the nearest surface point's velocity."""
+    wp, w, (_, vw, rw) = c.params.water, c.water_logs, c.water
+    r = rw[w.i]
+    r_bar = 0.5 * (r + c.logs.bodies.radius[w.j])
+    u_n = dot(vw[w.i] - w.v_point, w.n)
+    _water_log_forces(drag.drag_force(wp.eta_g, wp.rho_w, r_bar, u_n, w.gap < r), w, c, out)
 
 
 # --------------------------------------------------------------------------- pillars
@@ -561,9 +564,9 @@ TERMS = (
          lambda f: f.n_water > 0 and _pillars_of("drag")(f), water_pillar_drag, "drag"),
     Term(WATER_GRAVEL, ("water", "gravel"), "particle", "wg", "drag",
          lambda f: f.n_water > 0 and f.n_gravel > 0, water_gravel_drag),
-    Term(WATER_WOOD, ("water", "wood"), "dense", None, "water-pressure",
+    Term(WATER_WOOD, ("water", "wood"), "particle", "wl", "water-pressure",
          lambda f: f.n_water > 0 and "impermeable" in f.log_water, water_wood),
-    Term(WATER_WOOD_DRAG, ("water", "wood"), "dense", None, "drag",
+    Term(WATER_WOOD_DRAG, ("water", "wood"), "particle", "wl", "drag",
          lambda f: f.n_water > 0 and f.n_logs > 0, water_wood_drag),
     Term(WOOD_WALL, ("wood",), "plane", "lw", "gravel-contact",
          lambda f: f.n_logs > 0 and bool(f.planes), wood_wall),
@@ -603,14 +606,15 @@ def present(system, **match) -> tuple[Term, ...]:
 def list_cutoffs(
     terms, r_gravel: float, r_water: float, r_wood: float = 0.0
 ) -> tuple[tuple[str, float], ...]:
-    """Contact range of each pair list the terms need [m]: "gg", "ww", "wg", "lg", "ll".
+    """Contact range of each pair list the terms need [m]: "gg", "ww", "wg", "lg", "ll", "wl".
 
     ``r_gravel``, ``r_water``, ``r_wood``: the largest radius of each kind [m] (0 when
     absent; the logs': their chain spheres').
     """
     reach = {"gravel": r_gravel, "water": r_water, "wood": r_wood}
-    return tuple(
-        (t.key, sum(reach[k] for k in t.kinds))
+    cutoffs = {
+        t.key: sum(reach[k] for k in t.kinds)
         for t in TERMS
         if t.partner == "particle" and t.name in terms
-    )
+    }  # the water-log terms share "wl"
+    return tuple(cutoffs.items())

@@ -405,8 +405,8 @@ def test_parallel_logs_touch_along_a_line_with_its_torque():
 def _logs_alone(**top):
     """Four logs on a 10 degree bed, no [[particles]] block, rolling into three pillars."""
     d = {
-        "duration": 0.1,
-        "output_interval": 0.02,
+        "duration": 0.2,
+        "output_interval": 0.04,
         "slope_deg": 10.0,
         "domain": {"length": 0.3, "width": 0.07, "height": 0.1},
         "pillars": [{"diameter": 0.01, "x": 0.2, "count": 3, "gap": 0.01, "height": 0.05}],
@@ -442,7 +442,7 @@ def test_a_scene_of_logs_alone_loads_runs_and_writes_its_frames(tmp_path):
         x = f["frames/log_position"][()]
         assert f["frames/log_orientation"].shape == (scene.n_frames, 4, 4)
     assert x.shape == (scene.n_frames, 4, 3)
-    assert np.all(x[-1, :, 0] > x[0, :, 0] + 1e-3)  # rolled downstream
+    assert np.all(x[-1, :, 0] > x[0, :, 0] + 3e-3)  # rolled downstream
     assert np.all(x[-1, :, 2] < 0.006)  # on the bed: centre within a diameter of it
 
 

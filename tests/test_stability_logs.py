@@ -83,21 +83,28 @@ def test_the_water_log_drag_limit_is_the_hand_computed_one(scene):
     assert abs(m_eff / m_w - 1) < 2.5e-3  # the single particle is the estimate's mass
 
 
-def _water_speeds(scene, factor):
-    """|v| of the water particle over 30 steps at dt = factor x the limit, the particle
-    placed half a water radius inside the reach of the log's side, moving at it at U0."""
-    params = scene.params.replace(dt=np.float64(factor * scene.limit.dt))
+def _half_step_speeds(scene, factor):
+    """The water particle's half-step speeds |u| (the drift's, from its positions) over 30
+    steps at dt = factor x the limit: placed half a water radius inside the reach of the
+    log's side, moving at it at U0, its first half kick of zero force (so that the first
+    half-step speed is U0: u' = u (1 - dt b |u| / m) from the start)."""
+    dt = factor * scene.limit.dt
+    params = scene.params.replace(dt=np.float64(dt))
     x = CENTRE - np.array([D / 2 + D_W / 4, 0.0, 0.0])
-    state = scene.state.replace(position=jax.numpy.asarray([x]))
+    state = scene.state.replace(position=jax.numpy.asarray([x]), step=jax.numpy.asarray(1))
     _, frames = jdem.compiled_rollout(scene.system, 30)(state, params)
-    return np.linalg.norm(np.asarray(frames.velocity)[:, 0], axis=-1)
+    path = np.concatenate([[x[0]], np.asarray(frames.position)[:, 0, 0]])
+    return np.abs(np.diff(path)) / dt
 
 
 def test_the_drag_is_stable_below_its_limit_and_blows_up_above(scene):
-    below = _water_speeds(scene, 0.95)
+    below = _half_step_speeds(scene, 0.95)
+    assert below[0] == pytest.approx(U0, rel=1e-9)
     assert np.all(np.diff(below) < 0) and below[-1] < 0.05 * U0  # decays to rest
-    above = _water_speeds(scene, 1.05)
-    assert not (np.all(np.isfinite(above)) and above.max() < 2 * U0)  # grows past 2 U0
+    above = _half_step_speeds(scene, 1.05)
+    assert above[0] == pytest.approx(U0, rel=1e-9)
+    assert np.all(np.diff(above[:4]) > 0)  # grows from the first step
+    assert not np.all(above[:10] < 10 * U0)  # and blows up (the particle flies off)
 
 
 def test_a_given_dt_above_the_drag_limit_is_refused():

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 
 import jdem
-from jdem import rigid, system, terms
+from jdem import neighbors, rigid, system, terms
 from jdem.contact import drag, gravel, water
 
 LAWS = {"water": (water, drag), "gravel": (gravel,), "wood": (rigid,)}
-"""The law modules of each element kind (the logs': their rigid-body kinematics)."""
+"""The law modules of each element kind (the logs': their rigid-body kinematics, which also
+place their chain spheres among the points the lists are searched on)."""
 
 BOX = {"length": 0.05, "width": 0.03, "height": 0.05}
 GRAVEL = {
@@ -56,8 +57,14 @@ def _forbid(monkeypatch, kind):
     monkeypatch.setattr(terms, "TERMS", rows)
     if kind == "gravel":
         monkeypatch.setattr(terms, "gravel_on_fixed", boom)
-    if kind == "wood":
-        monkeypatch.setattr(terms, "wood_on_fixed", boom)
+    if kind == "wood":  # the logs' laws, their lists' search and their points
+        for module, name in (
+            (terms, "wood_on_fixed"),
+            (terms, "_listed_spheres"),
+            (terms, "_water_log_forces"),
+            (neighbors.lists, "search_log_pairs"),
+        ):
+            monkeypatch.setattr(module, name, boom)
     for module in LAWS[kind]:
         for name, fn in inspect.getmembers(module, inspect.isfunction):
             if fn.__module__ == module.__name__:

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import jdem
+from jdem import neighbors
 from jdem.forces import make_force_fn
 from jdem.params import WATER_BULK_MODULUS
 
@@ -54,12 +55,16 @@ def _scene(water: str):
 
 
 def _forces(scene, x_water, v_water, v_log=(0.0, 0.0, 0.0)):
-    """One force evaluation with the water particle at ``x_water`` and the log at CENTRE."""
+    """One force evaluation with the water particle at ``x_water`` and the log at CENTRE (the
+    contact lists rebuilt there)."""
     st = scene.state
     logs = st.logs.replace(position=jnp.asarray([CENTRE]), velocity=jnp.asarray([v_log]))
+    x = jnp.asarray([x_water])
+    points = neighbors.with_log_spheres(x, st.particles.radius, logs, scene.system)
+    nbrs = neighbors.rebuild(st.nbrs, *points, scene.system)
+    assert not bool(neighbors.overflowed(nbrs))
     out = make_force_fn(scene.system)(
-        jnp.asarray([x_water]), jnp.asarray([v_water]), None, st.history, st.nbrs,
-        st.particles, scene.params, logs=logs,
+        x, jnp.asarray([v_water]), None, st.history, nbrs, st.particles, scene.params, logs=logs,
     )  # fmt: skip
     return out
 

@@ -15,14 +15,13 @@ from jdem.jaxmd import partition, space
 from jdem.neighbors.cells import initial_cell_capacity
 from jdem.neighbors.history import slot_histories
 from jdem.neighbors.lists import ContactList, derive_pairs, flat_list, pair_mask, sizes
-from jdem.neighbors.search import search_pairs
+from jdem.neighbors.search import search_log_pairs
 from jdem.neighbors.species import (
     LOG_LISTS,
     WALLS,
     neighbour_box,
     pad_value,
     reference_only,
-    rows_and_partners,
     species_positions,
 )
 from jdem.neighbors.walls import wall_candidates, wall_flat_capacity, wall_search
@@ -77,7 +76,7 @@ _flat_list = jax.jit(flat_list, static_argnums=(0, 2, 3))
 _wall_search = jax.jit(wall_search, static_argnums=2)
 
 
-_search_pairs = jax.jit(search_pairs, static_argnums=(0, 3, 4))
+_search_log_pairs = jax.jit(search_log_pairs, static_argnums=(0, 3, 4))
 
 
 def _pair_width(occupancy: int, system: System) -> int:
@@ -98,20 +97,19 @@ def _flat_capacity(count: int, n_rows: int, width: int, system: System) -> int:
 
 
 def _log_list(name, position, radius, system: System, want_p: int, want_f: int) -> ContactList:
-    """A logs' list ("lg", "ll") from a brute-force search: pair rows of
-    :func:`_pair_width` x the fullest row, the flat list of :func:`_flat_capacity`, candidates
-    that hold only the chain spheres' reference (one padding column)."""
-    rows, partners = rows_and_partners(name, system)
-    every = partners.stop - partners.start
-    fullest = int(_search_pairs(name, position, radius, max(every, 1), system)[2])
-    width = max(_pair_width(fullest, system), want_p)
-    idx, _, _ = _search_pairs(name, position, radius, width, system)
+    """A logs' list (:data:`jdem.neighbors.species.LOG_LISTS`) from a brute-force search:
+    pair rows of :func:`_pair_width` x the fullest row, the flat list of
+    :func:`_flat_capacity`, candidates that hold only the chain spheres' reference (one
+    padding column)."""
     pad = pad_value(name, system)
+    fullest = int(_search_log_pairs(name, position, radius, max(pad, 1), system)[2])
+    width = max(_pair_width(fullest, system), want_p)
+    idx, _, _ = _search_log_pairs(name, position, radius, width, system)
     count = int(np.sum(np.asarray(idx) < pad))
     flat = max(_flat_capacity(count, idx.shape[0], width, system), want_f)
     pairs, _ = _flat_list(name, idx, min(flat, idx.size), system)
     reference = species_positions(name, position, system)
-    cand = reference_only(jnp.full((rows.stop - rows.start, 1), pad, jnp.int32), reference)
+    cand = reference_only(jnp.full((reference.shape[0], 1), pad, jnp.int32), reference)
     return ContactList(cand, idx, jnp.asarray(False), pairs)
 
 

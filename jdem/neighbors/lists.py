@@ -24,10 +24,12 @@ Each is a :class:`ContactList`:
   pairs, not rows x the fullest row; each pair's force goes to its row particle and, negated,
   to its partner by segment sums, so each pair is computed once and is exactly antisymmetric.
 
-The logs' lists "lg" and "ll" (:data:`jdem.neighbors.species.LOG_LISTS`) have the chain
-spheres as rows and are built the same way, by brute force (chain spheres x gravel, chain
-spheres x chain spheres), on the points of :func:`jdem.neighbors.species.with_log_spheres`;
-their candidates hold only the chain spheres' Verlet reference.
+The logs' lists (:data:`jdem.neighbors.species.LOG_LISTS`) are built the same way, by brute
+force, on the points of :func:`jdem.neighbors.species.with_log_spheres`: "lg" and "ll" have
+the chain spheres as rows (chain spheres x gravel, chain spheres x chain spheres), "wl" the
+water particles, with the logs whose capsule they can reach as partners
+(:func:`jdem.neighbors.search.water_log_pairs`); their candidates hold only the chain
+spheres' Verlet reference.
 
 Row entries equal to the list's pad value are empty slots. A row that would need more slots
 than allocated sets ``overflow`` (sticky until the lists are reallocated); the runner then
@@ -43,7 +45,7 @@ import jax.numpy as jnp
 
 from jdem.jaxmd import partition
 from jdem.neighbors.cells import cell_search_pairs
-from jdem.neighbors.search import search_pairs
+from jdem.neighbors.search import search_log_pairs, search_pairs
 from jdem.neighbors.species import (
     LOG_LISTS,
     WALLS,
@@ -136,14 +138,15 @@ def flat_list(name: str, idx, capacity: int, system: System, gate=None):
 
 
 def _reference_lists(lists: dict) -> list:
-    """Lists whose Verlet references hold every particle and chain sphere once: "wg" (all
-    particles), else one gravel list ("gg", else "gw") and "ww"; and one of the logs' lists
-    (their chain spheres)."""
-    spheres = [n for n in LOG_LISTS if n in lists][:1]
+    """Lists whose Verlet references hold every particle and chain sphere once: one of the
+    logs' lists (both), else "wg" (all particles), else one gravel list ("gg", else "gw")
+    and "ww"."""
+    logs = [n for n in LOG_LISTS if n in lists]
+    if logs:
+        return logs[:1]
     if "wg" in lists:
-        return ["wg", *spheres]
-    particles = [n for n in ("gg", WALLS) if n in lists][:1] + [n for n in ("ww",) if n in lists]
-    return particles + spheres
+        return ["wg"]
+    return [n for n in ("gg", WALLS) if n in lists][:1] + [n for n in ("ww",) if n in lists]
 
 
 def stale(lists: dict, position, system: System):
@@ -187,7 +190,9 @@ def rebuild(lists: dict, position, radius, system: System, gate=None) -> dict:
         cand = dataclasses.replace(cl.candidates, reference_position=x)
         if name == WALLS:
             idx, over = wall_search(position, radius, system), False
-        elif system.cell_list and name not in LOG_LISTS:
+        elif name in LOG_LISTS:
+            idx, over, _ = search_log_pairs(name, position, radius, width, system)
+        elif system.cell_list:
             cap = cl.cell_capacity
             idx, over = cell_search_pairs(name, position, radius, width, cap, system, gate)
         else:

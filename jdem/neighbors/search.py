@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jdem.geometry import capsule_distance
 from jdem.neighbors.species import lowest_partner, rows_and_partners
 from jdem.staging import stage
 from jdem.system import System
@@ -110,3 +111,26 @@ def search_pairs(name, position, radius, width: int, system: System):
     (words,) = stage(gate, words)  # else fused into each of its consumers
     column, count = select_columns(words, width, xp.shape[0])
     return column, jnp.any(count > width), jnp.max(count, initial=0)
+
+
+def water_log_pairs(position, radius, width: int, system: System):
+    """Pair rows (n_water, width) of "wl": per water particle, the logs whose capsule (the
+    axis segment between the end chain spheres' centres, the chain radius) it can touch
+    before the next rebuild, gap < r_w + skin (each point moves less than skin / 2, and a
+    capsule's axis no more than its end spheres). ``position``, ``radius``: the points of
+    :func:`jdem.neighbors.species.with_log_spheres`. Returns the rows, an overflow flag and
+    the fullest row's count."""
+    ng, n, s = system.n_gravel, system.n, system.log_spheres
+    ends = position[n:].reshape(system.n_logs, s, 3)  # a shorter chain's padding: its last
+    gap, _, _ = capsule_distance(position[ng:n], ends[:, 0], ends[:, -1], radius[n::s])
+    near = gap < radius[ng:n, None] + system.skin
+    column, count = select_columns(pack_rows(near), width, system.n_logs)
+    return column, jnp.any(count > width), jnp.max(count, initial=0)
+
+
+def search_log_pairs(name, position, radius, width: int, system: System):
+    """Pair rows of a logs' list (:data:`jdem.neighbors.species.LOG_LISTS`) by brute force:
+    :func:`water_log_pairs` for "wl", :func:`search_pairs` for the chain spheres' "lg", "ll"."""
+    if name == "wl":
+        return water_log_pairs(position, radius, width, system)
+    return search_pairs(name, position, radius, width, system)

@@ -3,7 +3,8 @@
 "gg": gravel rows, gravel partners; "ww": water rows, water partners; "wg": water rows, gravel
 partners; "gw" (:data:`WALLS`): gravel rows, the scene's planes as partners; the logs' lists
 (:data:`LOG_LISTS`) have the chain spheres as rows: "lg" gravel partners, "ll" the chain spheres
-of the other logs. A scene with logs searches its lists on the particles followed by the chain
+of the other logs; "wl" has water rows, the logs' capsules as partners. A scene with logs
+searches its lists on the particles followed by the chain
 spheres (:func:`with_log_spheres`): sphere k of the flat (log, sphere) order is point N + k.
 """
 
@@ -12,8 +13,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from jdem import rigid
 from jdem.jaxmd import partition
-from jdem.rigid import rotate
 from jdem.system import System
 
 
@@ -38,9 +39,11 @@ def to_box(position, system: System):
 WALLS = "gw"
 """The gravel-plane list: gravel rows, plane partners (the GRAVEL_WALL term's key)."""
 
-LOG_LISTS = ("lg", "ll")
-"""The logs' lists, chain-sphere rows (the WOOD_GRAVEL and WOOD_WOOD terms' keys): searched
-by brute force (:func:`jdem.neighbors.search.search_pairs`), the chain spheres being few."""
+LOG_LISTS = ("lg", "ll", "wl")
+"""The logs' lists, searched by brute force (:func:`jdem.neighbors.search.search_log_pairs`),
+the logs being few: "lg", "ll" with chain-sphere rows (the WOOD_GRAVEL and WOOD_WOOD terms'
+keys), "wl" water rows and log partners (their capsules; the water-log terms' key). Their
+Verlet reference holds every particle and chain sphere."""
 
 
 def with_log_spheres(position, radius, logs, system: System):
@@ -50,7 +53,7 @@ def with_log_spheres(position, radius, logs, system: System):
     included)."""
     if not set(LOG_LISTS) & set(system.lists):
         return position, radius
-    centre = logs.position[:, None] + rotate(logs.orientation[:, None], logs.offsets)
+    centre = logs.position[:, None] + rigid.rotate(logs.orientation[:, None], logs.offsets)
     spheres = jnp.repeat(logs.radius, system.log_spheres)
     return (
         jnp.concatenate([position, centre.reshape(-1, 3).astype(position.dtype)]),
@@ -59,14 +62,15 @@ def with_log_spheres(position, radius, logs, system: System):
 
 
 def species_positions(name: str, position, system: System):
-    """Positions a candidate list is built on: gravel, water or all (shifted into the box)."""
+    """Positions a candidate list is built on (shifted into the box): gravel, water, all
+    particles, or, for the logs' lists, all particles and chain spheres."""
     x = to_box(position, system)
     if name in ("gg", WALLS):
         return x[: system.n_gravel]
     if name == "ww":
         return x[system.n_gravel : system.n]
-    if name in LOG_LISTS:
-        return x[system.n :]
+    if name in LOG_LISTS:  # every particle and chain sphere: "wl" moves with both
+        return x
     return x[: system.n]
 
 
@@ -95,6 +99,7 @@ def pad_value(name: str, system: System) -> int:
         "wg": system.n_gravel,
         "lg": system.n_gravel,
         "ll": system.n_spheres,
+        "wl": system.n_logs,
     }
     return len(system.planes) if name == WALLS else pads[name]
 
@@ -114,9 +119,9 @@ def rows_and_partners(name: str, system: System):
 
 def lowest_partner(name: str, system: System):
     """Per row of list ``name``, the partner index its partners must exceed (n_rows,) int32,
-    or None where every partner is one ("wg", "lg"): "gg" and "ww" hold each pair once (j >
+    or None where every partner is one ("wg", "lg", "wl"): "gg" and "ww" hold each pair once (j >
     i), "ll" each pair of two logs' spheres once (the log of j after the log of i)."""
-    if name in ("wg", "lg"):
+    if name in ("wg", "lg", "wl"):
         return None
     if name == "ll":
         s = system.log_spheres
