@@ -175,7 +175,8 @@ def restart_state(scene, position, velocity=None, omega=None):
     dtype = st.position.dtype
     x = jnp.asarray(position, dtype)
     v = jnp.zeros_like(x) if velocity is None else jnp.asarray(velocity, dtype)
-    nbrs = neighbors.update(neighbors.force_rebuild(st.nbrs), x, st.particles.radius, scene.system)
+    points = neighbors.with_log_spheres(x, st.particles.radius, st.logs, scene.system)
+    nbrs = neighbors.update(neighbors.force_rebuild(st.nbrs), *points, scene.system)
     if bool(neighbors.overflowed(nbrs)):
         raise ValueError("restart_state: neighbour capacity too small for the new centres")
     zeros = jax.tree_util.tree_map(jnp.zeros_like, st.history)

@@ -115,3 +115,67 @@ def test_water_beyond_the_end_cap_is_pushed_along_the_axis():
     f = out.force[0]
     assert float(f[0]) > 0 and abs(float(f[1])) + abs(float(f[2])) < 1e-12 * float(f[0])
     np.testing.assert_allclose(out.log_torque[0], 0.0, atol=1e-15)
+
+
+def test_listed_water_log_pairs_equal_every_water_particle_against_every_log():
+    """The "wl" list (water rows, the logs whose capsule they can reach) against the dense
+    sum over every water particle and every log: the water's forces and the logs' force and
+    torque, at a block of 6 mm water crossed by three moving, spinning logs (one drag-only)."""
+    import dataclasses
+
+    from jdem import neighbors
+    from jdem.contact import drag, water
+    from jdem.forces import log_spheres
+    from jdem.geometry import capsule_distance, cross
+    from jdem.system import WATER_WOOD, WATER_WOOD_DRAG
+
+    block = {"min": [0.0, 0.0, 0.0], "max": [0.06, 0.06, 0.036]}
+    aside = {"min": [0.07, 0.0, 0.0], "max": [0.2, 0.1, 0.1]}
+    log = {"count": 1, "diameter": 0.008, "length": 0.04, "axis": "random", "region": aside}
+    scene = jdem.load_scene(
+        {
+            "precision": "float64",
+            "duration": 0.001,
+            "dt": 1e-6,
+            "domain": {"length": 0.2, "width": 0.1, "height": 0.1, "walls": []},
+            "particles": [
+                {"kind": "water", "diameter": 2 * R_W, "count": 200, "region": block, "seed": 3}
+            ],
+            "logs": [{**log, "seed": 1}, {**log, "seed": 2}, {**log, "seed": 3, "water": "drag"}],
+            "water": {"eta_w": ETA_W, "eta_g": ETA_G, "s_E": S_E, "rho_w": RHO_W},
+            "contact": {"wood-wood": {"kn": 1e3, "mu": 0.3}},
+        }
+    )
+    st, system = scene.state, scene.system
+    rng = np.random.default_rng(7)
+    logs = st.logs.replace(
+        position=jnp.asarray([[0.02, 0.03, 0.018], [0.04, 0.03, 0.02], [0.03, 0.02, 0.01]]),
+        velocity=jnp.asarray(rng.normal(scale=0.1, size=(3, 3))),
+        omega=jnp.asarray(rng.normal(scale=5.0, size=(3, 3))),
+    )
+    v = jnp.asarray(rng.normal(scale=0.1, size=st.velocity.shape))
+    points = neighbors.with_log_spheres(st.position, st.particles.radius, logs, system)
+    nbrs = neighbors.rebuild(st.nbrs, *points, system)
+    assert not bool(neighbors.overflowed(nbrs))
+    only = dataclasses.replace(system, terms=frozenset({WATER_WOOD, WATER_WOOD_DRAG}))
+    out = make_force_fn(only)(
+        st.position, v, None, st.history, nbrs, st.particles, scene.params, logs=logs
+    )
+    # the dense sum, (water, log) arrays
+    s = log_spheres(logs)
+    rw = st.particles.radius[:, None]
+    gap, n, on_axis = capsule_distance(st.position, s.tip_a, s.tip_b, logs.radius)
+    lever = on_axis + logs.radius[None, :, None] * n - logs.position[None]
+    vn = jnp.sum((v[:, None] - logs.velocity[None] - cross(logs.omega[None], lever)) * n, -1)
+    q, a = water.wall_section(jnp.where(logs.impermeable[None], gap, 1.0), rw)
+    p = water.pressure(jnp.sum(a * q, 1), rw[:, 0], scene.params.water.modulus)
+    mag = a * p[:, None] + water.damping_force(ETA_W, rw, vn, q > 0)
+    wp = scene.params.water
+    r_bar = 0.5 * (rw + logs.radius[None])
+    mag = mag + drag.drag_force(wp.eta_g, wp.rho_w, r_bar, vn, gap < rw)
+    f = mag[..., None] * n
+    assert int(jnp.sum(gap < rw)) > 20 and float(jnp.max(jnp.abs(f))) > 1e-3  # in the water
+    np.testing.assert_allclose(out.pressure, p, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(out.force, f.sum(1), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(out.log_force, -f.sum(0), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(out.log_torque, cross(lever, -f).sum(0), rtol=1e-12, atol=1e-16)

@@ -102,9 +102,10 @@ def _log_list(name, position, radius, system: System, want_p: int, want_f: int) 
     :func:`_flat_capacity`, candidates that hold only the chain spheres' reference (one
     padding column)."""
     pad = pad_value(name, system)
-    fullest = int(_search_log_pairs(name, position, radius, max(pad, 1), system)[2])
+    every, _ = _search_log_pairs(name, position, radius, max(pad, 1), system)
+    fullest = int(np.max(np.sum(np.asarray(every) < pad, 1), initial=0))
     width = max(_pair_width(fullest, system), want_p)
-    idx, _, _ = _search_log_pairs(name, position, radius, width, system)
+    idx, _ = _search_log_pairs(name, position, radius, width, system)
     count = int(np.sum(np.asarray(idx) < pad))
     flat = max(_flat_capacity(count, idx.shape[0], width, system), want_f)
     pairs, _ = _flat_list(name, idx, min(flat, idx.size), system)

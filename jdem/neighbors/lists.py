@@ -191,12 +191,12 @@ def rebuild(lists: dict, position, radius, system: System, gate=None) -> dict:
         if name == WALLS:
             idx, over = wall_search(position, radius, system), False
         elif name in LOG_LISTS:
-            idx, over, _ = search_log_pairs(name, position, radius, width, system)
+            idx, over = search_log_pairs(name, position, radius, width, system)
         elif system.cell_list:
             cap = cl.cell_capacity
             idx, over = cell_search_pairs(name, position, radius, width, cap, system, gate)
         else:
-            idx, over, _ = search_pairs(name, position, radius, width, system)
+            idx, over = search_pairs(name, position, radius, width, system)
         pairs, too_many = flat_list(name, idx, cl.pairs.shape[1], system, gate)
         out[name] = ContactList(cand, idx, cl.overflow | over | too_many, pairs, cl.cell_capacity)
     return out

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jdem.geometry import capsule_distance
-from jdem.neighbors.species import lowest_partner, rows_and_partners
+from jdem.neighbors.species import EACH_PAIR_ONCE, lowest_partner, rows_and_partners
 from jdem.staging import stage
 from jdem.system import System
 
@@ -72,11 +72,12 @@ def pack_rows(mask):
     return jnp.sum(bits.astype(jnp.uint32) << shifts, -1, dtype=jnp.uint32)
 
 
-def _near_words(xr, rr, xp, rp, skin, lowest, gate):
-    """Packed mask (n_rows, ceil(m / 32)) of the pairs with d < r_i + r_j + skin (and partner
-    index above ``lowest`` (n_rows,) of the row, unless None). The test runs as one
+def _near_words(xr, rr, xp, rp, name, system: System, gate):
+    """Packed mask (n_rows, ceil(m / 32)) of list ``name``'s pairs with d < r_i + r_j + skin
+    (and each pair once, :func:`jdem.neighbors.species.lowest_partner`). The test runs as one
     elementwise kernel on a (rows, words, 32) layout, staged, then packs (a reduction that
     would otherwise run the test itself element by element)."""
+    skin = system.skin
     m = xp.shape[0]
     per_row = -(-m // WORD)
     extra = per_row * WORD - m
@@ -86,9 +87,9 @@ def _near_words(xr, rr, xp, rp, skin, lowest, gate):
     d2 = sum((xr[:, None, None, k] - xp[None, :, :, k]) ** 2 for k in range(3))
     reach = rr[:, None, None] + rp[None] + skin
     near = d2 < reach * reach
-    if lowest is not None:
+    if name in EACH_PAIR_ONCE:
         partner = jnp.arange(per_row * WORD).reshape(per_row, WORD)
-        near = near & (partner[None] > jnp.asarray(lowest, jnp.int32)[:, None, None])
+        near = near & (partner[None] > lowest_partner(name, system)[:, None, None])
     shifts = jnp.arange(WORD, dtype=jnp.uint32)
     (bits,) = stage(gate, near.astype(jnp.uint32) << shifts)
     return jnp.sum(bits, -1, dtype=jnp.uint32)
@@ -100,17 +101,15 @@ def search_pairs(name, position, radius, width: int, system: System):
     Each kept pair has d < r_i + r_j + skin, each pair once
     (:func:`jdem.neighbors.species.lowest_partner`); rows list partners in index order (as
     :func:`jdem.neighbors.lists.derive_pairs` does from jax-md's brute-force candidates).
-    Returns the rows and an overflow flag (a row with more than ``width``) and the fullest
-    row's count.
+    Returns the rows and an overflow flag (a row with more than ``width``).
     """
     rows, partners = rows_and_partners(name, system)
     xp, rp = position[partners], radius[partners]
     gate = position[0, 0] == position[0, 0]
-    lowest = lowest_partner(name, system)
-    words = _near_words(position[rows], radius[rows], xp, rp, system.skin, lowest, gate)
+    words = _near_words(position[rows], radius[rows], xp, rp, name, system, gate)
     (words,) = stage(gate, words)  # else fused into each of its consumers
     column, count = select_columns(words, width, xp.shape[0])
-    return column, jnp.any(count > width), jnp.max(count, initial=0)
+    return column, jnp.any(count > width)
 
 
 def water_log_pairs(position, radius, width: int, system: System):
@@ -118,14 +117,13 @@ def water_log_pairs(position, radius, width: int, system: System):
     axis segment between the end chain spheres' centres, the chain radius) it can touch
     before the next rebuild, gap < r_w + skin (each point moves less than skin / 2, and a
     capsule's axis no more than its end spheres). ``position``, ``radius``: the points of
-    :func:`jdem.neighbors.species.with_log_spheres`. Returns the rows, an overflow flag and
-    the fullest row's count."""
+    :func:`jdem.neighbors.species.with_log_spheres`. Returns the rows and an overflow flag."""
     ng, n, s = system.n_gravel, system.n, system.log_spheres
     ends = position[n:].reshape(system.n_logs, s, 3)  # a shorter chain's padding: its last
     gap, _, _ = capsule_distance(position[ng:n], ends[:, 0], ends[:, -1], radius[n::s])
     near = gap < radius[ng:n, None] + system.skin
     column, count = select_columns(pack_rows(near), width, system.n_logs)
-    return column, jnp.any(count > width), jnp.max(count, initial=0)
+    return column, jnp.any(count > width)
 
 
 def search_log_pairs(name, position, radius, width: int, system: System):

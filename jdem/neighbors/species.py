@@ -117,14 +117,17 @@ def rows_and_partners(name: str, system: System):
     }[name]
 
 
+EACH_PAIR_ONCE = ("gg", "ww", "ll")
+"""The lists whose rows and partners are of one kind, each pair held once
+(:func:`lowest_partner`); "wg", "lg" and "wl" hold each pair once anyway."""
+
+
 def lowest_partner(name: str, system: System):
-    """Per row of list ``name``, the partner index its partners must exceed (n_rows,) int32,
-    or None where every partner is one ("wg", "lg", "wl"): "gg" and "ww" hold each pair once (j >
-    i), "ll" each pair of two logs' spheres once (the log of j after the log of i)."""
-    if name in ("wg", "lg", "wl"):
-        return None
+    """Per row of a list of :data:`EACH_PAIR_ONCE`, the partner index its partners must exceed
+    (n_rows,): "gg" and "ww" hold each pair once (j > i), "ll" each pair of two logs' spheres
+    once (the log of j after the log of i)."""
     if name == "ll":
         s = system.log_spheres
-        return (np.arange(system.n_spheres) // s + 1) * s - 1
+        return (jnp.arange(system.n_spheres) // s + 1) * s - 1
     rows = rows_and_partners(name, system)[0]
-    return np.arange(rows.stop - rows.start)
+    return jnp.arange(rows.stop - rows.start)
