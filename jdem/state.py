@@ -79,7 +79,8 @@ class State:
         "gw" (n_gravel, planes, 3) per (particle, plane), "gp" (n_gravel, M, 3) per
         candidate-pillar slot (:class:`jdem.geometry.PillarGrid`); "_roll" keys hold
         rolling angles [rad]; empty without friction.
-      nbrs: dict of :class:`jdem.neighbors.ContactList` ("gg", "ww", "wg", "gw", "lg", "ll").
+      nbrs: dict of :class:`jdem.neighbors.ContactList` ("gg", "ww", "wg", "gw"; the logs'
+        "lg", "ll", "wl").
       wall_force: (planes, 3) force of the particles on each plane [N].
       pillar_force: (pillars, 3) force of the particles on each pillar [N].
       pressure: (n_water,) water-particle internal pressure [Pa].
