@@ -93,3 +93,24 @@ def test_counts_and_durations_not_above_zero_are_refused_before_any_work(main, a
     assert exit_.value.code == 2
     value = argv[-1].split(",")[-1]
     assert f"argument {argv[-2]}: {value}: must be > 0" in capsys.readouterr().err
+
+
+def test_speed_files_drop_the_logs_of_a_no_logs_variant_and_refuse_other_variants():
+    with_logs = speed.scene_file("sabo_dam_driftwood")
+    without = speed.scene_file("sabo_dam_driftwood:no-logs")
+    assert with_logs["logs"] and "logs" not in without
+    assert {k: v for k, v in with_logs.items() if k != "logs"} == without
+    with pytest.raises(SystemExit, match="the only variant is NAME:no-logs"):
+        speed.scene_file("sabo_dam_driftwood:no-water")
+
+
+def test_speed_files_table_gives_each_scenes_cost_and_ratio():
+    runs = [
+        {"scene": "a", "n_gravel": 1, "n_water": 2, "n_logs": 3, "dt": 1e-5, "warm_sim_s": 0.3,
+         "us_per_step": 300.0, "us_per_step_median": 310.0, "ratio": 1.0},
+        {"scene": "b", "n_gravel": 1, "n_water": 2, "n_logs": 0, "dt": 1e-5, "warm_sim_s": 0.3,
+         "us_per_step": 150.0, "us_per_step_median": 160.0, "ratio": 0.5},
+    ]  # fmt: skip
+    lines = speed.files_table({"runs": runs}).splitlines()
+    assert lines[2].split()[-3:] == ["300", "310", "1.00"]
+    assert lines[3].split()[-3:] == ["150", "160", "0.50"]
