@@ -400,14 +400,14 @@ def make_profiles_fn(scene, width=None, names=None, edges=None, at=None):
 def profiles(scene, frames) -> tuple[dict, dict]:
     """Time series of every capture profile for recorded ``frames`` (NumPy arrays).
 
-    ``frames`` has ``time``, ``position``, (with pillars) ``pillar_force`` and (with logs)
-    ``log_position`` and ``log_orientation``; the deposit
-    profile is given at the scene's ``observe.deposit_times``. Returns (data, units) for the
-    HDF5 group ``profiles``.
+    ``frames`` has ``time``, (with particles) ``position``, (with pillars) ``pillar_force``
+    and (with logs) ``log_position`` and ``log_orientation``; the deposit profile is given at
+    the scene's ``observe.deposit_times``. Returns (data, units) for the HDF5 group
+    ``profiles``.
     """
     time = np.asarray(frames["time"])
     frame = _FrameArrays(
-        position=jnp.asarray(frames["position"]),
+        position=_optional(frames, "position"),
         pillar_force=jnp.asarray(frames.get("pillar_force", np.zeros((len(time), 0, 3)))),
         log_position=_optional(frames, "log_position"),
         log_orientation=_optional(frames, "log_orientation"),
@@ -447,8 +447,8 @@ def _optional(frames, key):
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class _FrameArrays:
-    position: jax.Array
     pillar_force: jax.Array
+    position: jax.Array | None = None  # None in a scene of logs alone
     log_position: jax.Array | None = None
     log_orientation: jax.Array | None = None
 

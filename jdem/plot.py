@@ -134,18 +134,23 @@ def draw_view(ax, run: dict, frame: int, view: str):
 
 
 def _limits(run):
+    """x, z and y limits: the domain, with every particle and log in view."""
     x = run["position"][..., 0]
-    r = run["radius"].max()
+    r = run["radius"].max(initial=0.0)
     attrs = run["attrs"]
     import tomllib
 
     dom = tomllib.loads(attrs["scene_text"]).get("domain", {})
-    xlim = (min(0.0, x.min() - r), max(dom.get("length", x.max()), x.max() + r))
-    zmax = np.percentile(run["position"][..., 2], 99.5) + 3 * r
+    xlo, xhi = x.min(initial=np.inf) - r, x.max(initial=-np.inf) + r
+    z = run["position"][..., 2]
+    zmax = np.percentile(z, 99.5) + 3 * r if z.size else 0.0
     if "logs" in run:  # every log in view
         half = log_half_lengths(run["logs"]["offsets"], run["logs"]["radius"])
+        xlog = run["log_position"][..., 0]
+        xlo, xhi = min(xlo, float((xlog - half).min())), max(xhi, float((xlog + half).max()))
         zmax = max(zmax, float((run["log_position"][..., 2] + half).max()))
-    ylim = (0.0, dom.get("width", run["position"][..., 1].max() + r))
+    xlim = (min(0.0, xlo), max(dom.get("length", xhi), xhi))
+    ylim = (0.0, dom["width"] if "width" in dom else run["position"][..., 1].max() + r)
     return xlim, (0.0, zmax), ylim
 
 
@@ -258,6 +263,7 @@ def plot_run(path, out_dir=None, times=None, animation=False, force=False):
     for name in PICTURES + ((ANIMATION,) if animation else ()):
         outputs.check_output(out_dir / name, force=force, continue_with=None)
     run = read_frames(path)
+    run.setdefault("position", np.zeros((len(run["time"]), 0, 3)))  # a scene of logs alone
     out_dir.mkdir(parents=True, exist_ok=True)
     if times is None:
         times = np.linspace(run["time"][0], run["time"][-1], 6)

@@ -237,9 +237,7 @@ def run(scene, path=None, resume: bool = False, progress: bool = True, write_pro
             bar.close()
             if writer:
                 try:
-                    # the profiles read the particles' frames: none in a scene of logs alone
-                    profiled = write_profiles and system.n and writer.frames_written
-                    if profiled and not writer.file.failed:
+                    if write_profiles and writer.frames_written and not writer.file.failed:
                         observe.write_profiles(writer, scene)
                 finally:
                     writer.close()

@@ -441,9 +441,16 @@ def test_a_scene_of_logs_alone_loads_runs_and_writes_its_frames(tmp_path):
     with h5py.File(path, "r") as f:
         x = f["frames/log_position"][()]
         assert f["frames/log_orientation"].shape == (scene.n_frames, 4, 4)
+        captured = f["profiles/captured_logs"][()]
     assert x.shape == (scene.n_frames, 4, 3)
     assert np.all(x[-1, :, 0] > x[0, :, 0] + 3e-3)  # rolled downstream
     assert np.all(x[-1, :, 2] < 0.006)  # on the bed: centre within a diameter of it
+    # the logs' profiles are written (centres upstream of the dam line x = 0.2), and plotted
+    np.testing.assert_array_equal(captured, np.sum(x[..., 0] < 0.2, axis=1))  # the pillars' x
+    from jdem.plot import plot_run
+
+    pictures = plot_run(path, tmp_path / "pictures")
+    assert [p.name for p in pictures] == ["snapshots.png", "profiles.png"]
 
 
 @pytest.mark.parametrize(
