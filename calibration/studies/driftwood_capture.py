@@ -257,6 +257,7 @@ def figure(points: list, done: dict):
     )
     ax.axvline(1.0, color="0.7", ls=":")
     ax.set_xscale("log")
+    ax.minorticks_off()
     ax.set_xticks(r, [f"{v:g}" for v in r])
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel("log length / clear gap")
@@ -272,25 +273,23 @@ def figure(points: list, done: dict):
 
 def top(ax, case: dict):
     """Top view at the end: water, pillars, logs (captured dark, passed light)."""
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Circle, Polygon
 
     w = case["water_final"]
-    ax.scatter(w[:, 0], w[:, 1], s=4, color="tab:blue", alpha=0.35, lw=0)
+    ax.scatter(w[:, 0], w[:, 1], s=9, color="tab:blue", alpha=0.3, lw=0)
     for y in case["pillar_y"]:
         centre = (float(case["dam_x"]), float(y))
         ax.add_patch(Circle(centre, float(case["pillar_radius"]), color="0.3"))
     x, axis = case["log_position"][-1], log_axis(case["log_orientation"][-1])
-    half = (float(case["length"]) - 2 * float(case["log_radius"])) / 2
-    caught = captured_logs(x, float(case["dam_x"]))
-    for c, a, k in zip(x, axis, caught, strict=True):
-        ends = np.array([c - half * a, c + half * a])
-        ax.plot(
-            ends[:, 0],
-            ends[:, 1],
-            lw=3.5,
-            solid_capstyle="round",
-            color="saddlebrown" if k else "burlywood",
-        )
+    length, d = float(case["length"]), 2 * float(case["log_radius"])
+    for c, a, k in zip(x, axis, captured_logs(x, float(case["dam_x"])), strict=True):
+        along = a[:2] / max(np.linalg.norm(a[:2]), 1e-12)  # the log's outline seen from above
+        half = max(length * np.linalg.norm(a[:2]), d) / 2
+        side = np.array([-along[1], along[0]]) * d / 2
+        corners = [
+            c[:2] + u * half * along + v * side for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1))
+        ]
+        ax.add_patch(Polygon(corners, color="saddlebrown" if k else "burlywood", ec="k", lw=0.4))
     ax.set_xlim(0.0, 0.30)
     ax.set_ylim(0.0, 0.07)
     ax.set_aspect("equal")
