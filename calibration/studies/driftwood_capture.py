@@ -13,8 +13,9 @@ as it ends (resumable: a stopped study continues where it stopped). Per log, fro
 - stranded: it never came within one log length of the pillars' upstream face (max over the
   frames of x < dam_x - r_pillar - L): the surge left it before the dam; the captured fraction
   counts the logs that reached the dam only (the stranded ones are reported apart);
-- its mode: across (axis more than 45 degrees from the flow) or end-on, at the end for a
-  captured log, in the last frame before it crossed the dam line for a passed one.
+- its mode: across the pillars (axis within 45 degrees of the cross-flume direction y) or
+  end-on (along the flow or upright: it fits a gap), at the end for a captured log, in the last
+  frame before it crossed the dam line for a passed one.
 
 ``report`` gives each length's captured fraction as the mean over packings with its standard
 error (the spread of the packings' fractions / sqrt(packings)), the pooled binomial standard
@@ -42,7 +43,7 @@ WORK = CACHE / "driftwood_capture"
 RESULT = ROOT / "results" / "driftwood_capture.json"
 FIGURE = ROOT / "results" / "driftwood_capture.png"
 ACROSS = np.cos(np.radians(45.0))
-"""A log is across when |cos| of its axis's angle to the flow (x) is below this."""
+"""A log is across the pillars when |cos| of its axis's angle to y is above this."""
 
 
 def case_name(length: float, seed: int) -> str:
@@ -102,8 +103,8 @@ def stranded_logs(x, dam_x: float, r_pillar: float, length: float) -> np.ndarray
 
 
 def is_across(axis) -> np.ndarray:
-    """Whether each axis (..., 3) lies more than 45 degrees from the flow direction x."""
-    return np.abs(np.asarray(axis)[..., 0]) < ACROSS
+    """Whether each axis (..., 3) lies within 45 degrees of the cross-flume direction y."""
+    return np.abs(np.asarray(axis)[..., 1]) > ACROSS
 
 
 def classify(case: dict) -> dict:
@@ -207,8 +208,8 @@ def report():
             "fraction": "captured / reached (stranded logs left out), mean over packings",
             "se_packings": "standard deviation of the packings' fractions / sqrt(packings)",
             "se_binomial": "sqrt(p (1 - p) / n) of the pooled logs reaching the dam",
-            "across": "axis more than 45 degrees from the flow: at the end (captured), in the "
-            "last frame upstream of the dam line (passed)",
+            "across": "axis within 45 degrees of the cross-flume direction y, else end-on: at "
+            "the end (captured), in the last frame upstream of the dam line (passed)",
         },
         "cases_done": len(done),
         "missing": missing,
