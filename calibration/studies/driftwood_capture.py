@@ -13,9 +13,10 @@ as it ends (resumable: a stopped study continues where it stopped). Per log, fro
 - stranded: it never came within one log length of the pillars' upstream face (max over the
   frames of x < dam_x - r_pillar - L): the surge left it before the dam; the captured fraction
   counts the logs that reached the dam only (the stranded ones are reported apart);
-- its mode: across the pillars (axis within 45 degrees of the cross-flume direction y) or
-  end-on (along the flow or upright: it fits a gap), at the end for a captured log, in the last
-  frame before it crossed the dam line for a passed one.
+- its mode: across the pillars (its width across the flume, (L - D) |a_y| + D for the chain's
+  spherocylinder of axis a, exceeds the clear gap: it cannot pass so turned) or end-on (it fits
+  a gap), at the end for a captured log, in the last frame before it crossed the dam line for a
+  passed one.
 
 ``report`` gives each length's captured fraction as the mean over packings with its standard
 error (the spread of the packings' fractions / sqrt(packings)), the pooled binomial standard
@@ -42,8 +43,6 @@ PACKINGS = 3
 WORK = CACHE / "driftwood_capture"
 RESULT = ROOT / "results" / "driftwood_capture.json"
 FIGURE = ROOT / "results" / "driftwood_capture.png"
-ACROSS = np.cos(np.radians(45.0))
-"""A log is across the pillars when |cos| of its axis's angle to y is above this."""
 
 
 def case_name(length: float, seed: int) -> str:
@@ -102,9 +101,9 @@ def stranded_logs(x, dam_x: float, r_pillar: float, length: float) -> np.ndarray
     return np.asarray(x)[..., 0].max(0) < dam_x - r_pillar - length
 
 
-def is_across(axis) -> np.ndarray:
-    """Whether each axis (..., 3) lies within 45 degrees of the cross-flume direction y."""
-    return np.abs(np.asarray(axis)[..., 1]) > ACROSS
+def is_across(axis, length: float, diameter: float, gap: float) -> np.ndarray:
+    """Whether each log of unit axis (..., 3) is wider across the flume than the gap [m]."""
+    return (length - diameter) * np.abs(np.asarray(axis)[..., 1]) + diameter > gap
 
 
 def classify(case: dict) -> dict:
@@ -115,8 +114,9 @@ def classify(case: dict) -> dict:
     reached = ~stranded
     upstream = x[..., 0] < dam  # (F, L)
     last_before = np.where(upstream.any(0), upstream.shape[0] - 1 - np.argmax(upstream[::-1], 0), 0)
-    across_end = is_across(log_axis(q[-1]))
-    across_crossing = is_across(log_axis(q[last_before, np.arange(q.shape[1])]))
+    shape = float(case["length"]), 2 * float(case["log_radius"]), float(case["gap"])
+    across_end = is_across(log_axis(q[-1]), *shape)
+    across_crossing = is_across(log_axis(q[last_before, np.arange(q.shape[1])]), *shape)
     kept, passed = reached & caught, reached & ~caught
     return {
         "logs": int(len(caught)),
@@ -208,7 +208,7 @@ def report():
             "fraction": "captured / reached (stranded logs left out), mean over packings",
             "se_packings": "standard deviation of the packings' fractions / sqrt(packings)",
             "se_binomial": "sqrt(p (1 - p) / n) of the pooled logs reaching the dam",
-            "across": "axis within 45 degrees of the cross-flume direction y, else end-on: at "
+            "across": "width across the flume (L - D) |a_y| + D above the gap, else end-on: at "
             "the end (captured), in the last frame upstream of the dam line (passed)",
         },
         "cases_done": len(done),
