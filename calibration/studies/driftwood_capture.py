@@ -23,7 +23,7 @@ error (the spread of the packings' fractions / sqrt(packings)), the pooled binom
 error sqrt(p (1 - p) / n) as a cross-check, and writes calibration/results/driftwood_capture.json
 and .png. Run (niced, one core):
 
-    .venv/bin/python calibration/studies/driftwood_capture.py run [PACKINGS]   # default 3
+    .venv/bin/python calibration/studies/driftwood_capture.py run [PACKINGS]   # default 7
     .venv/bin/python calibration/studies/driftwood_capture.py report
 """
 
@@ -37,9 +37,9 @@ from common import CACHE, HERE, ROOT, cached, write_json
 SCENE = HERE / "scenes" / "driftwood_capture.toml"
 LENGTHS = [0.005, 0.010, 0.015, 0.020, 0.030, 0.050]
 """[m] 0.5, 1, 1.5, 2, 3 and 5 times the 10 mm clear gap."""
-SEEDS = [1, 2, 3, 4, 5]
+SEEDS = [1, 2, 3, 4, 5, 6, 7]
 """The packings, in the order they run: every length of one packing before the next."""
-PACKINGS = 3
+PACKINGS = 7
 WORK = CACHE / "driftwood_capture"
 RESULT = ROOT / "results" / "driftwood_capture.json"
 FIGURE = ROOT / "results" / "driftwood_capture.png"
