@@ -16,7 +16,10 @@ as it ends (resumable: a stopped study continues where it stopped). Per log, fro
 - its mode: across the pillars (its width across the flume, (L - D) |a_y| + D for the chain's
   spherocylinder of axis a, exceeds the clear gap: it cannot pass so turned) or end-on (it fits
   a gap), at the end for a captured log, in the last frame before it crossed the dam line for a
-  passed one.
+  passed one;
+- in the gaps: a passed log whose centre ends less than a pillar radius downstream of the dam
+  line (lodged between the pillars, or left there by the spent surge): the fraction that counts
+  these as captured too is the definition's sensitivity to where the line is drawn.
 
 ``report`` gives each length's captured fraction as the mean over packings with its standard
 error (the spread of the packings' fractions / sqrt(packings)), the pooled binomial standard
@@ -118,6 +121,7 @@ def classify(case: dict) -> dict:
     across_end = is_across(log_axis(q[-1]), *shape)
     across_crossing = is_across(log_axis(q[last_before, np.arange(q.shape[1])]), *shape)
     kept, passed = reached & caught, reached & ~caught
+    in_gaps = passed & (x[-1, :, 0] < dam + float(case["pillar_radius"]))
     return {
         "logs": int(len(caught)),
         "stranded": int(stranded.sum()),
@@ -128,6 +132,7 @@ def classify(case: dict) -> dict:
         "captured_end_on": int((kept & ~across_end).sum()),
         "passed_across": int((passed & across_crossing).sum()),
         "passed_end_on": int((passed & ~across_crossing).sum()),
+        "in_gaps": int(in_gaps.sum()),
         "water_passed": float(case["outflow_volume"][-1] / case["water_volume"]),
     }
 
@@ -168,6 +173,9 @@ def point(length: float, done: dict) -> dict | None:
         return None
     counts = [classify(done[(length, s)]) for s in seeds]
     fractions = np.array([c["captured"] / c["reached"] for c in counts if c["reached"]])
+    with_gaps = np.array(
+        [(c["captured"] + c["in_gaps"]) / c["reached"] for c in counts if c["reached"]]
+    )
     total = {k: int(sum(c[k] for c in counts)) for k in counts[0] if k != "water_passed"}
     p = total["captured"] / total["reached"] if total["reached"] else float("nan")
     case = done[(length, seeds[0])]
@@ -182,6 +190,10 @@ def point(length: float, done: dict) -> dict | None:
         "fraction": float(fractions.mean()),
         "se_packings": float(fractions.std(ddof=1) / np.sqrt(len(fractions)))
         if len(fractions) > 1
+        else None,
+        "fraction_with_gaps": float(with_gaps.mean()),
+        "se_with_gaps": float(with_gaps.std(ddof=1) / np.sqrt(len(with_gaps)))
+        if len(with_gaps) > 1
         else None,
         "fraction_pooled": p,
         "se_binomial": float(np.sqrt(p * (1 - p) / total["reached"])) if total["reached"] else None,
@@ -208,6 +220,8 @@ def report():
             "fraction": "captured / reached (stranded logs left out), mean over packings",
             "se_packings": "standard deviation of the packings' fractions / sqrt(packings)",
             "se_binomial": "sqrt(p (1 - p) / n) of the pooled logs reaching the dam",
+            "fraction_with_gaps": "(captured + passed logs whose centre ends less than a pillar "
+            "radius downstream of the dam line) / reached, mean over packings",
             "across": "width across the flume (L - D) |a_y| + D above the gap, else end-on: at "
             "the end (captured), in the last frame upstream of the dam line (passed)",
         },
@@ -255,6 +269,16 @@ def figure(points: list, done: dict):
         capsize=3,
         ms=4,
         label="pooled logs ± binomial standard error",
+    )
+    gaps = np.array([p["fraction_with_gaps"] for p in points])
+    ax.plot(
+        r,
+        gaps,
+        "^--",
+        color="tab:blue",
+        mfc="none",
+        alpha=0.6,
+        label="captured or in the gaps (centre < dam line + pillar radius)",
     )
     ax.axvline(1.0, color="0.7", ls=":")
     ax.set_xscale("log")
