@@ -389,7 +389,7 @@ def test_ensemble_intervals_cover_the_truth_at_the_nominal_rate():
         theta = np.linalg.lstsq(base.a, measured - fit_mean, rcond=None)[0]
         unc = uncertainty.ensemble(fresh, theta, fit_members=k, fit_chi2=1.0, step=0.3)
         sigma = unc.sigma_psi / base.space.dpsi_dtheta(theta)
-        hits.append(np.abs(theta - truth) <= 1.96 * sigma)
+        hits.append(np.abs(theta - truth) <= unc.quantile_95 * sigma)
     assert np.all(np.mean(hits, 0) >= 0.90) and np.mean(hits) <= 0.99
 
 

@@ -19,9 +19,11 @@ sigma from 8 packings' spread plus 1 % noise), then:
 Every fit is an ordinary ``jdem calibrate`` fit (CMA-ES from the box's centre, 2 packings, the
 "auto" uncertainty: the ensemble one on this chaotic scene), its specification and fit file
 under calibration/studies/cache/coverage/ (resumable: a stopped study continues where it
-stopped). ``report`` counts, over the designed fits, the identified directions and coefficients
-whose 95 % interval covers the truth, with the Clopper-Pearson 95 % interval of that rate, and
-writes calibration/results/coverage.json. Run:
+stopped). ``report`` recomputes every complete fit's uncertainty from the fresh packings'
+residuals its fit file keeps (no run: the intervals of the current uncertainty code, Student-t
+on M - 1 degrees of freedom), counts, over the designed fits, the identified directions and
+coefficients whose 95 % interval covers the truth, with the Clopper-Pearson 95 % interval of that
+rate, and writes calibration/results/coverage.json. Run:
 
     .venv/bin/python calibration/studies/coverage.py run [N [SHARD SHARDS]]   # default N = 20
     .venv/bin/python calibration/studies/coverage.py report
@@ -79,13 +81,21 @@ def truths(n: int) -> list[dict]:
     return out[:n]
 
 
-def fit_dt() -> float:
-    from jdem.calibrate.fit import fit_dt as corner_dt
+CENTRE = {n: float(np.sqrt(lo * hi)) for n, (lo, hi) in BOUNDS.items()}
+"""Every fit's start: the centre of the box (in log)."""
+
+
+def box_space():
+    """The fits' parameter space: the box of common.BOUNDS, started at its centre."""
     from jdem.calibrate.space import Coefficient, ParameterSpace
 
-    centre = {n: float(np.sqrt(lo * hi)) for n, (lo, hi) in BOUNDS.items()}
-    space = ParameterSpace(tuple(Coefficient(n, *BOUNDS[n], centre[n]) for n in BOUNDS))
-    return corner_dt(str(SCENE), {}, space)[0]
+    return ParameterSpace(tuple(Coefficient(n, *BOUNDS[n], CENTRE[n]) for n in BOUNDS))
+
+
+def fit_dt() -> float:
+    from jdem.calibrate.fit import fit_dt as corner_dt
+
+    return corner_dt(str(SCENE), {}, box_space())[0]
 
 
 def data_file(k: int, truth: dict, dt: float) -> Path:
@@ -106,8 +116,7 @@ def data_file(k: int, truth: dict, dt: float) -> Path:
 
 
 def spec_text(name: str, data: Path, series: list[str], start: dict | None = None) -> str:
-    centre = {n: float(np.sqrt(lo * hi)) for n, (lo, hi) in BOUNDS.items()}
-    start = start or centre
+    start = start or CENTRE
     lines = [f'title = "coverage twin {name}"', "", "[parameters]"]
     for n, (lo, hi) in BOUNDS.items():
         lines.append(f'"{n}" = {{ lower = {lo!r}, upper = {hi!r}, start = {start[n]!r} }}')
@@ -124,6 +133,14 @@ def spec_text(name: str, data: Path, series: list[str], start: dict | None = Non
         "",
     ]
     return "\n".join(lines)
+
+
+def kept(spec: Path, text: str) -> None:
+    """Write the specification ``spec`` once: a fit started from it resumes only with the very
+    text it began with (a cache copied from another checkout names that checkout's scene path,
+    whose content the fit file's fingerprints check)."""
+    if not spec.is_file():
+        spec.write_text(text)
 
 
 def fitted(spec: Path) -> dict:
@@ -194,7 +211,7 @@ def run(n: int, shard: int = 0, shards: int = 1):
 
     def current(k):
         spec = WORK / f"twin_{k:02d}.current.toml"
-        spec.write_text(spec_text(f"{k} current", data[k], CURRENT))
+        kept(spec, spec_text(f"{k} current", data[k], CURRENT))
         return fitted(spec)
 
     current(0)
@@ -203,12 +220,12 @@ def run(n: int, shard: int = 0, shards: int = 1):
     print(f"design: {plan['statement']}; added {plan['chosen']}", flush=True)
     for k in range(shard, n, shards):
         spec = WORK / f"twin_{k:02d}.designed.toml"
-        spec.write_text(spec_text(f"{k} designed", data[k], series))
+        kept(spec, spec_text(f"{k} designed", data[k], series))
         result = fitted(spec)
         if k < 3:  # the design at the fit's result: the information it predicts for its series
             at = {m: result["parameters"][m]["value"] for m in BOUNDS}
             spec = WORK / f"twin_{k:02d}.predicted.toml"
-            spec.write_text(spec_text(f"{k} predicted", data[k], series, start=at))
+            kept(spec, spec_text(f"{k} predicted", data[k], series, start=at))
             designed(spec, data[k], series)
         report(n)
     for k in [k for k in (1, 2) if k % shards == shard]:  # the twin proof's other truths
@@ -290,16 +307,50 @@ def compare(predicted: list, measured: list) -> dict:
     return {"directions": rows, "within_factor_2": all(0.5 <= r <= 2 for r in positive)}
 
 
+def reanalysed(path: Path) -> dict | None:
+    """The fit ``path`` (its ``.json``, ``.h5``) with its uncertainty recomputed by the current
+    :func:`jdem.calibrate.uncertainty.from_member_residuals` from the fresh packings' residuals
+    the fit file keeps (no run): its coefficients, directions and intervals, and the quantile
+    they use. A coefficient not identified keeps the fit's own status (a one-sided bound comes
+    from the fit's scan). None while the fit is not complete."""
+    from jdem.calibrate.uncertainty import from_member_residuals
+
+    report, h5 = path.with_suffix(".json"), path.with_suffix(".h5")
+    if not report.is_file() or not h5.is_file():
+        return None
+    with h5py.File(h5) as f:
+        if str(f.attrs.get("status")) != "complete":
+            return None
+        r = f["result"]
+        z, theta, chi2 = r["member_residuals"][()], r["theta"][()], float(r["chi2"][()])
+        step = float(r["uncertainty_step"][()])
+    fit = json.loads(report.read_text())
+    unc = from_member_residuals(z, box_space(), theta, METHOD["members"], chi2, step)
+    parameters = unc.as_dict()
+    for name, entry in parameters.items():
+        if not entry["identified"]:
+            entry["identifiability"] = fit["parameters"][name]["identifiability"]
+    return {
+        **fit,
+        "parameters": parameters,
+        "directions": unc.directions(),
+        "quantile_95": unc.quantile_95,
+        "quantile_dof": unc.quantile_dof,
+    }
+
+
 def report(n: int = TWINS):
     every = truths(n)
     twins, current, proof = [], [], []
+    quantiles = set()
     for k, truth in enumerate(every):
-        path = WORK / f"twin_{k:02d}.designed.json"
-        if path.is_file():
-            twins.append({"twin": k, **assess(json.loads(path.read_text()), truth)})
-        path = WORK / f"twin_{k:02d}.current.json"
-        if path.is_file():
-            current.append({"twin": k, **assess(json.loads(path.read_text()), truth)})
+        fit = reanalysed(WORK / f"twin_{k:02d}.designed.json")
+        if fit is not None:
+            twins.append({"twin": k, **assess(fit, truth)})
+            quantiles.add((fit["quantile_95"], fit["quantile_dof"]))
+        fit = reanalysed(WORK / f"twin_{k:02d}.current.json")
+        if fit is not None:
+            current.append({"twin": k, **assess(fit, truth)})
         path = WORK / f"twin_{k:02d}.predicted.design.json"
         fit = WORK / f"twin_{k:02d}.designed.json"
         if path.is_file() and fit.is_file():
@@ -331,6 +382,9 @@ def report(n: int = TWINS):
         if plan is None
         else {k: plan[k] for k in ("chosen", "statement", "current", "information_after")},
         "series": CURRENT + (plan["chosen"] if plan else []),
+        # the intervals' half-width in sigma: Student-t on M - 1 for M fresh packings
+        "quantile_95": [q for q, _ in sorted(quantiles)],
+        "quantile_dof": [d for _, d in sorted(quantiles)],
         "coverage_directions": directions,
         "coverage_coefficients": coefficients,
         "identified_but_flat": flat,

@@ -242,9 +242,10 @@ def fresh_comparison(out: Path, spec_path: Path, truth: dict) -> dict | None:
 
 def direction_coverage(result: dict) -> list[dict]:
     """Each identified direction of a fit's JSON (``directions``, psi = log value): its sigma and
-    information (± SE), the error of the fit along it, and whether that lies within 1.96 sigma
-    (flat ones are left out)."""
-    out = []
+    information (± SE), the error of the fit along it, and whether that lies within its 95 %
+    interval, the fit's ``quantile_95`` x sigma (a fit written before it: 1.96; flat ones are
+    left out)."""
+    half, out = result.get("quantile_95", 1.96), []
     for d in result.get("directions", []):
         if d["sigma_log"] is None:
             continue
@@ -256,7 +257,7 @@ def direction_coverage(result: dict) -> list[dict]:
                 "information": d["information"],
                 "information_se": d.get("information_se"),
                 "error_along": along,
-                "covered_95": bool(abs(along) <= 1.96 * d["sigma_log"]),
+                "covered_95": bool(abs(along) <= half * d["sigma_log"]),
             }
         )
     return out
@@ -365,7 +366,7 @@ def report():
                 f"{f['loss_truth_all']:.1f}"
             )
     covered = [d["covered_95"] for r in rows for d in r["directions"] or []]
-    print(f"identified directions within 1.96 sigma of the truth: {sum(covered)} of {len(covered)}")
+    print(f"identified directions covering the truth at 95 %: {sum(covered)} of {len(covered)}")
 
 
 def figure(rows):

@@ -49,7 +49,12 @@ import numpy as np
 
 from jdem import neighbors, observe
 from jdem.calibrate.experiment import deposit_edges_at
-from jdem.calibrate.uncertainty import IDENTIFIED_LABEL, JACKKNIFE_GROUPS, from_member_residuals
+from jdem.calibrate.uncertainty import (
+    IDENTIFIED_LABEL,
+    JACKKNIFE_GROUPS,
+    from_member_residuals,
+    quantile_95,
+)
 from jdem.data.errors import FieldError
 from jdem.data.format import OBSERVABLES, place_of
 from jdem.integrate import ENSEMBLE_AXIS, make_rollout
@@ -516,6 +521,7 @@ def design(problem, theta, candidates, step=0.3, fit_members=None) -> dict:
     unreachable = [n for n, u in zip(names, result["unreachable"], strict=True) if u]
     box = space.psi(np.full(space.size, 50.0)) - space.psi(np.full(space.size, -50.0))
     info_after, se_after = result["information_after"], result["information_after_se"]
+    half = quantile_95(members - 1)  # the t quantile of the ensemble on these packings
     statement = (
         (
             "every coefficient is identified with the chosen set"
@@ -527,7 +533,7 @@ def design(problem, theta, candidates, step=0.3, fit_members=None) -> dict:
         + ", ".join(
             f"{n} (its information with the best set {info_after[i]:.3g}"
             + ("" if se_after is None else f" +- {se_after[i]:.2g}")
-            + f": 95 % interval {2 * 1.96 / math.sqrt(max(info_after[i], 1e-300)):.3g}"
+            + f": 95 % interval {2 * half / math.sqrt(max(info_after[i], 1e-300)):.3g}"
             f" in log against a box of {box[i]:.3g})"
             for i, n in enumerate(names)
             if result["unreachable"][i]
@@ -554,6 +560,8 @@ def design(problem, theta, candidates, step=0.3, fit_members=None) -> dict:
         "information_after": per_coefficient(result["information_after"]),
         "information_after_se": None if se_after is None else per_coefficient(se_after),
         "statement": statement,
+        "quantile_95": half,  # every 95 % interval: +- this x sigma (Student-t, packings - 1)
+        "quantile_dof": members - 1,
         "noise": "the ensemble uncertainty a fit reports (docs/CALIBRATION.md): the packings' "
         "realisations propagated through the fit (a sandwich over P x P matrices), residuals "
         "weighted by sqrt(sigma^2 + (1 + 1/K) s^2)",

@@ -766,6 +766,10 @@ def results_dict(spec, details, problem, unc, history, wall) -> dict:
         "uncertainty_cost_forward_runs": unc.cost,
         "uncertainty_warning": unc.warning,
         "uncertainty_method": unc.method,
+        # every 95 % interval is +- quantile_95 x sigma_log: Student-t on quantile_dof degrees
+        # of freedom for the ensemble (M - 1), the normal (dof None) for Gauss-Newton
+        "quantile_95": unc.quantile_95,
+        "quantile_dof": unc.quantile_dof,
         "contributions": uncertainty.contributions(unc, problem),
         "unit_seconds": problem.unit_seconds,
         "wall_seconds": wall,
@@ -784,7 +788,7 @@ def results_dict(spec, details, problem, unc, history, wall) -> dict:
             n: float(np.log(out["parameters"][n]["value"] / truth[n])) for n in truth
         }
         out["covered_95"] = {  # identified coefficients only: the others have no interval
-            n: bool(abs(out["error_log"][n]) <= 1.96 * out["parameters"][n]["sigma_log"])
+            n: bool(abs(out["error_log"][n]) <= unc.quantile_95 * out["parameters"][n]["sigma_log"])
             for n in truth
             if out["parameters"][n]["identified"]
         }

@@ -51,6 +51,17 @@ step either side in every coefficient, and propagates it through the estimator t
   (Wood 2010) would weight by the inverse of an R x R sample covariance, which with M < R
   overstates the information many times over, and is the information of a weighted fit that
   jdem does not run;
+- the 95 % intervals are +- t_{0.975, M-1} sigma (:func:`quantile_95`: 2.365 at M = 8), not
+  the normal's 1.96 sigma, and the "identified" rule's interval-inside-the-box test uses the
+  same quantile. In the linear-Gaussian limit the error along a unit direction v is
+  e = v^T H^-1 J^T (data noise + measured realisation - mean of K), of variance a + b:
+  a = v^T H^-1 v from the data sigma (known), b = (1 + 1/K) v^T Cov(q) v from the realisations.
+  The estimate b' of b is a sample covariance of M fresh deviations, b' ~ b chi^2_{M-1} / (M - 1),
+  independent of e (other packings). Where the realisation dominates (a << b: the chaotic
+  scenes the ensemble is for) e / sqrt(a + b') is Student-t with M - 1 degrees of freedom
+  exactly; a known part a raises the Welch-Satterthwaite degrees of freedom to
+  (M - 1) (1 + a / b)^2, so t_{M-1} errs wide there, by at most t_{0.975, M-1} / 1.96 (21 % at
+  M = 8). The Birge ratio rests on R - P degrees of freedom and needs no such correction;
 - the Birge ratio from chi^2 of the fresh mean against the data sigma inflated by the mean
   realisation variance per residual (``chi2_fresh``): the fit's own chi^2 is biased low by the
   optimiser's choice of a lucky realisation, the fresh one is not;
@@ -111,15 +122,27 @@ SCAN_FRACTIONS = (1.0 / 3.0, 2.0 / 3.0, 1.0)
 AT_BOUND end of the box, on each side."""
 
 
-def established(information, se, sigma, extent) -> bool:
+NORMAL_95 = 1.96
+"""The two-sided 95 % quantile of the normal: the Gauss-Newton intervals (no sampled covariance)."""
+
+
+def quantile_95(dof: int | None) -> float:
+    """The two-sided 95 % quantile of a fit's standardised error: Student-t with ``dof``
+    degrees of freedom (the ensemble uncertainty: M - 1 for M fresh packings, see the module
+    doc; 2.365 at M = 8), the normal's :data:`NORMAL_95` for None (Gauss-Newton)."""
+    return NORMAL_95 if dof is None else float(scipy.stats.t.ppf(0.975, dof))
+
+
+def established(information, se, sigma, extent, quantile=NORMAL_95) -> bool:
     """True when ``information`` > 0, at least Z_IDENTIFIED x its standard error ``se`` (None:
-    one packing, no standard error measured: not required), and the 95 % interval, 2 x 1.96
-    ``sigma``, is narrower than the box's ``extent`` along it (all in psi)."""
+    one packing, no standard error measured: not required), and the 95 % interval, 2 x
+    ``quantile`` x ``sigma`` (:func:`quantile_95`), is narrower than the box's ``extent`` along
+    it (all in psi)."""
     if not information > 0:
         return False
     if se is not None and information < Z_IDENTIFIED * se:
         return False
-    return bool(2 * 1.96 * sigma < extent)
+    return bool(2 * quantile * sigma < extent)
 
 
 @dataclasses.dataclass
@@ -157,6 +180,12 @@ class Uncertainty:
     box_psi: np.ndarray | None = None  # (P,) width of each coefficient's box in psi
     jacobian: np.ndarray | None = None  # (R, P) residual Jacobian in psi at the fit
     jacobian_noise: np.ndarray | None = None  # (R, P) what its difference noise adds to J^2
+    quantile_dof: int | None = None  # the t quantile's degrees of freedom (None: normal)
+
+    @property
+    def quantile_95(self) -> float:
+        """The half-width of every 95 % interval in sigma (:func:`quantile_95`)."""
+        return quantile_95(self.quantile_dof)
 
     @property
     def warning(self) -> str | None:
@@ -178,6 +207,7 @@ class Uncertainty:
             self.information_se,
             centre=self.psi,
             box=self.box_psi,
+            quantile=self.quantile_95,
         )
 
     @property
@@ -205,7 +235,9 @@ class Uncertainty:
                 "identifiability": self.identifiability[i],
                 "identified": ok,
                 "sigma_log": float(self.sigma_psi[i]) if ok else None,
-                "interval_95": _interval(self.values[i], self.sigma_psi[i], self.is_log[i])
+                "interval_95": _interval(
+                    self.values[i], self.quantile_95 * self.sigma_psi[i], self.is_log[i]
+                )
                 if ok
                 else None,
                 "sigma_log_data": float(self.sigma_psi_data[i]) if ok else None,
@@ -220,9 +252,10 @@ class Uncertainty:
         return out
 
 
-def _interval(value, sigma, log: bool) -> list:
-    """The 95 % interval of a value with sigma in psi (log: a factor; else additive)."""
-    half = 1.96 * float(sigma)
+def _interval(value, half, log: bool) -> list:
+    """The 95 % interval of a value with half-width ``half`` in psi (log: a factor; else
+    additive)."""
+    half = float(half)
     if log:
         with np.errstate(over="ignore"):
             return [float(value * np.exp(-half)), float(value * np.exp(half))]
@@ -230,7 +263,14 @@ def _interval(value, sigma, log: bool) -> list:
 
 
 def directions(
-    names, eigenvalues, eigenvectors, birge=1.0, information_se=None, centre=None, box=None
+    names,
+    eigenvalues,
+    eigenvectors,
+    birge=1.0,
+    information_se=None,
+    centre=None,
+    box=None,
+    quantile=NORMAL_95,
 ):
     """The eigen-directions of the information, most informative first: the combination of the
     psi (log value; value for a linear coefficient) as a unit vector, its information, its
@@ -238,7 +278,8 @@ def directions(
     direction is flat), its status ("identified" when :func:`established`, its extent the
     box's ``box`` (P,) widths in psi projected on it; else "not identified by these data") and,
     identified only, sigma_log (Birge-scaled) and, given the fit's psi ``centre``, the
-    combination's value there with its 95 % interval."""
+    combination's value there with its 95 % interval, +- ``quantile`` sigma_log
+    (:func:`quantile_95`)."""
     out = []
     for j in np.argsort(eigenvalues)[::-1]:
         w, vec = float(eigenvalues[j]), np.asarray(eigenvectors[:, j], float)
@@ -246,7 +287,7 @@ def directions(
         se = None if information_se is None or w <= 0 else float(information_se[j])
         extent = np.inf if box is None else float(np.abs(vec) @ box)
         sigma = float(np.sqrt(birge / w)) if w > 0 else np.inf
-        ok = established(w, se, sigma, extent)
+        ok = established(w, se, sigma, extent, quantile)
         sigma = sigma if ok else None
         d = {
             "combination": {n: float(c) for n, c in zip(names, vec, strict=True)},
@@ -258,7 +299,7 @@ def directions(
         if centre is not None:
             c = float(vec @ centre)
             d["value"] = c
-            d["interval_95"] = [c - 1.96 * sigma, c + 1.96 * sigma] if ok else None
+            d["interval_95"] = [c - quantile * sigma, c + quantile * sigma] if ok else None
         out.append(d)
     return out
 
@@ -276,10 +317,10 @@ def below_noise_warning(chi2: float, dof: int) -> str | None:
     )
 
 
-def classify(information, information_se, sigma, box, u=None) -> list:
+def classify(information, information_se, sigma, box, u=None, quantile=NORMAL_95) -> list:
     """Status of each coefficient from its information (P,), the information's standard error
-    (P,) or None, its sigma_psi (P,), the box's width in psi (P,) and its place u in the box
-    (see :func:`established`, :data:`AT_BOUND`)."""
+    (P,) or None, its sigma_psi (P,), the box's width in psi (P,), its place u in the box and
+    the intervals' ``quantile`` (see :func:`established`, :data:`AT_BOUND`)."""
     out = []
     for i, w in enumerate(information):
         if u is not None and u[i] < AT_BOUND:
@@ -288,7 +329,7 @@ def classify(information, information_se, sigma, box, u=None) -> list:
             out.append("at the upper bound")
         else:
             se = None if information_se is None else information_se[i]
-            ok = established(w, se, sigma[i], box[i])
+            ok = established(w, se, sigma[i], box[i], quantile)
             out.append(IDENTIFIED_LABEL if ok else NOT_IDENTIFIED)
     return out
 
@@ -331,11 +372,14 @@ def _inverse(fisher):
     return w, v, (v / np.maximum(w, floor)) @ v.T
 
 
-def _result(space, theta, w, v, cov, birge, member_psi, se=(None, None), **rest) -> Uncertainty:
+def _result(
+    space, theta, w, v, cov, birge, member_psi, se=(None, None), quantile_dof=None, **rest
+) -> Uncertainty:
     """The parts both estimates share: sigma from the covariance ``cov`` (Birge-scaled by
-    ``birge``), the classification from the coefficients' information 1 / C_ii and ``se``
-    (standard errors of (directions, coefficients), or None), and the per-member values of the
-    psi ``member_psi``."""
+    ``birge``), the classification from the coefficients' information 1 / C_ii, ``se``
+    (standard errors of (directions, coefficients), or None) and the intervals' quantile
+    (``quantile_dof``, :func:`quantile_95`), and the per-member values of the psi
+    ``member_psi``."""
     sigma_data = np.sqrt(np.diag(cov))
     sigma = sigma_data * np.sqrt(birge)
     log = np.asarray([c.transform == "log" for c in space.coefficients])
@@ -349,7 +393,9 @@ def _result(space, theta, w, v, cov, birge, member_psi, se=(None, None), **rest)
         covariance=cov * birge,
         eigenvalues=w,
         eigenvectors=v,
-        identifiability=classify(info, se[1], sigma, box, 1.0 / (1.0 + np.exp(-theta))),
+        identifiability=classify(
+            info, se[1], sigma, box, 1.0 / (1.0 + np.exp(-theta)), quantile_95(quantile_dof)
+        ),
         member_values=np.where(log, np.exp(member_psi), member_psi),
         spread_psi=member_psi.std(axis=0, ddof=1) if len(member_psi) > 1 else np.zeros(len(theta)),
         birge=birge,
@@ -358,6 +404,7 @@ def _result(space, theta, w, v, cov, birge, member_psi, se=(None, None), **rest)
         coefficient_information_se=se[1],
         is_log=log,
         box_psi=box,
+        quantile_dof=quantile_dof,
         **rest,
     )
 
@@ -588,6 +635,7 @@ def from_member_residuals(
         member_residuals=z,
         jacobian=jac,
         jacobian_noise=np.sum(djk**2, axis=0) / (m * (m - 1)),
+        quantile_dof=m - 1,  # Cov(q) is a sample covariance of M fresh members (module doc)
     )
 
 
