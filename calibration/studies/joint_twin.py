@@ -1,0 +1,264 @@
+"""The reduced joint twin: the joint fit of calibration/fits/joint_seed.toml on synthetic data at
+known coefficients, reduced to what a 2-core machine runs in hours (docs/VALIDATION.md).
+
+The joint fit file's six coefficients, bounds, starts and method (smoothed Levenberg-Marquardt on
+2 packings, the ensemble uncertainty on 8 fresh ones), and its experiments, reduced:
+
+- the seed part at 0.4 s (as in the file), on calibration/data/seed_twin_joint_0.4s.h5 (the
+  seed scene's synthetic twin at the truth below);
+- the gravel column collapse at the aspect ratios 0.5 and 1 only (the ratios 2 and 3 are 80 of
+  the 102 s of one forward-run equivalent);
+- the Koshizuka & Oka dam break (as in the file);
+- every experiment but the seed's on data made here by ``jdem synth`` at the same truth (one
+  packing no fit uses, sigma from 8 packings' spread and 1 % noise): the collapse's front and
+  top every 0.1 s, the dam break's water front every 0.02 s;
+- at most :data:`MEMBER_RUNS` member runs of each experiment in all (:func:`plan`): the fit's
+  :data:`ITERATIONS`, the residual weights, the ensemble uncertainty ((2P + 1) x 8), the
+  profiles and the valley's scan.
+
+Files: the specification calibration/results/joint_twin.toml, its data
+calibration/results/joint_twin.<experiment>.data.h5, the fit file joint_twin.fit.h5 (with
+``jdem calibrate``'s joint_twin.fit.json and .png) and the study's report
+calibration/results/joint_twin.json: truth, start, fitted values, each identified direction's
+interval and whether it covers the truth, the member runs and hours spent, and what each
+experiment contributed. Run (resumable: Ctrl-C or SIGTERM stops at the next safe point, and
+``run`` continues from there):
+
+    nice .venv/bin/python calibration/studies/joint_twin.py run
+    .venv/bin/python calibration/studies/joint_twin.py report
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tomllib
+from pathlib import Path
+
+import h5py
+import numpy as np
+from common import ROOT, write_json
+
+JOINT = ROOT / "fits" / "joint_seed.toml"
+SPEC = ROOT / "results" / "joint_twin.toml"
+FIT = ROOT / "results" / "joint_twin.fit.h5"
+RESULT = ROOT / "results" / "joint_twin.json"
+SEED_DATA = ROOT / "data" / "seed_twin_joint_0.4s.h5"
+KEEP = ("collapse_a0.5", "collapse_a1", "koshizuka_oka", "seed")
+"""The joint file's experiments kept."""
+SYNTH = {  # observables and sampling interval [s] of each experiment's synthetic data
+    "collapse_a0.5": ("gravel_front,gravel_top", 0.1),
+    "collapse_a1": ("gravel_front,gravel_top", 0.1),
+    "koshizuka_oka": ("water_front", 0.02),
+}
+ITERATIONS = 4
+"""Iterations of the smoothed Levenberg-Marquardt: 2P + 1 = 13 candidates and a trial step on 2
+packings each, 28 member runs of each experiment per iteration."""
+BUDGET = 130.0
+"""The fit's budget in forward-run equivalents, a guard above its :data:`ITERATIONS`."""
+MEMBER_RUNS = 300
+"""The cap of the acceptance check (docs/VALIDATION.md): member runs of each experiment."""
+UNIT_SECONDS = 1.8 + 6.1 + 2.5 + 11.4
+"""One forward-run equivalent of the kept experiments [s], from the joint file's measured
+costs (one core of the loaded 2-core machine): collapse 0.5 and 1, dam break, seed."""
+
+
+def truth() -> dict:
+    """The known coefficients: those of the seed's synthetic twin (every joint coefficient),
+    as the scene stores them (float32: 0.1 is 0.10000000149)."""
+    from jdem import read_measured
+
+    names = joint()["parameters"]
+    return {k: v for k, v in read_measured(SEED_DATA).truth.items() if k in names}
+
+
+def joint() -> dict:
+    return tomllib.loads(JOINT.read_text())
+
+
+def plan() -> dict:
+    """The planned cost in member runs of each experiment, and hours at :data:`UNIT_SECONDS`."""
+    p = len(joint()["parameters"])
+    m = joint()["method"]
+    parts = {
+        "timing run": 1,
+        "residual weights": m["members"],
+        "fit": m["members"] * (1 + ITERATIONS * (2 * p + 2)),
+        "ensemble uncertainty": (2 * p + 1) * m["uncertainty_members"],
+        "chi2 at the fit and its profiles": 3 * m["members"],
+        "valley scan (at most: 6 points per coefficient not identified)": 6 * p * m["members"],
+    }
+    total = sum(parts.values())
+    if total > MEMBER_RUNS:
+        raise SystemExit(f"the plan costs {total} member runs, above the cap of {MEMBER_RUNS}")
+    return {"parts": parts, "total": total, "hours": total * UNIT_SECONDS / 3600.0}
+
+
+def data_file(name: str, exp: dict, known: dict) -> Path:
+    """Experiment ``name``'s synthetic data at ``known`` (``jdem synth``, made once), every
+    known coefficient that its scene has set; its stored truth checked against ``known``."""
+    from jdem import cli, load_scene, read_measured
+    from jdem.params import ParamPathError, get_leaf
+
+    path = SEED_DATA if name == "seed" else ROOT / "results" / f"joint_twin.{name}.data.h5"
+    if not path.is_file():
+        observables, every = SYNTH[name]
+        params = load_scene(exp["scene"]).params
+        sets = dict(exp.get("set", {}))
+        for key, value in known.items():
+            try:
+                get_leaf(params, key)
+            except ParamPathError:
+                continue  # a coefficient this scene does not have
+            sets[key] = value
+        args = ["synth", exp["scene"], "-o", str(path)]
+        args += [a for k, v in sets.items() for a in ("--set", f"{k}={v!r}")]
+        args += ["--observables", observables, "--every", str(every), "--members", "8"]
+        if cli.main(args):
+            raise SystemExit(f"jdem synth {name} failed")
+    stored = read_measured(path).truth
+    wrong = {k: v for k, v in stored.items() if k in known and not np.isclose(v, known[k])}
+    if wrong:
+        raise SystemExit(f"{path}: its truth {wrong} is not the twin's {known}")
+    return path
+
+
+def _value(v) -> str:
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{json.dumps(k)} = {_value(x)}" for k, x in v.items()) + " }"
+    return json.dumps(v)
+
+
+def spec_text(known: dict) -> str:
+    """The joint file reduced (see the module doc)."""
+    src = joint()
+    lines = ['title = "reduced joint twin of the seed\'s whole model"', "", "[parameters]"]
+    lines += [f"{json.dumps(n)} = {_value(e)}" for n, e in src["parameters"].items()]
+    method = {**src["method"], "budget": BUDGET, "max_iterations": ITERATIONS}
+    lines += ["", "[method]", *(f"{k} = {_value(v)}" for k, v in method.items())]
+    for exp in src["experiments"]:
+        name = exp["name"]
+        if name not in KEEP:
+            continue
+        data = data_file(name, exp, known)
+        lines += ["", "[[experiments]]", f"name = {json.dumps(name)}"]
+        lines += [f"scene = {json.dumps(exp['scene'])}"]
+        lines += [f"data = {json.dumps(os.path.relpath(data, SPEC.parent))}"]
+        for key in ("horizon", "set"):
+            if key in exp:
+                lines.append(f"{key} = {_value(exp[key])}")
+    return "\n".join(lines) + "\n"
+
+
+def _log(line):
+    print(line, flush=True)
+
+
+def run():
+    from jdem.calibrate.fit import run_fit
+    from jdem.calibrate.spec import load_fit
+
+    cost = plan()
+    print(
+        f"joint twin: planned cost at most {cost['total']:.0f} member runs of each of the "
+        f"{len(KEEP)} experiments, {cost['hours']:.1f} h at {UNIT_SECONDS:.1f} s per "
+        f"forward-run equivalent (and 8 packings of each but the seed for the data): "
+        + ", ".join(f"{k} {v:g}" for k, v in cost["parts"].items()),
+        flush=True,
+    )
+    known = truth()
+    if not SPEC.is_file():  # written once: a resumed fit needs the very text it began with
+        SPEC.write_text(spec_text(known))
+    spec = load_fit(SPEC)
+    status = None
+    if FIT.is_file():
+        with h5py.File(FIT) as f:
+            status = str(f.attrs.get("status"))
+    if status != "complete":
+        run_fit(spec, FIT, resume=status is not None, log=_log)
+    payload = report()
+    print(
+        f"joint twin: spent {payload['member_runs_each_experiment']:.0f} member runs of each "
+        f"experiment, {payload['hours']:.2f} h",
+        flush=True,
+    )
+
+
+def covers(fit: dict, known: dict) -> list:
+    """Each direction of ``fit``: its status, and for an identified one its interval and
+    whether it holds the truth's combination (psi = log value)."""
+    names = list(fit["parameters"])
+    log_truth = np.log([known[n] for n in names])
+    out = []
+    for d in fit["directions"]:
+        c = np.array([d["combination"][n] for n in names])
+        entry = {k: d[k] for k in ("combination", "status", "information", "information_se")}
+        entry["truth"] = float(c @ log_truth)
+        if d["interval_95"] is not None:
+            lo, hi = d["interval_95"]
+            entry.update(
+                value=d["value"], interval_95=[lo, hi], covers=bool(lo <= c @ log_truth <= hi)
+            )
+        out.append(entry)
+    return out
+
+
+def report() -> dict:
+    known = truth()
+    src = joint()
+    start = {n: e["start"] for n, e in src["parameters"].items()}
+    payload = {
+        "fit_file": str(FIT.relative_to(ROOT.parent)),
+        "experiments": list(KEEP),
+        "truth": {n: known[n] for n in start},
+        "start": start,
+        "plan": plan(),
+    }
+    fit_json = FIT.with_suffix(".json")
+    status = None
+    if FIT.is_file():
+        with h5py.File(FIT) as f:
+            status = str(f.attrs.get("status"))
+            hist = {k: f["history"][k][()] for k in f["history"]} if "history" in f else {}
+            wall = float(f.attrs.get("wall_seconds", 0.0))
+    payload["status"] = status
+    if status == "complete" and fit_json.is_file():
+        fit = json.loads(fit_json.read_text())
+        runs = (
+            fit["cost_forward_runs"]
+            + fit["uncertainty_cost_forward_runs"]
+            + fit["residual_weights"]["cost_forward_runs"]
+            + fit["valley"]["scan_cost_forward_runs"]
+        )
+        payload.update(
+            fitted={n: p["value"] for n, p in fit["parameters"].items()},
+            parameters=fit["parameters"],
+            error_log=fit.get("error_log"),
+            covered_95=fit.get("covered_95"),
+            directions=covers(fit, known),
+            quantile_95=fit["quantile_95"],
+            reduced_chi2_fresh=fit.get("reduced_chi2_fresh"),
+            contributions=fit["contributions"],
+            valley=fit["valley"]["message"],
+            member_runs_each_experiment=runs,
+            hours=(fit["wall_seconds"] + fit.get("report_wall_seconds", 0.0)) / 3600.0,
+        )
+    elif hist:  # a fit under way: how far it got
+        last = {k: v[-1] for k, v in hist.items()}
+        names = list(start)
+        payload.update(
+            iterations=int(last["iteration"]),
+            last_values=dict(zip(names, map(float, last["values"]), strict=True)),
+            last_loss=float(last["loss"]),
+            member_runs_each_experiment=float(last["cost"]),
+            hours=wall / 3600.0,
+        )
+    else:
+        payload.update(member_runs_each_experiment=0.0, hours=0.0)
+    write_json(RESULT, payload)
+    return payload
+
+
+if __name__ == "__main__":
+    {"run": run, "report": report}[sys.argv[1] if len(sys.argv) > 1 else "report"]()
