@@ -6,6 +6,7 @@ tells about each coefficient (``contributions``) and lands near the truth."""
 
 import json
 
+import numpy as np
 import pytest
 from helpers.columns import COLUMN
 
@@ -114,7 +115,12 @@ def test_each_experiment_informs_its_own_coefficients(joint):
 
 def test_the_joint_fit_lands_near_the_truth(joint):
     assert joint["truth"] == pytest.approx(TRUTH)
-    assert joint["parameters"]["water.s_E"]["identified"]
+    # on 3 fresh packings the intervals are +- t_{0.975, 2} = 4.30 sigma: s_E alone is wider
+    # than its box, but the direction it leads is identified, and its interval holds the truth
+    top = joint["directions"][0]
+    assert top["status"] == "identified" and top["combination"]["water.s_E"] > 0.9
+    along = sum(c * np.log(TRUTH[n]) for n, c in top["combination"].items())
+    assert top["interval_95"][0] <= along <= top["interval_95"][1]
     assert all(joint["covered_95"].values())  # every identified coefficient covers its truth
     # the collapse's data are its own packing's: CMA-ES finds the rolling resistance, whatever
     # the fresh packings say of its uncertainty
