@@ -53,8 +53,10 @@ SYNTH = {  # observables and sampling interval [s] of each experiment's syntheti
     "koshizuka_oka": ("water_front", 0.02),
 }
 ITERATIONS = 4
-"""Iterations of the smoothed Levenberg-Marquardt: 2P + 1 = 13 candidates and a trial step on 2
-packings each, 28 member runs of each experiment per iteration."""
+"""Iterations of the smoothed Levenberg-Marquardt (``max_iterations``): each a trial step (2
+member runs of each experiment) and, when accepted, the smoothed gradient at the new point
+(2P + 1 = 13 candidates, 26 more); :func:`plan` counts every one as accepted. A rejected trial
+is an iteration too."""
 BUDGET = 130.0
 """The fit's budget in forward-run equivalents, a guard above its :data:`ITERATIONS`."""
 MEMBER_RUNS = 300
@@ -204,6 +206,52 @@ def covers(fit: dict, known: dict) -> list:
     return out
 
 
+def partial_uncertainty(known: dict) -> dict | None:
+    """The ensemble uncertainty from the fresh packings an interrupted uncertainty has stored
+    (``uncertainty_progress``: no run; :func:`jdem.calibrate.uncertainty.from_member_residuals`)
+    at the fit's theta: its coefficients, directions with coverage, quantile and each
+    experiment's contributions; the valley scan is not part of it. None with fewer than 3."""
+    from types import SimpleNamespace
+
+    from jdem import read_measured
+    from jdem.calibrate import uncertainty
+    from jdem.calibrate.spec import load_fit
+
+    with h5py.File(FIT) as f:
+        g = f.get("uncertainty_progress")
+        if g is None or g["member_residuals"].shape[1] < 3:
+            return None
+        z, theta, step = g["member_residuals"][()], g["theta"][()], float(g["uncertainty_step"][()])
+        chi2 = 2.0 * float(f["history/loss"][-1])
+    spec = load_fit(SPEC)
+    unc = uncertainty.from_member_residuals(
+        z, spec.space, theta, spec.method["members"], chi2, step
+    )
+    sizes = []  # each experiment's residuals, in the fit's order
+    for exp in joint()["experiments"]:
+        if exp["name"] in KEEP:
+            data = read_measured(data_file(exp["name"], exp, known))
+            sizes.append(sum(len(s.value) for s in data.series.values()))  # every series
+    if sum(sizes) != z.shape[2]:
+        raise SystemExit(f"the data hold {sum(sizes)} residuals, the fit {z.shape[2]}")
+    rows = [SimpleNamespace(name=n, size=k) for n, k in zip(KEEP, sizes, strict=True)]
+    fit = {
+        "parameters": unc.as_dict(),
+        "directions": unc.directions(),
+    }
+    return {
+        "fresh_packings": int(z.shape[1]),
+        "values": dict(zip(spec.space.names, map(float, unc.values), strict=True)),
+        "parameters": fit["parameters"],
+        "directions": covers(fit, known),
+        "quantile_95": unc.quantile_95,
+        "quantile_dof": unc.quantile_dof,
+        "reduced_chi2_fresh": unc.chi2_fresh / unc.dof,
+        "contributions": uncertainty.contributions(unc, SimpleNamespace(experiments=rows)),
+        "missing": "the valley scan, the profiles and fit.json (the fit is not complete)",
+    }
+
+
 def report() -> dict:
     known = truth()
     src = joint()
@@ -244,15 +292,17 @@ def report() -> dict:
             member_runs_each_experiment=runs,
             hours=(fit["wall_seconds"] + fit.get("report_wall_seconds", 0.0)) / 3600.0,
         )
-    elif hist:  # a fit under way: how far it got
+    elif hist:  # a fit under way: how far it got, and its uncertainty so far
         last = {k: v[-1] for k, v in hist.items()}
         names = list(start)
         payload.update(
             iterations=int(last["iteration"]),
+            accepted=int(np.sum(hist["accepted"])) if "accepted" in hist else None,
             last_values=dict(zip(names, map(float, last["values"]), strict=True)),
             last_loss=float(last["loss"]),
             member_runs_each_experiment=float(last["cost"]),
             hours=wall / 3600.0,
+            uncertainty_so_far=partial_uncertainty(known),
         )
     else:
         payload.update(member_runs_each_experiment=0.0, hours=0.0)
