@@ -28,7 +28,7 @@ from jdem import rigid, terms
 from jdem.batching import segment_sum
 from jdem.contact import water
 from jdem.contact.pairs import listed_pairs
-from jdem.geometry import cross, pillar_grid, segment_distance
+from jdem.geometry import capsule_gap, cross, pillar_grid
 from jdem.pytree import pytree_dataclass
 from jdem.staging import stage
 from jdem.system import KIND_NAMES, ROTATION, System
@@ -130,12 +130,8 @@ class Inputs:
         between the end spheres' centres, the chain radius), :class:`WaterLogPairs`."""
         b, s = self.logs.bodies, self.logs
         i, j, valid, i_sum, j_sum, _ = listed_pairs(self.nbrs, "wl", self.system.n_logs)
-        x, tip_a, tip_b = self.water[0][i], s.tip_a[j], s.tip_b[j]
-        d, _, t = segment_distance(x, x, tip_a, tip_b)
-        on_axis = tip_a + t[..., None] * (tip_b - tip_a)
-        ok = valid & (d > 0)
-        n = (x - on_axis) / jnp.where(ok, d, 1.0)[..., None]
-        gap = jnp.where(ok, d - b.radius[j], 1.0)
+        gap, n, on_axis = capsule_gap(self.water[0][i], s.tip_a[j], s.tip_b[j], b.radius[j])
+        gap = jnp.where(valid, gap, 1.0)
         lever = on_axis + b.radius[j][..., None] * n - b.position[j]
         v_point = b.velocity[j] + cross(b.omega[j], lever)
         # staged: fused into each consumer, the segment distance ran once per use

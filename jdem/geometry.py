@@ -183,14 +183,20 @@ def segment_distance(p1, q1, p2, q2):
     return safe_norm(gap), s, t
 
 
-def capsule_distance(position, a, b, radius):
-    """Distance of centres (n, 3) from the surfaces of capsules (k): axis segments a-b (k, 3)
-    and radius (k,) [m]. Returns gap (n, k) [m] (negative inside), the outward normal
-    (n, k, 3) at the nearest surface point and the nearest axis point (n, k, 3) [m]."""
-    p = position[:, None]
-    a, b = jnp.broadcast_to(a[None], (position.shape[0],) + a.shape), b[None]
-    d, _, t = segment_distance(p, p, a, jnp.broadcast_to(b, a.shape))
+def capsule_gap(x, a, b, radius):
+    """Distance of points x (..., 3) from the surfaces of capsules (axis segments a-b
+    (..., 3), radius (...,) [m]), all broadcast together. Returns the gap (...) [m] (negative
+    inside; 1 on the axis itself, where no normal exists), the outward normal (..., 3) at the
+    nearest surface point and the nearest axis point (..., 3) [m]."""
+    x, a, b = jnp.broadcast_arrays(x, a, b)
+    d, _, t = segment_distance(x, x, a, b)
     axis_point = a + t[..., None] * (b - a)
     valid = d > 0
-    normal = (p - axis_point) / jnp.where(valid, d, 1.0)[..., None]
-    return jnp.where(valid, d - radius[None], 1.0), normal, axis_point
+    normal = (x - axis_point) / jnp.where(valid, d, 1.0)[..., None]
+    return jnp.where(valid, d - radius, 1.0), normal, axis_point
+
+
+def capsule_distance(position, a, b, radius):
+    """:func:`capsule_gap` of centres (n, 3) against every capsule (k): gap (n, k) [m],
+    normal and nearest axis point (n, k, 3)."""
+    return capsule_gap(position[:, None], a[None], b[None], radius[None])
