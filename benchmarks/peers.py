@@ -26,6 +26,10 @@ experiment) on the same fit file: the same data, packings, dt, residual weights 
   mean).
 - ``lm-ESTIMATOR``: ``jdem calibrate`` with Levenberg-Marquardt on that estimator
   (``lm-smoothed``, ``lm-auto``: the trust check's choice, ``lm-forward``, ``lm-hybrid``).
+- ``--reuse METHOD=FIT.h5``: a jdem method's fit that a study has run already (the reduced joint
+  twin's, calibration/studies/joint_twin.py, is ``lm-smoothed`` at 344 member runs): read
+  after checking that it is that method's fit of this fit file at this budget (settings, data
+  and scene fingerprints, stopped by its budget).
 
 The fits keep the fit file's other settings (members, uncertainty, seed, ...) and get
 ``budget`` = member runs / experiments forward-run equivalents (a forward run of every
@@ -37,9 +41,9 @@ only) is estimated after the budget, at its own cost (``uncertainty_cost_forward
 Per method the results file holds the curve (member runs, forward-run equivalents and
 |log(value / truth)| per coefficient after every iteration), the final values and errors, and
 whether the uncertainty covers the truth. Each method's run is kept in the work folder
-(default ``benchmarks/results/peers/FIT``) as it finishes (``METHOD.json``, the fits'
-``METHOD.h5``); a re-run skips the methods done with the same settings and resumes an
-interrupted fit.
+(default ``benchmarks/results/peers/FIT``) as it finishes (``METHOD.json``; a jdem method's
+fit file ``METHOD.fit.h5`` with ``jdem calibrate``'s ``METHOD.fit.json``); a re-run skips the
+methods done with the same settings and resumes an interrupted fit.
 """
 
 from __future__ import annotations
@@ -292,13 +296,18 @@ def errors(values, truth) -> list:
     return np.abs(np.log(np.asarray(values, float) / np.asarray(truth, float))).tolist()
 
 
+def method_fit(method, fit_path, spec, budget_runs) -> str:
+    """The fit file that ``method`` runs at ``budget_runs`` member runs."""
+    budget_cost = budget_runs / len(spec.experiments)
+    return derived_fit(fit_path, spec, method_settings(method, budget_cost))
+
+
 def run_fit_method(method, fit_path, spec, work, budget_runs, truth) -> dict:
     """One ``jdem calibrate`` method on the fit file (resumed if its fit file is unfinished)."""
     import h5py
 
-    experiments = len(spec.experiments)
-    text = derived_fit(fit_path, spec, method_settings(method, budget_runs / experiments))
-    derived, out = work / f"{method}.toml", work / f"{method}.h5"
+    text = method_fit(method, fit_path, spec, budget_runs)
+    derived, out = work / f"{method}.toml", work / f"{method}.fit.h5"
     derived.write_text(text)
     cmd = [sys.executable, "-m", "jdem.cli", "calibrate", str(derived), "-o", str(out)]
     state = None
@@ -313,6 +322,63 @@ def run_fit_method(method, fit_path, spec, work, budget_runs, truth) -> dict:
             cmd.append("--resume" if resumable else "--force")
         print(f"{method}: {' '.join(cmd[2:])}", flush=True)
         run_logged(cmd, work / f"{method}.log", env=_jdem_env())
+    return fit_result(method, out, spec, truth)
+
+
+def _comparable(text: str) -> dict:
+    """A fit specification without what may differ between equal fits: its title, its
+    experiments' file paths (their contents are compared by fingerprint) and
+    ``max_iterations`` (the budget stops a peer)."""
+    cfg = tomllib.loads(text)
+    cfg.pop("title", None)
+    cfg.get("method", {}).pop("max_iterations", None)
+    for e in cfg.get("experiments", []):
+        e.pop("scene", None)
+        e.pop("data", None)
+    return cfg
+
+
+def reused_fit(method, out: Path, fit_path, spec, budget_runs) -> Path:
+    """Check that the complete fit file ``out`` is ``method``'s fit at ``budget_runs`` (the fit
+    file's settings with the method's, the same data and scenes, stopped by its budget): a
+    study that ran it already need not run it again (``--reuse``)."""
+    import h5py
+
+    from jdem.calibrate.fit import input_fingerprints
+
+    where = f"--reuse {method}={out}"
+    if not out.is_file():
+        raise SystemExit(f"{where}: no such file")
+    with h5py.File(out) as f:
+        status = str(f.attrs.get("status", ""))
+        stored, inputs = str(f.attrs.get("spec", "")), json.loads(f.attrs.get("inputs", "{}"))
+    if status != "complete":
+        raise SystemExit(f"{where}: its status is {status!r}, not 'complete'")
+    mine, theirs = _comparable(method_fit(method, fit_path, spec, budget_runs)), _comparable(stored)
+    differ = [k for k in sorted(mine.keys() | theirs.keys()) if mine.get(k) != theirs.get(k)]
+    method_keys = mine.get("method", {}).keys() | theirs.get("method", {}).keys()
+    differ += [
+        f"method.{k}"
+        for k in sorted(method_keys)
+        if "method" in differ and mine["method"].get(k) != theirs["method"].get(k)
+    ]
+    if differ:
+        raise SystemExit(f"{where}: its fit specification differs in {', '.join(differ)}")
+    files = {k: v for k, v in input_fingerprints(spec).items() if k != "fit specification"}
+    other = [k for k, v in files.items() if inputs.get(k) != v]
+    if other:
+        raise SystemExit(f"{where}: it read other files for {', '.join(other)}")
+    cost = json.loads(out.with_suffix(".json").read_text())["cost_forward_runs"]
+    budget = mine["method"]["budget"]
+    if cost < budget:
+        raise SystemExit(f"{where}: it stopped at {cost:g} of its budget {budget:g}")
+    return out
+
+
+def fit_result(method, out: Path, spec, truth) -> dict:
+    """The curve, final values and coverage of ``method``'s complete fit file ``out``."""
+    import h5py
+
     with h5py.File(out) as f:
         history = {k: f["history"][k][()] for k in f["history"]}
     result = json.loads(out.with_suffix(".json").read_text())
@@ -510,6 +576,21 @@ def losses_at(fit_path, spec, points: dict, work: Path) -> dict:
     return loss
 
 
+def reuse_argument(given: list, methods: list) -> dict:
+    """{method: fit file} of the ``--reuse METHOD=FIT.h5`` options, each a jdem method asked
+    for."""
+    out = {}
+    for item in given:
+        method, sep, path = item.partition("=")
+        if not sep or method not in methods or method == "grainlearning":
+            raise SystemExit(
+                f"--reuse {item!r}: give METHOD=FIT.h5, METHOD one of the jdem methods in "
+                f"--methods ({', '.join(m for m in methods if m != 'grainlearning')})"
+            )
+        out[method] = Path(path).resolve()
+    return out
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("fit", nargs="?", help="fit specification (docs/FIT.md)")
@@ -534,6 +615,14 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=0, help="GrainLearning's resampling seed")
     p.add_argument("--work", help="work folder (default benchmarks/results/peers/FIT)")
+    p.add_argument(
+        "--reuse",
+        action="append",
+        default=[],
+        metavar="METHOD=FIT.h5",
+        help="a method's complete fit file that a study has run (checked to be that method's "
+        "fit of this fit file at this budget): read, not run again",
+    )
     out_argument(p, "peers")
     return p
 
@@ -567,8 +656,13 @@ def main(argv=None) -> int:
         "truth": dict(zip(spec.space.names, truth, strict=True)),
         "budget_member_runs": args.budget,
     }
+    reuse = reuse_argument(args.reuse, methods)
     results = {}
     for method in methods:
+        if method in reuse:
+            out = reused_fit(method, reuse[method], fit_path, spec, args.budget)
+            results[method] = fit_result(method, out, spec, truth) | {"reused": str(out)}
+            continue
         settings = dict(common)
         if method == "grainlearning":
             keys = ("gl_iterations", "gl_ess", "gl_components", "seed")

@@ -79,6 +79,15 @@ def test_the_peers_on_a_tiny_twin(tmp_path, capsys):
     assert all(f"{m}: done" in printed for m in methods)
     again = json.loads(out.read_text())
     assert again["methods"] == methods and again["summary"] == summary
+    # a method's fit that a study ran already is read, not run again, when it is that
+    # method's fit of this file at this budget; another method's is refused before any run
+    fit = work / "lm-auto.fit.h5"
+    assert peers.main([*argv, "--reuse", f"lm-auto={fit}"]) == 0
+    assert json.loads(out.read_text())["methods"]["lm-auto"]["final"] == methods["lm-auto"]["final"]
+    with pytest.raises(SystemExit, match="differs in method, method.estimator, method.optimizer"):
+        peers.main([*argv, "--reuse", f"cma-es={fit}"])
+    with pytest.raises(SystemExit, match="differs in method, method.budget"):
+        peers.main([*argv, "--methods", "lm-auto", "--budget", "30", "--reuse", f"lm-auto={fit}"])
 
 
 def test_a_method_fit_file_keeps_the_fit_but_its_method(tmp_path):

@@ -13,8 +13,8 @@ The joint fit file's six coefficients, bounds, starts and method (smoothed Leven
   packing no fit uses, sigma from 8 packings' spread and 1 % noise): the collapse's front and
   top every 0.1 s, the dam break's water front every 0.02 s;
 - at most :data:`MEMBER_RUNS` member runs of each experiment in all (:func:`plan`): the fit's
-  :data:`ITERATIONS`, the residual weights, the ensemble uncertainty ((2P + 1) x 8), the
-  profiles and the valley's scan.
+  :data:`BUDGET`, the residual weights, the ensemble uncertainty ((2P + 1) x 8), the profiles
+  and the valley's scan.
 
 Files: the specification calibration/results/joint_twin.toml, its data
 calibration/results/joint_twin.<experiment>.data.h5, the fit file joint_twin.fit.h5 (with
@@ -44,6 +44,7 @@ JOINT = ROOT / "fits" / "joint_seed.toml"
 SPEC = ROOT / "results" / "joint_twin.toml"
 FIT = ROOT / "results" / "joint_twin.fit.h5"
 RESULT = ROOT / "results" / "joint_twin.json"
+TRUTH = ROOT / "results" / "joint_twin.truth.json"
 SEED_DATA = ROOT / "data" / "seed_twin_joint_0.4s.h5"
 KEEP = ("collapse_a0.5", "collapse_a1", "koshizuka_oka", "seed")
 """The joint file's experiments kept."""
@@ -52,13 +53,13 @@ SYNTH = {  # observables and sampling interval [s] of each experiment's syntheti
     "collapse_a1": ("gravel_front,gravel_top", 0.1),
     "koshizuka_oka": ("water_front", 0.02),
 }
-ITERATIONS = 4
-"""Iterations of the smoothed Levenberg-Marquardt (``max_iterations``): each a trial step (2
-member runs of each experiment) and, when accepted, the smoothed gradient at the new point
-(2P + 1 = 13 candidates, 26 more); :func:`plan` counts every one as accepted. A rejected trial
-is an iteration too."""
-BUDGET = 130.0
-"""The fit's budget in forward-run equivalents, a guard above its :data:`ITERATIONS`."""
+BUDGET = 86.0
+"""The fit's budget in forward-run equivalents (member runs of each experiment), which stops
+it: the smoothed Levenberg-Marquardt stops at the first iteration past it, at most one trial
+step (2 member runs) and smoothed gradient (2P + 1 = 13 candidates, 26 runs) later."""
+MAX_ITERATIONS = 100_000
+"""``max_iterations``: above any the budget allows (a rejected trial is an iteration too), as
+benchmarks/peers.py sets it, so that its ``--reuse`` takes this fit as its ``lm-smoothed``."""
 MEMBER_RUNS = 300
 """The cap of the acceptance check (docs/VALIDATION.md): member runs of each experiment."""
 UNIT_SECONDS = 1.8 + 6.1 + 2.5 + 11.4
@@ -86,7 +87,7 @@ def plan() -> dict:
     parts = {
         "timing run": 1,
         "residual weights": m["members"],
-        "fit": m["members"] * (1 + ITERATIONS * (2 * p + 2)),
+        "fit": BUDGET + m["members"] * (2 * p + 2),
         "ensemble uncertainty": (2 * p + 1) * m["uncertainty_members"],
         "chi2 at the fit and its profiles": 3 * m["members"],
         "valley scan (at most: 6 points per coefficient not identified)": 6 * p * m["members"],
@@ -137,7 +138,7 @@ def spec_text(known: dict) -> str:
     src = joint()
     lines = ['title = "reduced joint twin of the seed\'s whole model"', "", "[parameters]"]
     lines += [f"{json.dumps(n)} = {_value(e)}" for n, e in src["parameters"].items()]
-    method = {**src["method"], "budget": BUDGET, "max_iterations": ITERATIONS}
+    method = {**src["method"], "budget": BUDGET, "max_iterations": MAX_ITERATIONS}
     lines += ["", "[method]", *(f"{k} = {_value(v)}" for k, v in method.items())]
     for exp in src["experiments"]:
         name = exp["name"]
@@ -172,6 +173,7 @@ def run():
     known = truth()
     if not SPEC.is_file():  # written once: a resumed fit needs the very text it began with
         SPEC.write_text(spec_text(known))
+    write_json(TRUTH, known)  # benchmarks/peers.py --truth
     spec = load_fit(SPEC)
     status = None
     if FIT.is_file():
