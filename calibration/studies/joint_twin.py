@@ -26,6 +26,14 @@ experiment contributed. Run (resumable: Ctrl-C or SIGTERM stops at the next safe
 
     nice .venv/bin/python calibration/studies/joint_twin.py run
     .venv/bin/python calibration/studies/joint_twin.py report
+
+``run`` also writes the truth as calibration/results/joint_twin.truth.json, for the comparison
+with the peers at the fit's member runs, which reads this fit as its ``lm-smoothed``:
+
+    python benchmarks/peers.py calibration/results/joint_twin.toml \
+        --truth calibration/results/joint_twin.truth.json --budget 344 \
+        --methods grainlearning,cma-es,lm-smoothed \
+        --reuse lm-smoothed=calibration/results/joint_twin.fit.h5
 """
 
 from __future__ import annotations
