@@ -345,6 +345,7 @@ def reused_fit(method, out: Path, fit_path, spec, budget_runs) -> Path:
     import h5py
 
     from jdem.calibrate.fit import input_fingerprints
+    from jdem.calibrate.spec import flat_keys
 
     where = f"--reuse {method}={out}"
     if not out.is_file():
@@ -354,14 +355,9 @@ def reused_fit(method, out: Path, fit_path, spec, budget_runs) -> Path:
         stored, inputs = str(f.attrs.get("spec", "")), json.loads(f.attrs.get("inputs", "{}"))
     if status != "complete":
         raise SystemExit(f"{where}: its status is {status!r}, not 'complete'")
-    mine, theirs = _comparable(method_fit(method, fit_path, spec, budget_runs)), _comparable(stored)
-    differ = [k for k in sorted(mine.keys() | theirs.keys()) if mine.get(k) != theirs.get(k)]
-    method_keys = mine.get("method", {}).keys() | theirs.get("method", {}).keys()
-    differ += [
-        f"method.{k}"
-        for k in sorted(method_keys)
-        if "method" in differ and mine["method"].get(k) != theirs["method"].get(k)
-    ]
+    mine = flat_keys(_comparable(method_fit(method, fit_path, spec, budget_runs)))
+    theirs = flat_keys(_comparable(stored))
+    differ = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))
     if differ:
         raise SystemExit(f"{where}: its fit specification differs in {', '.join(differ)}")
     files = {k: v for k, v in input_fingerprints(spec).items() if k != "fit specification"}
@@ -369,7 +365,7 @@ def reused_fit(method, out: Path, fit_path, spec, budget_runs) -> Path:
     if other:
         raise SystemExit(f"{where}: it read other files for {', '.join(other)}")
     cost = json.loads(out.with_suffix(".json").read_text())["cost_forward_runs"]
-    budget = mine["method"]["budget"]
+    budget = mine["method.budget"]
     if cost < budget:
         raise SystemExit(f"{where}: it stopped at {cost:g} of its budget {budget:g}")
     return out

@@ -84,9 +84,9 @@ def test_the_peers_on_a_tiny_twin(tmp_path, capsys):
     fit = work / "lm-auto.fit.h5"
     assert peers.main([*argv, "--reuse", f"lm-auto={fit}"]) == 0
     assert json.loads(out.read_text())["methods"]["lm-auto"]["final"] == methods["lm-auto"]["final"]
-    with pytest.raises(SystemExit, match="differs in method, method.estimator, method.optimizer"):
+    with pytest.raises(SystemExit, match="differs in method.estimator, method.optimizer"):
         peers.main([*argv, "--reuse", f"cma-es={fit}"])
-    with pytest.raises(SystemExit, match="differs in method, method.budget"):
+    with pytest.raises(SystemExit, match="differs in method.budget"):
         peers.main([*argv, "--methods", "lm-auto", "--budget", "30", "--reuse", f"lm-auto={fit}"])
 
 

@@ -140,7 +140,7 @@ RESUMABLE = (
 uncertainty is estimated after the last one: ``--report`` recomputes it)."""
 
 
-def _flat(value, prefix=""):
+def flat_keys(value, prefix=""):
     """Dotted key -> leaf of nested tables and lists (``experiments[0].set.duration``)."""
     if isinstance(value, dict):
         items = [(f"{prefix}.{key}", sub) for key, sub in value.items()]
@@ -148,7 +148,7 @@ def _flat(value, prefix=""):
         items = [(f"{prefix}[{i}]", sub) for i, sub in enumerate(value)]
     else:
         return {prefix.lstrip("."): value}
-    return {k: v for path, sub in items for k, v in _flat(sub, path).items()}
+    return {k: v for path, sub in items for k, v in flat_keys(sub, path).items()}
 
 
 def _settings(text: str) -> dict:
@@ -158,7 +158,7 @@ def _settings(text: str) -> dict:
         name: check_table(f"parameters.{name}", entry, COEFFICIENT)
         for name, entry in cfg["parameters"].items()
     }
-    flat = _flat(cfg)
+    flat = flat_keys(cfg)
     return {k: v for k, v in flat.items() if k not in RESUMABLE}
 
 
