@@ -611,6 +611,8 @@ def _calibrate(args):
     spec = load_fit(args.fit)
     if args.evaluate:
         return _evaluate(args, spec)
+    if args.fit_file is not None:
+        raise UsageError(f"--fit-file {args.fit_file}: it is read only with --evaluate")
     out = args.output or str(Path("runs") / (Path(args.fit).stem + ".h5"))
     if (args.resume or args.report) and not Path(out).is_file():
         raise FitError(f"the fit file {out} does not exist (give it with -o)")
@@ -682,7 +684,7 @@ def _evaluate(args, spec):
     predictions at each point (jdem.calibrate.evaluate)."""
     from jdem import interrupts, outputs
     from jdem.calibrate import evaluate
-    from jdem.calibrate.fit import input_fingerprints
+    from jdem.calibrate.fit import check_resume, input_fingerprints
 
     other = [f"--{k.replace('_', '-')}" for k in ("resume", "report", "trust") if getattr(args, k)]
     if args.max_time is not None:
@@ -695,12 +697,15 @@ def _evaluate(args, spec):
     inputs = {**_fit_inputs(args, spec), "points file": args.evaluate}
     outputs.check_output(out, inputs=inputs, force=args.force, continue_with=None)
     values = evaluate.read_points(args.evaluate, spec.space)  # before anything is compiled
+    fit_attrs = None
+    if args.fit_file is not None:  # refused unless it is a fit of this file and these inputs
+        fit_attrs = check_resume(spec, args.fit_file, report_only=True, how="--fit-file")
     out.parent.mkdir(parents=True, exist_ok=True)
     with outputs.lock(out):
         args.stop.check()
         interrupts.watch_compiles()
         args.stop.at("the current compile or batch of points")
-        result = evaluate.evaluate(spec, values, stop=args.stop)
+        result = evaluate.evaluate(spec, values, stop=args.stop, fit_attrs=fit_attrs)
         args.stop.check()  # a safe point: before anything is written
         args.stop.at(f"the write of {out}")
         fingerprints = input_fingerprints(spec)
@@ -873,6 +878,12 @@ def _add_calibration_commands(sub):
         metavar="POINTS.csv",
         help="fit nothing: the loss, residuals and predictions of the fit (its packings, dt "
         "and weights) at each row of coefficient values of POINTS.csv (docs/FIT.md)",
+    )
+    p.add_argument(
+        "--fit-file",
+        metavar="FIT.h5",
+        help="with --evaluate: run on the contact-list widths of this fit of FIT.toml, so that "
+        "its points give the losses it logged (under chaos a float32 loss depends on them)",
     )
     _force_option(p, "replace an existing fit file (start the fit afresh)")
     _devices_option(p)

@@ -2,6 +2,7 @@
 with its fit file, JSON and figure, an interrupted fit resumed, bad specifications, and the
 ensemble batch sharded over two (host) devices."""
 
+import csv
 import json
 import os
 import re
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 from helpers.columns import COLUMN
 
-from jdem import cli
+from jdem import checked, cli
 from jdem.calibrate import fit
 from jdem.calibrate import problem as problem_module
 from jdem.calibrate.spec import FitError, load_fit
@@ -323,6 +324,77 @@ def test_a_fit_plans_reports_progress_and_counts_its_wall_time(folder, resumed):
         total = float(f.attrs["wall_seconds"])
     assert 0 < resumed.stopped["wall_seconds"] < total == resumed.result["wall_seconds"]
     assert resumed.drawn > 10_000 and (folder / "safe.png").stat().st_size > 10_000
+
+
+class _Overflow:
+    """Widens every experiment's lists (two more slots per row) at the third evaluation of a
+    fit, as an overflow replay widens them, while ``on``; records each ``evaluate`` call's
+    widths (JSON-ready, as the fit file keeps them)."""
+
+    def __init__(self, evaluate):
+        self.evaluate, self.on, self.seen = evaluate, True, []
+
+    def __call__(self, problem, thetas):
+        problem._calls = getattr(problem, "_calls", 0) + 1
+        if self.on and problem._calls == 3:
+            for e in problem.experiments:
+                e.states = checked.widen(e.states, e.system, factor=1, extra=2)
+        self.seen.append(json.dumps(problem.list_widths()))
+        return self.evaluate(problem, thetas)
+
+
+def test_a_resumed_fit_and_an_evaluation_run_on_the_lists_the_fit_widened(folder, capsys):
+    """The lists an overflow widened stay wide in the fit's process, and a run's program (so,
+    under chaos, its loss) depends on their widths: after an interrupt the resumed fit starts
+    on the stored widths, not the set-up ones, and ends where the uninterrupted fit ends;
+    ``--evaluate --fit-file`` runs the fit's points on those widths and gives its losses."""
+    (folder / "wide.toml").write_text(FIT.format(budget=12, iterations=20))
+    spec = load_fit(folder / "wide.toml")
+    overflow = _Overflow(problem_module.Problem.evaluate)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(problem_module.Problem, "_factor", lambda self, key, seconds: 2.5)
+        mp.setattr(problem_module.Problem, "evaluate", lambda s, thetas: overflow(s, thetas))
+        fit.run_fit(spec, folder / "wide_whole.h5", log=lambda line: None)
+
+        def interrupted(line):
+            if "iteration 1:" in line:
+                raise KeyboardInterrupt
+
+        with pytest.raises(KeyboardInterrupt):
+            fit.run_fit(spec, folder / "wide.h5", log=interrupted)
+        with h5py.File(folder / "wide.h5") as f:
+            set_up, widened = f.attrs["weights_list_widths"], f.attrs["list_widths"]
+        assert json.loads(widened) != json.loads(set_up)  # the overflow came before the stop
+        overflow.on, overflow.seen = False, []
+        fit.run_fit(spec, folder / "wide.h5", resume=True, log=lambda line: None)
+        # the weights at the set-up widths, then every run of the resumed fit on the wide ones
+        assert overflow.seen[0] == set_up and set(overflow.seen[1:]) == {widened}
+        with h5py.File(folder / "wide_whole.h5") as a, h5py.File(folder / "wide.h5") as b:
+            for key in ("iteration", "theta", "loss", "cost", "trial_loss"):
+                np.testing.assert_array_equal(a[f"history/{key}"][()], b[f"history/{key}"][()])
+            assert a.attrs["list_widths"] == b.attrs["list_widths"] == widened
+            values, loss = b["history/values"][()], b["history/loss"][()]
+        (folder / "wide_points.csv").write_text(
+            "water.s_E\n" + "".join(f"{float(v)!r}\n" for v in values[:, 0])
+        )
+        overflow.seen = []
+        args = [
+            "calibrate",
+            str(folder / "wide.toml"),
+            "--evaluate",
+            str(folder / "wide_points.csv"),
+        ]
+        out = folder / "wide_points.out.csv"
+        assert cli.main([*args, "--fit-file", str(folder / "wide.h5"), "-o", str(out)]) == 0
+        assert overflow.seen[0] == set_up and set(overflow.seen[1:]) == {widened}
+    with open(out) as f:
+        np.testing.assert_allclose([float(r["loss"]) for r in csv.DictReader(f)], loss, rtol=1e-12)
+    assert (
+        cli.main([*args, "--fit-file", str(folder / "column.h5"), "-o", str(out), "--force"]) == 2
+    )
+    assert "--fit-file" in capsys.readouterr().err  # data, not a fit of wide.toml
+    assert cli.main(["calibrate", str(folder / "wide.toml"), "--fit-file", str(out)]) == 2
+    assert "it is read only with --evaluate" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

@@ -61,6 +61,9 @@ class Curved:
     def cost_units(self):
         return {"unit_of": [1.0], "factors": []}
 
+    def list_widths(self):
+        return {}  # no contact lists
+
 
 @pytest.fixture
 def curved():
@@ -72,7 +75,7 @@ def curved():
 def _fit_file(path, problem, resume=False):
     """A FitFile for ``problem`` at ``path`` (the optimiser state goes through HDF5)."""
     spec = types.SimpleNamespace(title="t", text="", space=problem.space)
-    details = {"dt": {}, "dt_corner": {}, "inputs": {}}
+    details = {"dt": {}, "dt_corner": {}, "inputs": {}, "weights_list_widths": {}}
     return fit.FitFile(path, spec, details, problem, resume=resume)
 
 

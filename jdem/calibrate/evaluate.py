@@ -6,7 +6,10 @@ starting with ``#`` are skipped. Every point is evaluated on the fit's own packi
 residual weights (:func:`jdem.calibrate.fit.build_problem` and
 :func:`jdem.calibrate.uncertainty.weigh_by_packing_spread` at the fit's start, as ``jdem
 calibrate`` does before its first iteration), so the loss is the one the fit minimises:
-L = 0.5 |r|^2 of the stacked weighted residuals r.
+L = 0.5 |r|^2 of the stacked weighted residuals r. Given the fit's file (``--fit-file``), the
+points run on the contact-list widths that fit used (:func:`jdem.calibrate.fit.weigh_as_the_fit`):
+under chaos a float32 loss depends on them, and only then does a point of the fit's history
+give the loss the fit logged there.
 
 The table written (``.csv`` or ``.h5``, by the suffix of ``-o``) holds per point its values,
 ``loss`` (inf where the run failed), ``failed`` (the reason, or empty), the residuals r (R,) and
@@ -90,18 +93,18 @@ def _value(path, line, column, cell, space) -> float:
     return value
 
 
-def evaluate(spec, values, log=print, stop=None) -> dict:
+def evaluate(spec, values, log=print, stop=None, fit_attrs=None) -> dict:
     """Evaluate the fit ``spec`` at coefficient ``values`` (B, P) on its own packings, dt and
     weights. Returns {values, theta, loss, failed, residuals, series, dt}: ``series`` maps
     ``EXPERIMENT/SERIES`` to its coordinate, measured, sigma, slice (into the residuals) and
-    predicted (B, n). ``stop`` (an interrupts.Deferral) is checked between chunks of points."""
-    from jdem.calibrate import uncertainty
-    from jdem.calibrate.fit import build_problem
+    predicted (B, n). ``stop`` (an interrupts.Deferral) is checked between chunks of points.
+    ``fit_attrs``: the root attributes of the fit's file, whose list widths are used."""
+    from jdem.calibrate.fit import build_problem, weigh_as_the_fit
 
     space = spec.space
     problem, details = build_problem(spec, log)
     thetas = np.stack([space.theta(v) for v in values])
-    uncertainty.weigh_by_packing_spread(problem, space.theta0)  # the fit's own weights
+    weigh_as_the_fit(problem, space.theta0, fit_attrs or {})  # the fit's own weights
     parts = []
     for first in range(0, len(thetas), CHUNK):
         if stop is not None:

@@ -16,7 +16,10 @@ Fit file layout (HDF5)::
   /            attrs: format = "jdem-fit", jdem_version, title, spec (TOML text), names (JSON),
                       dt (JSON {experiment: dt}), dt_corner (JSON), unit_seconds, status,
                       inputs (JSON {input: sha256}: the spec text, each data file, each scene
-                      text), costs (JSON: the measured cost units), wall_seconds
+                      text), costs (JSON: the measured cost units), wall_seconds,
+                      weights_list_widths, list_widths (JSON {experiment: {list: widths}}:
+                      the contact-list widths the residual weights were computed at, and
+                      those after the last iteration)
   history/     iteration, theta (I,P), values (I,P), loss, cost, runs, failed (one row per
                iteration); optimiser-specific columns (accepted, lam, mean, sigma, ...)
   state/       the optimiser's resumable state after the last iteration: plain numbers and
@@ -37,6 +40,17 @@ Numeric datasets carry Fletcher-32 checksums. ``--resume`` and ``--report`` firs
 object back, check the state's digest and that it matches the last history row, and compare
 the input fingerprints and the spec with the current ones; any difference is refused before
 anything is compiled. No file is unpickled or evaluated: the state is numbers, replayed.
+
+**Why a fit file keeps its list widths.** A run's result in float32 depends on its compiled
+program, and the program on the contact lists' widths: XLA fuses and rounds the rollout
+differently at another width (one step, jitted alone, gives the same bits at every width; the
+rollout's program does not). Under chaos the rounding then grows (a lattice-packed collapse:
+1e-8 m/s after one frame, mm after 20), so one doubling of the lists moved the a = 1 collapse's
+loss from 36.0 to 39.0 at the same coefficients. The lists widen when a run overflows and stay
+wide in that process, so the loss at a point depends on the widths in force. ``--resume``,
+``--report`` and ``--evaluate --fit-file`` first weigh at the widths the fit weighed at, then
+widen to those of its last iteration (:func:`weigh_as_the_fit`): they run the programs the fit
+ran, and a resumed fit continues as the uninterrupted one would.
 """
 
 from __future__ import annotations
@@ -274,10 +288,12 @@ class FitFile:
                 dt=json.dumps(details["dt"]),
                 dt_corner=json.dumps(details["dt_corner"]),
                 inputs=json.dumps(details["inputs"]),
+                weights_list_widths=json.dumps(details["weights_list_widths"]),
                 wall_seconds=0.0,
                 status="running",
             )
             self.file.create_group("history")
+        self.file.attrs["list_widths"] = json.dumps(problem.list_widths())
         self.file.attrs["unit_seconds"] = problem.unit_seconds
         self.file.attrs["costs"] = json.dumps(problem.cost_units())
         self.file.flush()
@@ -318,6 +334,7 @@ class FitFile:
             g.create_dataset(key, data=value, **_checksummed(value))
         g.attrs["sha256"] = state_digest(state)
         self.file.attrs["costs"] = json.dumps(problem.cost_units())
+        self.file.attrs["list_widths"] = json.dumps(problem.list_widths())
         self.file.attrs["wall_seconds"] = wall_seconds
         self.file.flush()
 
@@ -404,11 +421,11 @@ def run_fit(spec, out, resume=False, log=print, report_only=False, max_time=None
         return _run_fit(spec, out, resume or report_only, log, stop, report_only, max_time)
 
 
-def check_resume(spec, out, report_only=False) -> dict:
+def check_resume(spec, out, report_only=False, how=None) -> dict:
     """Refuse, before anything is compiled, to resume ``out`` with another specification or
     other inputs, or when it is damaged (checksums, the state's digest); returns its root
-    attributes."""
-    how = "--report" if report_only else "--resume"
+    attributes. ``how``: the option named in the refusals (default --resume or --report)."""
+    how = how or ("--report" if report_only else "--resume")
     try:
         with h5py.File(out, "r") as f:
             attrs = dict(f.attrs)
@@ -450,6 +467,20 @@ def check_resume(spec, out, report_only=False) -> dict:
             "start a new fit file with -o"
         )
     return attrs
+
+
+def weigh_as_the_fit(problem, theta0, stored: dict) -> tuple[dict, dict]:
+    """The residual weights at ``theta0`` (:func:`uncertainty.weigh_by_packing_spread`) and
+    the list widths they were computed at, on the lists of the fit whose fit file's root
+    attributes are ``stored`` (empty for a new fit): first at the widths that fit weighed at,
+    then widened to those of its last iteration (the module doc says why)."""
+    if "weights_list_widths" in stored:
+        problem.set_list_widths(json.loads(stored["weights_list_widths"]))
+    at = problem.list_widths()
+    weights = uncertainty.weigh_by_packing_spread(problem, theta0)
+    if "list_widths" in stored:
+        problem.set_list_widths(json.loads(stored["list_widths"]))
+    return weights, at
 
 
 def _damage(f) -> str:
@@ -555,7 +586,7 @@ def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
         problem.measure_unit(theta0)
     choice = trust.resolve_method(problem, theta0, spec.method, log)
     spec = dataclasses.replace(spec, method=choice.method)
-    weights = uncertainty.weigh_by_packing_spread(problem, theta0)
+    weights, details["weights_list_widths"] = weigh_as_the_fit(problem, theta0, stored)
     opt = make_optimizer(spec.method, spec.space.size)
     if "costs" not in stored:
         log(plan_line(spec, problem, details, budget))

@@ -255,6 +255,27 @@ class Problem:
             self._unit_share[id(mine)] = other._unit_share[id(theirs)]
         self.unit_seconds = other.unit_seconds
 
+    def list_widths(self) -> dict:
+        """Each experiment's contact-list widths now, JSON-ready: {experiment: {list:
+        [candidate slots, pair slots, flat pairs, cell capacity]}}. Widths grow when a run
+        overflows and are kept; a run's compiled program depends on them (the fit module's
+        doc says why a fit file keeps them)."""
+        return {
+            e.name: {k: list(v) for k, v in neighbors.sizes(e.states.nbrs).items()}
+            for e in self.experiments
+        }
+
+    def set_list_widths(self, widths: dict):
+        """Widen each experiment's member states to at least ``widths`` (:meth:`list_widths`
+        of another process), contacts unchanged, so that its runs use that process's
+        programs."""
+        for e in self.experiments:
+            have = neighbors.sizes(e.states.nbrs)
+            stored = widths.get(e.name, {})
+            want = {k: tuple(map(max, v, stored.get(k, v))) for k, v in have.items()}
+            if want != have:
+                e.states = checked.widen_to(e.states, e.system, want)
+
     def cost(self, seconds: float) -> float:
         """Forward-run equivalents of ``seconds`` of wall time."""
         if self.unit_seconds is None:
