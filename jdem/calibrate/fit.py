@@ -45,12 +45,13 @@ anything is compiled. No file is unpickled or evaluated: the state is numbers, r
 program, and the program on the contact lists' widths: XLA fuses and rounds the rollout
 differently at another width (one step, jitted alone, gives the same bits at every width; the
 rollout's program does not). Under chaos the rounding then grows (a lattice-packed collapse:
-1e-8 m/s after one frame, mm after 20), so one doubling of the lists moved the a = 1 collapse's
-loss from 36.0 to 39.0 at the same coefficients. The lists widen when a run overflows and stay
-wide in that process, so the loss at a point depends on the widths in force. ``--resume``,
-``--report`` and ``--evaluate --fit-file`` first weigh at the widths the fit weighed at, then
-widen to those of its last iteration (:func:`weigh_as_the_fit`): they run the programs the fit
-ran, and a resumed fit continues as the uninterrupted one would.
+velocities 7e-9 m/s apart after one frame, 0.6 m/s after 20), so one doubling of the lists
+moved the a = 1 collapse's loss from 36.0 to 39.0 at the same coefficients. The lists widen
+when a run overflows and stay wide in that process, so the loss at a point depends on the
+widths in force. ``--resume``, ``--report`` and ``--evaluate --fit-file`` first weigh at the
+widths the fit weighed at, then widen to those of its last iteration
+(:func:`weigh_as_the_fit`): they run the programs the fit ran, and a resumed fit continues as
+the uninterrupted one would.
 """
 
 from __future__ import annotations
