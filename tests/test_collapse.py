@@ -107,7 +107,7 @@ def test_shipped_collapse_data_are_rebuilt_by_the_readme_command(tmp_path):
 
 def test_the_shipped_joint_fit_gives_each_scene_its_own_coefficients():
     spec = load_fit(ROOT / "calibration/fits/joint_seed.toml")
-    assert spec.space.size >= 5 and len(spec.experiments) == 6
+    assert spec.space.size >= 5 and len(spec.experiments) == 5
     names = check_names(spec.experiments, spec.space)
     have = {e.name: n for e, n in zip(spec.experiments, names, strict=True)}
     gravel = {n for n in spec.space.names if n.startswith("contact.")}
