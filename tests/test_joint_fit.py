@@ -5,12 +5,14 @@ tiny gravel column collapse (rolling resistance and friction) and the 40-particl
 tells about each coefficient (``contributions``) and lands near the truth."""
 
 import json
+import types
 
 import numpy as np
 import pytest
 from helpers.columns import COLUMN
 
 from jdem import cli
+from jdem.calibrate import fit
 
 COLLAPSE = """
 precision = "float64"
@@ -125,3 +127,23 @@ def test_the_joint_fit_lands_near_the_truth(joint):
     # the collapse's data are its own packing's: CMA-ES finds the rolling resistance, whatever
     # the fresh packings say of its uncertainty
     assert abs(joint["error_log"]["contact.gravel-gravel.rolling_friction"]) < 0.15
+
+
+def test_a_truth_is_reported_only_where_every_experiment_that_has_the_coefficient_knows_it():
+    """A joint fit of real and synthetic data: the synthetic set's truth of a coefficient that
+    a real experiment also informs (mu from a real collapse) is no truth of the fit, nor is a
+    coefficient whose synthetic sets were made at two values."""
+    mu, eta_w, eta_g = "contact.gravel-gravel.mu", "water.eta_w", "water.eta_g"
+    seed = types.SimpleNamespace(synthetic=True, truth={mu: 0.5, eta_w: 2.0, eta_g: 0.3})
+    details = {
+        "names": {"collapse": (mu,), "seed": (mu, eta_w, eta_g), "dam": (eta_w,)},
+        "data": {
+            "collapse": types.SimpleNamespace(synthetic=False, truth=None),
+            "seed": seed,
+            "dam": types.SimpleNamespace(synthetic=True, truth={eta_w: 3.0}),
+        },
+    }
+    assert fit.known_truth(details) == {eta_g: 0.3}
+    details["data"]["collapse"] = types.SimpleNamespace(synthetic=True, truth={mu: 0.5})
+    details["data"]["dam"] = types.SimpleNamespace(synthetic=True, truth={eta_w: 2.0})
+    assert fit.known_truth(details) == {mu: 0.5, eta_w: 2.0, eta_g: 0.3}

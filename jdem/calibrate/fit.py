@@ -210,8 +210,9 @@ def build_problem(spec, log=print, members=None, first=0):
     (the ensemble uncertainty uses packings the fit did not)."""
     members = members or spec.method["members"]
     method, space = spec.method, spec.space
-    experiments, details = [], {"dt": {}, "dt_corner": {}, "data": {}}
+    experiments, details = [], {"dt": {}, "dt_corner": {}, "data": {}, "names": {}}
     for e, names in zip(spec.experiments, check_names(spec.experiments, space), strict=True):
+        details["names"][e.name] = names
         series, data = _series(e)
         horizon = fitted_horizon(e)
         dt, corner = fit_dt(e.scene, e.overrides, space, names)
@@ -780,11 +781,24 @@ def valley_report(problem, theta, unc, history, space) -> dict:
     return out
 
 
-def results_dict(spec, details, problem, unc, history, wall) -> dict:
+def known_truth(details) -> dict:
+    """The true value of each fitted coefficient whose every experiment (every one whose scene
+    has it) has synthetic data made at one stated value of it. One real data set among them,
+    and its true value is not known: it is left out."""
     truth = {}
-    for data in details["data"].values():
-        if data.synthetic and data.truth:
-            truth.update({k: v for k, v in data.truth.items() if k in spec.space.names})
+    for name in {n for names in details["names"].values() for n in names}:
+        values = []
+        for exp, names in details["names"].items():
+            data = details["data"][exp]
+            if name in names:
+                values.append((data.truth or {}).get(name) if data.synthetic else None)
+        if None not in values and np.allclose(values, values[0]):
+            truth[name] = values[0]
+    return truth
+
+
+def results_dict(spec, details, problem, unc, history, wall) -> dict:
+    truth = known_truth(details)
     out = {
         "title": spec.title,
         "parameters": unc.as_dict(),
