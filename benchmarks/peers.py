@@ -344,7 +344,7 @@ def reused_fit(method, out: Path, fit_path, spec, budget_runs) -> Path:
     study that ran it already need not run it again (``--reuse``)."""
     import h5py
 
-    from jdem.calibrate.fit import input_fingerprints
+    from jdem.calibrate.fit import changed_inputs
     from jdem.calibrate.spec import flat_keys
 
     where = f"--reuse {method}={out}"
@@ -360,8 +360,7 @@ def reused_fit(method, out: Path, fit_path, spec, budget_runs) -> Path:
     differ = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))
     if differ:
         raise SystemExit(f"{where}: its fit specification differs in {', '.join(differ)}")
-    files = {k: v for k, v in input_fingerprints(spec).items() if k != "fit specification"}
-    other = [k for k, v in files.items() if inputs.get(k) != v]
+    other = changed_inputs(spec, inputs)
     if other:
         raise SystemExit(f"{where}: it read other files for {', '.join(other)}")
     cost = json.loads(out.with_suffix(".json").read_text())["cost_forward_runs"]

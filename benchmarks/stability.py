@@ -64,7 +64,7 @@ VALUES = {
     "eta_w": (0.0, 2e4, 2e5),
     "eta_g": (1.0, 100.0),
 }
-"""Grid values around :data:`BASE` (the seed scene's eta_w = 2e3, eta_g = 0.3 lie inside their
+"""Grid values around :data:`BASE` (the seed scene's eta_w = 1.49, eta_g = 0.3 lie inside their
 ranges)."""
 CORNERS = (
     {"s_E": 1.0, "kn": 1e4, "eta_w": 0.0, "eta_g": 1.0},

@@ -462,6 +462,28 @@ def test_resume_refuses_a_tampered_fit_file_or_changed_inputs(
     assert out.read_bytes() == before  # refused before the file is opened for writing
 
 
+def test_a_scene_is_fingerprinted_by_its_settings_less_the_fitted_coefficients(
+    folder, resumed, tmp_path
+):
+    """The fit sets s_E in every run: its value in the scene file, and the file's comments,
+    cannot change a run, so they leave the fingerprint alone; another coefficient does not.
+    A fit file from older jdem (the scene's text hashed) matches while the text is unchanged."""
+    out = _copy_fit(folder, tmp_path)
+    spec = load_fit(tmp_path / "safe.toml")
+    with h5py.File(out) as f:
+        stored = json.loads(f.attrs["inputs"])
+    assert fit.changed_inputs(spec, stored) == []
+    legacy = {**stored, "experiments[0].scene": fit._sha256(COLUMN.encode())}
+    assert fit.changed_inputs(spec, legacy) == []
+    scene = tmp_path / "column.toml"
+    assert "s_E = 1e-3" in COLUMN
+    scene.write_text("# the column\n" + COLUMN.replace("s_E = 1e-3", "s_E = 5e-3"))
+    assert fit.changed_inputs(spec, stored) == []
+    assert fit.changed_inputs(spec, legacy) == [f"experiments[0].scene ({scene})"]
+    scene.write_text(COLUMN.replace("eta_g = 1.0", "eta_g = 1.1"))
+    assert fit.changed_inputs(spec, stored) == [f"experiments[0].scene ({scene})"]
+
+
 def test_a_failed_report_leaves_the_complete_fit_complete(
     folder, resumed, tmp_path, monkeypatch, capsys
 ):

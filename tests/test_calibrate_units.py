@@ -23,13 +23,13 @@ def seed_params():
 
 
 def test_dotted_paths_address_the_scene_coefficients(seed_params):
-    assert float(P.get_leaf(seed_params, "water.eta_w")) == 2.0e3
+    assert float(P.get_leaf(seed_params, "water.eta_w")) == pytest.approx(1.49)
     assert float(P.get_leaf(seed_params, "contact.gravel-wall.mu")) == pytest.approx(0.4)
     new = P.replace_leaves(
         seed_params, {"water.s_E": 5e-3, "contact.gravel-gravel.rolling_friction": 0.1}
     )
     assert float(new.water.s_E) == 5e-3 and float(new.contact["gravel-gravel"].mu_roll) == 0.1
-    assert float(new.water.eta_w) == 2.0e3  # the rest untouched
+    assert float(new.water.eta_w) == pytest.approx(1.49)  # the rest untouched
     with pytest.raises(P.ParamPathError, match="did you mean 'water.eta_w'"):
         P.get_leaf(seed_params, "water.etaw")
 

@@ -4,14 +4,14 @@ mixes into the gravel body, and water reaches the downstream side through the ga
 
 Reduction (run through ``jdem.runner.run``, HDF5 written and read back):
 - duration 0.5 s instead of 1.2 s: the events checked here happen by then. In the
-  scene as shipped (eta_w = 2e3, eta_g = 0.3, water column against the upstream
-  wall, dam at x = 0.15 m) the first water centres pass the dam line at ~0.35 s
-  and 9 are fully downstream at 0.5 s; water enters the gravel from ~0.12 s.
-- dt_safety 0.25 instead of 0.1 (dt 2.65e-5 s instead of 1.06e-5 s, still 4x below
+  scene as shipped (eta_w = 1.49, s_E = 8.84e-3, eta_g = 0.3, water column against
+  the upstream wall, dam at x = 0.15 m) the first water centres pass the dam line at
+  ~0.23 s and 34 are fully downstream at 0.5 s; water enters the gravel from ~0.1 s.
+- dt_safety 0.25 instead of 0.1 (dt 2.98e-5 s instead of 1.19e-5 s, still 4x below
   the estimated critical step). Checked against the shipped dt_safety = 0.1 over
-  the same 0.5 s: water centres inside gravel 166 vs 162 at 0.25 s and 222 vs 213
-  at 0.5 s, water fully downstream 9 vs 9 at 0.5 s, 98 % water front 0.154 vs
-  0.155 m: the thresholds below hold for both.
+  the same 0.5 s: water centres inside gravel 169 vs 174 at 0.25 s and 214 vs 203
+  at 0.5 s, water fully downstream 34 vs 34 at 0.5 s, 98 % water front 0.204 vs
+  0.202 m: the thresholds below hold for both.
 - output every 0.025 s; neighbour lists allocated with extra room up front so that
   the runner does not replay (and recompile) a chunk after an overflow: a cost
   choice only, the runner would replay to the same result.
@@ -86,7 +86,7 @@ def test_big_gravel_captured(seed):
     at every frame: the 10 mm clear gaps cannot pass a 14 mm sphere, so only an
     overtopping (pillars are 0.1 m tall), a blow-up or a hole in the pillar contact
     would let one through. The centre may enter a gap up to dam_x - 6.6 mm
-    (touching two pillars 20 mm apart); measured max centre x = 0.1434 m."""
+    (touching two pillars 20 mm apart); measured max centre x = 0.1418 m."""
     scene, frames = seed
     dam_x, _, _ = _dam(scene)
     big = (frames["kind"] == GRAVEL) & np.isclose(frames["radius"], 0.007)
@@ -116,7 +116,7 @@ def test_water_mixes_into_gravel(seed):
 
     The paper's property 1 (docs/MODEL.md §1, §5): nothing pushes water out of gravel.
     None at t = 0 (separate blocks); threshold at the end 10 % of the water
-    (45 particles): measured 222 (49 %) at 0.5 s; without water-gravel mixing
+    (45 particles): measured 214 (48 %) at 0.5 s; without water-gravel mixing
     (e.g. a pressure contact that expels water) it would be ~0.
     """
     scene, frames = seed
@@ -141,7 +141,7 @@ def test_water_passes_dam(seed):
 
     Downstream = centre past the pillars' downstream face plus one water radius
     (x > dam_x + r_pillar + r_w = 0.158 m). Threshold 5 particles (1 % of the water):
-    measured 9 at 0.5 s (first ones pass the dam line at ~0.35 s). Through the gaps,
+    measured 34 at 0.5 s (first ones pass the dam line at ~0.25 s). Through the gaps,
     not over the dam: no water centre is ever above the pillar tops (z1 = 0.1 m;
     the water column starts at most 0.093 m high and only collapses). The outflow
     profile (observe.outflow_volume, centres past x = dam_x) is positive and grows

@@ -61,6 +61,7 @@ import hashlib
 import json
 import math
 import time
+import tomllib
 from pathlib import Path
 
 import h5py
@@ -92,9 +93,25 @@ def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def scene_fingerprint(text: str, names) -> str:
+    """sha256 of a scene file's settings less the fitted coefficients ``names`` (dotted): a
+    fit sets those in every run, so their values in the file, like its comments and layout,
+    cannot change any of its runs."""
+    config = tomllib.loads(text)
+    for key in scene_overrides(dict.fromkeys(names, 0.0)):
+        *tables, leaf = key.split(".")
+        table = config
+        for name in tables:
+            table = table.get(name) if isinstance(table, dict) else None
+        if isinstance(table, dict):
+            table.pop(leaf, None)
+    return _sha256(json.dumps(config, sort_keys=True, default=str).encode())
+
+
 def input_fingerprints(spec) -> dict:
     """{input: sha256} of everything a fit reads: its spec text, and per experiment the data
-    file's bytes and the scene file's text (a resumed fit must see the same inputs)."""
+    file's bytes and the scene file's settings (:func:`scene_fingerprint`): a resumed fit must
+    see the same inputs."""
     out = {"fit specification": _sha256(spec.text.encode())}
     for i, e in enumerate(spec.experiments):
         where = f"experiments[{i}]"
@@ -103,8 +120,25 @@ def input_fingerprints(spec) -> dict:
         except OSError as err:
             raise FitError(f"{where}.data = {e.data!r}: {err.strerror or err}") from err
         _, text = read_scene_text(e.scene)
-        out[f"{where}.scene"] = _sha256(text.encode())
+        out[f"{where}.scene"] = scene_fingerprint(text, spec.space.names)
     return out
+
+
+def changed_inputs(spec, stored: dict) -> list[str]:
+    """The inputs of ``spec`` whose fingerprint differs from the ``stored`` one (the fit
+    specification left out: :func:`resume_differences` compares its settings). A scene
+    fingerprinted by its text, as older jdem did, still matches while that text is unchanged."""
+    current = input_fingerprints(spec)
+    changed = []
+    for key in sorted(stored.keys() | current.keys()):
+        if key == "fit specification" or stored.get(key) == current.get(key):
+            continue
+        if key.endswith(".scene") and key in stored:
+            e = spec.experiments[int(key[len("experiments[") : key.index("]")])]
+            if stored[key] == _sha256(read_scene_text(e.scene)[1].encode()):
+                continue
+        changed.append(_input_path(spec, key))
+    return changed
 
 
 def _input_path(spec, key: str) -> str:
@@ -459,9 +493,7 @@ def check_resume(spec, out, report_only=False, how=None) -> dict:
             f"{how} {out}: the file holds no fingerprints of its inputs (written by an older "
             "jdem), so a changed data or scene file would go unnoticed: start a new fit file"
         )
-    old, new = json.loads(attrs["inputs"]), input_fingerprints(spec)
-    changed = sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
-    changed = [_input_path(spec, k) for k in changed if k != "fit specification"]
+    changed = changed_inputs(spec, json.loads(attrs["inputs"]))
     if changed:
         raise FitError(
             f"{how} {out}: {', '.join(changed)} changed since the fit was "
