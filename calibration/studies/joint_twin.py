@@ -2,7 +2,8 @@
 known coefficients, reduced to what a 2-core machine runs in hours (docs/VALIDATION.md).
 
 The joint fit file's six coefficients, bounds, starts and method (smoothed Levenberg-Marquardt on
-2 packings, the ensemble uncertainty on 8 fresh ones), and its experiments, reduced:
+2 packings), the ensemble uncertainty on 8 fresh packings (within the cap below), and its
+experiments, reduced:
 
 - the seed part at 0.4 s (as in the file), on calibration/data/seed_twin_joint_0.4s.h5 (the
   seed scene's synthetic twin at the truth below);
@@ -27,8 +28,15 @@ experiment contributed. Run (resumable: Ctrl-C or SIGTERM stops at the next safe
     nice .venv/bin/python calibration/studies/joint_twin.py run
     .venv/bin/python calibration/studies/joint_twin.py report
 
-``run`` also writes the truth as calibration/results/joint_twin.truth.json, for the comparison
-with the peers at the fit's member runs, which reads this fit as its ``lm-smoothed``:
+The uncertainty on 16 fresh packings instead of 8 (beyond the cap: 104 member runs more of each
+experiment; the 8 stored packings are reused) is ``uncertainty_members = 16`` in
+calibration/results/joint_twin.toml, then, in calibration/results/:
+
+    jdem calibrate joint_twin.toml -o joint_twin.fit.h5 --report
+
+and ``report`` again. ``run`` also writes the truth as calibration/results/joint_twin.truth.json,
+for the comparison with the peers at the fit's member runs, which reads this fit as its
+``lm-smoothed``:
 
     python benchmarks/peers.py calibration/results/joint_twin.toml \
         --truth calibration/results/joint_twin.truth.json --budget 344 \
@@ -70,6 +78,9 @@ MAX_ITERATIONS = 100_000
 benchmarks/peers.py sets it, so that its ``--reuse`` takes this fit as its ``lm-smoothed``."""
 MEMBER_RUNS = 300
 """The cap of the acceptance check (docs/VALIDATION.md): member runs of each experiment."""
+UNCERTAINTY_MEMBERS = 8
+"""Fresh packings of the ensemble uncertainty within the cap; the twin's specification may then
+ask for more, and ``jdem calibrate ... --report`` adds them to the stored ones."""
 UNIT_SECONDS = 1.8 + 6.1 + 2.5 + 11.4
 """One forward-run equivalent of the kept experiments [s], from the joint file's measured
 costs (one core of the loaded 2-core machine): collapse 0.5 and 1, dam break, seed."""
@@ -89,9 +100,11 @@ def joint() -> dict:
 
 
 def plan() -> dict:
-    """The planned cost in member runs of each experiment, and hours at :data:`UNIT_SECONDS`."""
+    """The planned cost in member runs of each experiment, and hours at :data:`UNIT_SECONDS`:
+    the method of the twin's specification (once written: ``--report`` may add fresh packings
+    to its uncertainty), and whether it keeps the cap of :data:`MEMBER_RUNS`."""
     p = len(joint()["parameters"])
-    m = joint()["method"]
+    m = tomllib.loads(SPEC.read_text() if SPEC.is_file() else JOINT.read_text())["method"]
     parts = {
         "timing run": 1,
         "residual weights": m["members"],
@@ -101,9 +114,8 @@ def plan() -> dict:
         "valley scan (at most: 6 points per coefficient not identified)": 6 * p * m["members"],
     }
     total = sum(parts.values())
-    if total > MEMBER_RUNS:
-        raise SystemExit(f"the plan costs {total} member runs, above the cap of {MEMBER_RUNS}")
-    return {"parts": parts, "total": total, "hours": total * UNIT_SECONDS / 3600.0}
+    hours = total * UNIT_SECONDS / 3600.0
+    return {"parts": parts, "total": total, "hours": hours, "within_cap": total <= MEMBER_RUNS}
 
 
 def data_file(name: str, exp: dict, known: dict) -> Path:
@@ -146,7 +158,12 @@ def spec_text(known: dict) -> str:
     src = joint()
     lines = ['title = "reduced joint twin of the seed\'s whole model"', "", "[parameters]"]
     lines += [f"{json.dumps(n)} = {_value(e)}" for n, e in src["parameters"].items()]
-    method = {**src["method"], "budget": BUDGET, "max_iterations": MAX_ITERATIONS}
+    method = {
+        **src["method"],
+        "budget": BUDGET,
+        "max_iterations": MAX_ITERATIONS,
+        "uncertainty_members": UNCERTAINTY_MEMBERS,
+    }
     lines += ["", "[method]", *(f"{k} = {_value(v)}" for k, v in method.items())]
     for exp in src["experiments"]:
         name = exp["name"]
@@ -171,6 +188,8 @@ def run():
     from jdem.calibrate.spec import load_fit
 
     cost = plan()
+    if not FIT.is_file() and not cost["within_cap"]:
+        raise SystemExit(f"the plan costs {cost['total']} member runs, above {MEMBER_RUNS}")
     print(
         f"joint twin: planned cost at most {cost['total']:.0f} member runs of each of the "
         f"{len(KEEP)} experiments, {cost['hours']:.1f} h at {UNIT_SECONDS:.1f} s per "
