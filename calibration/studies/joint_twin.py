@@ -302,9 +302,11 @@ def report() -> dict:
     payload["status"] = status
     if status == "complete" and fit_json.is_file():
         fit = json.loads(fit_json.read_text())
+        with h5py.File(FIT) as f:  # every fresh packing's runs, also those of an earlier report
+            candidates, fresh = f["result/member_residuals"].shape[:2]
         runs = (
             fit["cost_forward_runs"]
-            + fit["uncertainty_cost_forward_runs"]
+            + candidates * fresh
             + fit["residual_weights"]["cost_forward_runs"]
             + fit["valley"]["scan_cost_forward_runs"]
         )
