@@ -134,20 +134,24 @@ def changed_inputs(spec, stored: dict) -> list[str]:
         if key == "fit specification" or stored.get(key) == current.get(key):
             continue
         if key.endswith(".scene") and key in stored:
-            e = spec.experiments[int(key[len("experiments[") : key.index("]")])]
-            if stored[key] == _sha256(read_scene_text(e.scene)[1].encode()):
+            if stored[key] == _sha256(read_scene_text(_input_file(spec, key))[1].encode()):
                 continue
         changed.append(_input_path(spec, key))
     return changed
 
 
-def _input_path(spec, key: str) -> str:
-    """The file behind an :func:`input_fingerprints` key (``experiments[0].data``)."""
+def _input_file(spec, key: str):
+    """The file behind an :func:`input_fingerprints` key (``experiments[0].data``), or None."""
     head, _, field = key.partition(".")
     if not head.startswith("experiments["):
-        return key
-    e = spec.experiments[int(head[len("experiments[") : -1])]
-    return f"{key} ({getattr(e, field)})"
+        return None
+    return getattr(spec.experiments[int(head[len("experiments[") : -1])], field)
+
+
+def _input_path(spec, key: str) -> str:
+    """An :func:`input_fingerprints` key with its file: ``experiments[0].data (run1.h5)``."""
+    where = _input_file(spec, key)
+    return key if where is None else f"{key} ({where})"
 
 
 def state_digest(state: dict) -> str:
