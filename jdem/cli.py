@@ -723,9 +723,9 @@ def _trust(spec, out):
     import json
 
     from jdem.calibrate import trust
-    from jdem.calibrate.fit import build_problem, make_estimator
+    from jdem.calibrate.fit import build_problem, make_estimator, profile_width
 
-    problem, _ = build_problem(spec)
+    problem, _ = build_problem(spec, width=profile_width(spec.method, derivative=True))
     theta = spec.space.theta0
     problem.measure_unit(theta)
     if spec.method["estimator"] in ("smoothed", "auto") or spec.method["optimizer"] == "cma-es":

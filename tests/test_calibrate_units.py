@@ -14,6 +14,7 @@ from jdem import params as P
 from jdem.calibrate import estimators, optimizers
 from jdem.calibrate.problem import Evaluation
 from jdem.calibrate.space import Coefficient, ParameterSpace, SpaceError
+from jdem.calibrate.fit import SMOOTH_WIDTH, profile_width
 from jdem.calibrate.spec import FitError, parse_fit
 
 
@@ -118,6 +119,28 @@ def test_fit_specification_resolves_and_validates():
     spec = parse_fit(FIT)
     assert spec.space.names == ("water.eta_w",)
     assert spec.method["members"] == 4 and spec.experiments[0].name == "a"
+
+
+@pytest.mark.parametrize(
+    "method, derivative, width",
+    [
+        ('estimator = "smoothed"', False, None),
+        ('optimizer = "cma-es"', False, None),
+        ('estimator = "smoothed"', True, SMOOTH_WIDTH),  # the trust check's tangents
+        ("", False, SMOOTH_WIDTH),  # auto: it may choose forward mode
+        ('estimator = "forward"', False, SMOOTH_WIDTH),
+        ('estimator = "hybrid"', False, SMOOTH_WIDTH),
+        ('estimator = "smoothed"\nwidth = 2e-3', False, 2e-3),
+    ],
+)
+def test_a_fit_compares_exact_profiles_unless_it_differentiates_through_them(
+    method, derivative, width
+):
+    """A zeroth-order fit compares the measured quantity itself: a smooth profile lies off the
+    exact one (the smooth column height 0.5 mm under the exact, docs/FIT.md), which would bias
+    it; a fit that differentiates through the profiles needs them smooth."""
+    spec = parse_fit(FIT.replace('optimizer = "levenberg-marquardt"', method, 1))
+    assert profile_width(spec.method, derivative) == width
 
 
 def test_orthogonal_directions_are_orthogonal_with_norm_sqrt_p():

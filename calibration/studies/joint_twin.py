@@ -5,6 +5,10 @@ The joint fit file's six coefficients, bounds, starts and method (smoothed Leven
 2 packings), the ensemble uncertainty on 8 fresh packings (within the cap below), and its
 experiments, reduced:
 
+- the method's profiles exact (its ``width`` dropped: :func:`jdem.calibrate.fit.profile_width`),
+  as the synthetic data are: the smooth column height lies about 0.5 mm below the exact one, 4
+  of the synthetic heights' sigma of 0.12 mm at a = 1 (0.03-0.07 of the measured heights' 7-16
+  mm, where the joint fit keeps its width);
 - the seed part at 0.4 s (as in the file), on calibration/data/seed_twin_joint_0.4s.h5 (the
   seed scene's synthetic twin at the truth below);
 - the gravel column collapse at the aspect ratios 0.5 and 1 only (the ratios 2 and 3 are 80 of
@@ -104,7 +108,10 @@ def plan() -> dict:
     the method of the twin's specification (once written: ``--report`` may add fresh packings
     to its uncertainty), and whether it keeps the cap of :data:`MEMBER_RUNS`."""
     p = len(joint()["parameters"])
-    m = tomllib.loads(SPEC.read_text() if SPEC.is_file() else JOINT.read_text())["method"]
+    if SPEC.is_file():
+        m = tomllib.loads(SPEC.read_text())["method"]
+    else:  # the method spec_text will write
+        m = {**joint()["method"], "uncertainty_members": UNCERTAINTY_MEMBERS}
     parts = {
         "timing run": 1,
         "residual weights": m["members"],
@@ -159,7 +166,7 @@ def spec_text(known: dict) -> str:
     lines = ['title = "reduced joint twin of the seed\'s whole model"', "", "[parameters]"]
     lines += [f"{json.dumps(n)} = {_value(e)}" for n, e in src["parameters"].items()]
     method = {
-        **src["method"],
+        **{k: v for k, v in src["method"].items() if k != "width"},  # exact profiles
         "budget": BUDGET,
         "max_iterations": MAX_ITERATIONS,
         "uncertainty_members": UNCERTAINTY_MEMBERS,

@@ -87,6 +87,9 @@ UNCERTAINTY_CHUNK = 4
 (every member's lists are rebuilt when any one needs it) and an interrupt loses at most one."""
 FIGURE_EVERY = 30.0
 """Wall seconds between two drawings of the fit figure while the fit runs."""
+SMOOTH_WIDTH = 1e-3
+"""The profiles' smoothing length [m] where a derivative is taken through them
+(:func:`profile_width`)."""
 
 
 def _sha256(data: bytes) -> str:
@@ -241,13 +244,30 @@ def fitted_horizon(exp_spec):
     return min(times) if times else None
 
 
-def build_problem(spec, log=print, members=None, first=0):
+def profile_width(method: dict, derivative: bool = False):
+    """The smoothing length [m] of the profiles a fit compares (None: exact): the method's
+    ``width`` where it is set; else exact profiles for a method that takes no derivative
+    through them (the smoothed estimator, CMA-ES), so that the fit compares the measured
+    quantity itself, and :data:`SMOOTH_WIDTH` for one that does (forward, reverse, hybrid, and
+    auto, which may choose them) or where ``derivative`` asks for it (the trust check's
+    tangents). A smooth profile lies off the exact one: the highest top's smooth form lies
+    below the highest top by about the spread of the tops within a width of it (0.5 mm on a
+    collapsed column), many sigma of a precise height."""
+    if method["width"] is not None:
+        return method["width"]
+    zeroth = method["estimator"] == "smoothed" or method["optimizer"] == "cma-es"
+    return None if zeroth and not derivative else SMOOTH_WIDTH
+
+
+def build_problem(spec, log=print, members=None, first=0, width=...):
     """(Problem, details) for a FitSpec; details: dt per experiment, its corner, the data.
 
     ``members`` packings per experiment (default the method's), starting at packing ``first``
-    (the ensemble uncertainty uses packings the fit did not)."""
+    (the ensemble uncertainty uses packings the fit did not); ``width``: the profiles'
+    smoothing length [m] (None: exact; default :func:`profile_width` of the method)."""
     members = members or spec.method["members"]
-    method, space = spec.method, spec.space
+    width = profile_width(spec.method) if width is ... else width
+    space = spec.space
     experiments, details = [], {"dt": {}, "dt_corner": {}, "data": {}, "names": {}}
     for e, names in zip(spec.experiments, check_names(spec.experiments, space), strict=True):
         details["names"][e.name] = names
@@ -266,7 +286,7 @@ def build_problem(spec, log=print, members=None, first=0):
             f"{', '.join(f'{k}={v:g}' for k, v in corner.items())})"
         )
         experiments.append(
-            Experiment(e.name, scenes, series, space, method["width"], e.weight, horizon, e.offset)
+            Experiment(e.name, scenes, series, space, width, e.weight, horizon, e.offset)
         )
     return Problem(experiments, space), details
 
@@ -623,7 +643,10 @@ def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
     else:
         problem.measure_unit(theta0)
     choice = trust.resolve_method(problem, theta0, spec.method, log)
-    spec = dataclasses.replace(spec, method=choice.method)
+    # the profiles the problem was built with, whatever estimator "auto" chose
+    spec = dataclasses.replace(
+        spec, method={**choice.method, "width": problem.experiments[0].width}
+    )
     weights, details["weights_list_widths"] = weigh_as_the_fit(problem, theta0, stored)
     opt = make_optimizer(spec.method, spec.space.size)
     if "costs" not in stored:

@@ -15,7 +15,8 @@
     optimizer = "levenberg-marquardt" # levenberg-marquardt | adam | cma-es
     members = 4                       # packings per experiment (ensemble)
     budget = 200                      # forward-run equivalents
-    width = 1e-3                      # smoothing length of the capture profiles [m]
+    width = 1e-3                      # [m] smoothing length of the profiles; default: exact
+                                      # profiles unless a derivative is taken through them
 
     [[experiments]]
     name = "ko"
@@ -57,7 +58,13 @@ METHOD = {
     "optimizer": Field("str", "levenberg-marquardt", choices=tuple(OPTIMIZERS)),
     "members": Field("int", 4, positive=True, doc="packings per experiment"),
     "budget": Field("float", 200.0, positive=True, doc="forward-run equivalents"),
-    "width": Field("float", 1e-3, positive=True, doc="profile smoothing length [m]"),
+    "width": Field(
+        "float",
+        None,
+        positive=True,
+        doc="profile smoothing length [m]; default: exact profiles where the method takes no "
+        "derivative through them (smoothed, cma-es), else 1e-3",
+    ),
     "max_iterations": Field("int", None, positive=True),
     "sigma": Field("float", 0.1, positive=True, doc="smoothed: scale in theta"),
     "pairs": Field("int", None, positive=True, doc="smoothed: antithetic pairs (default P)"),
