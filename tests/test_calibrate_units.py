@@ -3,6 +3,7 @@ fit-specification errors, the smoothed-gradient directions, and the optimisers o
 whose optimum and covariance are known in closed form (no simulation)."""
 
 import dataclasses
+import types
 import zlib
 
 import numpy as np
@@ -11,10 +12,10 @@ from helpers.toy import Identity
 
 import jdem
 from jdem import params as P
-from jdem.calibrate import estimators, optimizers
+from jdem.calibrate import estimators, optimizers, trust
+from jdem.calibrate.fit import SMOOTH_WIDTH, profile_width, resolve_method
 from jdem.calibrate.problem import Evaluation
 from jdem.calibrate.space import Coefficient, ParameterSpace, SpaceError
-from jdem.calibrate.fit import SMOOTH_WIDTH, profile_width
 from jdem.calibrate.spec import FitError, parse_fit
 
 
@@ -141,6 +142,25 @@ def test_a_fit_compares_exact_profiles_unless_it_differentiates_through_them(
     it; a fit that differentiates through the profiles needs them smooth."""
     spec = parse_fit(FIT.replace('optimizer = "levenberg-marquardt"', method, 1))
     assert profile_width(spec.method, derivative) == width
+
+
+@pytest.mark.parametrize(
+    "trust_horizon, estimator, width", [(0.01, "smoothed", None), (9.0, "forward", SMOOTH_WIDTH)]
+)
+def test_an_auto_estimator_compares_the_profiles_of_the_estimator_it_chooses(
+    monkeypatch, trust_horizon, estimator, width
+):
+    """``estimator = "auto"`` is resolved by the trust horizon: shorter than the fit, the
+    smoothed estimator and exact profiles from then on; longer, forward mode on smooth ones."""
+    widths = []
+    problem = types.SimpleNamespace(
+        experiments=[types.SimpleNamespace(horizon=1.0)], set_width=widths.append
+    )
+    monkeypatch.setattr(trust, "tangent_growth", lambda e, theta: (None, None, None, trust_horizon))
+    spec = parse_fit(FIT)
+    choice, resolved = resolve_method(problem, spec.space.theta0, spec, log=lambda line: None)
+    assert choice.method["estimator"] == estimator == resolved.method["estimator"]
+    assert widths == [width] and resolved.method["width"] == width
 
 
 def test_orthogonal_directions_are_orthogonal_with_norm_sqrt_p():

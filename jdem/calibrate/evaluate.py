@@ -3,7 +3,8 @@
 The points file is CSV: a header naming each fitted coefficient once (the dotted names of the
 fit's ``[parameters]``, in any order), then one row of values per point; blank lines and lines
 starting with ``#`` are skipped. Every point is evaluated on the fit's own packings, dt and
-residual weights (:func:`jdem.calibrate.fit.build_problem` and
+residual weights and profiles (:func:`jdem.calibrate.fit.build_problem`, for ``estimator =
+"auto"`` the trust check's choice of profiles, :func:`jdem.calibrate.fit.resolve_method`, and
 :func:`jdem.calibrate.uncertainty.weigh_by_packing_spread` at the fit's start, as ``jdem
 calibrate`` does before its first iteration), so the loss is the one the fit minimises:
 L = 0.5 |r|^2 of the stacked weighted residuals r. Given the fit's file (``--fit-file``), the
@@ -99,10 +100,12 @@ def evaluate(spec, values, log=print, stop=None, fit_attrs=None) -> dict:
     ``EXPERIMENT/SERIES`` to its coordinate, measured, sigma, slice (into the residuals) and
     predicted (B, n). ``stop`` (an interrupts.Deferral) is checked between chunks of points.
     ``fit_attrs``: the root attributes of the fit's file, whose list widths are used."""
-    from jdem.calibrate.fit import build_problem, weigh_as_the_fit
+    from jdem.calibrate.fit import build_problem, resolve_method, weigh_as_the_fit
 
     space = spec.space
     problem, details = build_problem(spec, log)
+    if spec.method["estimator"] == "auto":  # the trust check chooses the fit's profiles
+        resolve_method(problem, space.theta0, spec, log)
     thetas = np.stack([space.theta(v) for v in values])
     weigh_as_the_fit(problem, space.theta0, fit_attrs or {})  # the fit's own weights
     parts = []

@@ -144,6 +144,13 @@ class Experiment:
         self._record = self._make_record()
         self._compiled = {}
 
+    def set_width(self, width):
+        """Compare profiles smoothed over ``width`` [m] (None: exact) from now on."""
+        if width != self.width:
+            self.width = width
+            self._record = self._make_record()
+            self._compiled = {}
+
     @property
     def horizon(self) -> float:
         """Simulated time of each member rollout [s]."""

@@ -249,14 +249,25 @@ def profile_width(method: dict, derivative: bool = False):
     ``width`` where it is set; else exact profiles for a method that takes no derivative
     through them (the smoothed estimator, CMA-ES), so that the fit compares the measured
     quantity itself, and :data:`SMOOTH_WIDTH` for one that does (forward, reverse, hybrid, and
-    auto, which may choose them) or where ``derivative`` asks for it (the trust check's
-    tangents). A smooth profile lies off the exact one: the highest top's smooth form lies
+    auto until :func:`resolve_method` has chosen) or where ``derivative`` asks for it (the trust
+    check's tangents). A smooth profile lies off the exact one: the highest top's smooth form lies
     below the highest top by about the spread of the tops within a width of it (0.5 mm on a
     collapsed column), many sigma of a precise height."""
     if method["width"] is not None:
         return method["width"]
     zeroth = method["estimator"] == "smoothed" or method["optimizer"] == "cma-es"
     return None if zeroth and not derivative else SMOOTH_WIDTH
+
+
+def resolve_method(problem, theta0, spec, log=print):
+    """(choice, spec): the method as the fit runs it (:func:`jdem.calibrate.trust.resolve_method`
+    at ``theta0``) and the spec with it, ``problem``'s profiles set to its
+    :func:`profile_width` (an ``auto`` estimator that chose the smoothed one compares exact
+    profiles from now on)."""
+    choice = trust.resolve_method(problem, theta0, spec.method, log)
+    width = profile_width({**choice.method, "width": spec.method["width"]})
+    problem.set_width(width)
+    return choice, dataclasses.replace(spec, method={**choice.method, "width": width})
 
 
 def build_problem(spec, log=print, members=None, first=0, width=...):
@@ -642,11 +653,7 @@ def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
         log(f"jdem: one forward run costs {problem.unit_seconds:.3g} s (stored in {out})")
     else:
         problem.measure_unit(theta0)
-    choice = trust.resolve_method(problem, theta0, spec.method, log)
-    # the profiles the problem was built with, whatever estimator "auto" chose
-    spec = dataclasses.replace(
-        spec, method={**choice.method, "width": problem.experiments[0].width}
-    )
+    choice, spec = resolve_method(problem, theta0, spec, log)
     weights, details["weights_list_widths"] = weigh_as_the_fit(problem, theta0, stored)
     opt = make_optimizer(spec.method, spec.space.size)
     if "costs" not in stored:

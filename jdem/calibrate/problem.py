@@ -255,6 +255,11 @@ class Problem:
             self._unit_share[id(mine)] = other._unit_share[id(theirs)]
         self.unit_seconds = other.unit_seconds
 
+    def set_width(self, width):
+        """Every experiment's profiles smoothed over ``width`` [m] (None: exact) from now on."""
+        for e in self.experiments:
+            e.set_width(width)
+
     def list_widths(self) -> dict:
         """Each experiment's contact-list widths now, JSON-ready: {experiment: {list:
         [candidate slots, pair slots, flat pairs, cell capacity]}}. Widths grow when a run
