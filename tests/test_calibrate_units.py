@@ -13,7 +13,7 @@ from helpers.toy import Identity
 import jdem
 from jdem import params as P
 from jdem.calibrate import estimators, optimizers, trust
-from jdem.calibrate.fit import SMOOTH_WIDTH, profile_width, resolve_method
+from jdem.calibrate.fit import SMOOTH_WIDTH, profile_width, resolve_method, stored_width
 from jdem.calibrate.problem import Evaluation
 from jdem.calibrate.space import Coefficient, ParameterSpace, SpaceError
 from jdem.calibrate.spec import FitError, parse_fit
@@ -142,6 +142,14 @@ def test_a_fit_compares_exact_profiles_unless_it_differentiates_through_them(
     it; a fit that differentiates through the profiles needs them smooth."""
     spec = parse_fit(FIT.replace('optimizer = "levenberg-marquardt"', method, 1))
     assert profile_width(spec.method, derivative) == width
+
+
+def test_a_stored_fit_keeps_the_profiles_it_ran_on():
+    """A fit file names its profiles; one from before they were named ran on smooth ones."""
+    unset, set_ = {"width": None}, {"width": 3e-3}
+    assert stored_width(unset, {"profile_width": "null"}) is None
+    assert stored_width(unset, {"profile_width": "0.002"}) == 0.002
+    assert stored_width(unset, {}) == SMOOTH_WIDTH and stored_width(set_, {}) == 3e-3
 
 
 @pytest.mark.parametrize(

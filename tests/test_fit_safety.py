@@ -76,6 +76,7 @@ def _fit_file(path, problem, resume=False):
     """A FitFile for ``problem`` at ``path`` (the optimiser state goes through HDF5)."""
     spec = types.SimpleNamespace(title="t", text="", space=problem.space)
     details = {"dt": {}, "dt_corner": {}, "inputs": {}, "weights_list_widths": {}}
+    details["profile_width"] = None
     return fit.FitFile(path, spec, details, problem, resume=resume)
 
 

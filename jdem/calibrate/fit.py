@@ -19,7 +19,8 @@ Fit file layout (HDF5)::
                       text), costs (JSON: the measured cost units), wall_seconds,
                       weights_list_widths, list_widths (JSON {experiment: {list: widths}}:
                       the contact-list widths the residual weights were computed at, and
-                      those after the last iteration)
+                      those after the last iteration), profile_width (JSON: the profiles'
+                      smoothing length [m], null: exact)
   history/     iteration, theta (I,P), values (I,P), loss, cost, runs, failed (one row per
                iteration); optimiser-specific columns (accepted, lam, mean, sigma, ...)
   state/       the optimiser's resumable state after the last iteration: plain numbers and
@@ -259,13 +260,26 @@ def profile_width(method: dict, derivative: bool = False):
     return None if zeroth and not derivative else SMOOTH_WIDTH
 
 
-def resolve_method(problem, theta0, spec, log=print):
+def stored_width(method: dict, stored: dict):
+    """The profiles' smoothing length [m] (None: exact) a stored fit ran on, from its file's
+    root attributes ``stored``: ``profile_width``; a file from before it was stored ran on the
+    method's ``width`` or, unset, :data:`SMOOTH_WIDTH`."""
+    if "profile_width" in stored:
+        return json.loads(stored["profile_width"])
+    return method["width"] if method["width"] is not None else SMOOTH_WIDTH
+
+
+def resolve_method(problem, theta0, spec, log=print, stored=None):
     """(choice, spec): the method as the fit runs it (:func:`jdem.calibrate.trust.resolve_method`
     at ``theta0``) and the spec with it, ``problem``'s profiles set to its
     :func:`profile_width` (an ``auto`` estimator that chose the smoothed one compares exact
-    profiles from now on)."""
+    profiles from now on), or, for a stored fit (its file's attributes ``stored``), to those it
+    ran on (:func:`stored_width`)."""
     choice = trust.resolve_method(problem, theta0, spec.method, log)
-    width = profile_width({**choice.method, "width": spec.method["width"]})
+    if stored:
+        width = stored_width(spec.method, stored)
+    else:
+        width = profile_width({**choice.method, "width": spec.method["width"]})
     problem.set_width(width)
     return choice, dataclasses.replace(spec, method={**choice.method, "width": width})
 
@@ -360,6 +374,7 @@ class FitFile:
                 dt_corner=json.dumps(details["dt_corner"]),
                 inputs=json.dumps(details["inputs"]),
                 weights_list_widths=json.dumps(details["weights_list_widths"]),
+                profile_width=json.dumps(details["profile_width"]),
                 wall_seconds=0.0,
                 status="running",
             )
@@ -653,7 +668,8 @@ def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
         log(f"jdem: one forward run costs {problem.unit_seconds:.3g} s (stored in {out})")
     else:
         problem.measure_unit(theta0)
-    choice, spec = resolve_method(problem, theta0, spec, log)
+    choice, spec = resolve_method(problem, theta0, spec, log, stored)
+    details["profile_width"] = spec.method["width"]
     weights, details["weights_list_widths"] = weigh_as_the_fit(problem, theta0, stored)
     opt = make_optimizer(spec.method, spec.space.size)
     if "costs" not in stored:
