@@ -1,8 +1,9 @@
 """How much a point's loss depends on the contact lists' widths (docs/FIT.md, "Why the widths
 matter").
 
-On the reduced joint twin's fit (calibration/results/joint_twin.toml, its fitted values from
-joint_twin.fit.json) and the fit's own packings:
+On the reduced joint twin's fit on smooth profiles (width 1e-3 m:
+calibration/results/joint_twin_smooth.toml, its fitted values from joint_twin_smooth.fit.json)
+and the fit's own packings:
 
 - ``loss``: each experiment's part of the loss 0.5 |r|^2 (without the packing-spread weights)
   on the lists as set up, again in the same process (the same program: the same bits), and
@@ -29,8 +30,8 @@ from jdem.calibrate.fit import build_problem
 from jdem.calibrate.spec import load_fit
 from jdem.integrate import make_rollout, make_step
 
-SPEC = ROOT / "results" / "joint_twin.toml"
-FIT = ROOT / "results" / "joint_twin.fit.json"
+SPEC = ROOT / "results" / "joint_twin_smooth.toml"
+FIT = ROOT / "results" / "joint_twin_smooth.fit.json"
 OUT = ROOT / "results" / "list_widths.json"
 COLLAPSE = "collapse_a1"
 FRAMES = (1, 2, 5, 20)
