@@ -444,6 +444,41 @@ def test_ensemble_intervals_cover_the_truth_at_the_nominal_rate():
     assert np.all(np.mean(hits, 0) >= 0.90) and np.mean(hits) <= 0.99
 
 
+def test_a_fit_stopped_short_of_its_optimum_is_named_with_the_step_left():
+    """The ensemble interval assumes the fit ended at its packings' optimum. On the correlated
+    chaos twin (2000 fresh members: every direction identified), a fit stopped at theta_opt +
+    delta gets the Gauss-Newton step from its own residuals, -dpsi/dtheta x delta along each
+    direction (the model is linear in theta), within 2 % and 0.1 sigma, and a warning for each
+    direction where it exceeds sigma (here two of three); at the optimum nothing is named."""
+    from jdem.calibrate import uncertainty
+
+    k, truth = 2, np.array([0.9, -0.2, 0.5])
+    rng = np.random.default_rng(3)
+    fresh = _chaotic(members=2000, amplitude=3.0)
+    measured = fresh.a @ truth + rng.standard_normal(30)
+    target = measured - fresh.modes @ rng.standard_normal((k, 2)).mean(0)  # the fit's K-mean
+    fresh = dataclasses.replace(fresh, b=measured)
+    optimum = np.linalg.lstsq(fresh.a, target, rcond=None)[0]
+    for delta in (np.zeros(3), np.array([1.2, -0.9, 0.6])):
+        theta = optimum + delta
+        r = fresh.a @ theta - target
+        z, _ = uncertainty.member_residuals(fresh, theta, 0.3)
+        unc = uncertainty.from_member_residuals(z, fresh.space, theta, k, r @ r, 0.3, 0, r)
+        dirs = unc.directions()
+        assert all(d["status"] == "identified" for d in dirs)
+        expected = -fresh.space.dpsi_dtheta(theta) * delta
+        for d in dirs:
+            c = np.array(list(d["combination"].values()))
+            assert (
+                abs(d["remaining_step"] - c @ expected)
+                <= 0.02 * abs(c @ expected) + 0.1 * d["sigma_log"]
+            )
+        off = [
+            abs(np.array(list(d["combination"].values())) @ expected) > d["sigma_log"] for d in dirs
+        ]
+        assert len(unc.unconverged()) == sum(off) and sum(off) == (2 if delta.any() else 0)
+
+
 def test_the_information_standard_error_matches_its_spread_over_ensembles():
     """The jackknife SE of each direction's information (8 blocks of 2 of M = 16 fresh members)
     against the actual spread of that information over 300 independent ensembles of the

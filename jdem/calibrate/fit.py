@@ -830,7 +830,8 @@ def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None
         f"jdem: ensemble uncertainty on {m} fresh packings (step {step:g} in theta)"
         + (f"; the residuals of {kept} are stored at this fit and reused" if kept else "")
     )
-    fit_chi2 = float(np.sum(problem.evaluate(theta[None]).residuals[0] ** 2))
+    fit_residuals = problem.evaluate(theta[None]).residuals[0]
+    fit_chi2 = float(np.sum(fit_residuals**2))
     z = stored[:, :kept] if kept else None
     cost, done = 0.0, kept
     while done < m:
@@ -843,8 +844,12 @@ def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None
         if save is not None:
             save(z)
         log(f"jdem: the residuals of {done} of {m} fresh packings are stored")
-    unc = uncertainty.from_member_residuals(z, spec.space, theta, k, fit_chi2, step)
+    unc = uncertainty.from_member_residuals(
+        z, spec.space, theta, k, fit_chi2, step, fit_residuals=fit_residuals
+    )
     unc.cost = cost
+    for line in unc.unconverged():
+        log(f"jdem: warning: {line}")
     return unc
 
 
@@ -885,6 +890,7 @@ def results_dict(spec, details, problem, unc, history, wall) -> dict:
         "title": spec.title,
         "parameters": unc.as_dict(),
         "directions": unc.directions(),
+        "unconverged": unc.unconverged(),
         "loss": 0.5 * unc.chi2,
         "chi2": unc.chi2,
         "reduced_chi2": unc.chi2 / unc.dof,

@@ -181,6 +181,7 @@ class Uncertainty:
     jacobian: np.ndarray | None = None  # (R, P) residual Jacobian in psi at the fit
     jacobian_noise: np.ndarray | None = None  # (R, P) what its difference noise adds to J^2
     quantile_dof: int | None = None  # the t quantile's degrees of freedom (None: normal)
+    remaining_step: np.ndarray | None = None  # (P,) :func:`remaining_step` (None: not measured)
 
     @property
     def quantile_95(self) -> float:
@@ -208,7 +209,25 @@ class Uncertainty:
             centre=self.psi,
             box=self.box_psi,
             quantile=self.quantile_95,
+            step=self.remaining_step,
         )
+
+    def unconverged(self) -> list[str]:
+        """One line per identified direction along which :func:`remaining_step` exceeds its
+        sigma: the fit stopped short of its own packings' optimum there, by more than the
+        uncertainty it reports, and its interval is centred on a point the data do not prefer."""
+        out = []
+        for d in self.directions():
+            if d.get("remaining_step") is not None and abs(d["remaining_step"]) > d["sigma_log"]:
+                combo = " + ".join(
+                    f"{c:.2f} ln {n}" for n, c in d["combination"].items() if abs(c) >= 0.05
+                )
+                out.append(
+                    f"the fit has not converged along {combo}: one Gauss-Newton step from its "
+                    f"residuals moves it by {d['remaining_step']:+.3g} "
+                    f"({d['remaining_step'] / d['sigma_log']:+.1f} sigma)"
+                )
+        return out
 
     @property
     def psi(self) -> np.ndarray:
@@ -271,6 +290,7 @@ def directions(
     centre=None,
     box=None,
     quantile=NORMAL_95,
+    step=None,
 ):
     """The eigen-directions of the information, most informative first: the combination of the
     psi (log value; value for a linear coefficient) as a unit vector, its information, its
@@ -279,7 +299,8 @@ def directions(
     box's ``box`` (P,) widths in psi projected on it; else "not identified by these data") and,
     identified only, sigma_log (Birge-scaled) and, given the fit's psi ``centre``, the
     combination's value there with its 95 % interval, +- ``quantile`` sigma_log
-    (:func:`quantile_95`)."""
+    (:func:`quantile_95`), and, given the psi ``step`` (:func:`remaining_step`), the step along
+    it (``remaining_step``)."""
     out = []
     for j in np.argsort(eigenvalues)[::-1]:
         w, vec = float(eigenvalues[j]), np.asarray(eigenvectors[:, j], float)
@@ -300,6 +321,8 @@ def directions(
             c = float(vec @ centre)
             d["value"] = c
             d["interval_95"] = [c - quantile * sigma, c + quantile * sigma] if ok else None
+        if step is not None:
+            d["remaining_step"] = float(vec @ step) if ok else None
         out.append(d)
     return out
 
@@ -570,11 +593,19 @@ def information_se(z, space, theta, fit_members, step, vectors, groups=JACKKNIFE
 
 
 def from_member_residuals(
-    z, space, theta, fit_members: int, fit_chi2: float, step: float, groups=JACKKNIFE_GROUPS
+    z,
+    space,
+    theta,
+    fit_members: int,
+    fit_chi2: float,
+    step: float,
+    groups=JACKKNIFE_GROUPS,
+    fit_residuals=None,
 ):
     """:func:`ensemble` from its member residuals ``z`` (1 + 2P, M, R) (the fit file keeps them:
     ``result/member_residuals``); any M >= 3 of them (the first M: fewer members, no run).
-    ``groups``: the jackknife blocks of :func:`information_se` (0: no standard error)."""
+    ``groups``: the jackknife blocks of :func:`information_se` (0: no standard error);
+    ``fit_residuals``: the fit's own residuals (R,) at ``theta``, for :func:`remaining_step`."""
     theta = np.asarray(theta, float)
     p, m, n_res = len(theta), z.shape[1], z.shape[2]
     mean = z[0].mean(0)
@@ -618,7 +649,7 @@ def from_member_residuals(
     # one Gauss-Newton step per fresh member from its own residuals: how far one packing moves it
     member_psi = space.psi(theta) - np.clip(z[0] @ (inverse @ jac.T).T, -3.0, 3.0)
     se = information_se(z, space, theta, fit_members, step, v, groups) if groups else None
-    return _result(
+    unc = _result(
         space,
         theta,
         w,
@@ -637,6 +668,23 @@ def from_member_residuals(
         jacobian_noise=np.sum(djk**2, axis=0) / (m * (m - 1)),
         quantile_dof=m - 1,  # Cov(q) is a sample covariance of M fresh members (module doc)
     )
+    if fit_residuals is not None:
+        unc.remaining_step = remaining_step(unc, hessian, jac, fit_residuals)
+    return unc
+
+
+def remaining_step(unc, hessian, jac, residuals) -> np.ndarray:
+    """The Gauss-Newton step (P,) in psi from the fit's own residuals ``residuals`` (R,) with
+    the ensemble's Jacobian ``jac`` (R, P) and its ``hessian`` J^T J, confined to the identified
+    directions V (the others stay: a step along a flat one is noise): V a, a = -(V^T H V)^-1
+    V^T J^T r. The ensemble interval assumes the fit ended at its packings' optimum; this is how
+    far that optimum lies from it (zero when nothing is identified)."""
+    dirs = [d for d in unc.directions() if d["status"] == IDENTIFIED_LABEL]
+    if not dirs:
+        return np.zeros(len(unc.names))
+    v = np.array([[d["combination"][n] for n in unc.names] for d in dirs]).T  # (P, D)
+    a = -np.linalg.solve(v.T @ hessian @ v, v.T @ (jac.T @ np.asarray(residuals, float)))
+    return v @ a
 
 
 # --- residual weights from the packings' own spread --------------------------------------------
