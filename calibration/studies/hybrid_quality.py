@@ -25,7 +25,8 @@ Costs are forward-run equivalents of one member run to ``--run`` seconds. Pieces
 It also times the forward-mode run at P = 5 (the three coefficients and two friction
 coefficients), for the cost per call at P = 5.
 
-Writes calibration/results/hybrid_quality.json.
+Writes calibration/results/hybrid_quality_<run>s.json (hybrid_quality_0.4s.json,
+hybrid_quality_1.2s.json).
 """
 
 from __future__ import annotations
@@ -249,7 +250,7 @@ def report(prob, pieces, by_seed, hybrid, m_eq, tr, run, p5):
         "unit_seconds": prob.unit_seconds,
         "by_seed": {str(k): v for k, v in by_seed.items()},
     }
-    write_json(ROOT / "results" / "hybrid_quality.json", payload)
+    write_json(ROOT / "results" / f"hybrid_quality_{run:g}s.json", payload)
 
 
 def cost_at_p5(f5, f3):

@@ -231,7 +231,8 @@ def covers(fit: dict, known: dict) -> list:
     out = []
     for d in fit["directions"]:
         c = np.array([d["combination"][n] for n in names])
-        entry = {k: d[k] for k in ("combination", "status", "information", "information_se")}
+        keys = ("combination", "status", "information", "information_se", "remaining_step")
+        entry = {k: d.get(k) for k in keys}
         entry["truth"] = float(c @ log_truth)
         if d["interval_95"] is not None:
             lo, hi = d["interval_95"]
