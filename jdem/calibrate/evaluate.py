@@ -106,8 +106,8 @@ def evaluate(spec, values, log=print, stop=None, fit_attrs=None) -> dict:
     problem, details = build_problem(spec, log)
     if fit_attrs:  # the profiles that fit ran on
         problem.set_width(stored_width(spec.method, fit_attrs))
-    elif spec.method["estimator"] == "auto":  # the trust check chooses the fit's profiles
-        resolve_method(problem, space.theta0, spec, log)
+    elif spec.method["estimator"] == "auto" and spec.method["optimizer"] != "cma-es":
+        resolve_method(problem, space.theta0, spec, log)  # the trust check chooses the profiles
     thetas = np.stack([space.theta(v) for v in values])
     weigh_as_the_fit(problem, space.theta0, fit_attrs or {})  # the fit's own weights
     parts = []
