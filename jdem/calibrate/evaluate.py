@@ -100,14 +100,22 @@ def evaluate(spec, values, log=print, stop=None, fit_attrs=None) -> dict:
     ``EXPERIMENT/SERIES`` to its coordinate, measured, sigma, slice (into the residuals) and
     predicted (B, n). ``stop`` (an interrupts.Deferral) is checked between chunks of points.
     ``fit_attrs``: the root attributes of the fit's file, whose list widths are used."""
-    from jdem.calibrate.fit import build_problem, resolve_method, stored_width, weigh_as_the_fit
+    from jdem.calibrate.fit import (
+        build_problem,
+        profile_width,
+        resolve_method,
+        stored_width,
+        weigh_as_the_fit,
+    )
 
     space = spec.space
     problem, details = build_problem(spec, log)
     if fit_attrs:  # the profiles that fit ran on
         problem.set_width(stored_width(spec.method, fit_attrs))
-    elif spec.method["estimator"] == "auto" and spec.method["optimizer"] != "cma-es":
-        resolve_method(problem, space.theta0, spec, log)  # the trust check chooses the profiles
+    elif spec.method["estimator"] == "auto" and profile_width(spec.method) != profile_width(
+        {**spec.method, "estimator": "smoothed"}
+    ):  # the profiles depend on the estimator the trust check chooses
+        resolve_method(problem, space.theta0, spec, log)
     thetas = np.stack([space.theta(v) for v in values])
     weigh_as_the_fit(problem, space.theta0, fit_attrs or {})  # the fit's own weights
     parts = []
