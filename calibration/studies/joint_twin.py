@@ -18,8 +18,9 @@ experiments, reduced:
   packing no fit uses, sigma from 8 packings' spread and 1 % noise): the collapse's front and
   top every 0.1 s, the dam break's water front every 0.02 s;
 - at most :data:`MEMBER_RUNS` member runs of each experiment in all (:func:`plan`): the fit's
-  :data:`BUDGET`, the residual weights, the ensemble uncertainty ((2P + 1) x 8), the profiles
-  and the valley's scan.
+  :data:`BUDGET`, the residual weights, the ensemble uncertainty ((2P + 1) x 8), the polish
+  (one Gauss-Newton step from the ensemble's Jacobian: ``method.polish``), the profiles and the
+  valley's scan.
 
 Files: the specification calibration/results/joint_twin.toml, its data
 calibration/results/joint_twin.<experiment>.data.h5, the fit file joint_twin.fit.h5 (with
@@ -117,7 +118,7 @@ def plan() -> dict:
         "residual weights": m["members"],
         "fit": BUDGET + m["members"] * (2 * p + 2),
         "ensemble uncertainty": (2 * p + 1) * m["uncertainty_members"],
-        "chi2 at the fit and its profiles": 3 * m["members"],
+        "chi2 at the fit, its polish and the start's profiles": 3 * m["members"],
         "valley scan (at most: 6 points per coefficient not identified)": 6 * p * m["members"],
     }
     total = sum(parts.values())
@@ -312,12 +313,17 @@ def report() -> dict:
         fit = json.loads(fit_json.read_text())
         with h5py.File(FIT) as f:  # every fresh packing's runs, also those of an earlier report
             candidates, fresh = f["result/member_residuals"].shape[:2]
-        runs = (
-            fit["cost_forward_runs"]
-            + candidates * fresh
-            + fit["residual_weights"]["cost_forward_runs"]
-            + fit["valley"]["scan_cost_forward_runs"]
-        )
+        members = tomllib.loads(SPEC.read_text())["method"]["members"]
+        spent = {  # member runs of each experiment
+            "timing run": 1,
+            "residual weights": fit["residual_weights"]["cost_forward_runs"],
+            "fit": fit["cost_forward_runs"],
+            "ensemble uncertainty": candidates * fresh,
+            "chi2 at the fit and the start's profiles": 2 * members,
+            "polish": fit.get("polish", {}).get("cost_forward_runs", 0.0),
+            "valley scan": fit["valley"]["scan_cost_forward_runs"],
+        }
+        runs = sum(spent.values())
         payload.update(
             fitted={n: p["value"] for n, p in fit["parameters"].items()},
             parameters=fit["parameters"],
@@ -328,7 +334,10 @@ def report() -> dict:
             reduced_chi2_fresh=fit.get("reduced_chi2_fresh"),
             contributions=fit["contributions"],
             valley=fit["valley"]["message"],
+            polish=fit.get("polish"),
+            spent=spent,
             member_runs_each_experiment=runs,
+            within_cap=runs <= MEMBER_RUNS,
             hours=(fit["wall_seconds"] + fit.get("report_wall_seconds", 0.0)) / 3600.0,
         )
     elif hist:  # a fit under way: how far it got, and its uncertainty so far

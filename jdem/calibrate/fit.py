@@ -74,6 +74,7 @@ from jdem._version import __version__
 from jdem.calibrate import estimators, optimizers, trust, uncertainty
 from jdem.calibrate.experiment import Experiment, member_scenes
 from jdem.calibrate.problem import Problem
+from jdem.calibrate.space import SpaceError
 from jdem.calibrate.spec import FitError, resume_differences
 from jdem.data import DataError, read_measured
 from jdem.params import SCENE_KEYS, ParamPathError, get_leaf
@@ -465,14 +466,18 @@ class FitFile:
         self.file.close()
 
 
-def profiles_at(problem, theta, theta0) -> dict:
-    """Measured and simulated series (ensemble mean and member band) at the fit and start."""
-    ev = problem.evaluate(np.stack([theta, theta0]))
+def profiles_at(problem, theta, theta0, at_fit=None) -> dict:
+    """Measured and simulated series (ensemble mean and member band) at the fit and start;
+    ``at_fit``: the fit's packings' :class:`~jdem.calibrate.problem.Evaluation` at ``theta``
+    if already run."""
+    if at_fit is None:
+        at_fit = problem.evaluate(theta[None])
+    at_start = problem.evaluate(theta0[None])
     out = {}
-    for exp, members in zip(problem.experiments, ev.members, strict=True):
+    for exp, at, at0 in zip(problem.experiments, at_fit.members, at_start.members, strict=True):
         for sid, s in exp.series.items():
             cut = exp.target.slices[sid]
-            fit, start = members[0][:, cut], members[1][:, cut]
+            fit, start = at[0][:, cut], at0[0][:, cut]
             out[f"{exp.name}/{sid}"] = {
                 "coordinate": s.coordinate,
                 "measured": s.value,
@@ -728,17 +733,22 @@ def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
             fit_file.save_member_residuals(theta, step, z)
             stop.check()  # a safe point: these packings are on disk
 
+        at_fit = problem.evaluate(theta[None])
         try:
-            unc = estimate_uncertainty(spec, problem, theta, log, residuals, save)
+            unc = estimate_uncertainty(spec, problem, theta, log, residuals, save, at_fit)
         except RuntimeError as err:  # a run at theta +- step blew up
             raise FitError(
                 f"the uncertainty at the fit: {err}; the iterations are stored in {out}: try "
                 f"a smaller method.uncertainty_step (now {step:g}) with --report"
             ) from err
+        final, polished = theta, None
+        if spec.method["polish"]:
+            final, unc, at_fit, polished = polish(problem, theta, unc, at_fit, step, log)
         fit_file.write_group(
             "result",
             {
-                "theta": theta,
+                "theta": theta,  # where the uncertainty's packings ran
+                "final_theta": final,  # the fit: theta, or its Gauss-Newton polish
                 "values": unc.values,
                 "sigma_log": unc.sigma_psi,
                 "sigma_log_data": unc.sigma_psi_data,
@@ -763,10 +773,10 @@ def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
         )
         if PROGRESS in fit_file.file:  # the result holds every packing run
             del fit_file.file[PROGRESS]
-        prof = profiles_at(problem, theta, theta0)
+        prof = profiles_at(problem, final, theta0, at_fit)
         fit_file.write_group("profiles", prof)
         hist = fit_file.history()
-        valley = valley_report(problem, theta, unc, hist, spec.space)
+        valley = valley_report(problem, final, unc, hist, spec.space)
         log(f"jdem: {valley['message']}")
         wall = budget.elapsed()
         if not report_only:
@@ -778,6 +788,8 @@ def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
             identified_at_information_se=uncertainty.Z_IDENTIFIED,
             valley=valley,
         )
+        if polished is not None:
+            results["polish"] = polished
         fit_file.set_status("complete")
     except KeyboardInterrupt:
         if not report_only:
@@ -813,13 +825,14 @@ def _figure(fit_file, spec, png, final):
     fit_figure(prof, hist, spec.space, png, truth=results.get("truth"), intervals=intervals)
 
 
-def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None):
+def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None, at_fit=None):
     """The uncertainty at the fit ``theta`` by the method's ``uncertainty`` choice.
 
     Ensemble: ``stored`` member residuals (1 + 2P, M0, R) at this theta and step (a fit file's,
     on ``--report``) are reused: the first ``uncertainty_members`` of them, and runs only for
     the packings beyond M0, :data:`UNCERTAINTY_CHUNK` at a time, each chunk's residuals joined
-    to the stored ones and passed to ``save`` (if given) before the next chunk runs."""
+    to the stored ones and passed to ``save`` (if given) before the next chunk runs; ``at_fit``:
+    the fit's packings' evaluation at ``theta`` if already run."""
     method = spec.method
     step, k = method["uncertainty_step"], method["members"]
     if method["uncertainty"] == "gauss-newton":
@@ -830,7 +843,9 @@ def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None
         f"jdem: ensemble uncertainty on {m} fresh packings (step {step:g} in theta)"
         + (f"; the residuals of {kept} are stored at this fit and reused" if kept else "")
     )
-    fit_residuals = problem.evaluate(theta[None]).residuals[0]
+    if at_fit is None:
+        at_fit = problem.evaluate(theta[None])
+    fit_residuals = at_fit.residuals[0]
     fit_chi2 = float(np.sum(fit_residuals**2))
     z = stored[:, :kept] if kept else None
     cost, done = 0.0, kept
@@ -851,6 +866,61 @@ def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None
     for line in unc.unconverged():
         log(f"jdem: warning: {line}")
     return unc
+
+
+def polish(problem, theta, unc, at_fit, step, log=print):
+    """One Gauss-Newton step with the ensemble's Jacobian where the fit has not converged
+    (:meth:`~jdem.calibrate.uncertainty.Uncertainty.unconverged`): ``theta`` moved by its
+    :func:`~jdem.calibrate.uncertainty.remaining_step` along the identified directions, kept if
+    the fit's packings give it a lower chi^2 (one evaluation: ``members`` runs of each
+    experiment); the uncertainty then :func:`~jdem.calibrate.uncertainty.moved` there. Not
+    taken beyond the members' difference ``step`` in theta, where their Jacobian was not
+    measured.
+
+    ``at_fit``: the fit's packings' evaluation at ``theta``. Returns (theta, uncertainty, the
+    evaluation at that theta, the report's ``polish`` entry)."""
+    record = {"accepted": False, "cost_forward_runs": 0.0, "member_runs": 0}
+    if unc.method != "ensemble" or not unc.unconverged():
+        record["reason"] = "no identified direction along which the fit stopped short"
+        return theta, unc, at_fit, record
+    psi = unc.psi + unc.remaining_step
+    values = np.where(unc.is_log, np.exp(psi), psi)
+    names = problem.space.names
+    record.update(
+        step_log=dict(zip(names, map(float, unc.remaining_step), strict=True)),
+        chi2_before=unc.chi2,
+    )
+    try:
+        moved_theta = problem.space.theta(values)
+    except SpaceError as err:
+        record["reason"] = f"the step leaves the box ({err})"
+        log(f"jdem: no Gauss-Newton polish: {record['reason']}")
+        return theta, unc, at_fit, record
+    reach = float(np.max(np.abs(moved_theta - theta)))
+    if reach > step:
+        record["reason"] = (
+            f"the step reaches {reach:.3g} in theta, beyond the members' difference step "
+            f"{step:g}: resume the fit with a larger budget"
+        )
+        log(f"jdem: no Gauss-Newton polish: {record['reason']}")
+        return theta, unc, at_fit, record
+    ev = problem.evaluate(moved_theta[None])
+    chi2 = np.inf if ev.failed[0] else float(np.sum(ev.residuals[0] ** 2))
+    record.update(cost_forward_runs=ev.cost, member_runs=ev.runs, chi2_after=chi2)
+    if not chi2 < unc.chi2:
+        record["reason"] = ev.failed[0] or f"chi^2 {chi2:.6g} is not below the fit's {unc.chi2:.6g}"
+        log(f"jdem: the Gauss-Newton polish is not kept: {record['reason']}")
+        return theta, unc, at_fit, record
+    record.update(accepted=True, reason="it lowers chi^2 on the fit's packings")
+    record["values"] = dict(zip(names, map(float, values), strict=True))
+    log(
+        f"jdem: Gauss-Newton polish kept: chi^2 {unc.chi2:.6g} -> {chi2:.6g} at "
+        + ", ".join(f"{n}={v:.4g}" for n, v in zip(names, values, strict=True))
+    )
+    out = uncertainty.moved(unc, values, chi2, ev.residuals[0])
+    for line in out.unconverged():
+        log(f"jdem: warning: after the polish, {line}")
+    return moved_theta, out, ev, record
 
 
 def valley_report(problem, theta, unc, history, space) -> dict:

@@ -91,6 +91,12 @@ METHOD = {
         "float", None, positive=True, doc="central-difference step in theta (0.1; ensemble 0.3)"
     ),
     "uncertainty_members": Field("int", 8, positive=True, doc="ensemble: fresh packings"),
+    "polish": Field(
+        "bool",
+        True,
+        doc="ensemble: end with one Gauss-Newton step from its Jacobian along the identified "
+        "directions where the fit stopped short, kept if it lowers the loss",
+    ),
 }
 EXPERIMENT = {
     "name": Field("str", REQUIRED),
@@ -142,6 +148,7 @@ RESUMABLE = (
     "method.uncertainty",
     "method.uncertainty_step",
     "method.uncertainty_members",
+    "method.polish",
 )
 """Settings a resumed fit may change: they do not change the iterations already stored (the
 uncertainty is estimated after the last one: ``--report`` recomputes it)."""

@@ -182,6 +182,7 @@ class Uncertainty:
     jacobian_noise: np.ndarray | None = None  # (R, P) what its difference noise adds to J^2
     quantile_dof: int | None = None  # the t quantile's degrees of freedom (None: normal)
     remaining_step: np.ndarray | None = None  # (P,) :func:`remaining_step` (None: not measured)
+    hessian: np.ndarray | None = None  # (P, P) ensemble: J^T J in psi less its difference noise
 
     @property
     def quantile_95(self) -> float:
@@ -667,15 +668,16 @@ def from_member_residuals(
         jacobian=jac,
         jacobian_noise=np.sum(djk**2, axis=0) / (m * (m - 1)),
         quantile_dof=m - 1,  # Cov(q) is a sample covariance of M fresh members (module doc)
+        hessian=hessian,
     )
     if fit_residuals is not None:
-        unc.remaining_step = remaining_step(unc, hessian, jac, fit_residuals)
+        unc.remaining_step = remaining_step(unc, fit_residuals)
     return unc
 
 
-def remaining_step(unc, hessian, jac, residuals) -> np.ndarray:
+def remaining_step(unc, residuals) -> np.ndarray:
     """The Gauss-Newton step (P,) in psi from the fit's own residuals ``residuals`` (R,) with
-    the ensemble's Jacobian ``jac`` (R, P) and its ``hessian`` J^T J, confined to the identified
+    the ensemble's Jacobian J (R, P) and its ``hessian`` H = J^T J, confined to the identified
     directions V (the others stay: a step along a flat one is noise): V a, a = -(V^T H V)^-1
     V^T J^T r. The ensemble interval assumes the fit ended at its packings' optimum; this is how
     far that optimum lies from it (zero when nothing is identified)."""
@@ -683,8 +685,25 @@ def remaining_step(unc, hessian, jac, residuals) -> np.ndarray:
     if not dirs:
         return np.zeros(len(unc.names))
     v = np.array([[d["combination"][n] for n in unc.names] for d in dirs]).T  # (P, D)
+    jac, hessian = unc.jacobian, unc.hessian
     a = -np.linalg.solve(v.T @ hessian @ v, v.T @ (jac.T @ np.asarray(residuals, float)))
     return v @ a
+
+
+def moved(unc, values, chi2: float, residuals) -> Uncertainty:
+    """``unc`` (ensemble) moved to the point ``values`` (P,) nearby, where the fit's packings
+    give ``chi2`` and ``residuals`` (R,): the same information, directions and sigma (its
+    members' Jacobian and spread, measured at the old point, hold while the move is within
+    their difference step), centred there, with the :func:`remaining_step` from there."""
+    out = dataclasses.replace(
+        unc,
+        values=np.asarray(values, float),
+        chi2=float(chi2),
+        identifiability=list(unc.identifiability),
+        bounds=dict(unc.bounds),
+    )
+    out.remaining_step = remaining_step(out, residuals)
+    return out
 
 
 # --- residual weights from the packings' own spread --------------------------------------------
