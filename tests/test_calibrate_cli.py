@@ -347,7 +347,8 @@ def test_a_resumed_fit_and_an_evaluation_run_on_the_lists_the_fit_widened(folder
     """The lists an overflow widened stay wide in the fit's process, and a run's program (so,
     under chaos, its loss) depends on their widths: after an interrupt the resumed fit starts
     on the stored widths, not the set-up ones, and ends where the uninterrupted fit ends;
-    ``--evaluate --fit-file`` runs the fit's points on those widths and gives its losses."""
+    ``--evaluate --fit-file`` runs the fit's points on those widths and gives its losses, and
+    so does the problem of :func:`fit.reopen`."""
     (folder / "wide.toml").write_text(FIT.format(budget=12, iterations=20))
     spec = load_fit(folder / "wide.toml")
     overflow = _Overflow(problem_module.Problem.evaluate)
@@ -387,6 +388,12 @@ def test_a_resumed_fit_and_an_evaluation_run_on_the_lists_the_fit_widened(folder
         out = folder / "wide_points.out.csv"
         assert cli.main([*args, "--fit-file", str(folder / "wide.h5"), "-o", str(out)]) == 0
         assert overflow.seen[0] == set_up and set(overflow.seen[1:]) == {widened}
+        # a study reopens the fit file as --report does: on its lists, with its losses
+        problem, _ = fit.reopen(spec, folder / "wide.h5", log=lambda line: None)
+        assert problem.list_widths() == json.loads(widened)
+        with h5py.File(folder / "wide.h5") as f:
+            theta = f["history/theta"][-1]
+        assert problem.evaluate(theta[None]).loss[0] == pytest.approx(loss[-1], rel=1e-12)
     with open(out) as f:
         np.testing.assert_allclose([float(r["loss"]) for r in csv.DictReader(f)], loss, rtol=1e-12)
     assert (

@@ -482,29 +482,30 @@ def test_a_fit_stopped_short_of_its_optimum_is_named_with_the_step_left():
 def test_a_fit_stopped_short_is_polished_to_its_optimum_by_one_gauss_newton_step():
     """The twin above, linear in psi (the log coefficients, as the polish steps) rather than in
     theta, the fit's packings a problem of their own (the mean of K realisations, A psi -
-    target). From psi_opt + delta the polish takes the step the uncertainty names and keeps it
-    because chi^2 falls, for one evaluation of the K packings: it lands on the optimum within
-    the Jacobian's sampling error (0.05 of delta's 0.9 here), nothing is left unconverged, and
-    the intervals are centred there with the same sigma. A step that raises chi^2 (here from
-    residuals of the wrong sign) is not kept, and a fit at its optimum is not moved (no
-    evaluation); nor is one beyond the members' difference step, where their Jacobian was not
-    measured."""
+    target). From psi_opt + delta the polish takes the Gauss-Newton step of the pooled K + M
+    residuals, for one evaluation of the K packings: it lands on the pooled optimum within the
+    Jacobian's sampling error (0.05 of delta's 0.9 here), nothing is left unconverged, and the
+    intervals are centred there with the same sigma. It is not taken where the fresh packings
+    ask for the opposite step (here the fit's residuals of the wrong sign), nor beyond the
+    members' difference step, and not kept where chi^2 rises beyond its noise (here every
+    residual 100 higher at the new point); a fit at its optimum is not moved (no evaluation)."""
     from jdem.calibrate import fit, uncertainty
 
     class LinearInPsi(ChaoticLinear):
         def evaluate(self, thetas):
             return super().evaluate(self.space.psi(np.atleast_2d(thetas)))
 
-    k, truth = 2, np.array([0.9, -0.2, 0.5])
+    k, m, truth = 2, 2000, np.array([0.9, -0.2, 0.5])
     rng = np.random.default_rng(3)
-    base = _chaotic(members=2000, amplitude=3.0)
+    base = _chaotic(members=m, amplitude=3.0)
     measured = base.a @ truth + rng.standard_normal(30)
     target = measured - base.modes @ rng.standard_normal((k, 2)).mean(0)
-    fresh = LinearInPsi(base.a, base.modes, measured, base.space, 2000)
+    fresh = LinearInPsi(base.a, base.modes, measured, base.space, m)
     packings = LinearInPsi(base.a, 0.0 * base.modes, target, base.space, k)
     optimum = np.linalg.lstsq(base.a, target, rcond=None)[0]  # in psi
     for delta in (np.zeros(3), np.array([0.9, -0.6, 0.45])):
-        theta = base.space.theta(np.exp(optimum + delta))
+        psi = optimum + delta
+        theta = base.space.theta(np.exp(psi))
         at_fit = packings.evaluate(theta[None])
         r = at_fit.residuals[0]
         z, _ = uncertainty.member_residuals(fresh, theta, 0.3)
@@ -517,7 +518,8 @@ def test_a_fit_stopped_short_is_polished_to_its_optimum_by_one_gauss_newton_step
             continue
         assert record["accepted"] and record["member_runs"] == k
         assert record["chi2_after"] < record["chi2_before"] == pytest.approx(r @ r)
-        assert np.max(np.abs(base.space.psi(new) - optimum)) < 0.05
+        pooled = (k * r + m * z[0].mean(0)) / (k + m)  # the model is linear: its optimum exactly
+        assert np.max(np.abs(base.space.psi(new) - (psi - np.linalg.pinv(base.a) @ pooled))) < 0.05
         assert moved.unconverged() == [] and moved.chi2 == record["chi2_after"]
         np.testing.assert_allclose(moved.sigma_psi, unc.sigma_psi)
         np.testing.assert_allclose(moved.psi, base.space.psi(new), atol=1e-12)
@@ -528,11 +530,15 @@ def test_a_fit_stopped_short_is_polished_to_its_optimum_by_one_gauss_newton_step
         wrong = uncertainty.from_member_residuals(z, base.space, theta, k, r @ r, 0.3, 0, -r)
         kept, same, ev, record = fit.polish(packings, theta, wrong, at_fit, 0.3, log.append)
         assert kept is theta and same is wrong and ev is at_fit and not record["accepted"]
-        assert record["chi2_after"] > record["chi2_before"] and record["member_runs"] == k
+        assert "opposite" in record["reason"] and record["member_runs"] == 0
         reach = np.max(np.abs(new - theta))
         kept, same, _, record = fit.polish(packings, theta, unc, at_fit, reach / 2, log.append)
         assert kept is theta and same is unc and record["member_runs"] == 0
         assert "beyond the members' difference step" in record["reason"]
+        cliff = LinearInPsi(base.a, 0.0 * base.modes, target - 100.0, base.space, k)
+        kept, same, _, record = fit.polish(cliff, theta, unc, at_fit, 0.3, log.append)
+        assert kept is theta and same is unc and record["member_runs"] == k
+        assert record["chi2_after"] > record["chi2_before"] + 2 * record["chi2_noise"] > 0
 
 
 def test_the_information_standard_error_matches_its_spread_over_ensembles():

@@ -3,6 +3,7 @@ one identified direction, one flat, one bounded on one side only; the valley rep
 residual weights from the packings' spread; and the defaults chosen from the trust horizons."""
 
 import dataclasses
+import types
 
 import numpy as np
 import pytest
@@ -174,6 +175,25 @@ def test_the_valley_reports_a_lower_point_and_its_width():
     assert "prefer another point" in v["message"]
     same = uncertainty.valley(unc, space, theta, chi2_fit, points[2:], [40.0])
     assert not same["prefers_other_point"] and same["points_within_noise"] == 1
+    assert v["chi2_noise"] is None and "realisation" not in v["message"]
+    noisy = uncertainty.valley(unc, space, theta, chi2_fit, points, [9.0, 12.0, 40.0], noise=5.0)
+    assert noisy["chi2_noise"] == 5.0 and "varies by 5 " in noisy["message"]
+    assert noisy["prefers_other_point"]  # stated beside the comparison, not changing it
+
+
+def test_the_chi2_noise_of_k_packings_is_the_spread_of_a_fresh_realisation():
+    """Fresh members' residuals mu + e, e ~ N(0, s^2) independent over R residuals: the chi^2
+    of the mean of K of them has variance 4 (s^2 / K) |mu|^2 + 2 R (s^2 / K)^2. On 4000
+    members, 2000 K-subsets estimate its standard deviation within 3 % (the sampling error of
+    a sd from 2000 draws, 1.6 %, twice); none with at most K members."""
+    rng = np.random.default_rng(0)
+    r, k, s = 40, 2, 0.7
+    mu = rng.normal(0.0, 1.0, r)
+    z = (mu + s * rng.standard_normal((4000, r)))[None]
+    exact = np.sqrt(4 * s**2 / k * mu @ mu + 2 * r * (s**2 / k) ** 2)
+    noise = uncertainty.chi2_noise(types.SimpleNamespace(member_residuals=z), k, draws=2000)
+    assert noise == pytest.approx(exact, rel=0.03)
+    assert uncertainty.chi2_noise(types.SimpleNamespace(member_residuals=z[:, :2]), k) == 0.0
 
 
 def test_the_packings_spread_enters_the_residual_weights():

@@ -26,6 +26,7 @@ coefficients whose 95 % interval covers the truth, with the Clopper-Pearson 95 %
 rate, and writes calibration/results/coverage.json. Run:
 
     .venv/bin/python calibration/studies/coverage.py run [N [SHARD SHARDS]]   # default N = 20
+    .venv/bin/python calibration/studies/coverage.py polish [N]   # each designed fit polished
     .venv/bin/python calibration/studies/coverage.py report
 
 (``run 20 0 2`` and ``run 20 1 2`` side by side use two cores: each takes every other twin.)
@@ -339,15 +340,74 @@ def reanalysed(path: Path) -> dict | None:
     }
 
 
+def polished(path: Path) -> dict | None:
+    """The Gauss-Newton polish (:func:`jdem.calibrate.fit.polish`) of the complete fit ``path``
+    (its ``.toml``, ``.h5``), set up as ``--report`` sets it up, at the fit's theta with the
+    uncertainty of :func:`reanalysed`: the fit's residuals at its theta (``members`` runs) and,
+    where it stopped short, one evaluation at the polished point. Cached as
+    ``<fit>.polish.json``: the polish's record and the polished fit's coefficients, directions
+    and quantile. None while the fit is not complete."""
+    from jdem.calibrate import fit as jfit
+    from jdem.calibrate.spec import load_fit
+    from jdem.calibrate.uncertainty import from_member_residuals
+
+    out = path.with_suffix(".polish.json")
+    if out.is_file():
+        return json.loads(out.read_text())
+    before = reanalysed(path)
+    if before is None:
+        return None
+    h5 = path.with_suffix(".h5")
+    with h5py.File(h5) as f:
+        z, theta = f["result/member_residuals"][()], f["result/theta"][()]
+        step = float(f["result/uncertainty_step"][()])
+    problem, spec = jfit.reopen(load_fit(path.with_suffix(".toml")), h5, log=lambda line: None)
+    at_fit = problem.evaluate(theta[None])
+    r = at_fit.residuals[0]
+    unc = from_member_residuals(
+        z, spec.space, theta, METHOD["members"], float(r @ r), step, fit_residuals=r
+    )
+    _, unc, _, record = jfit.polish(problem, theta, unc, at_fit, step, log=_log)
+    parameters = unc.as_dict()
+    for name, entry in parameters.items():
+        if not entry["identified"]:
+            entry["identifiability"] = before["parameters"][name]["identifiability"]
+    payload = {
+        **before,
+        "polish": record,
+        "parameters": parameters,
+        "directions": unc.directions(),
+        "quantile_95": unc.quantile_95,
+        "quantile_dof": unc.quantile_dof,
+    }
+    write_json(out, payload)
+    return payload
+
+
+def polish_all(n: int = TWINS):
+    """:func:`polished` for every designed fit of the first ``n`` twins (resumable)."""
+    for k in range(n):
+        path = WORK / f"twin_{k:02d}.designed.json"
+        done = path.with_suffix(".polish.json").is_file()
+        fit = polished(path)
+        if fit is not None and not done:
+            rec = fit["polish"]
+            print(f"twin {k:02d}: {'polished' if rec['accepted'] else rec['reason']}", flush=True)
+
+
 def report(n: int = TWINS):
     every = truths(n)
-    twins, current, proof = [], [], []
+    twins, current, proof, polish = [], [], [], []
     quantiles = set()
     for k, truth in enumerate(every):
         fit = reanalysed(WORK / f"twin_{k:02d}.designed.json")
         if fit is not None:
             twins.append({"twin": k, **assess(fit, truth)})
             quantiles.add((fit["quantile_95"], fit["quantile_dof"]))
+        path = WORK / f"twin_{k:02d}.designed.polish.json"
+        if path.is_file():
+            fit = json.loads(path.read_text())
+            polish.append({"twin": k, "polish": fit["polish"], **assess(fit, truth)})
         fit = reanalysed(WORK / f"twin_{k:02d}.current.json")
         if fit is not None:
             current.append({"twin": k, **assess(fit, truth)})
@@ -359,7 +419,7 @@ def report(n: int = TWINS):
     plan_path = WORK / "twin_00.current.design.json"
     plan = json.loads(plan_path.read_text()) if plan_path.is_file() else None
 
-    def count(kind):
+    def count(kind, twins=twins):
         hits = [e["covers"] for t in twins for e in t[kind] if "covers" in e]
         k, m = int(sum(hits)), len(hits)
         lo, hi = clopper_pearson(k, m) if m else (0.0, 1.0)
@@ -388,6 +448,14 @@ def report(n: int = TWINS):
         "coverage_directions": directions,
         "coverage_coefficients": coefficients,
         "identified_but_flat": flat,
+        # the same fits polished (``polish``: fit.polish at each fit; every twin of them)
+        "polished": {
+            "twins": len(polish),
+            "taken": sum(t["polish"]["accepted"] for t in polish),
+            "coverage_directions": count("directions", polish),
+            "coverage_coefficients": count("coefficients", polish),
+            "fits": polish,
+        },
         "passes": bool(directions["identified"])
         and directions["ci_95"][0] <= 0.95 <= directions["ci_95"][1]
         and not flat,
@@ -411,5 +479,7 @@ if __name__ == "__main__":
     count = int(sys.argv[2]) if len(sys.argv) > 2 else TWINS
     if what == "run":
         run(count, *(int(a) for a in sys.argv[3:5]))
+    elif what == "polish":
+        polish_all(count)
     else:
         report(count)

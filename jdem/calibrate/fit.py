@@ -660,14 +660,14 @@ def plan_line(spec, problem, details, budget) -> str:
     return line
 
 
-def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
-    stored = check_resume(spec, out, report_only) if resume else {}
+def set_up(spec, stored: dict, log=print, out=None):
+    """The problem of the fit ``spec`` as it runs, new (``stored`` empty) or continued from the
+    root attributes ``stored`` of its fit file ``out`` (its cost unit, profiles and list
+    widths): (problem,
+    details, the spec with the method resolved, the method's choice, the residual weights)."""
     problem, details = build_problem(spec, log)
     details["inputs"] = input_fingerprints(spec)
     theta0 = spec.space.theta0
-    budget = optimizers.Budget(
-        spec.method["budget"], max_time, float(stored.get("wall_seconds", 0.0))
-    )
     if "costs" in stored:  # the unit the stored costs were counted in: no timing run
         problem.restore_cost_units(json.loads(stored["costs"]))
         log(f"jdem: one forward run costs {problem.unit_seconds:.3g} s (stored in {out})")
@@ -676,6 +676,23 @@ def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
     choice, spec = resolve_method(problem, theta0, spec, log, stored)
     details["profile_width"] = spec.method["width"]
     weights, details["weights_list_widths"] = weigh_as_the_fit(problem, theta0, stored)
+    return problem, details, spec, choice, weights
+
+
+def reopen(spec, out, log=print):
+    """A complete or stopped fit file ``out`` of ``spec`` set up as ``--report`` sets it up
+    (:func:`check_resume`, :func:`set_up`): (problem, the resolved spec)."""
+    problem, _, spec, _, _ = set_up(spec, check_resume(spec, out, report_only=True), log, out)
+    return problem, spec
+
+
+def _run_fit(spec, out, resume, log, stop, report_only, max_time) -> dict:
+    stored = check_resume(spec, out, report_only) if resume else {}
+    problem, details, spec, choice, weights = set_up(spec, stored, log, out)
+    theta0 = spec.space.theta0
+    budget = optimizers.Budget(
+        spec.method["budget"], max_time, float(stored.get("wall_seconds", 0.0))
+    )
     opt = make_optimizer(spec.method, spec.space.size)
     if "costs" not in stored:
         log(plan_line(spec, problem, details, budget))
@@ -868,54 +885,82 @@ def estimate_uncertainty(spec, problem, theta, log=print, stored=None, save=None
     return unc
 
 
+POLISH_NOISE = 2.0
+"""A polish is not kept if the fit's chi^2 rises by more than this many of its noise
+(:func:`~jdem.calibrate.uncertainty.chi2_noise`) at the polished point."""
+
+
 def polish(problem, theta, unc, at_fit, step, log=print):
     """One Gauss-Newton step with the ensemble's Jacobian where the fit has not converged
-    (:meth:`~jdem.calibrate.uncertainty.Uncertainty.unconverged`): ``theta`` moved by its
-    :func:`~jdem.calibrate.uncertainty.remaining_step` along the identified directions, kept if
-    the fit's packings give it a lower chi^2 (one evaluation: ``members`` runs of each
-    experiment); the uncertainty then :func:`~jdem.calibrate.uncertainty.moved` there. Not
-    taken beyond the members' difference ``step`` in theta, where their Jacobian was not
-    measured.
+    (:meth:`~jdem.calibrate.uncertainty.Uncertainty.unconverged`): ``theta`` moved along the
+    identified directions by the :func:`~jdem.calibrate.uncertainty.pooled_step` of the fit's K
+    packings and the M fresh ones; the uncertainty then
+    :func:`~jdem.calibrate.uncertainty.moved` there.
+
+    Under chaos a move draws the fit's packings' realisation afresh, so their chi^2 at the new
+    point is no test of the step (its noise, measured on the fresh packings, can exceed the
+    decrease the step buys). The step is taken only where the fresh packings alone ask for it
+    too (their step has the same sign along it), within the members' difference ``step`` in
+    theta (where their Jacobian was measured), and kept unless the run fails or the fit's chi^2
+    rises by more than :data:`POLISH_NOISE` times its noise (one evaluation: ``members`` runs of
+    each experiment).
 
     ``at_fit``: the fit's packings' evaluation at ``theta``. Returns (theta, uncertainty, the
     evaluation at that theta, the report's ``polish`` entry)."""
     record = {"accepted": False, "cost_forward_runs": 0.0, "member_runs": 0}
+
+    def refused(reason):
+        record["reason"] = reason
+        log(f"jdem: no Gauss-Newton polish: {reason}")
+        return theta, unc, at_fit, record
+
     if unc.method != "ensemble" or not unc.unconverged():
         record["reason"] = "no identified direction along which the fit stopped short"
         return theta, unc, at_fit, record
-    psi = unc.psi + unc.remaining_step
-    values = np.where(unc.is_log, np.exp(psi), psi)
+    k = min(e.members for e in problem.experiments)
+    fit_residuals = at_fit.residuals[0]
+    move, fresh_move = uncertainty.pooled_step(unc, fit_residuals, k)
     names = problem.space.names
+    dirs = [d for d in unc.directions() if d.get("remaining_step") is not None]
     record.update(
-        step_log=dict(zip(names, map(float, unc.remaining_step), strict=True)),
+        step_log=dict(zip(names, map(float, move), strict=True)),
+        steps_along_identified={
+            "fit": [d["remaining_step"] for d in dirs],
+            "fresh": [float(np.array(list(d["combination"].values())) @ fresh_move) for d in dirs],
+            "pooled": [float(np.array(list(d["combination"].values())) @ move) for d in dirs],
+        },
         chi2_before=unc.chi2,
     )
+    steps = record["steps_along_identified"]
+    if any(a * b <= 0 for a, b in zip(steps["fit"], steps["fresh"], strict=True)):
+        return refused("the fresh packings do not ask for the fit's step (opposite signs)")
+    psi = unc.psi + move
+    values = np.where(unc.is_log, np.exp(psi), psi)
     try:
         moved_theta = problem.space.theta(values)
     except SpaceError as err:
-        record["reason"] = f"the step leaves the box ({err})"
-        log(f"jdem: no Gauss-Newton polish: {record['reason']}")
-        return theta, unc, at_fit, record
+        return refused(f"the step leaves the box ({err})")
     reach = float(np.max(np.abs(moved_theta - theta)))
     if reach > step:
-        record["reason"] = (
+        return refused(
             f"the step reaches {reach:.3g} in theta, beyond the members' difference step "
             f"{step:g}: resume the fit with a larger budget"
         )
-        log(f"jdem: no Gauss-Newton polish: {record['reason']}")
-        return theta, unc, at_fit, record
     ev = problem.evaluate(moved_theta[None])
     chi2 = np.inf if ev.failed[0] else float(np.sum(ev.residuals[0] ** 2))
-    record.update(cost_forward_runs=ev.cost, member_runs=ev.runs, chi2_after=chi2)
-    if not chi2 < unc.chi2:
-        record["reason"] = ev.failed[0] or f"chi^2 {chi2:.6g} is not below the fit's {unc.chi2:.6g}"
-        log(f"jdem: the Gauss-Newton polish is not kept: {record['reason']}")
-        return theta, unc, at_fit, record
-    record.update(accepted=True, reason="it lowers chi^2 on the fit's packings")
+    noise = uncertainty.chi2_noise(unc, k)
+    record.update(cost_forward_runs=ev.cost, member_runs=ev.runs, chi2_after=chi2, chi2_noise=noise)
+    if ev.failed[0] or chi2 > unc.chi2 + POLISH_NOISE * noise:
+        return refused(
+            ev.failed[0]
+            or f"chi^2 rises from {unc.chi2:.6g} to {chi2:.6g}, beyond {POLISH_NOISE:g} x its "
+            f"noise {noise:.3g}"
+        )
+    record.update(accepted=True, reason="the fit's and the fresh packings ask for it")
     record["values"] = dict(zip(names, map(float, values), strict=True))
     log(
-        f"jdem: Gauss-Newton polish kept: chi^2 {unc.chi2:.6g} -> {chi2:.6g} at "
-        + ", ".join(f"{n}={v:.4g}" for n, v in zip(names, values, strict=True))
+        f"jdem: Gauss-Newton polish kept (chi^2 {unc.chi2:.6g} -> {chi2:.6g}, its noise "
+        f"{noise:.3g}): " + ", ".join(f"{n}={v:.4g}" for n, v in zip(names, values, strict=True))
     )
     out = uncertainty.moved(unc, values, chi2, ev.residuals[0])
     for line in out.unconverged():
@@ -931,8 +976,10 @@ def valley_report(problem, theta, unc, history, space) -> dict:
     chi2 = 2.0 * np.asarray(history["loss"], float)
     keep = np.isfinite(chi2)
     points = np.concatenate([np.asarray(history[key], float)[keep], scanned["theta"]])
+    k = min(e.members for e in problem.experiments)
+    noise = uncertainty.chi2_noise(unc, k) if unc.method == "ensemble" else None
     out = uncertainty.valley(
-        unc, space, theta, unc.chi2, points, np.concatenate([chi2[keep], scanned["chi2"]])
+        unc, space, theta, unc.chi2, points, np.concatenate([chi2[keep], scanned["chi2"]]), noise
     )
     out["scan_cost_forward_runs"] = scanned["cost_forward_runs"]
     return out

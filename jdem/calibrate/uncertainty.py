@@ -690,6 +690,32 @@ def remaining_step(unc, residuals) -> np.ndarray:
     return v @ a
 
 
+def pooled_step(unc, fit_residuals, fit_members: int) -> tuple[np.ndarray, np.ndarray]:
+    """The :func:`remaining_step` (P,) from the residuals of all K + M packings at the fit, the
+    fit's K (their mean ``fit_residuals``) and the M fresh ones, weighted by their numbers:
+    under chaos each set is one realisation of its mean, and the pooled mean is the closest to
+    the expected residual. Also the step from the M fresh ones alone, which the fit did not
+    choose its point on: a check on the fit's own."""
+    fresh = unc.member_residuals[0].mean(0)
+    m = unc.member_residuals.shape[1]
+    pooled = (fit_members * np.asarray(fit_residuals, float) + m * fresh) / (fit_members + m)
+    return remaining_step(unc, pooled), remaining_step(unc, fresh)
+
+
+def chi2_noise(unc, fit_members: int, draws: int = 500, seed: int = 0) -> float:
+    """The standard deviation of the chi^2 of K = ``fit_members`` packings' mean residual at
+    the fit, over K-subsets of the M fresh packings (all of them, or ``draws`` drawn): how much
+    the fit's chi^2 changes when its packings' realisation is drawn afresh, as any move of a
+    chaotic fit draws it. 0 with fewer than K + 1 fresh packings."""
+    z = unc.member_residuals[0]
+    m = len(z)
+    if m <= fit_members:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    subsets = [rng.choice(m, fit_members, replace=False) for _ in range(draws)]
+    return float(np.std([np.sum(z[s].mean(0) ** 2) for s in subsets], ddof=1))
+
+
 def moved(unc, values, chi2: float, residuals) -> Uncertainty:
     """``unc`` (ensemble) moved to the point ``values`` (P,) nearby, where the fit's packings
     give ``chi2`` and ``residuals`` (R,): the same information, directions and sigma (its
@@ -804,9 +830,11 @@ def one_sided(unc, space, chi2_fit, thetas, chi2, where):
             unc.identifiability[i] = "bounded below"
 
 
-def valley(unc, space, theta, chi2_fit, thetas, chi2) -> dict:
+def valley(unc, space, theta, chi2_fit, thetas, chi2, noise=None) -> dict:
     """The flat-valley report of a fit at ``theta`` (chi^2 ``chi2_fit``) from evaluated points
-    ``thetas`` (B, P) with their ``chi2`` (B,) on the fit's packings.
+    ``thetas`` (B, P) with their ``chi2`` (B,) on the fit's packings; ``noise``: how much that
+    chi^2 varies from one realisation of the packings to another (:func:`chi2_noise`, given
+    for the ensemble), stated beside the comparison (``chi2_noise``).
 
     Keys: ``threshold_chi2`` (the noise, :func:`valley_threshold`); ``best`` (the lowest point:
     values, chi2); ``prefers_other_point`` (a point below the fit's chi^2 that is not the fit);
@@ -852,7 +880,14 @@ def valley(unc, space, theta, chi2_fit, thetas, chi2) -> dict:
         message += f"; within the noise (delta chi2 <= {level:.3g}) the valley spans " + ", ".join(
             wide
         )
+    if noise:
+        message += (
+            f"; but the fit's packings' chi2 varies by {noise:.3g} (one standard deviation) "
+            "from one realisation to another, and under chaos each point is one: differences "
+            "below about twice that are not evidence"
+        )
     return {
+        "chi2_noise": noise,
         "threshold_chi2": level,
         "best": {
             "values": dict(zip(unc.names, map(float, space_values[best]), strict=True)),
