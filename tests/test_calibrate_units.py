@@ -488,7 +488,9 @@ def test_a_fit_stopped_short_is_polished_to_its_optimum_by_one_gauss_newton_step
     intervals are centred there with the same sigma. It is not taken where the fresh packings
     ask for the opposite step (here the fit's residuals of the wrong sign), nor beyond the
     members' difference step, and not kept where chi^2 rises beyond its noise (here every
-    residual 100 higher at the new point); a fit at its optimum is not moved (no evaluation)."""
+    residual 100 higher at the new point) or where the fit's residuals there still ask for a
+    step beyond sigma (here a loss the step does not change); a fit at its optimum is not moved
+    (no evaluation)."""
     from jdem.calibrate import fit, uncertainty
 
     class LinearInPsi(ChaoticLinear):
@@ -539,6 +541,13 @@ def test_a_fit_stopped_short_is_polished_to_its_optimum_by_one_gauss_newton_step
         kept, same, _, record = fit.polish(cliff, theta, unc, at_fit, 0.3, log.append)
         assert kept is theta and same is unc and record["member_runs"] == k
         assert record["chi2_after"] > record["chi2_before"] + 2 * record["chi2_noise"] > 0
+        stuck = types.SimpleNamespace(  # a loss the step does not move: as far to go after
+            experiments=packings.experiments, space=base.space, evaluate=lambda t, ev=at_fit: ev
+        )
+        kept, same, _, record = fit.polish(stuck, theta, unc, at_fit, 0.3, log.append)
+        assert kept is theta and same is unc and record["member_runs"] == k
+        assert record["chi2_after"] == record["chi2_before"] and record["unconverged_after"]
+        assert "still ask for a step beyond sigma" in record["reason"]
 
 
 def test_the_information_standard_error_matches_its_spread_over_ensembles():

@@ -23,7 +23,10 @@ stopped). ``report`` recomputes every complete fit's uncertainty from the fresh 
 residuals its fit file keeps (no run: the intervals of the current uncertainty code, Student-t
 on M - 1 degrees of freedom), counts, over the designed fits, the identified directions and
 coefficients whose 95 % interval covers the truth, with the Clopper-Pearson 95 % interval of that
-rate, and writes calibration/results/coverage.json. Run:
+rate, and writes calibration/results/coverage.json. ``polish`` takes each designed fit's
+closing Gauss-Newton polish (:func:`jdem.calibrate.fit.polish`: where a direction is identified,
+the fit's residuals, 2 member runs, and at most one evaluation more), cached beside the fit;
+``report`` then counts the polished fits' coverage too (``polished``). Run:
 
     .venv/bin/python calibration/studies/coverage.py run [N [SHARD SHARDS]]   # default N = 20
     .venv/bin/python calibration/studies/coverage.py polish [N]   # each designed fit polished
@@ -343,8 +346,9 @@ def reanalysed(path: Path) -> dict | None:
 def polished(path: Path) -> dict | None:
     """The Gauss-Newton polish (:func:`jdem.calibrate.fit.polish`) of the complete fit ``path``
     (its ``.toml``, ``.h5``), set up as ``--report`` sets it up, at the fit's theta with the
-    uncertainty of :func:`reanalysed`: the fit's residuals at its theta (``members`` runs) and,
-    where it stopped short, one evaluation at the polished point. Cached as
+    uncertainty of :func:`reanalysed`: where a direction is identified, the fit's residuals at
+    its theta (``members`` runs) and, where it stopped short, one evaluation at the polished
+    point. Cached as
     ``<fit>.polish.json``: the polish's record and the polished fit's coefficients, directions
     and quantile. None while the fit is not complete."""
     from jdem.calibrate import fit as jfit
@@ -357,6 +361,11 @@ def polished(path: Path) -> dict | None:
     before = reanalysed(path)
     if before is None:
         return None
+    if not any(d["status"] == "identified" for d in before["directions"]):  # nothing to polish
+        record = {"accepted": False, "cost_forward_runs": 0.0, "member_runs": 0}
+        record["reason"] = "no identified direction along which the fit stopped short"
+        write_json(out, {**before, "polish": record})
+        return {**before, "polish": record}
     h5 = path.with_suffix(".h5")
     with h5py.File(h5) as f:
         z, theta = f["result/member_residuals"][()], f["result/theta"][()]

@@ -901,9 +901,11 @@ def polish(problem, theta, unc, at_fit, step, log=print):
     point is no test of the step (its noise, measured on the fresh packings, can exceed the
     decrease the step buys). The step is taken only where the fresh packings alone ask for it
     too (their step has the same sign along it), within the members' difference ``step`` in
-    theta (where their Jacobian was measured), and kept unless the run fails or the fit's chi^2
-    rises by more than :data:`POLISH_NOISE` times its noise (one evaluation: ``members`` runs of
-    each experiment).
+    theta (where their Jacobian was measured), and kept unless the run fails, the fit's chi^2
+    rises by more than :data:`POLISH_NOISE` times its noise, or the fit's residuals at the new
+    point still ask for a step beyond sigma (the test that called the fit unconverged: one
+    linear step did not reach the optimum); one evaluation, ``members`` runs of each
+    experiment.
 
     ``at_fit``: the fit's packings' evaluation at ``theta``. Returns (theta, uncertainty, the
     evaluation at that theta, the report's ``polish`` entry)."""
@@ -956,15 +958,20 @@ def polish(problem, theta, unc, at_fit, step, log=print):
             or f"chi^2 rises from {unc.chi2:.6g} to {chi2:.6g}, beyond {POLISH_NOISE:g} x its "
             f"noise {noise:.3g}"
         )
+    out = uncertainty.moved(unc, values, chi2, ev.residuals[0])
+    left = out.unconverged()
+    record["unconverged_after"] = left
+    if left:
+        return refused(
+            "at the polished point the fit's residuals still ask for a step beyond sigma "
+            f"({'; '.join(left)}): one linear step does not describe this loss there"
+        )
     record.update(accepted=True, reason="the fit's and the fresh packings ask for it")
     record["values"] = dict(zip(names, map(float, values), strict=True))
     log(
         f"jdem: Gauss-Newton polish kept (chi^2 {unc.chi2:.6g} -> {chi2:.6g}, its noise "
         f"{noise:.3g}): " + ", ".join(f"{n}={v:.4g}" for n, v in zip(names, values, strict=True))
     )
-    out = uncertainty.moved(unc, values, chi2, ev.residuals[0])
-    for line in out.unconverged():
-        log(f"jdem: warning: after the polish, {line}")
     return moved_theta, out, ev, record
 
 
