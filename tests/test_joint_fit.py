@@ -106,10 +106,13 @@ def test_each_experiment_informs_its_own_coefficients(joint):
     for name in TRUTH:
         own = "column" if name.startswith("water.") else "collapse"
         other = "collapse" if own == "column" else "column"
-        # the other scene does not have the coefficient: its runs ignore it
-        assert contributions[other][name] == {"information": 0.0, "share": 0.0}
-        if contributions[own][name]["information"] > 0:
-            assert contributions[own][name]["share"] == 1.0
+        # the other scene does not have the coefficient: its runs ignore it. A coefficient that
+        # no experiment informs at the fit's end has no shares (None); which end a fit reaches
+        # depends on its budget in timed forward-run equivalents, so on the machine's load
+        assert contributions[other][name]["information"] == 0.0
+        informed = contributions[own][name]["information"] > 0
+        assert contributions[other][name]["share"] == (0.0 if informed else None)
+        assert contributions[own][name]["share"] == (1.0 if informed else None)
     for name in ("contact.gravel-gravel.rolling_friction", "water.s_E"):
         own = "column" if name.startswith("water.") else "collapse"
         assert contributions[own][name]["information"] > 0
