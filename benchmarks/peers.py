@@ -38,9 +38,12 @@ derivative run costs what it costs (its member runs are fewer); an optimiser sto
 iteration past its budget. Their uncertainty (the fit's 95 % intervals, identified coefficients
 only) is estimated after the budget, at its own cost (``uncertainty_cost_forward_runs``).
 
-Per method the results file holds the curve (member runs, forward-run equivalents and
-|log(value / truth)| per coefficient after every iteration), the final values and errors, and
-whether the uncertainty covers the truth. Each method's run is kept in the work folder
+Per method the results file holds the curve (member runs, forward-run equivalents, the
+values and |log(value / truth)| per coefficient after every iteration), the final values and
+errors, and whether the uncertainty covers the truth; its ``summary.directions`` the same
+along every direction a jdem fit identifies (the signed error w . ln(value / truth), the
+member runs to CMA-ES's final error along it), drawn in a figure beside the results file
+(``.png``). Each method's run is kept in the work folder
 (default ``benchmarks/results/peers/FIT``) as it finishes (``METHOD.json``; a jdem method's
 fit file ``METHOD.fit.h5`` with ``jdem calibrate``'s ``METHOD.fit.json``); a re-run skips the
 methods done with the same settings and resumes an interrupted fit.
@@ -390,15 +393,20 @@ def fit_result(method, out: Path, spec, truth) -> dict:
             "interval_95": p["interval_95"],
         }
         covered[n] = p["interval_95"][0] <= t <= p["interval_95"][1] if p["identified"] else None
+    kept = ("combination", "information", "information_se", "value", "interval_95", "sigma_log")
     return {
         "method": method,
         "curve": {
             "member_runs": history["runs"].tolist(),
             "cost_forward_runs": history["cost"].tolist(),
+            "values": values.tolist(),
             "error_log": errors(values, truth),
         },
         "final": final,
         "covered_95": covered,
+        "directions": [
+            {k: d[k] for k in kept} for d in result["directions"] if d["status"] == "identified"
+        ],
         "member_runs": int(result["member_runs"]),
         "cost_forward_runs": result["cost_forward_runs"],
         "uncertainty": result["uncertainty_method"],
@@ -407,6 +415,16 @@ def fit_result(method, out: Path, spec, truth) -> dict:
         "method_settings": result["method"],
         "fit_file": str(out),
     }
+
+
+def analysed(method: str, done: dict, work: Path, spec, truth) -> dict:
+    """A done method's result, analysed again from the files its run kept (its fit file, or
+    GrainLearning's work folder), so that a re-run reports with the current analysis."""
+    if method == "grainlearning":
+        result = grainlearning_result(work / "grainlearning", spec, truth, done["version"])
+    else:
+        result = fit_result(method, Path(done["fit_file"]), spec, truth)
+    return result | {"run_settings": done["run_settings"]}
 
 
 def run_grainlearning(fit_path, spec, work, budget_runs, truth, args) -> dict:
@@ -437,6 +455,7 @@ def run_grainlearning(fit_path, spec, work, budget_runs, truth, args) -> dict:
         "upper": (ends[:, 1] - inset).tolist(),
         "residuals": problem.size,
         "samples": int(samples),
+        "member_runs_per_sample": per_sample,
         "iterations": args.gl_iterations,
         "ess_target": args.gl_ess,
         "components": args.gl_components,
@@ -451,20 +470,31 @@ def run_grainlearning(fit_path, spec, work, budget_runs, truth, args) -> dict:
     print(f"grainlearning {version}: {args.gl_iterations} x {samples} samples", flush=True)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     run_logged([str(python), "driver.py", "config.json"], folder / "driver.log", env, folder)
+    return grainlearning_result(folder, spec, truth, version)
+
+
+def grainlearning_result(folder: Path, spec, truth, version: str) -> dict:
+    """The curve, final posterior and coverage of the GrainLearning run kept in ``folder``
+    (its ``config.json`` and the driver's ``result.json``)."""
+    config = json.loads((folder / "config.json").read_text())
     record = json.loads((folder / "result.json").read_text())
+    samples, log = config["samples"], np.asarray(config["log"])
+    per_sample = config["member_runs_per_sample"]
     psi_truth = np.where(log, np.log(truth), truth)
-    runs, means, stds = [], [], []
+    runs, means, covs = [], [], []
     for i, it in enumerate(record["iterations"], 1):
         w, psi = np.asarray(it["posterior"]), np.asarray(it["samples"])
         mean = w @ psi
         means.append(mean)
-        stds.append(np.sqrt(w @ (psi - mean) ** 2))
+        covs.append((psi - mean).T @ (w[:, None] * (psi - mean)))
         runs.append(i * samples * per_sample)
+    stds = [np.sqrt(np.diag(c)) for c in covs]
+    top = obs_max(config["residuals"])
     values = [np.where(log, np.exp(m), m) for m in means]
     last = record["iterations"][-1]
     best = np.asarray(last["samples"])[int(np.argmax(last["posterior"]))]
     final, covered = {}, {}
-    for i, (n, t) in enumerate(zip(space.names, truth, strict=True)):
+    for i, (n, t) in enumerate(zip(spec.space.names, truth, strict=True)):
         final[n] = {
             "value": float(values[-1][i]),
             "error_log": abs(math.log(values[-1][i] / t)),
@@ -480,16 +510,18 @@ def run_grainlearning(fit_path, spec, work, budget_runs, truth, args) -> dict:
         "curve": {
             "member_runs": runs,
             "cost_forward_runs": [r / len(spec.experiments) for r in runs],
+            "values": [v.tolist() for v in values],
             "error_log": errors(values, truth),
         },
         "sigma": [it["sigma"] for it in record["iterations"]],
         # its likelihood is exp(-L / temperature): the data's own is exp(-L) (temperature 1)
-        "temperature": [it["sigma"] * obs_max(problem.size) ** 2 for it in record["iterations"]],
+        "temperature": [it["sigma"] * top**2 for it in record["iterations"]],
         "effective_sample_size": [
             float(1.0 / np.sum(np.square(it["posterior"]))) for it in record["iterations"]
         ],
         "final": final,
         "covered_95": covered,
+        "posterior_covariance_log": covs[-1].tolist(),
         "member_runs": runs[-1],
         "cost_forward_runs": runs[-1] / len(spec.experiments),
         "lowest_loss": float(min(min(it["loss"]) for it in record["iterations"])),
@@ -506,12 +538,11 @@ def identified(results: dict, names) -> list[str]:
     return [n for n in names if all(r["final"][n]["identifiability"] == "identified" for r in fits)]
 
 
-def reach(result: dict, target: float, columns) -> int | None:
-    """The index of the curve's point after which ``result``'s largest error over ``columns``
-    stays at most ``target`` (None: it does not end there)."""
-    worst = [max(e[i] for i in columns) for e in result["curve"]["error_log"]]
+def reach(errors, target: float) -> int | None:
+    """The index of the point of ``errors`` (one per point of a curve) after which they stay
+    at most ``target`` (None: they do not end there)."""
     reached = None
-    for i, err in enumerate(worst):
+    for i, err in enumerate(errors):
         reached = (i if reached is None else reached) if err <= target else None
     return reached
 
@@ -538,7 +569,8 @@ def compare(results: dict, names) -> dict:
             "covered_95": {n: r["covered_95"][n] for n in kept},
         }
         if cma and method != "cma-es":
-            i = reach(r, final(cma), columns)
+            worst = [max(e[i] for i in columns) for e in r["curve"]["error_log"]]
+            i = reach(worst, final(cma))
             runs = None if i is None else int(r["curve"]["member_runs"][i])
             entry["member_runs_to_cma_es_accuracy"] = runs
             entry["cost_to_cma_es_accuracy"] = (
@@ -547,6 +579,95 @@ def compare(results: dict, names) -> dict:
             entry["within_half_of_cma_es"] = runs is not None and runs <= cma["member_runs"] / 2
         out["methods"][method] = entry
     return out
+
+
+def psi(space, values) -> np.ndarray:
+    """The coordinates (log value, or value) of coefficient ``values`` (..., P) in which the
+    fits state their directions."""
+    log = np.asarray([c.transform == "log" for c in space.coefficients])
+    values = np.asarray(values, float)
+    return np.where(log, np.log(np.where(log, values, 1.0)), values)
+
+
+def along_directions(results: dict, space, truth) -> list[dict]:
+    """Every direction that a jdem fit among ``results`` identifies, with each method's signed
+    error along it (w . (psi - psi_truth), w the direction's unit combination) after every
+    iteration and at its final values, whether the method's uncertainty covers the truth
+    along it (the identifying fit: its 95 % interval; GrainLearning: its posterior mean within
+    1.96 posterior standard deviations) and, against CMA-ES, the member runs after which the
+    error stays within CMA-ES's final error along it (the curve's points, then the final
+    values at the method's total member runs)."""
+    names, psi_truth = space.names, psi(space, truth)
+    finals = {m: psi(space, [r["final"][n]["value"] for n in names]) for m, r in results.items()}
+    out = []
+    for owner, r in results.items():
+        for d in r.get("directions", []):
+            w = np.asarray([d["combination"][n] for n in names])
+            at_truth = float(w @ psi_truth)
+            low, high = d["interval_95"]
+            entry = {
+                "identified_by": owner,
+                "combination": d["combination"],
+                "information": d["information"],
+                "information_se": d["information_se"],
+                "truth": at_truth,
+                "interval_95": d["interval_95"],
+                "covered_95": bool(low <= at_truth <= high),
+                "methods": {},
+            }
+            for method, q in results.items():
+                error = (psi(space, q["curve"]["values"]) - psi_truth) @ w
+                entry["methods"][method] = {
+                    "member_runs": q["curve"]["member_runs"] + [q["member_runs"]],
+                    "error": error.tolist() + [float(w @ (finals[method] - psi_truth))],
+                }
+            if "grainlearning" in results:
+                gl = entry["methods"]["grainlearning"]
+                cov = np.asarray(results["grainlearning"]["posterior_covariance_log"])
+                gl["posterior_sd"] = float(np.sqrt(w @ cov @ w))
+                gl["covered_95"] = abs(gl["error"][-1]) <= 1.96 * gl["posterior_sd"]
+            if "cma-es" in results:
+                target = abs(entry["methods"]["cma-es"]["error"][-1])
+                half = results["cma-es"]["member_runs"] / 2
+                for method, e in entry["methods"].items():
+                    if method == "cma-es":
+                        continue
+                    i = reach(np.abs(e["error"]), target)
+                    e["member_runs_to_cma_es_accuracy"] = None if i is None else e["member_runs"][i]
+                    e["within_half_of_cma_es"] = i is not None and e["member_runs"][i] <= half
+            out.append(entry)
+    return out
+
+
+def directions_figure(directions: list[dict], path: Path) -> None:
+    """The error along each identified direction against member runs, one panel per
+    direction, a line per method (its final values last), CMA-ES's final error shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(directions), figsize=(5 * len(directions), 3.6), squeeze=False)
+    for ax, d in zip(axes[0], directions, strict=True):
+        for method, e in d["methods"].items():
+            ax.plot(e["member_runs"], e["error"], "o-", ms=3, label=method)
+        cma = d["methods"].get("cma-es")
+        if cma:
+            bound = abs(cma["error"][-1])
+            ax.axhspan(-bound, bound, color="0.9", zorder=0, label="CMA-ES's final error")
+        ax.axhline(0.0, color="k", lw=0.5)
+        terms = sorted(d["combination"].items(), key=lambda kv: -abs(kv[1]))[:3]
+        label = " ".join(f"{v:+.2f} {n.split('.', 1)[-1]}" for n, v in terms)
+        ax.set(
+            xlabel="member runs",
+            ylabel="w . ln(value / truth)",
+            title=f"identified by {d['identified_by']}: {label}",
+        )
+        ax.title.set_fontsize(8)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def losses_at(fit_path, spec, points: dict, work: Path) -> dict:
@@ -667,7 +788,7 @@ def main(argv=None) -> int:
             done = json.loads(stored.read_text())
             if done.get("run_settings") == settings:
                 print(f"{method}: done ({stored})", flush=True)
-                results[method] = done
+                results[method] = analysed(method, done, work, spec, truth)
                 continue
         if method == "grainlearning":
             result = run_grainlearning(fit_path, spec, work, args.budget, truth, args)
@@ -678,6 +799,7 @@ def main(argv=None) -> int:
         results[method] = result
     names = list(spec.space.names)
     summary = compare(results, names)
+    summary["directions"] = along_directions(results, spec.space, truth)
     points = {"truth": truth} | {
         m: [r["final"][n]["value"] for n in names] for m, r in results.items()
     }
@@ -686,6 +808,11 @@ def main(argv=None) -> int:
     for method, entry in summary["methods"].items():
         print(f"{method}: {json.dumps(entry)}", flush=True)
     print(f"loss (the fit's own) at: {json.dumps(summary['loss'])}", flush=True)
+    for d in summary["directions"]:
+        print(f"along the direction {d['identified_by']} identifies (truth {d['truth']:.3f}):")
+        for method, e in d["methods"].items():
+            reached = e.get("member_runs_to_cma_es_accuracy", "-")
+            print(f"  {method}: final error {e['error'][-1]:+.3f}, within CMA-ES's after {reached}")
     entries = summary["methods"].items()
     metrics = {f"{m}/final_max_error_log": e["final_max_error_log"] for m, e in entries}
     metrics.update({f"{m}/member_runs": e["member_runs"] for m, e in entries})
@@ -698,7 +825,10 @@ def main(argv=None) -> int:
         "methods": results,
         "summary": summary,
     }
-    write_results(report, args.out, "peers", metrics)
+    path = write_results(report, args.out, "peers", metrics)
+    if summary["directions"]:
+        directions_figure(summary["directions"], path.with_suffix(".png"))
+        print(f"written {path.with_suffix('.png')}")
     return 0
 
 

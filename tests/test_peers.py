@@ -68,6 +68,16 @@ def test_the_peers_on_a_tiny_twin(tmp_path, capsys):
     assert summary["identified"] == ["water.s_E"]
     for name in ("cma-es", "lm-auto"):
         assert summary["loss"][name] == pytest.approx(methods[name]["loss"], rel=1e-9)
+    # each jdem fit's identified direction (here the s_E one) is compared along it: every
+    # method's final signed error is w . ln(value / truth)
+    assert {d["identified_by"] for d in summary["directions"]} == {"cma-es", "lm-auto"}
+    for d in summary["directions"]:
+        w = d["combination"]
+        assert abs(w["water.s_E"]) > 0.9
+        for name, e in d["methods"].items():
+            final = methods[name]["final"]
+            along = sum(w[n] * math.log(final[n]["value"] / TRUTH[n]) for n in TRUTH)
+            assert e["error"][-1] == pytest.approx(along, abs=1e-9)
     # GrainLearning's posterior mean of s_E moved from the prior's centre (1e-3, 3 x off)
     # towards the truth
     start = abs(math.log(1e-3 / TRUTH["water.s_E"]))
@@ -136,3 +146,58 @@ def test_the_runs_to_cma_es_accuracy_count_where_the_error_stays_below_it():
     lm = summary["methods"]["lm-auto"]
     assert lm["final_max_error_log"] == 0.1 and lm["member_runs_to_cma_es_accuracy"] == 12
     assert lm["within_half_of_cma_es"]  # 12 <= 40 / 2
+
+
+def test_the_errors_along_an_identified_direction_are_signed_and_counted_against_cma_es():
+    """Along a direction a fit identifies, w . (psi - psi_truth) of every method's estimates,
+    the final values last (at the method's total member runs); the runs to CMA-ES's final
+    accuracy count where the error stays within it, the polished final value included;
+    GrainLearning's posterior covers the truth when its mean is within 1.96 of its standard
+    deviation along w (w' C w), here not."""
+    from jdem.calibrate.space import Coefficient, ParameterSpace
+
+    space = ParameterSpace(
+        (Coefficient("a", 0.1, 10.0, 1.0), Coefficient("b", -1.0, 1.0, 0.0, "linear"))
+    )
+    truth = [1.0, 0.0]
+    w = (0.6, 0.8)  # a unit direction in (ln a, b)
+
+    def fit(runs, points, final, directions=()):
+        curve = {"member_runs": runs, "values": [[math.exp(la), b] for la, b in points]}
+        final = {"a": {"value": math.exp(final[0])}, "b": {"value": final[1]}}
+        return {
+            "curve": curve,
+            "final": final,
+            "member_runs": runs[-1] + 4,
+            "directions": list(directions),
+        }
+
+    identified = {
+        "combination": {"a": w[0], "b": w[1]},
+        "information": 50.0,
+        "information_se": 10.0,
+        "value": 0.05,
+        "interval_95": [-0.1, 0.2],
+    }
+    results = {
+        # along w: 1.0, 0.4, -0.2 after its generations; final -0.2
+        "cma-es": fit(
+            [10, 20, 30], [(1.0, 0.5), (0.0, 0.5), (0.0, -0.25)], (0.0, -0.25), [identified]
+        ),
+        # along w: 0.6, 0.1, 0.3 at its iterations, then polished to 0.05
+        "lm-smoothed": fit([6, 12, 14], [(1.0, 0.0), (0.5, -0.25), (0.5, 0.0)], (0.25, -0.125)),
+        "grainlearning": fit([8, 16], [(0.0, 0.0), (-0.5, 0.0)], (-0.5, 0.0)),
+    }
+    results["grainlearning"]["member_runs"] = 16
+    results["grainlearning"]["posterior_covariance_log"] = [[0.01, 0.0], [0.0, 0.01]]
+    (d,) = peers.along_directions(results, space, truth)
+    assert d["identified_by"] == "cma-es" and d["truth"] == 0.0 and d["covered_95"]
+    cma, lm, gl = (d["methods"][m] for m in ("cma-es", "lm-smoothed", "grainlearning"))
+    assert cma["error"] == pytest.approx([1.0, 0.4, -0.2, -0.2])
+    assert cma["member_runs"] == [10, 20, 30, 34]
+    assert lm["error"] == pytest.approx([0.6, 0.1, 0.3, 0.05])
+    # within 0.2 at 12 runs, out at 14, back with the polish at 18: counted from 18
+    assert lm["member_runs_to_cma_es_accuracy"] == 18 and lm["within_half_of_cma_es"] is False
+    assert gl["error"] == pytest.approx([0.0, -0.3, -0.3])
+    assert gl["member_runs_to_cma_es_accuracy"] is None
+    assert gl["posterior_sd"] == pytest.approx(0.1) and gl["covered_95"] is False
