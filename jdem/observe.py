@@ -139,6 +139,13 @@ def dam_force(pillar_force):
     return jnp.sum(pillar_force, axis=0)
 
 
+def end_wall(scene) -> int | None:
+    """The index of the flume's downstream end wall among the scene's planes (None: no such
+    wall)."""
+    names = [plane.name for plane in scene.system.planes]
+    return names.index("downstream") if "downstream" in names else None
+
+
 def _front(position, kind, of, quantile):
     """The ``quantile`` of the x [m] of the particles of kind ``of`` (continuous: a linear
     interpolation between neighbouring particles, so it needs no smooth form)."""
@@ -247,6 +254,7 @@ PROFILE_UNITS = {
     "captured_fraction": "1",
     "outflow_volume": "m^3",
     "pillar_force": "N",
+    "end_wall_force": "N",
     "water_front": "m",
     "deposit_height": "m",
     "water_depth": "m",
@@ -294,6 +302,7 @@ def _existing(scene) -> dict:
         "captured_fraction": dam and ng > 0,
         "outflow_volume": dam and nw > 0,
         "pillar_force": bool(scene.system.pillars),
+        "end_wall_force": end_wall(scene) is not None,
         "water_front": nw > 0,
         "deposit_height": ng > 0,
         "water_depth": nw > 0,
@@ -334,11 +343,12 @@ def make_profiles_fn(scene, width=None, names=None, edges=None, at=None):
       edges: deposit bin edges [m] (default :func:`deposit_edges`).
       at: {located profile: its places} (:data:`LOCATED`), for each located name asked for.
     ``frame`` needs ``position`` (N, 3), for the dam force ``pillar_force`` (K, 3), for the
-    surface velocity ``velocity`` (N, 3), for the log profiles the logs' centres and
-    orientations (:func:`_log_pose`); "pillar_force" is the total (3,) force on the dam
-    [N], "deposit_height" one value per bin, a located profile one value per place. The gauge
-    and section windows are one water diameter wide (the largest water radius either side),
-    the surface layer one water diameter deep.
+    force on the end wall ``wall_force`` (planes, 3), for the surface velocity ``velocity``
+    (N, 3), for the log profiles the logs' centres and orientations (:func:`_log_pose`);
+    "pillar_force" is the total (3,) force on the dam [N], "end_wall_force" the (3,) force of
+    the particles on the downstream wall [N], "deposit_height" one value per bin, a located
+    profile one value per place. The gauge and section windows are one water diameter wide
+    (the largest water radius either side), the surface layer one water diameter deep.
     """
     names = available_profiles(scene) if names is None else tuple(names)
     exists = _existing(scene)
@@ -362,6 +372,7 @@ def make_profiles_fn(scene, width=None, names=None, edges=None, at=None):
     water_r = np.asarray(radius)[np.asarray(scene.kind) == WATER]
     half = float(water_r.max()) if len(water_r) else 0.0
     dam_x = dam_line(scene)
+    wall = end_wall(scene)
     quantile = scene.config["observe"]["front_quantile"]
     bins = jnp.asarray(deposit_edges(scene) if edges is None else edges, dtype)
     logs = scene.state.logs if scene.system.n_logs else None
@@ -371,6 +382,7 @@ def make_profiles_fn(scene, width=None, names=None, edges=None, at=None):
         "captured_fraction": lambda f: captured_fraction(f.position, radius, kind, dam_x, width),
         "outflow_volume": lambda f: outflow_volume(f.position, radius, kind, dam_x, width),
         "pillar_force": lambda f: dam_force(f.pillar_force),
+        "end_wall_force": lambda f: f.wall_force[wall],
         "water_front": lambda f: water_front(f.position, kind, quantile),
         "deposit_height": lambda f: deposit_height(f.position, radius, kind, bins, width),
         "water_depth": lambda f: water_depth(
@@ -400,15 +412,16 @@ def make_profiles_fn(scene, width=None, names=None, edges=None, at=None):
 def profiles(scene, frames) -> tuple[dict, dict]:
     """Time series of every capture profile for recorded ``frames`` (NumPy arrays).
 
-    ``frames`` has ``time``, (with particles) ``position``, (with pillars) ``pillar_force``
-    and (with logs) ``log_position`` and ``log_orientation``; the deposit profile is given at
-    the scene's ``observe.deposit_times``. Returns (data, units) for the HDF5 group
-    ``profiles``.
+    ``frames`` has ``time``, (with particles) ``position``, ``wall_force``, (with pillars)
+    ``pillar_force`` and (with logs) ``log_position`` and ``log_orientation``; the deposit
+    profile is given at the scene's ``observe.deposit_times``. Returns (data, units) for the
+    HDF5 group ``profiles``.
     """
     time = np.asarray(frames["time"])
     frame = _FrameArrays(
         position=_optional(frames, "position"),
         pillar_force=jnp.asarray(frames.get("pillar_force", np.zeros((len(time), 0, 3)))),
+        wall_force=jnp.asarray(frames.get("wall_force", np.zeros((len(time), 0, 3)))),
         log_position=_optional(frames, "log_position"),
         log_orientation=_optional(frames, "log_orientation"),
     )
@@ -448,19 +461,20 @@ def _optional(frames, key):
 @dataclasses.dataclass(frozen=True)
 class _FrameArrays:
     pillar_force: jax.Array
+    wall_force: jax.Array
     position: jax.Array | None = None  # None in a scene of logs alone
     log_position: jax.Array | None = None
     log_orientation: jax.Array | None = None
+
+
+FRAME_KEYS = ("time", "position", "pillar_force", "wall_force", "log_position", "log_orientation")
+"""The recorded frames the profiles are computed from."""
 
 
 def write_profiles(writer, scene):
     """Compute the profiles from the frames in the writer's file and store them."""
     writer.file.flush()
     f: h5py.File = writer.file
-    frames = {
-        key: f["frames"][key][()]
-        for key in ("time", "position", "pillar_force", "log_position", "log_orientation")
-        if key in f["frames"]
-    }
+    frames = {key: f["frames"][key][()] for key in FRAME_KEYS if key in f["frames"]}
     data, units = profiles(scene, frames)
     writer.write_group("profiles", data, units)

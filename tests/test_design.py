@@ -145,6 +145,9 @@ def test_candidates_are_checked_before_any_run(column):
         design.check(problem, [elsewhere])
     with pytest.raises(ValueError, match=r"profiles \['pillar_force'\] do not exist"):
         design.check(problem, [design.Candidate("column", "pillar_force_x", tuple(times), 1.0)])
+    # no dam, but a downstream wall: the force on it is a default candidate
+    (wall,) = [c for c in design.default_candidates(problem) if c.observable == "end_wall_force_x"]
+    design.check(problem, [wall])
     with pytest.raises(ValueError, match="place = 0.03: water_front is not measured at a place"):
         design.Candidate("column", "water_front", tuple(times), 1e-3, place=0.03)
     with pytest.raises(ValueError, match=r"place = \(0.004, 0.002\): .*d_min < d_max"):
@@ -243,6 +246,7 @@ def test_the_default_lab_measurements_of_the_seed_scene():
     kinds = [c.observable for c in cands]
     assert kinds.count("water_depth") == 3 and kinds.count("surface_velocity") == 1
     assert kinds.count("pillar_force_x") == 1 and kinds.count("deposit_height") == 1
+    assert kinds.count("end_wall_force_x") == 0  # the dam's force instead
     scene = scenes[0]
     dam_x = observe.dam_line(scene)
     assert all(0 < c.place < dam_x for c in cands if c.observable == "water_depth")

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import jdem
-from jdem import neighbors
+from jdem import neighbors, observe
 from jdem.system import TANGENTIAL
 
 G = 9.81
@@ -305,6 +305,22 @@ def test_tank_bed_carries_weight(tanks, s_e):
     assert f_bed[2] == pytest.approx(-weight, rel=0.01)  # force ON the bed: downward
     # the side walls carry no vertical load at all
     np.testing.assert_allclose(np.asarray(frames.wall_force)[-1, 1:, 2], 0.0, atol=1e-12)
+
+
+def test_the_end_wall_force_is_the_downstream_walls_thrust_balanced_by_the_upstream_wall(tanks):
+    """The profile ``end_wall_force`` of a settled tank is the particles' force on the
+    downstream wall (outward, +x) and, at rest, static equilibrium in x leaves only the two end
+    walls to hold the water: it balances the upstream wall's force within 1 % (the residue of
+    the settling motion, as for the bed's load)."""
+    sc, final, frames, _ = tanks[0.01]
+    names = [plane.name for plane in sc.system.planes]
+    wall = np.asarray(frames.wall_force)[-1]
+    thrust = np.asarray(
+        observe.make_profiles_fn(sc, names=["end_wall_force"])(final)["end_wall_force"]
+    )
+    np.testing.assert_array_equal(thrust, wall[names.index("downstream")])
+    assert thrust[0] > 0.0
+    assert thrust[0] == pytest.approx(-wall[names.index("upstream"), 0], rel=0.01)
 
 
 @pytest.mark.parametrize("s_e", [0.01, 0.002])

@@ -168,6 +168,7 @@ def candidates_of(problem) -> list[Candidate]:
 DEFAULT_SIGMA = {
     "water_depth": 1e-3,
     "pillar_force_x": 1e-2,
+    "end_wall_force_x": 1e-2,
     "deposit_height": 1e-3,
     "surface_velocity": 2e-2,
     "captured_volume": 1e-6,
@@ -193,7 +194,8 @@ def default_candidates(problem) -> list[Candidate]:
     """The lab measurements :command:`jdem design` tries when no candidates are given, per
     experiment, those its scene can give, every output frame up to its fitted horizon, with the
     sigma of :data:`DEFAULT_SIGMA`: the water depth at gauges at 1/4, 1/2 and 3/4 of the flume
-    (of the stretch upstream of the dam line, where there is one), the x force on the dam, the
+    (of the stretch upstream of the dam line, where there is one), the x force on the dam (on
+    the downstream end wall where the flume has one and no dam), the
     surface velocity at the middle gauge, the deposit profile upstream of the dam at the
     horizon (on the scene's deposit bins), and the captured volume of each gravel size class
     (:func:`_size_classes`)."""
@@ -211,6 +213,8 @@ def default_candidates(problem) -> list[Candidate]:
             wanted.append(("surface_velocity", times, 0.5 * span))
         if scene.system.pillars:
             wanted.append(("pillar_force_x", times, None))
+        elif water and observe.end_wall(scene) is not None:
+            wanted.append(("end_wall_force_x", times, None))
         if gravel.any():
             edges = observe.deposit_edges(scene)
             x = 0.5 * (edges[1:] + edges[:-1])

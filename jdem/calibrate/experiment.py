@@ -302,7 +302,8 @@ def unavailable(scene, series: dict) -> str:
             return (
                 f"series {sid!r} measures {s.observable!r}, which scene {scene.name!r} cannot "
                 f"produce (it gives: {', '.join(have) or 'nothing'}; captured_fraction and "
-                "outflow_volume need a dam line, pillar_force_x pillars, water_front water, "
+                "outflow_volume need a dam line, pillar_force_x pillars, end_wall_force_x a "
+                "downstream wall, water_front water, "
                 "deposit_height gravel, the log profiles logs and a dam line)"
             )
     return ""

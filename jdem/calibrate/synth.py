@@ -33,6 +33,7 @@ RESOLUTION = {
     "captured_fraction": 1e-3,
     "outflow_volume": 1e-8,
     "pillar_force_x": 1e-4,
+    "end_wall_force_x": 1e-4,
     "water_front": 1e-4,
     "deposit_height": 1e-4,
     "water_depth": 1e-4,
@@ -44,9 +45,10 @@ RESOLUTION = {
     "captured_log_fraction": 1e-3,
     "log_alignment": 0.02,
 }
-"""Instrument floor of each observable, in its SI units (0.1 %, 10 mL, 0.1 mN, 0.1 mm, 0.1 mm,
-1 mm/s, 10 mL, 0.1 mm, 0.1 mm; a tenth of a log, 0.1 % of the log volume, and 0.02 in |cos|,
-a log's angle to the flow read to about 1-2 degrees from video)."""
+"""Instrument floor of each observable, in its SI units (0.1 %, 10 mL, 0.1 mN on the dam and
+on the end wall, 0.1 mm, 0.1 mm, 0.1 mm, 1 mm/s, 10 mL, 0.1 mm, 0.1 mm; a tenth of a log,
+0.1 % of the log volume, and 0.02 in |cos|, a log's angle to the flow read to about 1-2
+degrees from video)."""
 
 NONNEGATIVE = ("captured_fraction", "outflow_volume", "deposit_height", "water_depth")
 NONNEGATIVE += ("captured_volume", "captured_logs", "captured_log_fraction", "log_alignment")

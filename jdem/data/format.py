@@ -68,6 +68,14 @@ OBSERVABLES = {
         0,
         "x component of the total force on the dam, at the run's output interval or coarser",
     ),
+    "end_wall_force_x": Observable(
+        "N",
+        "time",
+        "end_wall_force",
+        0,
+        "x component of the force on the flume's downstream end wall (a load cell behind it, "
+        "or its pressure transducers integrated), at the run's output interval or coarser",
+    ),
     "water_front": Observable("m", "time", "water_front", None, "downstream-most water position"),
     "deposit_height": Observable(
         "m",
