@@ -91,14 +91,20 @@ def test_design_without_candidates_tries_the_default_lab_measurements(folder, ca
     out.write_text("old")
     assert cli.main(["design", str(folder / "fit.toml"), "-o", str(out), "--force"]) == 0
     report = json.loads(out.read_text())
-    # a water column without gravel or dam: three depth gauges and one velocity section
+    # a water column without gravel or dam: three depth gauges, one velocity section and the
+    # force on the tank's end wall
     names = set(report["candidates"])
     assert names == {
         "column:water_depth at x = 0.03 m",
         "column:water_depth at x = 0.06 m",
         "column:water_depth at x = 0.09 m",
         "column:surface_velocity at x = 0.06 m",
+        "column:end_wall_force_x",
     }
+    # each candidate's directions (the measurement alone) and those with every candidate
+    for c in report["candidates"].values():
+        assert len(c["directions"]) == len(report["coefficients"])
+    assert len(report["directions_with_every_candidate"]) == len(report["coefficients"])
     assert out.with_suffix(".png").is_file()
 
 

@@ -479,6 +479,7 @@ def smallest_set(current, candidates, measure) -> dict:
         "identified_after": found,
         "information_after": None if after is None else after.coefficient_information,
         "information_after_se": None if after is None else after.coefficient_information_se,
+        "directions_after": None if after is None else after.directions(),
         "unreachable": ~found,
     }
 
@@ -520,8 +521,10 @@ def design(problem, theta, candidates, step=0.3, fit_members=None) -> dict:
         table[name] = {
             "information": per_coefficient(np.diag(u.information)),
             "profiled": per_coefficient(u.coefficient_information),
+            "directions": measure([b]).directions(),  # the measurement alone
         }
     result = smallest_set(current, added, measure)
+    every = measure(list(current.values()) + list(added.values()))
     unreachable = [n for n, u in zip(names, result["unreachable"], strict=True) if u]
     box = space.psi(np.full(space.size, 50.0)) - space.psi(np.full(space.size, -50.0))
     info_after, se_after = result["information_after"], result["information_after_se"]
@@ -563,6 +566,8 @@ def design(problem, theta, candidates, step=0.3, fit_members=None) -> dict:
         "identified_after": dict(zip(names, map(bool, result["identified_after"]), strict=True)),
         "information_after": per_coefficient(result["information_after"]),
         "information_after_se": None if se_after is None else per_coefficient(se_after),
+        "directions_after": result["directions_after"],
+        "directions_with_every_candidate": every.directions(),
         "statement": statement,
         "quantile_95": half,  # every 95 % interval: +- this x sigma (Student-t, packings - 1)
         "quantile_dof": members - 1,
@@ -596,15 +601,27 @@ def table(report) -> str:
         + (", ".join(unknown) or "none")
     )
     for d in report["current"]["directions"]:
-        combo = " ".join(f"{c:+.2f} {n}" for n, c in d["combination"].items())
-        se = d["information_se"]
-        pm = "" if se is None else f" +- {se:.2g}"
-        lines.append(f"  direction {combo}: information {d['information']:.3g}{pm} ({d['status']})")
+        lines.append(f"  {_direction_line(d)}")
+    for name, c in report["candidates"].items():
+        for d in c["directions"]:
+            if d["status"] == IDENTIFIED_LABEL:
+                lines.append(f"  {name} alone identifies {_direction_line(d)}")
+    for d in report["directions_with_every_candidate"]:
+        lines.append(f"  with every candidate: {_direction_line(d)}")
     if report["chosen"] or unknown:
         lines.append("smallest added set: " + ("; ".join(report["chosen"]) or "none"))
     lines.append(report["statement"])
     lines.append(f"cost: {report['cost_forward_runs']:.1f} forward-run equivalents")
     return "\n".join(lines)
+
+
+def _direction_line(d) -> str:
+    """One direction of a report as text: its combination, information +- its standard error
+    and status."""
+    combo = " ".join(f"{c:+.2f} {n}" for n, c in d["combination"].items())
+    se = d["information_se"]
+    pm = "" if se is None else f" +- {se:.2g}"
+    return f"direction {combo}: information {d['information']:.3g}{pm} ({d['status']})"
 
 
 def figure(report, png) -> None:
