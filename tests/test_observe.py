@@ -45,6 +45,7 @@ def _scene():
             n_water=int(np.sum(kind == WATER)),
             n_logs=0,
             pillars=[],
+            planes=(),
         ),
     )
 
@@ -52,7 +53,8 @@ def _scene():
 def _frame(shift=0.0):
     pos = jnp.asarray([[p[0] + shift, 0.0, p[1]] for p in PARTICLES], jnp.float32)
     vel = jnp.asarray([[p[2], 0.0, 0.0] for p in PARTICLES], jnp.float32)
-    return SimpleNamespace(position=pos, velocity=vel, pillar_force=jnp.zeros((0, 3)))
+    zero = jnp.zeros((0, 3))
+    return SimpleNamespace(position=pos, velocity=vel, pillar_force=zero, wall_force=zero)
 
 
 AT = {
