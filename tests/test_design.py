@@ -148,6 +148,25 @@ def test_candidates_are_checked_before_any_run(column):
     # no dam, but a downstream wall: the force on it is a default candidate
     (wall,) = [c for c in design.default_candidates(problem) if c.observable == "end_wall_force_x"]
     design.check(problem, [wall])
+    # a candidate named as one of the fit's own series is refused (their runs would be mixed)
+    with pytest.raises(ValueError, match="'column:front': the fit's own series has this name"):
+        design.check(
+            problem, [design.Candidate("column", "water_front", times, 1e-3, label="column:front")]
+        )
+    # a fit that measures the end-wall force already: it is not offered again by default
+    force = Series(
+        observable="end_wall_force_x",
+        coordinate=wall.times,
+        value=np.zeros(len(wall.times)),
+        sigma=1e-2,
+        units="N",
+        coordinate_units="s",
+    )
+    exp = problem.experiments[0]
+    measured = Experiment("column", [exp.scene] * 3, {"end_wall_force_x": force}, problem.space)
+    again = Problem([measured], problem.space)
+    assert "column:end_wall_force_x" not in {c.name for c in design.default_candidates(again)}
+    assert wall.name == "column:end_wall_force_x"
     with pytest.raises(ValueError, match="place = 0.03: water_front is not measured at a place"):
         design.Candidate("column", "water_front", tuple(times), 1e-3, place=0.03)
     with pytest.raises(ValueError, match=r"place = \(0.004, 0.002\): .*d_min < d_max"):

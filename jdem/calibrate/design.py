@@ -227,7 +227,8 @@ def default_candidates(problem) -> list[Candidate]:
         for observable, t, place in wanted:
             sigma = DEFAULT_SIGMA[observable]
             out.append(Candidate(exp.name, observable, t, sigma, place))
-    return out
+    own = {c.name for c in candidates_of(problem)}
+    return [c for c in out if c.name not in own]  # what the fit measures already is not added
 
 
 CANDIDATE_KEYS = ("experiment", "observable", "times", "sigma", "place", "at", "label")
@@ -323,11 +324,18 @@ def _profile_fn(scene, width, cand: Candidate):
 
 
 def check(problem, cands) -> None:
-    """ValueError naming the first candidate that ``problem`` cannot measure: an unknown
-    experiment, a profile its scene does not give (or a bad place), a series sampled more
-    finely than the scene's output frames. Nothing is compiled."""
+    """ValueError naming the first candidate that ``problem`` cannot measure: one named as a
+    series of the fit's own, an unknown experiment, a profile its scene does not give (or a bad
+    place), a series sampled more finely than the scene's output frames. Nothing is
+    compiled."""
     by_exp = {e.name: e for e in problem.experiments}
+    own = {c.name for c in candidates_of(problem)}
     for c in cands:
+        if c.name in own:
+            raise ValueError(
+                f"candidate {c.name!r}: the fit's own series has this name; give the candidate "
+                "another label"
+            )
         exp = by_exp.get(c.experiment)
         if exp is None:
             raise ValueError(
