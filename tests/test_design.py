@@ -148,10 +148,10 @@ def test_candidates_are_checked_before_any_run(column):
     # no dam, but a downstream wall: the force on it is a default candidate
     (wall,) = [c for c in design.default_candidates(problem) if c.observable == "end_wall_force_x"]
     design.check(problem, [wall])
-    # a candidate named as one of the fit's own series is refused (their runs would be mixed)
+    # a candidate named as one of the fit's own series, but another measurement, is refused
     with pytest.raises(ValueError, match="'column:front': the fit's own series has this name"):
         design.check(
-            problem, [design.Candidate("column", "water_front", times, 1e-3, label="column:front")]
+            problem, [design.Candidate("column", "water_front", times, 2e-3, label="column:front")]
         )
     # a fit that measures the end-wall force already: it is not offered again by default
     force = Series(

@@ -323,15 +323,25 @@ def _profile_fn(scene, width, cand: Candidate):
     return observe.make_profiles_fn(scene, width, [cand.profile], at=at)
 
 
+def _same(a: Candidate, b: Candidate) -> bool:
+    """Whether candidates ``a`` and ``b`` are one measurement (experiment, observable, place,
+    times and sigmas)."""
+    return (
+        (a.experiment, a.observable, a.place) == (b.experiment, b.observable, b.place)
+        and np.array_equal(np.atleast_1d(a.times), np.atleast_1d(b.times))
+        and np.array_equal(a.sigmas(), b.sigmas())
+    )
+
+
 def check(problem, cands) -> None:
     """ValueError naming the first candidate that ``problem`` cannot measure: one named as a
     series of the fit's own, an unknown experiment, a profile its scene does not give (or a bad
     place), a series sampled more finely than the scene's output frames. Nothing is
     compiled."""
     by_exp = {e.name: e for e in problem.experiments}
-    own = {c.name for c in candidates_of(problem)}
+    own = {c.name: c for c in candidates_of(problem)}
     for c in cands:
-        if c.name in own:
+        if c.name in own and not _same(c, own[c.name]):
             raise ValueError(
                 f"candidate {c.name!r}: the fit's own series has this name; give the candidate "
                 "another label"
