@@ -144,7 +144,7 @@ def report() -> dict:
     payload = {
         "fit_file": str(FIT.relative_to(ROOT.parent)),
         "truth": TRUTH,
-        "start": {n: load_fit(SPEC).space.coefficients[i].start for i, n in enumerate(names)},
+        "start": {c.name: c.start for c in load_fit(SPEC).space.coefficients},
         "fitted": {n: p["value"] for n, p in fit["parameters"].items()},
         "parameters": fit["parameters"],
         "directions": directions,
