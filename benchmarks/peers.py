@@ -25,7 +25,9 @@ experiment) on the same fit file: the same data, packings, dt, residual weights 
 - ``cma-es``: ``jdem calibrate`` with ``optimizer = "cma-es"`` (its estimate: the distribution
   mean).
 - ``lm-ESTIMATOR``: ``jdem calibrate`` with Levenberg-Marquardt on that estimator
-  (``lm-smoothed``, ``lm-auto``: the trust check's choice, ``lm-forward``, ``lm-hybrid``).
+  (``lm-smoothed``, ``lm-auto``: the trust check's choice, ``lm-forward``, ``lm-hybrid``);
+  with the suffix ``-broyden`` (``lm-smoothed-broyden``), Broyden updates of the Jacobian
+  between estimates (``method.broyden``).
 - ``--reuse METHOD=FIT.h5``: a jdem method's fit that a study has run already (the reduced joint
   twin's, calibration/studies/joint_twin.py, is ``lm-smoothed`` at 344 member runs): read
   after checking that it is that method's fit of this fit file at this budget (settings, data
@@ -60,6 +62,7 @@ import re
 import shutil
 import subprocess
 import sys
+import textwrap
 import tomllib
 from pathlib import Path
 
@@ -70,6 +73,9 @@ ENV = Path(__file__).resolve().parent / ".peers-env"
 GRAINLEARNING = "grainlearning==2.0.5"
 METHODS = ("grainlearning", "cma-es", "lm-smoothed", "lm-auto")
 ESTIMATORS = ("smoothed", "auto", "forward", "hybrid")
+BROYDEN = "-broyden"
+"""The suffix of a Levenberg-Marquardt method with Broyden updates between estimates
+(``lm-smoothed-broyden``)."""
 INSIDE = 1e-6
 """GrainLearning's box is the fit's shrunk by this share of its width at each end: its Halton
 sequence starts at the lower corner, which the fit's open box excludes."""
@@ -265,16 +271,25 @@ def method_settings(method: str, budget_cost: float) -> dict:
     """The ``[method]`` keys a jdem method sets over the fit file's."""
     if method == "cma-es":
         return {"optimizer": "cma-es", "budget": budget_cost, "max_iterations": 100_000}
-    estimator = method.removeprefix("lm-")
+    estimator = method.removeprefix("lm-").removesuffix(BROYDEN)
     return {
         "optimizer": "levenberg-marquardt",
         "estimator": estimator,
         "budget": budget_cost,
         "max_iterations": 100_000,
+        **({"broyden": True} if method.endswith(BROYDEN) else {}),
     }
 
 
-DROPPED = ("estimator", "optimizer", "window", "smoothed_trials", "budget", "max_iterations")
+DROPPED = (
+    "estimator",
+    "optimizer",
+    "window",
+    "smoothed_trials",
+    "broyden",
+    "budget",
+    "max_iterations",
+)
 """The fit file's method keys a method replaces (a window or smoothed trials belong to one
 estimator)."""
 
@@ -661,7 +676,9 @@ def directions_figure(directions: list[dict], path: Path) -> None:
         ax.set(
             xlabel="member runs",
             ylabel="w . ln(value / truth)",
-            title=f"identified by {d['identified_by']}: {label}",
+            title=textwrap.fill(
+                f"identified by {d['identified_by']}: {label}", 56, break_on_hyphens=False
+            ),
         )
         ax.title.set_fontsize(8)
     axes[0][0].legend(fontsize=7)
@@ -720,7 +737,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--methods",
         default=",".join(METHODS),
-        help="comma list of grainlearning, cma-es, lm-" + ", lm-".join(ESTIMATORS),
+        help="comma list of grainlearning, cma-es, lm-"
+        + ", lm-".join(ESTIMATORS)
+        + f" (each lm- method also with the suffix {BROYDEN})",
     )
     p.add_argument("--gl-iterations", type=positive(int), default=4, help="GrainLearning")
     p.add_argument(
@@ -754,7 +773,7 @@ def main(argv=None) -> int:
     if not (args.fit and args.truth):
         raise SystemExit("give a fit file and --truth TRUTH.json (or --setup)")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    known = ("grainlearning", "cma-es", *(f"lm-{e}" for e in ESTIMATORS))
+    known = ("grainlearning", "cma-es", *(f"lm-{e}{b}" for e in ESTIMATORS for b in ("", BROYDEN)))
     unknown = [m for m in methods if m not in known]
     if unknown:
         raise SystemExit(f"--methods: unknown {unknown}; choose from {', '.join(known)}")

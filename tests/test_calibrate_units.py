@@ -105,6 +105,14 @@ data = "x.h5"
             ("[method]", '[method]\nestimator = "forward"\nsmoothed_trials = true'),
             "smoothed_trials = true: needs",
         ),
+        (
+            ('optimizer = "levenberg-marquardt"', 'optimizer = "adam"\nbroyden = true'),
+            "method.broyden = true: needs optimizer",
+        ),
+        (
+            ("[method]", "[method]\nbroyden = true\nsmoothed_trials = true"),
+            "smoothed_trials = true\\)",
+        ),
         (("title", "title = = "), "not valid TOML"),
         (('"water.eta_w"', '"dt"'), "parameters.dt: dt cannot be fitted: the fit runs every"),
         (('optimizer = "levenberg-marquardt"', 'optimizer = "cma-es"\npopsize = 1'), "popsize"),
@@ -203,6 +211,22 @@ class LinearProblem:
     def experiments(self):
         """One 'experiment' of one packing whose prediction is the residual itself."""
         return [Identity()]
+
+
+@dataclasses.dataclass
+class SmoothExp:
+    """r(theta) = A exp(theta / 2) - b: smooth and nonlinear; a candidate is one member run."""
+
+    a: np.ndarray
+    b: np.ndarray
+    space: ParameterSpace = ParameterSpace(
+        tuple(Coefficient(f"water.c{i}", 1e-3, 1e3, 1.0) for i in range(3))
+    )
+    experiments: tuple = (Identity(),)
+
+    def evaluate(self, thetas):
+        r = np.exp(np.atleast_2d(thetas) / 2) @ self.a.T - self.b
+        return Evaluation(r, [r[:, None]], [""] * len(r), float(len(r)), len(r), float(len(r)))
 
 
 @pytest.fixture
@@ -577,3 +601,38 @@ def test_the_information_standard_error_matches_its_spread_over_ensembles():
     assert np.all(info > 0)  # every direction seen in every case: the comparison is defined
     ratio = se.mean(0) / info.std(0)
     assert 0.8 <= ratio[0] <= 1.5 and np.all(ratio >= 0.8), ratio
+
+
+def test_broyden_updates_reach_a_smooth_optimum_in_fewer_member_runs():
+    """r(theta) = A exp(theta / 2) - b, zero at the truth: with smoothed Jacobians (2P + 1 = 7
+    runs each) Levenberg-Marquardt needs 32-40 runs to be within 1e-6 of the truth; with
+    Broyden's secant updates a step costs one run after the first estimate, and the
+    convergence stays superlinear (Dennis & More 1974), so over 16 starts it is there in
+    every one, in fewer runs where both get there, at a median below 0.75 x (0.63 here)."""
+    reach = {False: [], True: []}
+    for seed in range(16):
+        rng = np.random.default_rng(seed)
+        a, truth = rng.standard_normal((10, 3)), rng.uniform(-1.0, 1.0, 3)
+        start = truth + rng.normal(0.0, 1.0, 3)
+        for broyden in reach:
+            problem = SmoothExp(a, a @ np.exp(truth / 2))
+            est = estimators.Smoothed(0.1, 3, seed)
+            opt = optimizers.LevenbergMarquardt(est, max_iterations=200, broyden=broyden)
+            log = []
+            opt.run(problem, start, 200.0, log.append)
+            close = [r["runs"] for r in log if np.max(np.abs(r["theta"] - truth)) < 1e-6]
+            reach[broyden].append(close[0] if close else np.inf)
+    plain, secant = np.asarray(reach[False]), np.asarray(reach[True])
+    assert np.all(np.isfinite(secant))
+    both = np.isfinite(plain)
+    assert np.all(secant[both] < plain[both])
+    assert np.median(secant[both] / plain[both]) < 0.75
+
+
+def test_broyden_s_update_maps_the_step_onto_the_change_and_keeps_the_rest():
+    rng = np.random.default_rng(1)
+    j, step, change = rng.standard_normal((5, 3)), rng.standard_normal(3), rng.standard_normal(5)
+    updated = optimizers._secant(j, step, change)
+    np.testing.assert_allclose(updated @ step, change, atol=1e-12)
+    across = np.cross(step, rng.standard_normal(3))  # orthogonal to the step
+    np.testing.assert_allclose(updated @ across, j @ across, atol=1e-12)

@@ -139,17 +139,23 @@ def test_a_cma_es_state_that_does_not_replay_is_refused(curved):
 
 
 @pytest.mark.parametrize(
-    "estimator",
-    [estimators.AutoDiff(), estimators.Smoothed(0.1, 3, 1)],
-    ids=["forward", "smoothed"],
+    "estimator, broyden",
+    [
+        (estimators.AutoDiff(), False),
+        (estimators.Smoothed(0.1, 3, 1), False),
+        (estimators.Smoothed(0.1, 3, 1), True),
+    ],
+    ids=["forward", "smoothed", "smoothed-broyden"],
 )
 def test_a_levenberg_marquardt_resume_under_a_binding_budget_ends_where_the_fit_ends(
-    curved, tmp_path, estimator
+    curved, tmp_path, estimator, broyden
 ):
     budget = 30.0
 
     def make():
-        return optimizers.LevenbergMarquardt(estimator, xtol=1e-9, ftol=1e-12, max_iterations=50)
+        return optimizers.LevenbergMarquardt(
+            estimator, xtol=1e-9, ftol=1e-12, max_iterations=50, broyden=broyden
+        )
 
     full = []
     theta = make().run(curved, np.zeros(3), budget, full.append)

@@ -132,7 +132,7 @@ def collision():
     sc = jdem.load_scene(cfg)
     roll = jdem.compiled_rollout(sc.system, sc.n_frames)
 
-    def run(s_e, v_rel, dt_=dt):
+    def run(s_e, v_rel, dt_=dt, eta_w=0.0):
         # start 0.2 mm apart, approaching at v_rel along a skew axis
         n = np.array([1.0, 2.0, 2.0]) / 3.0
         x0 = np.array([0.05, 0.05, 0.05])
@@ -140,7 +140,11 @@ def collision():
         v = np.array([0.5 * v_rel * n, -0.5 * v_rel * n])
         params = sc.params.replace(
             dt=jnp.asarray(dt_, jnp.float64),
-            water=dataclasses.replace(sc.params.water, s_E=jnp.asarray(s_e, jnp.float64)),
+            water=dataclasses.replace(
+                sc.params.water,
+                s_E=jnp.asarray(s_e, jnp.float64),
+                eta_w=jnp.asarray(eta_w, jnp.float64),
+            ),
         )
         final, fr = roll(_with_positions(sc, x, v), params)
         _no_overflow(final)
@@ -220,6 +224,30 @@ def test_peak_overlap_scaling(collision):
     assert fast / base == pytest.approx(2.0, rel=0.02)
     for q, s_e, v in ((base, 0.01, 0.5), (soft, 0.01 / 16, 0.5), (fast, 0.01, 2.0)):
         assert q == pytest.approx(_q_max_energy(s_e, v), rel=1e-4)
+
+
+def test_restitution_depends_on_eta_w_over_s_e_to_the_quarter(collision):
+    """A water pair's restitution is a function of one number, the damping ratio of the
+    collision zeta = c q_s / (m* v) with c = eta_w pi r^2 and the overlap scale
+    q_s = (2 m* v^2 / k)^(1/4) of f = k q^3, k ~ 2.2 E_w / r: zeta ~ eta_w s_E^(-1/4) v^(-1/2)
+    (docs/MODEL.md §3, "A collision's restitution"). So doubling eta_w is undone by s_E x 16
+    or by v x 4, while doubling eta_w alone changes e by 0.27 (0.67 -> 0.40).
+
+    Tolerance 0.01: the quadratic term of A_w makes f fall short of k q^3 by about 0.97 x
+    (x = q / 2r <= 0.03 here), which moves zeta by under 1 % between the cases; e changes by
+    0.39 per unit ln zeta (the doubling above), so by under 0.004 (measured 0.001-0.002)."""
+    n = np.array([1.0, 2.0, 2.0]) / 3.0
+
+    def restitution(eta_w, s_e, v_rel):
+        r = collision(s_e, v_rel, eta_w=eta_w)
+        assert r["apart"]
+        return float((r["v_end"][1] - r["v_end"][0]) @ n) / v_rel
+
+    base = restitution(1000.0, 0.01, 0.5)
+    assert 0.5 < base < 0.8  # a collision that dissipates a good part of its energy
+    assert restitution(2000.0, 0.16, 0.5) == pytest.approx(base, abs=0.01)
+    assert restitution(2000.0, 0.01, 2.0) == pytest.approx(base, abs=0.01)
+    assert base - restitution(2000.0, 0.01, 0.5) > 0.2
 
 
 # --------------------------------------------------------- hydrostatic tank
@@ -480,3 +508,4 @@ def test_water_held_by_impermeable_surface(pours):
     z, top, _, _, vz = pours["wall"]
     assert np.all(z > top + 2e-3)
     assert np.mean(vz) > 0
+

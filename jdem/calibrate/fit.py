@@ -344,7 +344,7 @@ def make_optimizer(method, size: int):
     if name == "adam":
         return optimizers.Adam(est, method["learning_rate"], **extra)
     return optimizers.LevenbergMarquardt(
-        est, trials_by_estimator=method["smoothed_trials"], **extra
+        est, trials_by_estimator=method["smoothed_trials"], broyden=method["broyden"], **extra
     )
 
 

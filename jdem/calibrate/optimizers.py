@@ -111,7 +111,12 @@ class LevenbergMarquardt:
     or after ``max_iterations`` / the budget. ``trials_by_estimator``: a trial point is judged
     by the estimator itself (for the averaged smoothed estimator: its mean loss over 2M + 1
     runs, against the current point's, instead of one run against the centre run of the
-    current point), and an accepted trial's estimate is the next Jacobian.
+    current point), and an accepted trial's estimate is the next Jacobian. ``broyden``: after
+    every trial the Jacobian takes Broyden's (1965) rank-1 secant update from the trial's
+    residuals, J += (dr - J step) step^T / |step|^2, and an accepted trial's residuals become the
+    current ones, so that a step costs one run per member; the estimator is called again only
+    when a trial on a Jacobian that an accepted step updated is rejected (lam is then kept), as
+    in Transtrum & Sethna (2012, arXiv:1201.5885).
     """
 
     estimator: object
@@ -122,6 +127,7 @@ class LevenbergMarquardt:
     max_iterations: int = 30
     max_step: float = 2.0
     trials_by_estimator: bool = False
+    broyden: bool = False
     name: str = "levenberg-marquardt"
 
     def run(self, problem, theta0, budget, log, state=None):
@@ -133,25 +139,33 @@ class LevenbergMarquardt:
         spends its budget exactly as the uninterrupted fit does."""
         if not getattr(self.estimator, "gives_jacobian", False):
             raise ValueError(f"{self.estimator.name}: Levenberg-Marquardt needs a Jacobian")
+        if self.broyden and self.trials_by_estimator:
+            raise ValueError("broyden updates need one-run trials, not trials_by_estimator")
         budget = as_budget(budget)
         s = state or {"theta": np.asarray(theta0, float), "lam": self.lam, "nu": 2.0, "it": 0}
         tally = Tally(s.get("cost", 0.0), s.get("runs", 0))
         theta, lam, nu, it = np.asarray(s["theta"], float), s["lam"], s["nu"], int(s["it"])
         est_it, paid = int(s.get("est_it", it)), bool(s.get("est_paid", True))
+        stale = bool(s.get("stale", False))  # the Jacobian moved by a secant since its estimate
 
         def save(rec):
-            rec["state"] = tally.state(
-                theta=theta, lam=lam, nu=nu, it=it, est_it=est_it, est_paid=paid, converged=done
-            )
+            kept = dict(theta=theta, lam=lam, nu=nu, it=it, est_it=est_it, est_paid=paid)
+            if self.broyden:  # the secant-updated estimate is not recomputable: keep it
+                kept.update(stale=stale, jacobian=est.jacobian, residuals=est.residuals)
+                kept["loss"] = est.loss
+            rec["state"] = tally.state(converged=done, **kept)
             log(rec)
 
         done = bool(s.get("converged", False))
         more = it < self.max_iterations and budget.left(tally.cost)
         if done or (state is not None and not more):
             return theta
-        est = self.estimator(problem, theta, est_it)
-        if state is None or not paid:
-            tally.add(est.cost, est.runs)
+        if self.broyden and state is not None and paid:
+            est = _secant_estimate(theta, s["jacobian"], s["residuals"], float(s["loss"]))
+        else:
+            est = self.estimator(problem, theta, est_it)
+            if state is None or not paid:
+                tally.add(est.cost, est.runs)
         paid = True
         if est.failed:
             raise RuntimeError(f"the start point failed: {est.failed}")
@@ -191,11 +205,17 @@ class LevenbergMarquardt:
             predicted = -(g @ step + 0.5 * step @ jtj @ step)
             rho = (est.loss - new_loss) / predicted if predicted > 0 else -1.0
             accepted = bool(np.isfinite(new_loss) and new_loss < est.loss)
+            gain = (est.loss - new_loss) / max(est.loss, 1e-300)
+            small = float(np.max(np.abs(step))) < self.xtol or (accepted and gain < self.ftol)
+            # a rejected step whose model gain is below ftol: the model sees nothing left
+            stop = small or (not accepted and predicted < self.ftol * est.loss)
+            # a step from a secant-updated Jacobian that fails or would stop the fit: re-estimate
+            refresh = stale and (stop or not accepted)
             if accepted:
                 theta = theta + step
                 lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
-            else:
+            elif not refresh:
                 lam, nu = lam * nu, 2.0 * nu
             rec = _record(
                 it,
@@ -210,25 +230,51 @@ class LevenbergMarquardt:
                 failed=failed,
                 step=float(np.max(np.abs(step))),
             )
-            gain = (est.loss - new_loss) / max(est.loss, 1e-300)
-            small = float(np.max(np.abs(step))) < self.xtol or (accepted and gain < self.ftol)
-            # a rejected step whose model gain is below ftol: the model sees nothing left
-            done = (
-                small or lam > self.max_lam or (not accepted and predicted < self.ftol * est.loss)
-            )
+            done = not refresh and (stop or lam > self.max_lam)
             if accepted and self.trials_by_estimator:
                 est, est_it = trial_est, it
-            elif accepted:
+            elif self.broyden and accepted and not refresh:
+                new_r = trial.residuals[0]
+                est = _secant_estimate(theta, _secant(j, step, new_r - r), new_r, new_loss)
+                stale = True
+            elif self.broyden and not refresh and np.all(np.isfinite(trial.residuals[0])):
+                est = dataclasses.replace(est, jacobian=_secant(j, step, trial.residuals[0] - r))
+            elif accepted or refresh:
                 est_it, paid = it, False
                 if not done and budget.left(tally.cost):
                     est = self.estimator(problem, theta, it)
                     tally.add(est.cost, est.runs)
-                    paid = True
+                    paid, stale = True, False
                     rec.update(cost=tally.cost, runs=tally.runs)
             save(rec)
             if done:
                 break
         return theta
+
+
+def _secant(jacobian, step, change):
+    """Broyden's rank-1 update of ``jacobian`` (R, P) so that it maps ``step`` (P,) onto the
+    residuals' ``change`` (R,), leaving directions orthogonal to the step as they were."""
+    return jacobian + np.outer(change - jacobian @ step, step) / float(step @ step)
+
+
+def _secant_estimate(theta, jacobian, residuals, loss):
+    """The current point's estimate between two estimator calls: its residuals and loss as one
+    run measured them, its Jacobian from secant updates (no members, no cost)."""
+    from jdem.calibrate.estimators import Estimate
+
+    jacobian, residuals = np.asarray(jacobian, float), np.asarray(residuals, float)
+    return Estimate(
+        theta=np.asarray(theta, float),
+        loss=loss,
+        gradient=jacobian.T @ residuals,
+        residuals=residuals,
+        jacobian=jacobian,
+        members=[],
+        member_jacobians=None,
+        cost=0.0,
+        runs=0,
+    )
 
 
 @dataclasses.dataclass

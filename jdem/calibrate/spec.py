@@ -77,6 +77,13 @@ METHOD = {
         doc="smoothed + levenberg-marquardt: judge each trial by the smoothed estimator's "
         "mean loss over its 2 pairs + 1 runs, not by one run",
     ),
+    "broyden": Field(
+        "bool",
+        False,
+        doc="levenberg-marquardt: between estimates, Broyden's rank-1 update of the Jacobian "
+        "from each trial (one run per member a step); a new estimate when a step on an updated "
+        "Jacobian fails",
+    ),
     "learning_rate": Field("float", 0.2, positive=True, doc="adam"),
     "popsize": Field("int", None, positive=True, doc="cma-es population (>= 2)"),
     "sigma0": Field("float", 1.0, positive=True, doc="cma-es initial step in theta"),
@@ -305,6 +312,14 @@ def parse_fit(text: str, folder=".") -> FitSpec:
             'method.smoothed_trials = true: needs estimator = "smoothed" (or "auto") and '
             'optimizer = "levenberg-marquardt" '
             f"(got {method['estimator']!r}, {method['optimizer']!r})"
+        )
+    if method["broyden"] and (
+        method["optimizer"] != "levenberg-marquardt" or method["smoothed_trials"]
+    ):
+        raise FitError(
+            'method.broyden = true: needs optimizer = "levenberg-marquardt" with one-run '
+            f"trials (got {method['optimizer']!r}, smoothed_trials = "
+            f"{str(method['smoothed_trials']).lower()})"
         )
     if method["optimizer"] == "levenberg-marquardt" and method["estimator"] == "reverse":
         raise FitError(
