@@ -54,6 +54,13 @@ METHODS = {
         "smoothed_trials": True,
         "budget": 120.0,
     },
+    "smoothed-lm-broyden": {
+        "estimator": "smoothed",
+        "optimizer": "levenberg-marquardt",
+        "sigma": 0.1,
+        "broyden": True,
+        "budget": 120.0,
+    },
     "windowed-lm": {
         "estimator": "forward",
         "window": 0.05,
