@@ -508,4 +508,3 @@ def test_water_held_by_impermeable_surface(pours):
     z, top, _, _, vz = pours["wall"]
     assert np.all(z > top + 2e-3)
     assert np.mean(vz) > 0
-
