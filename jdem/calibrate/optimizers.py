@@ -12,7 +12,7 @@ its loss the loss evaluated there.
 - :class:`LevenbergMarquardt`: Gauss-Newton steps on the residual Jacobian of any estimator
   that gives one (forward mode, windowed, smoothed), damped as in Nielsen (1999); each trial
   point costs one forward evaluation (no tangents), a Jacobian is computed only at accepted
-  points.
+  points (with Broyden updates, only where a secant-updated one fails).
 - :class:`Adam`: optax's Adam on the gradient of any estimator.
 - :class:`CMAES`: the ``cma`` package's CMA-ES (the gradient-free baseline DEM users use), its
   population evaluated as one batch. Its state is every generation's candidates and the losses
@@ -32,6 +32,8 @@ import dataclasses
 import time
 
 import numpy as np
+
+from jdem.calibrate.estimators import Estimate
 
 
 class ReplayError(ValueError):
@@ -115,8 +117,8 @@ class LevenbergMarquardt:
     every trial the Jacobian takes Broyden's (1965) rank-1 secant update from the trial's
     residuals, J += (dr - J step) step^T / |step|^2, and an accepted trial's residuals become the
     current ones, so that a step costs one run per member; the estimator is called again only
-    when a trial on a Jacobian that an accepted step updated is rejected (lam is then kept), as
-    in Transtrum & Sethna (2012, arXiv:1201.5885).
+    when a step from a Jacobian that an accepted step updated is rejected (lam is then kept) or
+    would end the fit, as in Transtrum & Sethna (2012, arXiv:1201.5885).
     """
 
     estimator: object
@@ -261,8 +263,6 @@ def _secant(jacobian, step, change):
 def _secant_estimate(theta, jacobian, residuals, loss):
     """The current point's estimate between two estimator calls: its residuals and loss as one
     run measured them, its Jacobian from secant updates (no members, no cost)."""
-    from jdem.calibrate.estimators import Estimate
-
     jacobian, residuals = np.asarray(jacobian, float), np.asarray(residuals, float)
     return Estimate(
         theta=np.asarray(theta, float),

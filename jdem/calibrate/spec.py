@@ -82,7 +82,7 @@ METHOD = {
         False,
         doc="levenberg-marquardt: between estimates, Broyden's rank-1 update of the Jacobian "
         "from each trial (one run per member a step); a new estimate when a step on an updated "
-        "Jacobian fails",
+        "Jacobian fails or would end the fit",
     ),
     "learning_rate": Field("float", 0.2, positive=True, doc="adam"),
     "popsize": Field("int", None, positive=True, doc="cma-es population (>= 2)"),
