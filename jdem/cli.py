@@ -613,6 +613,8 @@ def _calibrate(args):
         return _evaluate(args, spec)
     if args.fit_file is not None:
         raise UsageError(f"--fit-file {args.fit_file}: it is read only with --evaluate")
+    if args.fresh is not None:
+        raise UsageError(f"--fresh {args.fresh}: it is read only with --evaluate")
     out = args.output or str(Path("runs") / (Path(args.fit).stem + ".h5"))
     if (args.resume or args.report) and not Path(out).is_file():
         raise FitError(f"the fit file {out} does not exist (give it with -o)")
@@ -705,15 +707,19 @@ def _evaluate(args, spec):
         args.stop.check()
         interrupts.watch_compiles()
         args.stop.at("the current compile or batch of points")
-        result = evaluate.evaluate(spec, values, stop=args.stop, fit_attrs=fit_attrs)
+        result = evaluate.evaluate(
+            spec, values, stop=args.stop, fit_attrs=fit_attrs, fresh=args.fresh or 0
+        )
         args.stop.check()  # a safe point: before anything is written
         args.stop.at(f"the write of {out}")
         fingerprints = input_fingerprints(spec)
         outputs.replace_atomically(out, lambda tmp: evaluate.write(tmp, spec, result, fingerprints))
     loss = list(result["loss"])
     best = loss.index(min(loss))
+    first, number = result["packings"]
+    which = f"{number} fresh packings ({first}-{first + number - 1})" if args.fresh else ""
     print(
-        f"jdem: {len(values)} points on {spec.method['members']} packings; lowest loss "
+        f"jdem: {len(values)} points on {which or f'{number} packings'}; lowest loss "
         f"{loss[best]:.6g} at point {best + 1}; wrote {out}"
     )
     return 0
@@ -884,6 +890,13 @@ def _add_calibration_commands(sub):
         metavar="FIT.h5",
         help="with --evaluate: run on the contact-list widths of this fit of FIT.toml, so that "
         "its points give the losses it logged (under chaos a float32 loss depends on them)",
+    )
+    p.add_argument(
+        "--fresh",
+        type=positive(int),
+        metavar="M",
+        help="with --evaluate: run on M packings the fit never ran (those of its ensemble "
+        "uncertainty, after its own), with its residual weights",
     )
     _force_option(p, "replace an existing fit file (start the fit afresh)")
     _devices_option(p)

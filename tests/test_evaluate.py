@@ -5,6 +5,7 @@ residuals that are the printed predictions against the data, and refuse bad poin
 before anything is built or compiled."""
 
 import csv
+import json
 
 import h5py
 import numpy as np
@@ -124,3 +125,45 @@ def test_evaluate_runs_no_fit(fitted, capsys):
     assert "--evaluate runs no fit: leave out --resume" in capsys.readouterr().err
     assert cli.main([*args, "-o", str(d / "out.json")]) == 2
     assert "the evaluation table is .csv or .h5" in capsys.readouterr().err
+
+
+def test_fresh_packings_are_the_ones_after_the_fits_own(fitted, tmp_path, capsys):
+    """``--fresh 2`` runs packings 2 and 3 with the fit's residual weights: their mean
+    prediction and the fit's own (packings 0, 1) average to the prediction of the same fit on 4
+    packings, and the loss is that of the fresh mean against the data with the fit's sigma."""
+    d, history = fitted
+    _points(tmp_path / "p.csv", [[repr(float(s)), repr(float(e))] for e, s in history["values"]])
+    (tmp_path / "four.toml").write_text(
+        FIT.replace("members = 2", "members = 4")
+        .replace('"column.toml"', repr(str(d / "column.toml")))
+        .replace('"column.h5"', repr(str(d / "column.h5")))
+    )
+    tables = {}
+    for name, fit_file, extra in [
+        ("own", d / "fit.toml", []),
+        ("fresh", d / "fit.toml", ["--fresh", "2"]),
+        ("four", tmp_path / "four.toml", []),
+    ]:
+        out = tmp_path / f"{name}.h5"
+        argv = ["calibrate", str(fit_file), "--evaluate", str(tmp_path / "p.csv"), "-o", str(out)]
+        assert cli.main([*argv, *extra]) == 0
+        with h5py.File(out) as f:
+            s = f["series/column/water_front"]
+            tables[name] = {k: s[k][()] for k in ("predicted", "measured", "sigma")}
+            tables[name].update(loss=f["loss"][()], packings=json.loads(f.attrs["packings"]))
+    assert "3 points on 2 fresh packings (2-3)" in capsys.readouterr().out
+    own, fresh, four = tables["own"], tables["fresh"], tables["four"]
+    assert (own["packings"], fresh["packings"], four["packings"]) == ([0, 2], [2, 2], [0, 4])
+    assert np.max(np.abs(fresh["predicted"] - own["predicted"])) > 1e-6  # other packings
+    np.testing.assert_allclose(
+        0.5 * (own["predicted"] + fresh["predicted"]), four["predicted"], rtol=1e-9, atol=1e-12
+    )
+    np.testing.assert_array_equal(fresh["sigma"], own["sigma"])  # the fit's own weights
+    r = (fresh["predicted"] - fresh["measured"]) / fresh["sigma"]
+    np.testing.assert_allclose(fresh["loss"], 0.5 * np.sum(r**2, 1), rtol=1e-9)
+
+
+def test_fresh_is_read_only_with_evaluate(fitted, capsys):
+    d, _ = fitted
+    assert cli.main(["calibrate", str(d / "fit.toml"), "--fresh", "4"]) == 2
+    assert "--fresh 4: it is read only with --evaluate" in capsys.readouterr().err

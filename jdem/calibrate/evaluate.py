@@ -12,6 +12,11 @@ points run on the contact-list widths that fit used (:func:`jdem.calibrate.fit.w
 under chaos a float32 loss depends on them, and only then does a point of the fit's history
 give the loss the fit logged there.
 
+With ``--fresh M`` the points run on M packings the fit never ran, those its ensemble
+uncertainty uses (K to K + M - 1, K the fit's ``members``), with the residual weights of the
+fit's own packings: the loss of the M packings' mean there compares points on data the fit did
+not choose them on (under chaos a fit's own packings favour the point it found).
+
 The table written (``.csv`` or ``.h5``, by the suffix of ``-o``) holds per point its values,
 ``loss`` (inf where the run failed), ``failed`` (the reason, or empty), the residuals r (R,) and
 each series' prediction (the mean over the packings, in the series' units). In CSV the
@@ -94,13 +99,17 @@ def _value(path, line, column, cell, space) -> float:
     return value
 
 
-def evaluate(spec, values, log=print, stop=None, fit_attrs=None) -> dict:
+def evaluate(spec, values, log=print, stop=None, fit_attrs=None, fresh: int = 0) -> dict:
     """Evaluate the fit ``spec`` at coefficient ``values`` (B, P) on its own packings, dt and
-    weights. Returns {values, theta, loss, failed, residuals, series, dt}: ``series`` maps
+    weights (``fresh`` > 0: on that many packings after the fit's own, with its weights).
+    Returns {values, theta, loss, failed, residuals, series, dt, packings}: ``series`` maps
     ``EXPERIMENT/SERIES`` to its coordinate, measured, sigma, slice (into the residuals) and
-    predicted (B, n). ``stop`` (an interrupts.Deferral) is checked between chunks of points.
-    ``fit_attrs``: the root attributes of the fit's file, whose list widths are used."""
+    predicted (B, n); ``packings`` the first packing and their number. ``stop`` (an
+    interrupts.Deferral) is checked between chunks of points. ``fit_attrs``: the root
+    attributes of the fit's file, whose list widths (of its own packings) are used."""
+    from jdem.calibrate import uncertainty
     from jdem.calibrate.fit import (
+        UNCERTAINTY_CHUNK,
         build_problem,
         profile_width,
         resolve_method,
@@ -118,16 +127,33 @@ def evaluate(spec, values, log=print, stop=None, fit_attrs=None) -> dict:
         resolve_method(problem, space.theta0, spec, log)
     thetas = np.stack([space.theta(v) for v in values])
     weigh_as_the_fit(problem, space.theta0, fit_attrs or {})  # the fit's own weights
-    parts = []
+    k = spec.method["members"]
+    runs = [(problem, 0)]  # (problem, its first packing) for each batch of packings
+    if fresh:
+        runs = []
+        for first in range(k, k + fresh, UNCERTAINTY_CHUNK):
+            other, _ = build_problem(spec, log, min(UNCERTAINTY_CHUNK, k + fresh - first), first)
+            for mine, theirs in zip(other.experiments, problem.experiments, strict=True):
+                mine.set_width(theirs.width)  # the fit's profiles
+            uncertainty.copy_weights(other, problem)
+            runs.append((other, first))
+    members, failed = [[] for _ in problem.experiments], []
     for first in range(0, len(thetas), CHUNK):
         if stop is not None:
             stop.check()
-        parts.append(problem.evaluate(thetas[first : first + CHUNK]))
+        batch = [other.evaluate(thetas[first : first + CHUNK]) for other, _ in runs]
+        for e, per_point in enumerate(members):
+            per_point.append(np.concatenate([ev.members[e] for ev in batch], 1))
+        reasons = zip(*(ev.failed for ev in batch), strict=True)
+        failed += [next((f for f in fs if f), "") for fs in reasons]
         log(f"jdem: {min(first + CHUNK, len(thetas))} of {len(thetas)} points evaluated")
-    residuals = np.concatenate([p.residuals for p in parts])
+    members = [np.concatenate(m) for m in members]  # per experiment (B, packings, R_e)
+    residuals = np.stack(  # the mean over every packing, with the fit's residual weights
+        [uncertainty.members_mean(runs[0][0], members, b, slice(None)) for b in range(len(thetas))]
+    )
     series, offset = {}, 0
     for e, exp in enumerate(problem.experiments):
-        mean = np.concatenate([p.members[e] for p in parts]).mean(1)  # (B, R_e)
+        mean = members[e].mean(1)  # (B, R_e)
         for sid, s in exp.series.items():
             cut = exp.target.slices[sid]
             series[f"{exp.name}/{sid}"] = {
@@ -141,11 +167,12 @@ def evaluate(spec, values, log=print, stop=None, fit_attrs=None) -> dict:
     return {
         "values": np.asarray(values, float),
         "theta": thetas,
-        "loss": np.concatenate([p.loss for p in parts]),
-        "failed": [f for p in parts for f in p.failed],
+        "loss": np.where([bool(f) for f in failed], np.inf, 0.5 * np.sum(residuals**2, 1)),
+        "failed": failed,
         "residuals": residuals,
         "series": series,
         "dt": details["dt"],
+        "packings": (runs[0][1], fresh or k),
     }
 
 
@@ -198,6 +225,7 @@ def write_h5(path, spec, result, inputs: dict):
             names=json.dumps(list(spec.space.names)),
             dt=json.dumps(result["dt"]),
             inputs=json.dumps(inputs),
+            packings=json.dumps(result["packings"]),  # [first, number]
         )
         for key in ("values", "theta", "loss", "residuals"):
             numbers(f, key, result[key])
