@@ -13,6 +13,7 @@ the reported 95 % interval covers the truth. Run:
     .venv/bin/python calibration/studies/twin.py report
     .venv/bin/python calibration/studies/twin.py reanalyse twin_b_0.4s_smoothed-lm   # no run
     .venv/bin/python calibration/studies/twin.py fresh twin_b_0.4s_smoothed-lm   # the truth's runs
+    .venv/bin/python calibration/studies/twin.py spread twin_a_1.2s_smoothed-lm   # round-off
 
 ``report`` also compares every assessed fit with the truth on the fresh packings of its
 uncertainty (:func:`fresh_comparison`; the truth's runs are cached in studies/cache).
@@ -163,20 +164,34 @@ def curves(out: Path, truth: dict):
     return names, cost, err
 
 
-def loss_at_truth(spec_path: Path, truth: dict) -> float:
+def loss_at_truth(spec_path: Path, truth: dict, shift: float = 0.0) -> float:
     """The fit's own loss (its packings, data and sigma) at the true coefficients: below the
     fitted loss, the optimiser stopped short; above it, the data prefer a wrong value (the
-    coefficients are not identified by these data at this ensemble size)."""
+    coefficients are not identified by these data at this ensemble size). ``shift`` moves every
+    theta (the box's logit coordinate) by that much: :func:`loss_spread`."""
     from jdem.calibrate.fit import build_problem
     from jdem.calibrate.spec import load_fit
 
     def compute():
         spec = load_fit(spec_path)
         problem, _ = build_problem(spec, log=lambda s: None)
-        theta = spec.space.theta([truth[n] for n in spec.space.names])
+        theta = spec.space.theta([truth[n] for n in spec.space.names]) + shift
         return {"loss": float(problem.evaluate(theta[None]).loss[0])}
 
-    return float(cached(f"truth_loss_{spec_path.stem}", compute)["loss"])
+    name = f"truth_loss_{spec_path.stem}" + (f"_shift{shift:g}" if shift else "")
+    return float(cached(name, compute)["loss"])
+
+
+SHIFTS = (0.0, 1e-6, -1e-6, 1e-5)
+"""The theta shifts of :func:`loss_spread`: relative changes of the coefficients below 1e-5."""
+
+
+def loss_spread(stem: str) -> dict:
+    """The loss at the truth on a fit's own packings, and at the truth moved by each of
+    :data:`SHIFTS` in theta: how much of a loss on one realisation is the chaos's. Cached."""
+    spec_path = ROOT / "fits" / f"{stem}.toml"
+    truth = TRUTHS[stem.split("_")[1]]
+    return {shift: loss_at_truth(spec_path, truth, shift) for shift in SHIFTS}
 
 
 FRESH_CHUNK = 4
@@ -405,6 +420,9 @@ if __name__ == "__main__":
         report()
     elif sys.argv[1] == "reanalyse":
         reanalyse(sys.argv[2])
+    elif sys.argv[1] == "spread":  # the truth's loss under shifts of 1e-6 (runs, cached)
+        for stem in sys.argv[2:]:
+            print(stem, loss_spread(stem), flush=True)
     elif sys.argv[1] == "fresh":  # the truth on each fit's fresh packings (runs, cached)
         for stem in sys.argv[2:]:
             spec_path, out = ROOT / "fits" / f"{stem}.toml", ROOT / "results" / f"{stem}.h5"
