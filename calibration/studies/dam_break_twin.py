@@ -1,26 +1,32 @@
-"""The dam-break twin with the force on the tank's end wall: does the measurement that
-``jdem design`` names pin the water coefficients (docs/VALIDATION.md, §8)?
+"""Dam-break twins: do the measurements that ``jdem design`` names pin the water coefficients
+(docs/VALIDATION.md, §8)?
 
 The Koshizuka & Oka dam break (scene ``dam_break_ko``) run to 0.4 s, past the surge's impact on
-the tank's downstream wall (about 0.2 s), at known water coefficients :data:`TRUTH`. Its
-synthetic data (``jdem synth``'s :func:`jdem.calibrate.synth.synthesize`: one packing no fit
-uses, sigma from 8 packings' spread and 1 % noise) are the water front every 10 ms, as the
-video of the paper gives it, and the x force on the end wall at 1 kHz, as a load cell behind it
-would. The fit file calibration/fits/dam_break_wall_twin.toml fits eta_w and s_E from a start
-3 x off in each (smoothed Levenberg-Marquardt on 4 packings, the ensemble uncertainty on 16
-fresh ones). Then ``jdem design`` of the same file with its start at the fitted values (what a
-user can run after a fit; its default lab measurements as candidates) predicts the
-information of these data along each direction, on 16 packings of its own: the design is
-right when the fit's measured information lies within a factor of 2 of it. Run (resumable:
-a stopped fit continues with ``run``):
+the tank's downstream wall (about 0.26 s), at known water coefficients :data:`TRUTH`. Two twins,
+each with synthetic data (``jdem synth``'s :func:`jdem.calibrate.synth.synthesize`: one packing
+no fit uses, sigma from 8 packings' spread and 1 % noise) and a fit file
+calibration/fits/dam_break_<twin>_twin.toml that fits eta_w and s_E from a start 3 x off in each
+(smoothed Levenberg-Marquardt on 4 packings, the ensemble uncertainty on 16 fresh ones):
 
-    .venv/bin/python calibration/studies/dam_break_twin.py run
-    .venv/bin/python calibration/studies/dam_break_twin.py report
+- ``wall``: the water front every 10 ms, as the video of the paper gives it, and the x force on
+  the end wall at 1 kHz, as a load cell behind it would;
+- ``designed``: the same, and the smallest set that ``jdem design`` names at the wall twin's
+  result, the depth gauges at 0.2 and 0.3 m every frame (1 ms).
 
-``run`` makes the data (calibration/data/dam_break_wall_twin.h5, once), runs the fit
-(calibration/results/dam_break_wall_twin.fit.h5 with its .json and .png) and the design
-(calibration/results/dam_break_wall_twin.design.toml, .json, .png); ``report`` writes
-calibration/results/dam_break_wall_twin.json: truth, start, each direction the fit identifies
+After each fit, ``jdem design`` of its file with the start at the fitted values (what a user
+can run after a fit; its default lab measurements as candidates) predicts the information of
+the fit's data along each direction, on 16 packings of its own: the design is right when the
+fit's measured information lies within a factor of 2 of it. For the designed twin the report
+also gives the prediction that named its gauges (the wall twin's design with its chosen set).
+Run (resumable: a stopped fit continues with ``run``):
+
+    .venv/bin/python calibration/studies/dam_break_twin.py run [wall|designed]
+    .venv/bin/python calibration/studies/dam_break_twin.py report [wall|designed]
+
+``run`` makes the data (calibration/data/dam_break_<twin>_twin.h5, once), runs the fit
+(calibration/results/dam_break_<twin>_twin.fit.h5 with its .json and .png) and the design
+(calibration/results/dam_break_<twin>_twin.design.toml, .json, .png); ``report`` writes
+calibration/results/dam_break_<twin>_twin.json: truth, start, each direction the fit identifies
 with its interval and whether it holds the truth, and the design's predicted information
 along it beside the fit's measured one.
 """
@@ -30,57 +36,102 @@ from __future__ import annotations
 import json
 import re
 import sys
+from dataclasses import dataclass
 
 import h5py
 import numpy as np
 from common import ROOT, write_json
 
 TRUTH = {"water.eta_w": 30.0, "water.s_E": 3.0e-3}
-"""The twin's water coefficients [N s/m^3, -]: inside the box of the dam-break fit
+"""The twins' water coefficients [N s/m^3, -]: inside the box of the dam-break fit
 (eta_w 1-1e4, s_E 1e-4-1e-2), where damping and compressibility both act."""
 SCENE = "dam_break_ko"
 SET = {"duration": 0.4, "output_interval": 0.001, "domain.height": 0.5}
 """The experiment's settings: to 0.4 s (the impact and its reflection), frames at 1 kHz, the
 domain 0.5 m tall (the run-up on the end wall rises above the scene's 0.2 m)."""
-SERIES = {"water_front": 0.01, "end_wall_force_x": 0.001}
-"""The synthetic data: each observable and its sampling interval [s]."""
-DATA = ROOT / "data" / "dam_break_wall_twin.h5"
-SPEC = ROOT / "fits" / "dam_break_wall_twin.toml"
-DESIGN_SPEC = ROOT / "results" / "dam_break_wall_twin.design.toml"
-FIT = ROOT / "results" / "dam_break_wall_twin.fit.h5"
-DESIGN = ROOT / "results" / "dam_break_wall_twin.design.json"
-RESULT = ROOT / "results" / "dam_break_wall_twin.json"
+WALL = {"water_front": 0.01, "end_wall_force_x": 0.001}
+"""The wall twin's synthetic data: each observable and its sampling interval [s]."""
 
 
-def make_data() -> None:
+@dataclass(frozen=True)
+class Twin:
+    """One twin: its name, its synthetic series (observable: sampling interval [s]) and its
+    data's title; its files are named after it."""
+
+    name: str
+    series: dict
+    title: str
+
+    def path(self, folder: str, suffix: str):
+        return ROOT / folder / f"dam_break_{self.name}_twin{suffix}"
+
+    @property
+    def data(self):
+        return self.path("data", ".h5")
+
+    @property
+    def spec(self):
+        return self.path("fits", ".toml")
+
+    @property
+    def fit(self):
+        return self.path("results", ".fit.h5")
+
+    @property
+    def design_spec(self):
+        return self.path("results", ".design.toml")
+
+    @property
+    def design(self):
+        return self.path("results", ".design.json")
+
+    @property
+    def result(self):
+        return self.path("results", ".json")
+
+
+TWINS = {
+    "wall": Twin("wall", WALL, "dam-break twin: water front and end-wall force"),
+    "designed": Twin(
+        "designed",
+        {**WALL, "water_depth@0.2": 0.001, "water_depth@0.3": 0.001},
+        "dam-break twin: water front, end-wall force, depth gauges at 0.2 and 0.3 m",
+    ),
+}
+NAMED_BY = {"designed": "wall"}
+"""The twin whose design named each designed twin's added measurements."""
+
+
+def make_data(twin: Twin) -> None:
     """The twin's synthetic data (written once; its truth checked on every run)."""
     from jdem import load_scene, read_measured
     from jdem.calibrate.synth import synthesize, template
     from jdem.data.hdf5 import write_measured
 
-    if not DATA.is_file():
+    if not twin.data.is_file():
         overrides = {**SET, **TRUTH}
         scene = load_scene(SCENE, overrides)
         series = {}
-        for observable, every in SERIES.items():
+        for observable, every in twin.series.items():
             series.update(template(scene, [observable], every))
-        title = "dam-break twin: water front and end-wall force"
-        data = synthesize(SCENE, overrides, series, members=8, first=100, noise=0.01, title=title)
-        write_measured(DATA, data)
-    stored = read_measured(DATA).truth
+        data = synthesize(
+            SCENE, overrides, series, members=8, first=100, noise=0.01, title=twin.title
+        )
+        write_measured(twin.data, data)
+    stored = read_measured(twin.data).truth
     wrong = {k: v for k, v in TRUTH.items() if not np.isclose(stored[k], v, rtol=1e-6)}
     if wrong:
-        raise SystemExit(f"{DATA}: its truth {stored} is not the twin's {TRUTH}")
+        raise SystemExit(f"{twin.data}: its truth {stored} is not the twin's {TRUTH}")
 
 
 def _log(line):
     print(line, flush=True)
 
 
-def design_text(fitted: dict) -> str:
+def design_text(twin: Twin, fitted: dict) -> str:
     """The fit file with its starts at ``fitted``: the design at the fit's result."""
     lines = []
-    for line in SPEC.read_text().splitlines():
+    for line in twin.spec.read_text().splitlines():
         name = line.split(" = ", 1)[0].strip('"')
         if name in fitted:
             line = re.sub(r"start = [^ }]+", f"start = {fitted[name]!r}", line)
@@ -88,50 +139,65 @@ def design_text(fitted: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run() -> None:
+def run(twin: Twin) -> None:
     from jdem import cli
     from jdem.calibrate.fit import run_fit
     from jdem.calibrate.spec import load_fit
 
-    make_data()
+    make_data(twin)
     status = None
-    if FIT.is_file():
-        with h5py.File(FIT) as f:
+    if twin.fit.is_file():
+        with h5py.File(twin.fit) as f:
             status = str(f.attrs.get("status"))
     if status != "complete":
-        run_fit(load_fit(SPEC), FIT, resume=status is not None, log=_log)
-    if not DESIGN.is_file():
-        fit = json.loads(FIT.with_suffix(".json").read_text())
-        DESIGN_SPEC.write_text(design_text({n: p["value"] for n, p in fit["parameters"].items()}))
-        if cli.main(["design", str(DESIGN_SPEC), "-o", str(DESIGN)]):
+        run_fit(load_fit(twin.spec), twin.fit, resume=status is not None, log=_log)
+    if not twin.design.is_file():
+        fit = json.loads(twin.fit.with_suffix(".json").read_text())
+        fitted = {n: p["value"] for n, p in fit["parameters"].items()}
+        twin.design_spec.write_text(design_text(twin, fitted))
+        if cli.main(["design", str(twin.design_spec), "-o", str(twin.design)]):
             raise SystemExit("jdem design failed")
-    report()
+    report(twin)
 
 
-def report() -> dict:
+def along(w, directions: list, names: list) -> float:
+    """A design's information along the unit log-direction ``w``: w' F w, F the positive part
+    of its eigen-``directions``."""
+    f = sum(
+        max(e["information"], 0.0) * np.outer(v, v)
+        for e in directions
+        for v in [np.array([e["combination"][n] for n in names])]
+    )
+    return float(w @ f @ w)
+
+
+def report(twin: Twin) -> dict:
     """The fit's identified directions against the truth and the design's prediction."""
     from jdem.calibrate.spec import load_fit
 
-    fit = json.loads(FIT.with_suffix(".json").read_text())
-    design = json.loads(DESIGN.read_text())
+    fit = json.loads(twin.fit.with_suffix(".json").read_text())
+    design = json.loads(twin.design.read_text())
     names = list(fit["parameters"])
     truth_psi = np.log([TRUTH[n] for n in names])
     predicted = design["current"]["directions"]  # these data, at the fit's result
+    named_by = TWINS.get(NAMED_BY.get(twin.name, ""))
+    naming = json.loads(named_by.design.read_text()) if named_by else None
     directions = []
     for d in fit["directions"]:
         w = np.array([d["combination"][n] for n in names])
         entry = {k: d[k] for k in ("combination", "status", "information", "information_se")}
         entry["truth"] = float(w @ truth_psi)
-        # the design's information along w: w' F w, F the positive part of its directions'
-        f = sum(
-            max(e["information"], 0.0) * np.outer(v, v)
-            for e in predicted
-            for v in [np.array([e["combination"][n] for n in names])]
-        )
-        entry["design_information"] = float(w @ f @ w)
+        entry["design_information"] = along(w, predicted, names)
         entry["measured_over_design"] = (
             d["information"] / entry["design_information"] if entry["design_information"] else None
         )
+        if naming:  # the prediction of the design that named these measurements
+            entry["naming_design_information"] = along(w, naming["directions_after"], names)
+            entry["measured_over_naming_design"] = (
+                d["information"] / entry["naming_design_information"]
+                if entry["naming_design_information"]
+                else None
+            )
         if d["interval_95"] is not None:
             lo, hi = d["interval_95"]
             entry.update(
@@ -142,14 +208,15 @@ def report() -> dict:
             )
         directions.append(entry)
     payload = {
-        "fit_file": str(FIT.relative_to(ROOT.parent)),
+        "fit_file": str(twin.fit.relative_to(ROOT.parent)),
+        "series": twin.series,
         "truth": TRUTH,
-        "start": {c.name: c.start for c in load_fit(SPEC).space.coefficients},
+        "start": {c.name: c.start for c in load_fit(twin.spec).space.coefficients},
         "fitted": {n: p["value"] for n, p in fit["parameters"].items()},
         "parameters": fit["parameters"],
         "directions": directions,
         "design": {
-            "file": str(DESIGN.relative_to(ROOT.parent)),
+            "file": str(twin.design.relative_to(ROOT.parent)),
             "packings": design["packings"],
             "directions": predicted,
             "directions_with_every_candidate": design["directions_with_every_candidate"],
@@ -161,23 +228,32 @@ def report() -> dict:
         "wall_seconds": fit["wall_seconds"],
         "reduced_chi2": fit["reduced_chi2"],
     }
-    write_json(RESULT, payload)
+    if naming:
+        payload["named_by"] = {
+            "file": str(named_by.design.relative_to(ROOT.parent)),
+            "chosen": naming["chosen"],
+            "directions_after": naming["directions_after"],
+        }
+    write_json(twin.result, payload)
     for d in directions:
         combo = " + ".join(f"{c:.2f} ln {n}" for n, c in d["combination"].items())
         held = "" if "covers" not in d else f", interval {d['interval_95']}, covers {d['covers']}"
+        named = (
+            f", naming design {d['naming_design_information']:.3g}"
+            if "naming_design_information" in d
+            else ""
+        )
         print(
             f"{combo}: {d['status']}, information {d['information']:.3g} "
-            f"(design {d['design_information']:.3g}), truth {d['truth']:.3f}{held}"
+            f"(design {d['design_information']:.3g}{named}), truth {d['truth']:.3f}{held}"
         )
-    print(f"written {RESULT}")
+    print(f"written {twin.result}")
     return payload
 
 
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else ""
-    if what == "run":
-        run()
-    elif what == "report":
-        report()
-    else:
+    twin = TWINS.get(sys.argv[2] if len(sys.argv) > 2 else "wall")
+    if what not in ("run", "report") or twin is None:
         raise SystemExit(__doc__)
+    (run if what == "run" else report)(twin)
