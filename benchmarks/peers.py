@@ -45,10 +45,16 @@ values and |log(value / truth)| per coefficient after every iteration), the fina
 errors, and whether the uncertainty covers the truth; its ``summary.directions`` the same
 along every direction a jdem fit identifies (the signed error w . ln(value / truth), the
 member runs to CMA-ES's final error along it), drawn in a figure beside the results file
-(``.png``). Each method's run is kept in the work folder
-(default ``benchmarks/results/peers/FIT``) as it finishes (``METHOD.json``; a jdem method's
-fit file ``METHOD.fit.h5`` with ``jdem calibrate``'s ``METHOD.fit.json``); a re-run skips the
-methods done with the same settings and resumes an interrupted fit.
+(``.png``). ``summary.loss`` is the fit's loss at the truth and at every method's final values
+on the fit's own packings; ``summary.loss_fresh`` the same on the fit's ``uncertainty_members``
+fresh packings (``jdem calibrate --evaluate --fresh``), and at each final point moved along each
+identified direction onto the truth's coordinate: where the moved point's fresh loss is the
+lower, the data ask for the truth along that direction and the method stopped short of it;
+where it is the higher, the method's error along it is what the data prefer. Each method's
+run is kept in the work folder (default ``benchmarks/results/peers/FIT``) as it finishes
+(``METHOD.json``; a jdem method's fit file ``METHOD.fit.h5`` with ``jdem calibrate``'s
+``METHOD.fit.json``); a re-run skips the methods done with the same settings and resumes an
+interrupted fit.
 """
 
 from __future__ import annotations
@@ -687,26 +693,49 @@ def directions_figure(directions: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def losses_at(fit_path, spec, points: dict, work: Path) -> dict:
+def losses_at(fit_path, spec, points: dict, work: Path, fresh: int = 0) -> dict:
     """The fit's own loss at each of ``points`` ({label: values}), by one ``jdem calibrate
     --evaluate`` (the truth and every method's final values: a method whose loss is below the
-    truth's found what the data say; the rest of its error is the data's)."""
+    truth's found what the data say; the rest of its error is the data's); ``fresh`` > 0: on
+    that many packings after the fit's own (``--fresh``), which no method chose its point on."""
     import csv
 
-    kept = work / "final_points.json"
+    stem = "final_points" + (f".fresh{fresh}" if fresh else "")
+    kept = work / f"{stem}.json"
     if kept.is_file() and json.loads(kept.read_text())["points"] == points:
         return json.loads(kept.read_text())["loss"]
-    table, out = work / "final_points.csv", work / "final_points.evaluated.csv"
+    table, out = work / f"{stem}.csv", work / f"{stem}.evaluated.csv"
     with open(table, "w", newline="") as f:
         rows = csv.writer(f)
         rows.writerow(spec.space.names)
         rows.writerows([[repr(float(v)) for v in values] for values in points.values()])
     cmd = [sys.executable, "-m", "jdem.cli", "calibrate", str(fit_path), "--evaluate", str(table)]
-    run_logged([*cmd, "-o", str(out), "--force"], work / "final_points.log", _jdem_env())
+    cmd += ["-o", str(out), "--force"] + (["--fresh", str(fresh)] if fresh else [])
+    run_logged(cmd, work / f"{stem}.log", _jdem_env())
     with open(out) as f:
         loss = dict(zip(points, [float(row["loss"]) for row in csv.DictReader(f)], strict=True))
     kept.write_text(json.dumps({"points": points, "loss": loss}, indent=1) + "\n")
     return loss
+
+
+def moved_to_truth(directions: list, finals: dict, space, truth) -> dict:
+    """{"METHOD at the truth along OWNER": values}: each method's final values moved along each
+    identified direction w (OWNER's) until w . psi is the truth's, the rest unchanged (left out
+    where that leaves the box). Its loss against the method's own on fresh packings says
+    whether the data ask for the method's error along w or for the truth."""
+    log = np.asarray([c.transform == "log" for c in space.coefficients])
+    low = np.asarray([c.lower for c in space.coefficients])
+    high = np.asarray([c.upper for c in space.coefficients])
+    psi_truth, out = psi(space, truth), {}
+    for d in directions:
+        w = np.asarray([d["combination"][n] for n in space.names])
+        for method, values in finals.items():
+            p = psi(space, values)
+            p = p + (w @ (psi_truth - p)) * w
+            moved = np.where(log, np.exp(p), p)
+            if np.all((low < moved) & (moved < high)):
+                out[f"{method} at the truth along {d['identified_by']}"] = moved.tolist()
+    return out
 
 
 def reuse_argument(given: list, methods: list) -> dict:
@@ -823,15 +852,32 @@ def main(argv=None) -> int:
         m: [r["final"][n]["value"] for n in names] for m, r in results.items()
     }
     summary["loss"] = losses_at(fit_path, spec, points, work)
+    finals = {m: v for m, v in points.items() if m != "truth"}
+    fresh_points = points | moved_to_truth(summary["directions"], finals, spec.space, truth)
+    fresh = spec.method["uncertainty_members"]
+    summary["fresh_packings"] = fresh
+    summary["loss_fresh"] = losses_at(fit_path, spec, fresh_points, work, fresh=fresh)
+    for d in summary["directions"]:
+        for method, e in d["methods"].items():
+            e["loss_fresh"] = summary["loss_fresh"][method]
+            e["loss_fresh_at_truth_along"] = summary["loss_fresh"].get(
+                f"{method} at the truth along {d['identified_by']}"
+            )
     print(f"compared on the identified coefficients: {', '.join(summary['identified'])}")
     for method, entry in summary["methods"].items():
         print(f"{method}: {json.dumps(entry)}", flush=True)
     print(f"loss (the fit's own) at: {json.dumps(summary['loss'])}", flush=True)
+    print(f"loss on {fresh} fresh packings at: {json.dumps(summary['loss_fresh'])}", flush=True)
     for d in summary["directions"]:
         print(f"along the direction {d['identified_by']} identifies (truth {d['truth']:.3f}):")
         for method, e in d["methods"].items():
             reached = e.get("member_runs_to_cma_es_accuracy", "-")
-            print(f"  {method}: final error {e['error'][-1]:+.3f}, within CMA-ES's after {reached}")
+            moved = e["loss_fresh_at_truth_along"]
+            print(
+                f"  {method}: final error {e['error'][-1]:+.3f}, within CMA-ES's after "
+                f"{reached}; fresh loss {e['loss_fresh']:.4g}, moved to the truth along it "
+                + ("(outside the box)" if moved is None else f"{moved:.4g}")
+            )
     entries = summary["methods"].items()
     metrics = {f"{m}/final_max_error_log": e["final_max_error_log"] for m, e in entries}
     metrics.update({f"{m}/member_runs": e["member_runs"] for m, e in entries})

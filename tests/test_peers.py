@@ -78,6 +78,26 @@ def test_the_peers_on_a_tiny_twin(tmp_path, capsys):
             final = methods[name]["final"]
             along = sum(w[n] * math.log(final[n]["value"] / TRUTH[n]) for n in TRUTH)
             assert e["error"][-1] == pytest.approx(along, abs=1e-9)
+    # on 8 fresh packings (the fit's uncertainty_members): the truth, every method's final
+    # values, and each of those moved along each identified direction w onto the truth's
+    # coordinate there, with nothing changed across w
+    fresh = summary["loss_fresh"]
+    assert summary["fresh_packings"] == 8 and all(math.isfinite(v) for v in fresh.values())
+    points = json.loads((work / "final_points.fresh8.json").read_text())["points"]
+    names = list(TRUTH)
+    for d in summary["directions"]:
+        w = [d["combination"][n] for n in names]
+        for name, e in d["methods"].items():
+            label = f"{name} at the truth along {d['identified_by']}"
+            assert e["loss_fresh"] == fresh[name] and e["loss_fresh_at_truth_along"] == fresh[label]
+            moved = [math.log(v / TRUTH[n]) for v, n in zip(points[label], names, strict=True)]
+            final = [math.log(v / TRUTH[n]) for v, n in zip(points[name], names, strict=True)]
+            assert sum(a * b for a, b in zip(w, moved, strict=True)) == pytest.approx(0, abs=1e-9)
+            step = [a - b for a, b in zip(moved, final, strict=True)]
+            along = sum(a * b for a, b in zip(w, step, strict=True))
+            assert all(
+                s == pytest.approx(along * c, abs=1e-9) for s, c in zip(step, w, strict=True)
+            )
     # GrainLearning's posterior mean of s_E moved from the prior's centre (1e-3, 3 x off)
     # towards the truth
     start = abs(math.log(1e-3 / TRUTH["water.s_E"]))
