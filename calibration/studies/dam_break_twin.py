@@ -62,32 +62,21 @@ class Twin:
     series: dict
     title: str
 
-    def path(self, folder: str, suffix: str):
+    def file(self, what: str):
+        """The twin's file ``what`` (a key of :data:`FILES`)."""
+        folder, suffix = FILES[what]
         return ROOT / folder / f"dam_break_{self.name}_twin{suffix}"
 
-    @property
-    def data(self):
-        return self.path("data", ".h5")
 
-    @property
-    def spec(self):
-        return self.path("fits", ".toml")
-
-    @property
-    def fit(self):
-        return self.path("results", ".fit.h5")
-
-    @property
-    def design_spec(self):
-        return self.path("results", ".design.toml")
-
-    @property
-    def design(self):
-        return self.path("results", ".design.json")
-
-    @property
-    def result(self):
-        return self.path("results", ".json")
+FILES = {
+    "data": ("data", ".h5"),
+    "spec": ("fits", ".toml"),
+    "fit": ("results", ".fit.h5"),
+    "design_spec": ("results", ".design.toml"),
+    "design": ("results", ".design.json"),
+    "result": ("results", ".json"),
+}
+"""Each file of a twin: its folder under calibration/ and the suffix of its name."""
 
 
 TWINS = {
@@ -108,7 +97,7 @@ def make_data(twin: Twin) -> None:
     from jdem.calibrate.synth import synthesize, template
     from jdem.data.hdf5 import write_measured
 
-    if not twin.data.is_file():
+    if not twin.file("data").is_file():
         overrides = {**SET, **TRUTH}
         scene = load_scene(SCENE, overrides)
         series = {}
@@ -117,11 +106,11 @@ def make_data(twin: Twin) -> None:
         data = synthesize(
             SCENE, overrides, series, members=8, first=100, noise=0.01, title=twin.title
         )
-        write_measured(twin.data, data)
-    stored = read_measured(twin.data).truth
+        write_measured(twin.file("data"), data)
+    stored = read_measured(twin.file("data")).truth
     wrong = {k: v for k, v in TRUTH.items() if not np.isclose(stored[k], v, rtol=1e-6)}
     if wrong:
-        raise SystemExit(f"{twin.data}: its truth {stored} is not the twin's {TRUTH}")
+        raise SystemExit(f"{twin.file('data')}: its truth {stored} is not the twin's {TRUTH}")
 
 
 def _log(line):
@@ -131,7 +120,7 @@ def _log(line):
 def design_text(twin: Twin, fitted: dict) -> str:
     """The fit file with its starts at ``fitted``: the design at the fit's result."""
     lines = []
-    for line in twin.spec.read_text().splitlines():
+    for line in twin.file("spec").read_text().splitlines():
         name = line.split(" = ", 1)[0].strip('"')
         if name in fitted:
             line = re.sub(r"start = [^ }]+", f"start = {fitted[name]!r}", line)
@@ -146,16 +135,16 @@ def run(twin: Twin) -> None:
 
     make_data(twin)
     status = None
-    if twin.fit.is_file():
-        with h5py.File(twin.fit) as f:
+    if twin.file("fit").is_file():
+        with h5py.File(twin.file("fit")) as f:
             status = str(f.attrs.get("status"))
     if status != "complete":
-        run_fit(load_fit(twin.spec), twin.fit, resume=status is not None, log=_log)
-    if not twin.design.is_file():
-        fit = json.loads(twin.fit.with_suffix(".json").read_text())
+        run_fit(load_fit(twin.file("spec")), twin.file("fit"), resume=status is not None, log=_log)
+    if not twin.file("design").is_file():
+        fit = json.loads(twin.file("fit").with_suffix(".json").read_text())
         fitted = {n: p["value"] for n, p in fit["parameters"].items()}
-        twin.design_spec.write_text(design_text(twin, fitted))
-        if cli.main(["design", str(twin.design_spec), "-o", str(twin.design)]):
+        twin.file("design_spec").write_text(design_text(twin, fitted))
+        if cli.main(["design", str(twin.file("design_spec")), "-o", str(twin.file("design"))]):
             raise SystemExit("jdem design failed")
     report(twin)
 
@@ -175,13 +164,13 @@ def report(twin: Twin) -> dict:
     """The fit's identified directions against the truth and the design's prediction."""
     from jdem.calibrate.spec import load_fit
 
-    fit = json.loads(twin.fit.with_suffix(".json").read_text())
-    design = json.loads(twin.design.read_text())
+    fit = json.loads(twin.file("fit").with_suffix(".json").read_text())
+    design = json.loads(twin.file("design").read_text())
     names = list(fit["parameters"])
     truth_psi = np.log([TRUTH[n] for n in names])
     predicted = design["current"]["directions"]  # these data, at the fit's result
     named_by = TWINS.get(NAMED_BY.get(twin.name, ""))
-    naming = json.loads(named_by.design.read_text()) if named_by else None
+    naming = json.loads(named_by.file("design").read_text()) if named_by else None
     directions = []
     for d in fit["directions"]:
         w = np.array([d["combination"][n] for n in names])
@@ -208,15 +197,15 @@ def report(twin: Twin) -> dict:
             )
         directions.append(entry)
     payload = {
-        "fit_file": str(twin.fit.relative_to(ROOT.parent)),
+        "fit_file": str(twin.file("fit").relative_to(ROOT.parent)),
         "series": twin.series,
         "truth": TRUTH,
-        "start": {c.name: c.start for c in load_fit(twin.spec).space.coefficients},
+        "start": {c.name: c.start for c in load_fit(twin.file("spec")).space.coefficients},
         "fitted": {n: p["value"] for n, p in fit["parameters"].items()},
         "parameters": fit["parameters"],
         "directions": directions,
         "design": {
-            "file": str(twin.design.relative_to(ROOT.parent)),
+            "file": str(twin.file("design").relative_to(ROOT.parent)),
             "packings": design["packings"],
             "directions": predicted,
             "directions_with_every_candidate": design["directions_with_every_candidate"],
@@ -230,11 +219,11 @@ def report(twin: Twin) -> dict:
     }
     if naming:
         payload["named_by"] = {
-            "file": str(named_by.design.relative_to(ROOT.parent)),
+            "file": str(named_by.file("design").relative_to(ROOT.parent)),
             "chosen": naming["chosen"],
             "directions_after": naming["directions_after"],
         }
-    write_json(twin.result, payload)
+    write_json(twin.file("result"), payload)
     for d in directions:
         combo = " + ".join(f"{c:.2f} ln {n}" for n, c in d["combination"].items())
         held = "" if "covers" not in d else f", interval {d['interval_95']}, covers {d['covers']}"
@@ -247,7 +236,7 @@ def report(twin: Twin) -> dict:
             f"{combo}: {d['status']}, information {d['information']:.3g} "
             f"(design {d['design_information']:.3g}{named}), truth {d['truth']:.3f}{held}"
         )
-    print(f"written {twin.result}")
+    print(f"written {twin.file('result')}")
     return payload
 
 
