@@ -717,9 +717,9 @@ def _evaluate(args, spec):
     loss = list(result["loss"])
     best = loss.index(min(loss))
     first, number = result["packings"]
-    which = f"{number} fresh packings ({first}-{first + number - 1})" if args.fresh else ""
+    which = f"fresh packings ({first}-{first + number - 1})" if args.fresh else "packings"
     print(
-        f"jdem: {len(values)} points on {which or f'{number} packings'}; lowest loss "
+        f"jdem: {len(values)} points on {number} {which}; lowest loss "
         f"{loss[best]:.6g} at point {best + 1}; wrote {out}"
     )
     return 0

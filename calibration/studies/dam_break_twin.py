@@ -176,15 +176,14 @@ def report(twin: Twin) -> dict:
         w = np.array([d["combination"][n] for n in names])
         entry = {k: d[k] for k in ("combination", "status", "information", "information_se")}
         entry["truth"] = float(w @ truth_psi)
-        entry["design_information"] = along(w, predicted, names)
-        entry["measured_over_design"] = (
-            d["information"] / entry["design_information"] if entry["design_information"] else None
-        )
+        designs = {"design": predicted}
         if naming:  # the prediction of the design that named these measurements
-            entry["naming_design_information"] = along(w, naming["directions_after"], names)
-            entry["measured_over_naming_design"] = (
-                d["information"] / entry["naming_design_information"]
-                if entry["naming_design_information"]
+            designs["naming_design"] = naming["directions_after"]
+        for key, prediction in designs.items():
+            entry[f"{key}_information"] = along(w, prediction, names)
+            entry[f"measured_over_{key}"] = (
+                d["information"] / entry[f"{key}_information"]
+                if entry[f"{key}_information"]
                 else None
             )
         if d["interval_95"] is not None:

@@ -116,6 +116,7 @@ def evaluate(spec, values, log=print, stop=None, fit_attrs=None, fresh: int = 0)
         stored_width,
         weigh_as_the_fit,
     )
+    from jdem.calibrate.problem import loss_of
 
     space = spec.space
     problem, details = build_problem(spec, log)
@@ -167,7 +168,7 @@ def evaluate(spec, values, log=print, stop=None, fit_attrs=None, fresh: int = 0)
     return {
         "values": np.asarray(values, float),
         "theta": thetas,
-        "loss": np.where([bool(f) for f in failed], np.inf, 0.5 * np.sum(residuals**2, 1)),
+        "loss": loss_of(residuals, failed),
         "failed": failed,
         "residuals": residuals,
         "series": series,

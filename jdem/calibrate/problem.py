@@ -49,8 +49,13 @@ class Evaluation:
     @property
     def loss(self) -> np.ndarray:
         """0.5 |r|^2 per candidate (inf where failed)."""
-        value = 0.5 * np.sum(self.residuals**2, axis=1)
-        return np.where([bool(f) for f in self.failed], np.inf, value)
+        return loss_of(self.residuals, self.failed)
+
+
+def loss_of(residuals, failed) -> np.ndarray:
+    """L = 0.5 |r|^2 per row of ``residuals`` (B, R), inf where ``failed`` (B,) says why."""
+    value = 0.5 * np.sum(np.asarray(residuals) ** 2, axis=1)
+    return np.where([bool(f) for f in failed], np.inf, value)
 
 
 @dataclasses.dataclass
